@@ -1,0 +1,251 @@
+"""Configuration: YAML files in ``configs/``, one per stage, validated on load.
+
+Every file ``configs/<section>.yaml`` is validated by the pydantic model registered for
+``<section>`` in :data:`SECTIONS`; an unknown or mistyped key is a :class:`ConfigError` that names the
+key and the file. A user file given with ``--config`` overrides any subset of sections and keys::
+
+    sim:
+      frames: 200
+    paper:
+      fusion:
+        cluster_threshold: 0.15
+
+The paper's constants live in ``configs/paper.yaml`` (section and value in a comment) and are read by
+code as ``cfg.paper.fusion.cluster_threshold`` -- never typed a second time.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from slam_movable.errors import ConfigError
+
+_REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+CONFIG_DIR = Path(os.environ.get("SLAM_MOVABLE_CONFIG_DIR", _REPO_CONFIGS))
+
+
+class Strict(BaseModel):
+    """Base for config sections: unknown keys are errors, values are immutable."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# ---------------------------------------------------------------- paper.yaml
+class FrontViewPaper(Strict):
+    height: int
+    width: int
+    azimuth_half_fov_deg: float
+    azimuth_step_deg: float
+    channels: int
+    first_kernel: tuple[int, int]
+    first_stride: tuple[int, int]
+    downsamplings: int
+    n_losses: int
+    class_weight: float
+
+
+class BirdsEyePaper(Strict):
+    length_m: float
+    width_m: float
+    cell_m: float
+    height: int
+    width: int
+    channels: int
+    levels: int
+    n_losses: int
+    class_weight: float
+
+
+class TrainingPaper(Strict):
+    batch_size: int
+    iterations: int
+    learning_rate: float
+    lr_halve_after: int
+    lr_halve_every: int
+    adam_betas: tuple[float, float]
+    flip_probability: float
+    loss_lambda: float
+
+
+class FusionPaper(Strict):
+    cluster_min_points: int
+    bev_weight: float
+    fv_weight: float
+    cluster_threshold: float
+    removal_radius_m: float
+
+
+class LocalizationPaper(Strict):
+    init_rotation_step_deg: float
+    init_fitness_max: float
+    reloc_fitness_max: float
+
+
+class MappingPaper(Strict):
+    drop_ground_features: bool
+
+
+class PaperConfig(Strict):
+    front_view: FrontViewPaper
+    birds_eye_view: BirdsEyePaper
+    training: TrainingPaper
+    fusion: FusionPaper
+    localization: LocalizationPaper
+    mapping: MappingPaper
+
+
+# ---------------------------------------------------------------- sensor.yaml
+class SensorConfig(Strict):
+    name: str
+    n_lasers: int
+    upper_block_deg: tuple[float, float]
+    lower_block_deg: tuple[float, float]
+    azimuth_step_deg: float
+    columns: int
+    rate_hz: float
+    mount_height_m: float
+    min_range_m: float
+    max_range_m: float
+    range_noise_m: float
+
+    @cached_property
+    def elevations_deg(self) -> np.ndarray:
+        """(n_lasers,) elevation of each laser, row 0 = top, strictly decreasing."""
+        half = self.n_lasers // 2
+        upper = np.linspace(self.upper_block_deg[0], self.upper_block_deg[1], half)
+        lower = np.linspace(self.lower_block_deg[0], self.lower_block_deg[1], self.n_lasers - half)
+        return np.concatenate([upper, lower])
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+# Section name -> "module:Model". Models of later stages live beside their code and are imported
+# lazily, so that loading the config does not import torch or gtsam.
+SECTIONS: dict[str, str] = {
+    "paper": "slam_movable.config:PaperConfig",
+    "sensor": "slam_movable.config:SensorConfig",
+    "sim": "slam_movable.sim.config:SimConfig",
+    "segmentation": "slam_movable.segmentation.config:SegmentationConfig",
+    "features": "slam_movable.features.config:FeaturesConfig",
+    "odometry": "slam_movable.odometry.config:OdometryConfig",
+    "graph": "slam_movable.graph.config:GraphConfig",
+    "localization": "slam_movable.localization.config:LocalizationConfig",
+    "mapping": "slam_movable.mapping.config:MappingConfig",
+}
+
+
+def _model(section: str) -> type[BaseModel]:
+    module, name = SECTIONS[section].split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from exc
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a config file must hold a mapping of keys, not {type(data).__name__}")
+    return data
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any], path: Path, prefix: str = "") -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if key not in base:
+            raise ConfigError(f"{path}: unknown key '{prefix}{key}'")
+        if isinstance(value, dict) and isinstance(base[key], dict):
+            out[key] = _merge(base[key], value, path, f"{prefix}{key}.")
+        else:
+            out[key] = value
+    return out
+
+
+def _validate(section: str, data: dict[str, Any], path: Path) -> BaseModel:
+    try:
+        return _model(section).model_validate(data)
+    except ValidationError as exc:
+        problems = []
+        for err in exc.errors():
+            key = ".".join(str(p) for p in err["loc"])
+            what = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
+            problems.append(f"'{section}.{key}': {what}")
+        raise ConfigError(f"{path}: " + "; ".join(problems)) from None
+
+
+class Config:
+    """All sections, each a validated, frozen pydantic model: ``cfg.paper``, ``cfg.sensor``, ..."""
+
+    def __init__(self, sections: dict[str, BaseModel], sources: dict[str, Path]):
+        self._sections = sections
+        self.sources = sources
+
+    def __getattr__(self, name: str) -> Any:
+        sections = self.__dict__.get("_sections", {})
+        if name in sections:
+            return sections[name]
+        raise AttributeError(f"config has no section '{name}' (have: {', '.join(sorted(sections))})")
+
+    def sections(self) -> dict[str, BaseModel]:
+        return dict(self._sections)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {name: model.model_dump(mode="json") for name, model in self._sections.items()}
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    def replace(self, section: str, **changes: Any) -> Config:
+        """A copy with some keys of one section changed (validated again)."""
+        data = _merge(self._sections[section].model_dump(), changes, Path("<replace>"))
+        sections = dict(self._sections)
+        sections[section] = _validate(section, data, Path("<replace>"))
+        return Config(sections, self.sources)
+
+
+def load_config(user_file: Path | str | None = None, config_dir: Path | str | None = None) -> Config:
+    """Load every ``configs/*.yaml``, then apply the optional user override file."""
+    cdir = Path(config_dir) if config_dir is not None else CONFIG_DIR
+    if not cdir.is_dir():
+        raise ConfigError(f"{cdir}: config folder not found (set SLAM_MOVABLE_CONFIG_DIR)")
+    raw: dict[str, dict[str, Any]] = {}
+    sources: dict[str, Path] = {}
+    for path in sorted(cdir.glob("*.yaml")):
+        if path.stem not in SECTIONS:
+            raise ConfigError(f"{path}: unknown config section '{path.stem}' (known: {', '.join(SECTIONS)})")
+        raw[path.stem] = _read_yaml(path)
+        sources[path.stem] = path
+    if user_file is not None:
+        upath = Path(user_file)
+        for section, values in _read_yaml(upath).items():
+            if section not in raw:
+                raise ConfigError(f"{upath}: unknown key '{section}' (sections: {', '.join(raw)})")
+            if not isinstance(values, dict):
+                raise ConfigError(f"{upath}: section '{section}' must be a mapping")
+            raw[section] = _merge(raw[section], values, upath, f"{section}.")
+            sources[section] = upath
+    sections = {name: _validate(name, data, sources[name]) for name, data in raw.items()}
+    return Config(sections, sources)
+
+
+_DEFAULT: Config | None = None
+
+
+def default_config() -> Config:
+    """The shipped configuration (cached)."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = load_config()
+    return _DEFAULT

@@ -1,0 +1,268 @@
+"""The data model every stage shares: frames, GPS fixes, boxes, trajectories, feature sets.
+
+Conventions
+-----------
+* Points are float32 ``(N, 4)``: x, y, z in metres in the sensor frame, reflectivity in [0, 1].
+* Poses are float64 ``(4, 4)`` homogeneous matrices ``T_world_sensor`` (they map sensor points into
+  the world frame).
+* Times are seconds (float64). Per-point times are float32 seconds *relative to the frame stamp*.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from slam_movable import labels as sk
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """A geodetic fix (WGS84) with its 3x3 position covariance in ENU metres^2."""
+
+    stamp: float
+    lat: float
+    lon: float
+    alt: float
+    covariance: np.ndarray = field(default_factory=lambda: np.eye(3) * 6.25)
+
+    def __post_init__(self) -> None:
+        cov = np.asarray(self.covariance, dtype=np.float64).reshape(3, 3)
+        object.__setattr__(self, "covariance", cov)
+
+    @property
+    def valid(self) -> bool:
+        """True when the fix holds finite numbers and a positive-definite covariance."""
+        finite = np.all(np.isfinite([self.lat, self.lon, self.alt]))
+        if not finite or not np.all(np.isfinite(self.covariance)):
+            return False
+        try:
+            np.linalg.cholesky(self.covariance)
+        except np.linalg.LinAlgError:
+            return False
+        return True
+
+
+@dataclass(frozen=True)
+class Box3D:
+    """An oriented 3D box in the sensor frame: ``size`` is (length, width, height) along the box's
+    own x (heading ``yaw`` about z), y and z; ``center`` is the geometric centre."""
+
+    center: np.ndarray
+    size: np.ndarray
+    yaw: float
+    label: int  # SemanticKITTI class id (labels.CAR, labels.PERSON, ...)
+    track_id: int = -1
+    moving: bool = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", np.asarray(self.center, dtype=np.float64).reshape(3))
+        object.__setattr__(self, "size", np.asarray(self.size, dtype=np.float64).reshape(3))
+
+    @property
+    def movable(self) -> bool:
+        return self.label in sk.MOVABLE_CLASSES
+
+    def contains(self, xyz: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Boolean mask of the points ``xyz`` (N, 3) inside the box grown by ``margin`` metres."""
+        d = np.asarray(xyz, dtype=np.float64)[:, :3] - self.center
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        local_x = c * d[:, 0] + s * d[:, 1]
+        local_y = -s * d[:, 0] + c * d[:, 1]
+        half = self.size / 2.0 + margin
+        return (np.abs(local_x) <= half[0]) & (np.abs(local_y) <= half[1]) & (np.abs(d[:, 2]) <= half[2])
+
+    def transformed(self, T: np.ndarray) -> Box3D:
+        """The same box expressed in another frame, ``T`` mapping this frame into that one (yaw-only
+        rotations about z are exact; roll/pitch of ``T`` are dropped from the box)."""
+        center = T[:3, :3] @ self.center + T[:3, 3]
+        yaw = self.yaw + float(np.arctan2(T[1, 0], T[0, 0]))
+        return Box3D(center, self.size, yaw, self.label, self.track_id, self.moving)
+
+
+@dataclass
+class Frame:
+    """One LiDAR sweep with everything a dataset may know about it."""
+
+    index: int
+    stamp: float
+    points: np.ndarray  # (N, 4) float32: x, y, z, reflectivity
+    times: np.ndarray | None = None  # (N,) float32 seconds relative to ``stamp``
+    rings: np.ndarray | None = None  # (N,) int16 laser index, 0 = topmost beam
+    gps: GpsFix | None = None
+    gt_pose: np.ndarray | None = None  # (4, 4) T_world_sensor (DGPS / ground truth)
+    labels: np.ndarray | None = None  # (N,) uint32 SemanticKITTI labels
+    boxes: list[Box3D] | None = None
+    source: str = ""  # file or bag the frame came from, for messages
+
+    def __post_init__(self) -> None:
+        self.points = np.ascontiguousarray(self.points, dtype=np.float32).reshape(-1, 4)
+        n = len(self.points)
+        for name in ("times", "rings", "labels"):
+            arr = getattr(self, name)
+            if arr is not None and len(arr) != n:
+                raise ValueError(f"{self.source or 'frame'} #{self.index}: {name} has {len(arr)} entries "
+                                 f"for {n} points")
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    @property
+    def xyz(self) -> np.ndarray:
+        return self.points[:, :3]
+
+    def movable_mask(self) -> np.ndarray | None:
+        """Ground-truth movable mask from labels, else from boxes of movable classes, else None."""
+        if self.labels is not None:
+            return sk.is_movable(self.labels)
+        if self.boxes is not None:
+            mask = np.zeros(len(self), dtype=bool)
+            for box in self.boxes:
+                if box.movable:
+                    mask |= box.contains(self.xyz)
+            return mask
+        return None
+
+    def select(self, mask: np.ndarray) -> Frame:
+        """A frame holding only the points where ``mask`` is True (all per-point arrays follow)."""
+        def pick(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a[mask]
+
+        return Frame(self.index, self.stamp, self.points[mask], pick(self.times), pick(self.rings),
+                     self.gps, self.gt_pose, pick(self.labels), self.boxes, self.source)
+
+
+@dataclass
+class FeatureSet:
+    """LeGO-LOAM features of one sweep, in the sensor frame (float32 (N, 3) each)."""
+
+    edges: np.ndarray  # sharp + less sharp edge points, never ground
+    surfaces: np.ndarray  # flat + less flat (voxelled) planar points, ground included
+    ground: np.ndarray  # (M,) bool over ``surfaces``: which planar points lie on the ground
+    sharp: np.ndarray | None = None  # (K, 3) the few sharpest edges (scan-to-scan source)
+    flat: np.ndarray | None = None  # (L, 3) the few flattest planar points (scan-to-scan source)
+    stamp: float = 0.0
+
+    @property
+    def surfaces_no_ground(self) -> np.ndarray:
+        """Planar features without ground: what a map keeps (paper Sec. III-B)."""
+        return self.surfaces[~self.ground]
+
+    def map_points(self) -> np.ndarray:
+        """Edges plus non-ground surfaces: the cloud matched against a map."""
+        return np.vstack([self.edges, self.surfaces_no_ground]).astype(np.float32)
+
+
+@dataclass
+class OdometryResult:
+    """Relative motion between two consecutive keyframes/frames with its uncertainty."""
+
+    delta: np.ndarray  # (4, 4) T_prev_curr
+    covariance: np.ndarray  # (6, 6) over (rx, ry, rz, tx, ty, tz): gtsam Pose3 tangent order
+    degenerate_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    converged: bool = True
+
+
+# --------------------------------------------------------------------------------------------
+# Poses
+# --------------------------------------------------------------------------------------------
+
+def make_pose(R: np.ndarray | None = None, t: Sequence[float] | np.ndarray | None = None) -> np.ndarray:
+    T = np.eye(4)
+    if R is not None:
+        T[:3, :3] = R
+    if t is not None:
+        T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return T
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid transform (batched over leading axes)."""
+    T = np.asarray(T, dtype=np.float64)
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -(Rt @ T[..., :3, 3:4])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def transform_points(T: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    """Apply ``T`` (4, 4) to ``xyz`` (N, 3); keeps the dtype of ``xyz``."""
+    xyz = np.asarray(xyz)
+    return (xyz[:, :3] @ T[:3, :3].T.astype(xyz.dtype) + T[:3, 3].astype(xyz.dtype)).astype(xyz.dtype)
+
+
+def yaw_of(T: np.ndarray) -> float:
+    return float(np.arctan2(T[1, 0], T[0, 0]))
+
+
+def pose_to_gtsam(T: np.ndarray):  # -> gtsam.Pose3
+    import gtsam
+
+    return gtsam.Pose3(np.asarray(T, dtype=np.float64))
+
+
+def pose_from_gtsam(pose) -> np.ndarray:
+    return np.asarray(pose.matrix(), dtype=np.float64)
+
+
+@dataclass
+class Trajectory:
+    """Timestamps (N,) and poses (N, 4, 4) T_world_sensor."""
+
+    stamps: np.ndarray
+    poses: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.stamps = np.asarray(self.stamps, dtype=np.float64).reshape(-1)
+        self.poses = np.asarray(self.poses, dtype=np.float64).reshape(-1, 4, 4)
+        if len(self.stamps) != len(self.poses):
+            raise ValueError(f"trajectory has {len(self.stamps)} stamps for {len(self.poses)} poses")
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.poses[:, :3, 3].copy()
+
+    @classmethod
+    def empty(cls) -> Trajectory:
+        return cls(np.zeros(0), np.zeros((0, 4, 4)))
+
+    @classmethod
+    def from_list(cls, stamps: Iterable[float], poses: Iterable[np.ndarray]) -> Trajectory:
+        poses = list(poses)
+        return cls(np.asarray(list(stamps)), np.stack(poses) if poses else np.zeros((0, 4, 4)))
+
+    # TUM: t tx ty tz qx qy qz qw
+    def to_tum(self) -> np.ndarray:
+        """(N, 8) array: t, tx, ty, tz, qx, qy, qz, qw (scalar-last quaternion, as TUM and evo)."""
+        if len(self) == 0:
+            return np.zeros((0, 8))
+        q = Rotation.from_matrix(self.poses[:, :3, :3]).as_quat()  # x, y, z, w
+        return np.column_stack([self.stamps, self.poses[:, :3, 3], q])
+
+    @classmethod
+    def from_tum(cls, rows: np.ndarray) -> Trajectory:
+        rows = np.asarray(rows, dtype=np.float64).reshape(-1, 8)
+        poses = np.tile(np.eye(4), (len(rows), 1, 1))
+        if len(rows):
+            poses[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()
+            poses[:, :3, 3] = rows[:, 1:4]
+        return cls(rows[:, 0], poses)
+
+    def to_gtsam(self) -> list:
+        return [pose_to_gtsam(T) for T in self.poses]
+
+    @classmethod
+    def from_gtsam(cls, stamps: Sequence[float], poses: Sequence) -> Trajectory:
+        return cls.from_list(stamps, [pose_from_gtsam(p) for p in poses])
+
+    def transformed(self, T: np.ndarray) -> Trajectory:
+        """Left-multiply every pose by ``T`` (change of world frame)."""
+        return Trajectory(self.stamps.copy(), T @ self.poses)
