@@ -1,0 +1,30 @@
+# Registration, initial pose and continuous re-localization (slam_movable/localization/config.py).
+# Paper thresholds (init 0.4, reloc 0.3, 45 deg steps) live in paper.yaml: cfg.paper.localization.
+icp:
+  backend: small_gicp           # chosen by tools/bench_registration.py (faster than Open3D at equal error)
+  method: gicp
+  max_correspondence_m: 1.0
+  max_iterations: 30
+  downsample_m: 0.25
+  threads: 2
+initial:
+  submap_radius_m: 40.0
+  coarse_max_correspondence_m: 5.0
+  coarse_iterations: 30
+  coarse_downsample_m: 1.0
+  max_gps_age_s: 1.0
+  every_n_keyframes: 1
+reloc:
+  submap_radius_m: 40.0
+  submap_rebuild_m: 5.0
+  every_n_keyframes: 1
+fitness:
+  # LeGO-LOAM calls getFitnessScore() with PCL's default max_range (all points). A submap does not
+  # cover every scan point, so points with no map point within 3 m are left out; at 1 m the score of a
+  # wrong place stays below 0.3 (tests/test_localization_relocalize.py), at 3 m it does not.
+  max_range_m: 3.0
+  min_overlap: 0.3
+  source_range_m: 50.0
+source: map_points
+map_voxel_m: 0.2
+overlap_m: 10.0                 # n_reloc target counts frames within 10 m of a map keyframe

@@ -1,0 +1,9 @@
+# Map building and the map store (slam_movable/mapping/config.py:MappingConfig).
+# The paper's "drop ground features" is cfg.paper.mapping.drop_ground_features, not here.
+pose_source: auto
+store_static: true
+static_voxel_m: 0.3
+feature_voxel_m: 0.2
+keyframe_distance_m: 1.0        # LIO-SAM surroundingkeyframeAddingDistThreshold = 1.0 m
+keyframe_angle_rad: 0.2         # LIO-SAM surroundingkeyframeAddingAngleThreshold = 0.2 rad
+zlib_level: 1

@@ -1,0 +1,40 @@
+# Feature odometry: scan-to-scan (sharp/flat against the previous scan's edges/surfaces) refined against
+# a small local map, one joint robust Gauss-Newton over 6 DoF. LeGO-LOAM's counterparts are named with
+# their value and file (RobustFieldAutonomyLab/LeGO-LOAM: src/featureAssociation.cpp,
+# src/mapOptimization.cpp, include/utility.h).
+
+scan_to_scan: true
+deskew: true                  # featureAssociation.cpp adjustDistortion (IMU there, constant velocity here)
+
+registration:
+  max_iterations: 10          # featureAssociation.cpp: 25 LM iterations per step (we converge in fewer)
+  stop_rotation_deg: 0.05     # featureAssociation.cpp: deltaR < 0.1 deg ...
+  stop_translation_m: 0.0005  # ... and deltaT < 0.1 cm
+  max_correspondence_m: 2.0   # utility.h: nearestFeatureSearchSqDist = 25 (5 m); tighter with a prediction
+  max_jump_m: 1.5             # ours: a vehicle does not change its velocity by 15 m/s in 0.1 s
+  max_jump_rad: 0.3           # ours: nor its yaw rate by 3 rad/s
+  max_source_surfaces: 3000   # ours: LeGO-LOAM uses every less-flat point (its C++ affords it)
+  knn: 5                      # mapOptimization.cpp: 5 nearest map points per feature
+  line_max_ratio: 0.33        # mapOptimization.cpp cornerOptimization: matD1[0] > 3 * matD1[1]
+  plane_max_ratio: 0.33       # ours: the 5 neighbours must spread in two directions
+  plane_max_thickness_m: 0.2  # mapOptimization.cpp surfOptimization: |pa x + pb y + pc z + pd| > 0.2 -> reject
+  kernel_m: 0.2               # ours (LeGO-LOAM: weight s = 1 - 0.9 |d|, kept when s > 0.1)
+  # ours: eigenvalue of (J^T W J) / N; LeGO-LOAM thresholds the raw J^T J at 10 (featureAssociation.cpp
+  # eignThre = 10) which depends on the feature count. The per-row mean is count-free: a direction
+  # with < 2 % of the information of one perfectly aligned plane row is degenerate.
+  degeneracy_threshold: 0.02
+  degenerate_sigma: 10.0
+  min_sigma_rotation_rad: 0.0005
+  min_sigma_translation_m: 0.005
+  covariance_scale: 10.0
+
+local_map:
+  frames: 10                  # ours (LeGO-LOAM mapOptimization: surroundingKeyframeSearchNum = 50)
+  add_translation_m: 0.5      # ours: the map grows by frames at least this far apart ...
+  add_rotation_rad: 0.1       # ... or this much turned
+  voxel_m: 0.3
+  max_range_m: 80.0
+
+keyframes:
+  min_translation_m: 1.0      # issue #5 (LeGO-LOAM mapOptimization saveKeyFramesAndFactor: 0.3 m)
+  min_rotation_rad: 0.2

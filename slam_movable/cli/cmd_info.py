@@ -1,0 +1,70 @@
+"""``slam-movable info PATH``: what a dataset holds (kind, frames, time span, points, topics, GPS)."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from pathlib import Path
+
+import typer
+
+from slam_movable.cli.app import app
+from slam_movable.io import DatasetInfo, open_dataset
+from slam_movable.io.detect import detect_kind
+from slam_movable.io.kitti import kitti_sequences
+from slam_movable.io.rosbag import RosbagDataset
+
+
+def _when(t: float) -> str:
+    if t > 1e8:  # an absolute (Unix) time
+        return f"{t:.3f} ({datetime.fromtimestamp(t, tz=UTC).strftime('%Y-%m-%d %H:%M:%S')} UTC)"
+    return f"{t:.3f}"
+
+
+def format_info(info: DatasetInfo) -> str:
+    """The text ``slam-movable info`` prints for one dataset."""
+    t0, t1 = info.time_span
+    rows = [
+        ("path", info.path),
+        ("kind", info.kind),
+        ("frames", str(info.frames)),
+        ("time span", f"{_when(t0)} .. {_when(t1)} s  ({t1 - t0:.3f} s)"),
+        ("points", f"{info.point_range[0]} .. {info.point_range[1]} per scan"),
+        ("gps", "yes" if info.has_gps else "no"),
+        ("ground truth", "yes" if info.has_ground_truth else "no"),
+        ("labels", "yes" if info.has_labels else "no"),
+    ]
+    if info.sequences:
+        rows.append(("sequences", ", ".join(info.sequences)))
+    rows.extend(info.extra.items())
+    if info.topics:
+        rows.append(("topics", str(len(info.topics))))
+    lines = [f"{key + ':':<14}{value}" for key, value in rows]
+    if info.topics:
+        width = max(len(t) for t in info.topics)
+        lines.extend(f"  {topic:<{width}}  {msgtype}" for topic, msgtype in info.topics.items())
+    return "\n".join(lines)
+
+
+@app.command("info")
+def info(
+    path: Path = typer.Argument(..., help="Dataset: KITTI folder, simulated data set, .bag, ROS2 bag folder, "
+                                "or a folder of .bin/.pcd/.ply scans."),
+    sequence: str | None = typer.Option(None, "--sequence", "-s", help="KITTI sequence / drive (e.g. 01)."),
+    kind: str | None = typer.Option(None, "--kind", "-k", help="Reader to use instead of guessing from PATH: "
+                                    "kitti, sim, kitti-raw, kitti-tracking, rosbag, folder."),
+    topic: str | None = typer.Option(None, "--topic", "-t", help="PointCloud2 topic of a bag."),
+    gps_topic: str | None = typer.Option(None, "--gps-topic", help="NavSatFix topic of a bag."),
+) -> None:
+    """Print the kind of dataset, frame count, time span, point-count range, topics and GPS presence."""
+    reader = kind or detect_kind(path)
+    if reader in ("kitti", "kitti-odometry", "sim") and sequence is None and len(kitti_sequences(path)) > 1:
+        blocks = [format_info(open_dataset(path, kind=kind, sequence=s).info())
+                  for s in kitti_sequences(path)]
+        typer.echo("\n\n".join(blocks))
+        return
+    ds = open_dataset(path, kind=kind, sequence=sequence, topic=topic, gps_topic=gps_topic)
+    try:
+        typer.echo(format_info(ds.info()))
+    finally:
+        if isinstance(ds, RosbagDataset):
+            ds.close()

@@ -1,0 +1,153 @@
+"""``slam-movable build-map`` and ``slam-movable localize``: the paper's map building and re-localization.
+
+The run folder of ``localize`` holds ``trajectory_online.tum``, ``trajectory_final.tum``,
+``groundtruth.tum`` (when the data has DGPS), ``relocalization.csv``, ``metrics.json``,
+``error.png`` (position error over time, the paper's Fig. 3) and ``trajectory_map.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from slam_movable.cli.app import app
+from slam_movable.config import Config, load_config
+from slam_movable.errors import SlamMovableError
+
+FILTERS = ("learned", "oracle", "none")
+
+
+def _fail(exc: SlamMovableError) -> None:
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(2)
+
+
+def _check_filter(mode: str) -> None:
+    if mode not in FILTERS:
+        raise typer.BadParameter(f"--filter must be one of {', '.join(FILTERS)}, not '{mode}'")
+
+
+def _setup_logging() -> None:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
+
+
+@app.command("build-map")
+def build_map_cmd(
+    data: Path = typer.Argument(..., help="Dataset (KITTI-layout folder, simulator output, bag, ...)."),
+    sequence: str | None = typer.Option(None, "--sequence", "-s", help="Sequence, e.g. 01."),
+    map_path: Path = typer.Option(..., "--map", "-m", help="Map file (SQLite); created if missing."),
+    filter_mode: str = typer.Option("learned", "--filter", help="Movable filter: learned, oracle or none."),
+    session: str | None = typer.Option(None, "--session", help="Session name (default: seq<NN>)."),
+    config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Build (or extend with one more session) a map: filtered LeGO-LOAM features per keyframe, poses
+    from DGPS when the data has it (the paper's GT-Map), ground features dropped."""
+    _check_filter(filter_mode)
+    _setup_logging()
+    try:
+        from slam_movable.io import open_dataset
+        from slam_movable.mapping.store import MapStore
+        from slam_movable.pipeline import build_map
+
+        cfg = load_config(config)
+        ds = open_dataset(data, sequence=sequence)
+        name = session or f"seq{sequence or Path(data).name}"
+        with MapStore(map_path, create=True, zlib_level=cfg.mapping.zlib_level) as store:
+            res = build_map(ds, store, cfg, filter_mode, name, show_progress=not quiet)
+    except SlamMovableError as exc:
+        _fail(exc)
+    typer.echo(f"{map_path}: session '{res.session}' (letter {res.letter}) with {res.keyframes} keyframes "
+               f"from {res.frames} frames, poses from {res.pose_source}, {res.seconds:.1f} s"
+               + (f", {len(res.skipped)} empty scans skipped" if res.skipped else ""))
+
+
+def write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
+    """Write the run folder; returns the metrics."""
+    from slam_movable.eval.metrics import localization_metrics, position_errors
+    from slam_movable.eval.plots import plot_error, plot_trajectory_map
+    from slam_movable.io.writers import write_tum
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_tum(out / "trajectory_online.tum", res.online)
+    write_tum(out / "trajectory_final.tum", res.final)
+    if res.groundtruth is not None:
+        write_tum(out / "groundtruth.tum", res.groundtruth)
+    with (out / "relocalization.csv").open("w", newline="") as fh:
+        cols = ["frame", "accepted", "fitness", "map_keyframe", "kind", "fitness_ok", "overlap", "icp_ms"]
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        w.writerows(res.matches)
+    accepted = np.array([r.accepted for r in res.records], dtype=bool)
+    m = localization_metrics(res.online, res.final, res.groundtruth, accepted, res.overlap)
+    n = max(len(res.records), 1)
+    ms = res.stage_ms
+    m.update({
+        "fps": len(res.records) / res.seconds if res.seconds > 0 else None,
+        "seconds": res.seconds,
+        "skipped_frames": [r.index for r in res.records if r.skipped],
+        "stage_ms_per_frame": {k: ms.get(k, 0.0) / n for k in ("filter", "features", "odometry", "matching",
+                                                                "graph")},
+        "stage_fps": {k: (n / (ms[k] / 1e3) if ms.get(k, 0) > 0 else None) for k in ms},
+        "isam2_update_ms": res.update_ms,
+        "isam2_update_ms_mean": float(np.mean(res.update_ms)) if res.update_ms else None,
+        "graph": res.diagnostics,
+        "paper_thresholds": cfg.paper.localization.model_dump(),
+        **extra,
+    })
+    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    stamps = res.online.stamps
+    if res.groundtruth is not None and len(stamps):
+        errs = {"online": position_errors(res.online, res.groundtruth),
+                "final": position_errors(res.final, res.groundtruth)}
+        plot_error(out / "error.png", stamps, errs, accepted, title=f"Position error, {extra.get('run', '')}")
+    trajs = {"online": res.online, "final": res.final}
+    if res.groundtruth is not None:
+        trajs = {"ground truth (DGPS)": res.groundtruth, **trajs}
+    plot_trajectory_map(out / "trajectory_map.png", prior_map.cloud, trajs, title="Trajectory over the map")
+    return m
+
+
+@app.command("localize")
+def localize_cmd(
+    data: Path = typer.Argument(..., help="Dataset to localize."),
+    sequence: str | None = typer.Option(None, "--sequence", "-s", help="Sequence, e.g. 03."),
+    map_path: Path = typer.Option(..., "--map", "-m", help="Map file built by build-map."),
+    out: Path = typer.Option(..., "--out", "-o", help="Run folder to write."),
+    filter_mode: str = typer.Option("learned", "--filter", help="Movable filter: learned, oracle or none."),
+    sessions: str | None = typer.Option(None, "--sessions", help="Comma-separated map sessions (all)."),
+    config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Localize a sequence in a map: initial pose (GPS + 45 deg rotation sweep + ICP, fitness < 0.4),
+    then continuous re-localization (fitness < 0.3) as factors of one iSAM2 graph."""
+    _check_filter(filter_mode)
+    _setup_logging()
+    try:
+        from slam_movable.io import open_dataset
+        from slam_movable.mapping.prior_map import PriorMap
+        from slam_movable.mapping.store import MapStore
+        from slam_movable.pipeline import localize
+
+        cfg = load_config(config)
+        ds = open_dataset(data, sequence=sequence)
+        with MapStore(map_path) as store:
+            prior = PriorMap(store, sessions.split(",") if sessions else None,
+                             voxel_m=cfg.localization.map_voxel_m)
+        res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet)
+        m = write_run(out, res, cfg, prior, {"run": f"{data.name} seq {sequence} in {map_path.name}",
+                                             "filter": filter_mode, "map": str(map_path),
+                                             "sequence": sequence})
+    except SlamMovableError as exc:
+        _fail(exc)
+
+    def f(v: float | None) -> str:
+        return "n/a" if v is None else f"{v:.3f}"
+
+    typer.echo(f"{out}: {m['frames']} frames, first_reloc {m['first_reloc']}, n_reloc {m['n_reloc']}, "
+               f"MAE online {f(m['mae_online'])} m, final {f(m['mae_final'])} m, {m['fps']:.1f} fps")

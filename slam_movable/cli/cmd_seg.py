@@ -1,0 +1,173 @@
+"""``slam-movable train | segment | eval-seg``: the learned movable-object filter."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from slam_movable.cli.app import app
+from slam_movable.config import load_config
+from slam_movable.errors import DataError
+
+WEIGHTS_HELP = "Folder with fv.pt / bev.pt (default: the weights shipped in the package)."
+
+
+def default_cache(data: list[Path], cfg_key: str) -> Path:
+    digest = hashlib.sha1(("|".join(str(p.resolve()) for p in data) + cfg_key).encode()).hexdigest()[:10]
+    return Path("/tmp/slam-movable-seg-cache") / f"{data[0].name}-{digest}"
+
+
+def ensure_cache(data: list[Path], cfg, cache: Path | None, stride: int, progress: bool = True) -> Path:
+    """Build (or reuse) the projected training cache of the datasets ``data``."""
+    from slam_movable.segmentation.data import build_cache
+    from slam_movable.segmentation.projection import BevGrid, FrontViewGrid
+
+    grids = {"fv_grid": FrontViewGrid.from_config(cfg).to_dict(),
+             "bev_grid": BevGrid.from_config(cfg).to_dict()}
+    key = json.dumps(grids, sort_keys=True) + f"stride={stride}|val={cfg.segmentation.val_fraction}"
+    cache = cache or default_cache(data, key)
+    index = cache / "index.json"
+    if index.is_file():
+        old = json.loads(index.read_text())
+        if (old.get("fv_grid") == grids["fv_grid"] and old.get("bev_grid") == grids["bev_grid"]
+                and old.get("roots") == [str(p) for p in data]):
+            typer.echo(f"reusing training cache {cache}")
+            return cache
+    typer.echo(f"building training cache {cache}")
+    return build_cache(data, cfg, cache, stride=stride, progress=progress)
+
+
+@app.command("train")
+def train_cmd(
+    data: list[Path] = typer.Option(..., "--data", help="Training dataset(s) (KITTI layout / simulated); "
+                                    "repeat for several. Never the benchmark world."),
+    view: str = typer.Option(..., "--view", help="fv (front view) or bev (bird's-eye view)."),
+    out: Path = typer.Option(..., "--out", help="Weights file (.pt) to write; OUT.ckpt = resume state."),
+    iterations: int | None = typer.Option(None, "--iterations", help="Iteration budget (default: config)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from OUT.ckpt."),
+    cache: Path | None = typer.Option(None, "--cache", help="Folder for the projected training cache."),
+    stride: int = typer.Option(1, "--stride", help="Use every k-th frame."),
+    device: str | None = typer.Option(None, "--device", help="cpu, cuda or auto (default: config)."),
+    config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+) -> None:
+    """Train the front-view or BEV segmentation net (paper Sec. III-A) on labelled scans."""
+    from slam_movable.segmentation.train import train_view
+
+    cfg = load_config(config)
+    if view not in ("fv", "bev"):
+        raise DataError(f"--view must be fv or bev, not '{view}'")
+    cache_dir = ensure_cache(data, cfg, cache, stride)
+    meta = train_view(cfg, view, cache_dir, out, iterations=iterations, resume=resume, device=device,
+                      log=typer.echo)
+    typer.echo(f"wrote {out}: best validation IoU {meta.get('best_val_iou', float('nan')):.4f} at iteration "
+               f"{meta.get('best_iteration')} ({meta.get('train_time_s', 0.0) / 60:.1f} min)")
+
+
+def _frames(ds, max_frames: int | None, stride: int):
+    idx = list(range(0, len(ds), max(1, stride)))
+    if max_frames is not None:
+        idx = idx[:max_frames]
+    return idx, (ds[i] for i in idx)
+
+
+@app.command("segment")
+def segment_cmd(
+    data: Path = typer.Argument(..., help="Dataset (any kind slam-movable reads)."),
+    out: Path = typer.Option(..., "--out", help="Folder for the NNNNNN.label predictions."),
+    sequence: str | None = typer.Option(None, "--sequence", help="Sequence (KITTI layout)."),
+    mode: str = typer.Option("learned", "--mode", help="learned, oracle or none."),
+    weights: Path | None = typer.Option(None, "--weights", help=WEIGHTS_HELP),
+    png: bool = typer.Option(False, "--png", help="Also write top-down PNG overlays."),
+    png_every: int = typer.Option(10, "--png-every", help="One overlay every k scans."),
+    max_frames: int | None = typer.Option(None, "--frames", help="At most this many scans."),
+    stride: int = typer.Option(1, "--stride", help="Every k-th scan."),
+    config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+) -> None:
+    """Write SemanticKITTI-style .label files: movable points get class 10 (car; any movable class
+    reads the same through labels.is_movable), static points 0 (unlabeled)."""
+    from tqdm import tqdm
+
+    from slam_movable import labels as sk
+    from slam_movable.io.detect import open_dataset
+    from slam_movable.segmentation.filter import MovableFilter
+
+    cfg = load_config(config)
+    filt = MovableFilter.from_config(cfg, mode, weights)
+    ds = open_dataset(data, sequence=sequence)
+    out.mkdir(parents=True, exist_ok=True)
+    idx, frames = _frames(ds, max_frames, stride)
+    n_removed = n_points = 0
+    for k, frame in zip(idx, tqdm(frames, total=len(idx), desc="segment"), strict=True):
+        res = filt(frame)
+        lab = np.where(res.removed, sk.CAR, sk.UNLABELED).astype(np.uint32)
+        lab.tofile(out / f"{k:06d}.label")
+        n_removed += int(res.removed.sum())
+        n_points += len(frame)
+        if png and k % max(1, png_every) == 0:
+            write_overlay(out / f"{k:06d}.png", frame, res.removed, frame.movable_mask())
+    typer.echo(f"wrote {len(idx)} label files to {out}: {n_removed} of {n_points} points movable "
+               f"({mode} filter)")
+
+
+def write_overlay(path: Path, frame, removed: np.ndarray, gt: np.ndarray | None,
+                  extent_m: float = 40.0) -> None:
+    """Top-down PNG: kept points grey, removed points red; with ground truth, missed movable points blue."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    xyz = frame.xyz
+    near = np.all(np.abs(xyz[:, :2]) < extent_m, axis=1)
+    fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
+    keep = near & ~removed
+    ax.scatter(xyz[keep, 1], xyz[keep, 0], s=0.2, c="0.6", linewidths=0)
+    ax.scatter(xyz[near & removed, 1], xyz[near & removed, 0], s=0.4, c="red", linewidths=0, label="removed")
+    if gt is not None:
+        miss = near & gt & ~removed
+        ax.scatter(xyz[miss, 1], xyz[miss, 0], s=0.4, c="blue", linewidths=0, label="missed movable")
+    ax.set_xlim(extent_m, -extent_m)
+    ax.set_ylim(-extent_m, extent_m)
+    ax.set_aspect("equal")
+    ax.set_xlabel("y [m] (left)")
+    ax.set_ylabel("x [m] (forward)")
+    ax.set_title(f"{frame.source} #{frame.index}")
+    ax.legend(loc="upper right", markerscale=10)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+@app.command("eval-seg")
+def eval_seg_cmd(
+    data: Path = typer.Argument(..., help="Labelled dataset (labels or boxes)."),
+    sequence: str | None = typer.Option(None, "--sequence", help="Sequence (KITTI layout)."),
+    weights: Path | None = typer.Option(None, "--weights", help=WEIGHTS_HELP),
+    json_out: Path | None = typer.Option(None, "--json", help="Write the figures to this JSON file."),
+    max_frames: int | None = typer.Option(None, "--frames", help="At most this many scans."),
+    stride: int = typer.Option(1, "--stride", help="Every k-th scan."),
+    config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+) -> None:
+    """Per-view IoU, fused 3D IoU, precision, recall and latency of the learned filter."""
+    from slam_movable.io.detect import open_dataset
+    from slam_movable.segmentation.evaluate import evaluate_frames
+    from slam_movable.segmentation.filter import MovableFilter
+
+    cfg = load_config(config)
+    filt = MovableFilter.from_config(cfg, "learned", weights)
+    ds = open_dataset(data, sequence=sequence)
+    idx, frames = _frames(ds, max_frames, stride)
+    res = evaluate_frames(filt, frames, total=len(idx))
+    res.update({"data": str(data), "sequence": sequence, "stride": stride,
+                "weights": str(weights) if weights else "shipped"})
+    for key in ("fv_iou", "bev_iou", "fused_iou", "precision", "recall", "ms_per_frame"):
+        typer.echo(f"{key:>13}: {res[key]:.4f}")
+    typer.echo(f"{'frames':>13}: {res['frames']}  "
+               f"(movable points {res['movable_points']} of {res['points']})")
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(res, indent=1, default=float))
+        typer.echo(f"wrote {json_out}")

@@ -1,0 +1,69 @@
+"""``configs/graph.yaml``: the iSAM2 back-end (noise models, GPS gating, robust kernels, gates)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from slam_movable.config import Strict
+
+
+class Isam2Params(Strict):
+    relinearize_threshold: float  # tangent-space norm above which a variable is relinearized
+    relinearize_skip: int  # relinearize every N updates
+    extra_updates: int  # additional isam.update() calls after a keyframe with a map match
+
+
+class OdometryNoise(Strict):
+    #: floor on the odometry's 1-sigma, (rad, rad, rad, m, m, m), added in quadrature to its covariance
+    min_sigmas: tuple[float, float, float, float, float, float]
+    #: used when the odometry reports a non-finite or non positive-definite covariance
+    fallback_sigmas: tuple[float, float, float, float, float, float]
+
+
+class GpsParams(Strict):
+    use: bool
+    #: skip a fix while the current pose's x/y marginal variance (m^2) is below this (LIO-SAM gpsCovThreshold)
+    skip_below_pose_var_m2: float
+    #: skip a fix closer than this (m) to the last GPS factor (LIO-SAM adds one every 5 m)
+    min_spacing_m: float
+    #: reject a fix whose squared Mahalanobis distance to the prediction exceeds this (chi2, 3 dof)
+    mahalanobis_gate: float
+    robust: Literal["huber", "cauchy", "none"]
+    robust_k: float  # kernel width in whitened units (sigmas)
+    #: vertical sigma (m) used instead of the fix's when larger (consumer GPS altitude is poor)
+    min_vertical_sigma_m: float
+
+
+class MapMatchParams(Strict):
+    #: 1-sigma of a map match, (rad, m) = scale * sqrt(fitness), clipped to [min, max]
+    rot_sigma_per_sqrt_fitness: float
+    trans_sigma_per_sqrt_fitness: float
+    min_rot_sigma_rad: float
+    min_trans_sigma_m: float
+    max_rot_sigma_rad: float
+    max_trans_sigma_m: float
+    robust: Literal["huber", "cauchy", "none"]
+    robust_k: float
+    #: reject a match whose squared Mahalanobis distance to the prediction exceeds this (chi2, 6 dof)
+    mahalanobis_gate: float
+    #: a match whose translation differs from the prediction by more than this (m) is rejected, whatever
+    #: the covariance says (a parking row is 2.5 m wide: a one-slot shift must never pass)
+    max_jump_m: float
+    max_jump_rad: float
+
+
+class PriorParams(Strict):
+    #: sigmas (rad, rad, rad, m, m, m) of the priors holding map-session keyframes when localizing
+    map_sigmas: tuple[float, float, float, float, float, float]
+    #: first pose of a session anchored by GPS only: roll/pitch small, yaw free, position from the fix
+    gps_anchor_rot_sigmas: tuple[float, float, float]
+    #: first pose of a mapping session (or when DGPS gives it)
+    first_sigmas: tuple[float, float, float, float, float, float]
+
+
+class GraphConfig(Strict):
+    isam2: Isam2Params
+    odometry: OdometryNoise
+    gps: GpsParams
+    map_match: MapMatchParams
+    prior: PriorParams

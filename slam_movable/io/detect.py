@@ -1,0 +1,114 @@
+"""Choose the reader from the path, as KISS-ICP's CLI does; ``kind`` overrides the guess.
+
+Rules, first match wins (docs/formats.md):
+
+1. a ``.bag`` file -> ROS1 bag; a folder with ``metadata.yaml``, or a ``.db3``/``.mcap`` file inside
+   one -> ROS2 bag;
+2. a folder with ``manifest.json`` and ``sequences/`` -> our simulated data set (KITTI odometry layout);
+3. a folder with ``velodyne_points/data`` (a drive), or holding ``*_drive_*_sync`` drives -> KITTI raw;
+4. a folder with ``velodyne/<NNNN>/`` sub-folders (or ``training/`` holding them) -> KITTI tracking;
+5. a folder with ``sequences/NN/velodyne`` or a ``velodyne/`` of scans -> KITTI odometry;
+6. a folder of ``.bin``/``.pcd``/``.ply`` scans -> generic folder.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from slam_movable.errors import DataError
+from slam_movable.io.base import Dataset
+
+#: Accepted ``kind`` names and the reader each selects.
+KINDS: dict[str, str] = {
+    "kitti": "kitti-odometry",
+    "kitti-odometry": "kitti-odometry",
+    "sim": "kitti-odometry",
+    "kitti-raw": "kitti-raw",
+    "kitti-tracking": "kitti-tracking",
+    "rosbag": "rosbag",
+    "rosbag1": "rosbag",
+    "rosbag2": "rosbag",
+    "bag": "rosbag",
+    "folder": "folder",
+}
+
+SCAN_SUFFIXES = (".bin", ".pcd", ".ply")
+
+
+def _is_tracking(path: Path) -> bool:
+    for base in (path, path / "training", path / "testing"):
+        velo = base / "velodyne"
+        if velo.is_dir() and any(p.is_dir() for p in velo.iterdir()):
+            return True
+    return False
+
+
+def _is_raw(path: Path) -> bool:
+    if (path / "velodyne_points" / "data").is_dir():
+        return True
+    return path.is_dir() and any(p.is_dir() and "_drive_" in p.name for p in path.iterdir())
+
+
+def detect_kind(path: Path | str) -> str:
+    """The reader for ``path`` (one of the values of :data:`KINDS`); DataError when none fits."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path}: no such file or folder")
+    if path.is_file():
+        if path.suffix == ".bag":
+            return "rosbag"
+        if path.suffix in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file():
+            return "rosbag"
+        raise DataError(f"{path}: cannot tell the dataset from this file (expected a .bag file or a "
+                        f"folder); pass --kind")
+    if (path / "metadata.yaml").is_file():
+        return "rosbag"
+    if (path / "manifest.json").is_file() and (path / "sequences").is_dir():
+        return "kitti-odometry"
+    if _is_raw(path):
+        return "kitti-raw"
+    if _is_tracking(path):
+        return "kitti-tracking"
+    if (path / "sequences").is_dir() or (path / "velodyne").is_dir():
+        return "kitti-odometry"
+    if any(p.suffix in SCAN_SUFFIXES for p in path.iterdir() if p.is_file()):
+        return "folder"
+    raise DataError(f"{path}: not a dataset this tool knows (KITTI odometry/raw/tracking, our simulated "
+                    f"layout, a ROS1 .bag, a ROS2 bag folder, or a folder of .bin/.pcd/.ply scans)")
+
+
+def open_dataset(path: Path | str, kind: str | None = None, sequence: str | int | None = None,
+                 topic: str | None = None, gps_topic: str | None = None) -> Dataset:
+    """Open ``path`` with the reader chosen from the path (or named by ``kind``).
+
+    ``sequence`` picks a KITTI odometry sequence ("01"), a KITTI raw drive ("0005") or a KITTI tracking
+    sequence ("0003"); ``topic`` / ``gps_topic`` pick the PointCloud2 / NavSatFix topics of a bag.
+    """
+    path = Path(path)
+    if kind is None:
+        reader = detect_kind(path)
+    else:
+        if kind not in KINDS:
+            raise DataError(f"unknown dataset kind '{kind}' (known: {', '.join(KINDS)})")
+        if not path.exists():
+            raise DataError(f"{path}: no such file or folder")
+        reader = KINDS[kind]
+    if reader == "kitti-odometry":
+        from slam_movable.io.kitti import KittiOdometry
+
+        return KittiOdometry(path, sequence)
+    if reader == "kitti-raw":
+        from slam_movable.io.kitti import KittiRaw
+
+        return KittiRaw(path, sequence)
+    if reader == "kitti-tracking":
+        from slam_movable.io.kitti import KittiTracking
+
+        return KittiTracking(path, sequence)
+    if reader == "rosbag":
+        from slam_movable.io.rosbag import RosbagDataset
+
+        return RosbagDataset(path, topic=topic, gps_topic=gps_topic)
+    from slam_movable.io.folder import ScanFolder
+
+    return ScanFolder(path)

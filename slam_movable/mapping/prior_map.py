@@ -1,0 +1,71 @@
+"""A map loaded for localization: keyframe poses of the chosen sessions and their feature clouds
+merged into one voxelled world-frame cloud, cropped into submaps around a position."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from slam_movable.errors import MapStoreError
+from slam_movable.localization.config import IcpParams
+from slam_movable.mapping.store import Keyframe, MapStore
+from slam_movable.registration.icp import Target, voxel_downsample
+from slam_movable.types import transform_points
+
+
+@dataclass
+class Submap:
+    """A registration target around ``center`` (x, y world metres) of radius ``radius`` metres."""
+
+    center: np.ndarray
+    radius: float
+    target: Target
+
+
+class PriorMap:
+    """Map sessions ``sessions`` (names; None = all) of ``store``, world frame, ``kinds`` clouds."""
+
+    def __init__(self, store: MapStore, sessions: list[str] | None = None,
+                 kinds: tuple[str, ...] = ("edge", "surface"), voxel_m: float = 0.2):
+        infos = store.sessions() if sessions is None else [store.session(n) for n in sessions]
+        if not infos:
+            raise MapStoreError(f"{store.path}: the map holds no session to localize in")
+        self.path = store.path
+        self.letters = {s.id: s.letter for s in infos}
+        self.sessions = infos
+        self.keyframes: list[Keyframe] = []
+        chunks = []
+        for s in infos:
+            kfs = store.keyframes(s.id)
+            clouds = store.clouds([k.id for k in kfs], kinds)
+            for k in kfs:
+                pts = [c for c in clouds[k.id].values() if len(c)]
+                if pts:
+                    chunks.append(transform_points(k.pose, np.vstack(pts).astype(np.float64)))
+            self.keyframes.extend(kfs)
+        if not self.keyframes:
+            raise MapStoreError(f"{store.path}: the map's sessions hold no keyframe")
+        self.cloud = voxel_downsample(np.vstack(chunks), voxel_m) if chunks else np.zeros((0, 3))
+        self.positions = np.array([k.pose[:3, 3] for k in self.keyframes])
+        self._kf_tree = cKDTree(self.positions[:, :2])
+        self._cloud_tree = cKDTree(self.cloud[:, :2]) if len(self.cloud) else None
+
+    def __len__(self) -> int:
+        return len(self.keyframes)
+
+    def nearest_keyframe(self, xy: np.ndarray) -> tuple[str, Keyframe, float]:
+        """(session letter, keyframe, x/y distance m) of the map keyframe nearest to ``xy``."""
+        d, i = self._kf_tree.query(np.asarray(xy, dtype=np.float64)[:2])
+        k = self.keyframes[int(i)]
+        return self.letters[k.session_id], k, float(d)
+
+    def distance_to_map(self, xy: np.ndarray) -> np.ndarray:
+        """x/y distance (m) from each point (N, 2) to the nearest map keyframe."""
+        return self._kf_tree.query(np.asarray(xy, dtype=np.float64).reshape(-1, 2)[:, :2])[0]
+
+    def submap(self, center_xy: np.ndarray, radius: float, params: IcpParams) -> Submap:
+        c = np.asarray(center_xy, dtype=np.float64)[:2]
+        idx = [] if self._cloud_tree is None else self._cloud_tree.query_ball_point(c, radius)
+        return Submap(c.copy(), radius, Target(self.cloud[np.sort(np.asarray(idx, dtype=np.int64))], params))

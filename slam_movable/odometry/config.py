@@ -1,0 +1,46 @@
+"""Settings of the feature odometry and keyframe selection (``configs/odometry.yaml``)."""
+
+from __future__ import annotations
+
+from slam_movable.config import Strict
+
+
+class RegistrationConfig(Strict):
+    max_iterations: int  # Gauss-Newton iterations per stage
+    stop_rotation_deg: float  # converged when the update is below both
+    stop_translation_m: float
+    max_correspondence_m: float  # nearest-feature search radius
+    max_jump_m: float  # a result this far from the constant-velocity prediction is rejected ...
+    max_jump_rad: float  # ... or turned this much from it (the prediction is kept, unconstrained)
+    max_source_surfaces: int  # planar source points used per stage (evenly strided subset)
+    knn: int  # neighbours fitted to a line / plane
+    line_max_ratio: float  # a line fit needs lambda2 / lambda3 below this (PCA, largest = lambda3)
+    plane_max_ratio: float  # a plane fit needs lambda1 / lambda2 below this
+    plane_max_thickness_m: float  # ... and its neighbours within this of the plane
+    kernel_m: float  # Geman-McClure robust kernel scale
+    degeneracy_threshold: float  # eigenvalue of the mean information below this -> degenerate direction
+    degenerate_sigma: float  # std (rad or m) reported along a degenerate direction
+    min_sigma_rotation_rad: float  # floors of the reported per-axis std
+    min_sigma_translation_m: float
+    covariance_scale: float  # inflation of the Gauss-Newton covariance (correlated residuals)
+
+
+class LocalMapConfig(Strict):
+    frames: int  # how many recent map frames make the local map
+    add_translation_m: float  # a frame joins the local map after this much motion ...
+    add_rotation_rad: float  # ... or this much rotation since the last one that joined
+    voxel_m: float  # voxel of the local map clouds
+    max_range_m: float  # local map cropped around the current pose
+
+
+class KeyframeConfig(Strict):
+    min_translation_m: float
+    min_rotation_rad: float
+
+
+class OdometryConfig(Strict):
+    scan_to_scan: bool  # run the sharp/flat -> previous scan stage before the local map refinement
+    deskew: bool  # use per-point times (constant velocity) when present
+    registration: RegistrationConfig
+    local_map: LocalMapConfig
+    keyframes: KeyframeConfig

@@ -1,0 +1,399 @@
+"""Feature odometry: LeGO-LOAM's edge/planar features registered scan-to-scan, refined against a
+small local map, with a constant-velocity prediction, a covariance and degeneracy detection.
+
+One step (:meth:`Odometry.register`):
+
+1. predict ``T_prev_curr`` with the last relative motion (constant velocity);
+2. scan-to-scan: the sharp edges and flat points against the previous scan's edges and surfaces
+   (point-to-line, point-to-plane), a joint robust Gauss-Newton over all 6 DoF (LeGO-LOAM solves
+   z/roll/pitch from the ground and x/y/yaw from edges in two steps; with walls and edges both in one
+   problem we solve them together);
+3. refine: all edges and (a strided subset of) the surfaces against the local map -- the last
+   ``local_map.frames`` frames that moved enough, in the world frame;
+4. the Gauss-Newton information ``J^T W J`` of step 3, scaled by the residual variance, is the
+   covariance of the relative pose; directions of the mean information below
+   ``degeneracy_threshold`` are degenerate: the update keeps the prediction there (LOAM's solution
+   remapping) and the covariance reports ``degenerate_sigma`` along them.
+
+Poses are ``T_world_sensor`` with the world frame = the first scan's sensor frame. Perturbations are
+on the right in the body frame, tangent order (rx, ry, rz, tx, ty, tz) -- gtsam's ``Pose3``
+(``T * Expmap(xi)``), so the covariance is the between-factor's noise as is.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from slam_movable.config import Config, default_config
+from slam_movable.features.extractor import voxel_centroids
+from slam_movable.features.range_image import columns_from_azimuth
+from slam_movable.odometry.config import OdometryConfig
+from slam_movable.types import FeatureSet, Frame, OdometryResult, invert, transform_points
+
+
+# ------------------------------------------------------------------------------------ SE(3) helpers
+def exp_se3(xi: np.ndarray) -> np.ndarray:
+    """(4, 4) of the tangent vector (rx, ry, rz, tx, ty, tz) (rotation vector, translation; the
+    first-order retraction of gtsam's Pose3)."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
+    T[:3, 3] = xi[3:]
+    return T
+
+
+def log_se3(T: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`exp_se3`: (rx, ry, rz, tx, ty, tz)."""
+    return np.concatenate([Rotation.from_matrix(T[:3, :3]).as_rotvec(), T[:3, 3]])
+
+
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """6x6 adjoint of ``T`` in gtsam's (rotation, translation) tangent order:
+    ``T Exp(xi) = Exp(Ad_T xi) T``."""
+    R, t = T[:3, :3], T[:3, 3]
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    A = np.zeros((6, 6))
+    A[:3, :3] = R
+    A[3:, 3:] = R
+    A[3:, :3] = tx @ R
+    return A
+
+
+def rotation_angle(T: np.ndarray) -> float:
+    """Rotation angle of ``T`` in radians."""
+    c = (np.trace(T[:3, :3]) - 1.0) / 2.0
+    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+# ------------------------------------------------------------------------------------ targets
+@dataclass
+class _Target:
+    """Edge and surface clouds (float64 (N, 3)) with their KD-trees."""
+
+    edges: np.ndarray
+    surfaces: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.edge_tree = cKDTree(self.edges) if len(self.edges) >= 5 else None
+        self.surf_tree = cKDTree(self.surfaces) if len(self.surfaces) >= 5 else None
+
+
+@dataclass
+class _Solution:
+    T: np.ndarray
+    H: np.ndarray  # information J^T W J (6, 6)
+    rows: int
+    sigma2: float  # weighted mean squared residual (m^2)
+    degenerate: np.ndarray  # (k, 6) unit vectors
+    converged: bool
+
+
+class Odometry:
+    """Frame-to-frame feature odometry. ``deskew(frame)`` before extraction, then
+    ``register(features)`` once per frame; ``pose`` is the accumulated ``T_world_sensor``."""
+
+    def __init__(self, cfg: Config | None = None):
+        cfg = cfg or default_config()
+        self.cfg: OdometryConfig = cfg.odometry
+        self.period = cfg.sensor.period_s
+        self.pose = np.eye(4)
+        self.velocity = np.eye(4)  # T_prev_curr of the last step
+        self._last_dt = self.period
+        self._last_stamp: float | None = None
+        self._prev: _Target | None = None
+        self._map_frames: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self.cfg.local_map.frames)
+        self._map: _Target | None = None
+        self._last_map_pose: np.ndarray | None = None
+        self._time_of_column: np.ndarray | None = None  # sweep time fraction per azimuth bin
+        self._deskew_xi = np.zeros(6)  # motion the last deskew assumed (zero: not deskewed)
+        self._mid_prev = np.eye(4)  # pose at the middle of the previous sweep
+        self._columns = cfg.sensor.columns
+        self.frames = 0
+
+    # -------------------------------------------------------------------------------- deskew
+    def deskew(self, frame: Frame) -> Frame:
+        """The sweep with every point moved to the sensor frame at ``frame.stamp``, assuming the
+        sensor keeps the last relative motion (constant velocity); unchanged without per-point
+        times, before the second registered frame or when ``deskew`` is off."""
+        if frame.times is None or not self.cfg.deskew or len(frame) == 0:
+            return frame
+        if self.frames < 2:
+            # no velocity yet: remember when the scanner looks where, to undistort these first scans'
+            # features once the motion is known (see _undistort_first_frames)
+            self._learn_time_of_column(frame)
+            return frame
+        xi = log_se3(self.velocity)
+        if not np.all(np.isfinite(xi)):
+            return frame
+        s = frame.times.astype(np.float64) / self._last_dt  # fraction of one inter-frame motion
+        s = np.where(np.isfinite(s), s, 0.0)
+        w = xi[:3]
+        theta = np.linalg.norm(w)
+        p = frame.points[:, :3].astype(np.float64)
+        if theta > 1e-12:
+            k = w / theta
+            ang = s * theta
+            c, sn = np.cos(ang)[:, None], np.sin(ang)[:, None]
+            kxp = np.cross(k[None, :], p)
+            kdp = (p @ k)[:, None]
+            p = p * c + kxp * sn + k[None, :] * kdp * (1.0 - c)
+        p = p + s[:, None] * xi[None, 3:]
+        # the motion assumed over one inter-frame step: register() needs it (see _mid_sweep)
+        self._deskew_xi = xi
+        pts = frame.points.copy()
+        pts[:, :3] = p.astype(np.float32)
+        return Frame(frame.index, frame.stamp, pts, frame.times, frame.rings, frame.gps, frame.gt_pose,
+                     frame.labels, frame.boxes, frame.source)
+
+    def _learn_time_of_column(self, frame: Frame) -> None:
+        ok = np.isfinite(frame.times) & np.all(np.isfinite(frame.xyz), axis=1)
+        if not ok.any():
+            return
+        col = columns_from_azimuth(frame.xyz[ok], self._columns)
+        s = frame.times[ok].astype(np.float64) / self.period
+        cnt = np.bincount(col, minlength=self._columns)
+        tot = np.bincount(col, weights=s, minlength=self._columns)
+        table = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
+        if np.isnan(table).all():
+            return
+        idx = np.arange(self._columns)
+        good = ~np.isnan(table)
+        self._time_of_column = np.interp(idx, idx[good], table[good])
+
+    def _undistort(self, xyz: np.ndarray, xi: np.ndarray) -> np.ndarray:
+        """Points of a scan that was not deskewed, moved to its stamp with the sweep-time fraction
+        looked up from their azimuth."""
+        if self._time_of_column is None or len(xyz) == 0:
+            return xyz
+        s = self._time_of_column[columns_from_azimuth(xyz, self._columns)] * (self.period / self._last_dt)
+        R = Rotation.from_rotvec(s[:, None] * xi[None, :3]).as_matrix()
+        return np.einsum("nij,nj->ni", R, xyz) + s[:, None] * xi[None, 3:]
+
+    def _undistort_first_frames(self) -> None:
+        """After the second scan the motion is known: deskew the two scans already in the local map,
+        so that they agree with the deskewed scans that follow."""
+        xi = log_se3(self.velocity)
+        poses = [np.eye(4), self.pose]
+        frames = list(self._map_frames)
+        self._map_frames.clear()
+        for (e, s), T in zip(frames, poses, strict=False):
+            Ti = invert(T)
+            e_loc = self._undistort(transform_points(Ti, e), xi)
+            s_loc = self._undistort(transform_points(Ti, s), xi)
+            self._map_frames.append((transform_points(T, e_loc), transform_points(T, s_loc)))
+        if self._prev is not None:
+            prev = self._prev
+            self._prev = _Target(self._undistort(prev.edges, xi), self._undistort(prev.surfaces, xi))
+        self._mid_prev = self.pose @ exp_se3(0.5 * xi)
+        self._rebuild_map()
+
+    # -------------------------------------------------------------------------------- register
+    def register(self, features: FeatureSet) -> OdometryResult:
+        """Relative motion ``T_prev_curr`` from the previous frame to this one, with covariance.
+        The first call returns the identity (the first frame defines the world frame)."""
+        cfg = self.cfg
+        edges = _finite(features.edges)
+        surfs = _finite(features.surfaces)
+        sharp = _finite(features.sharp) if features.sharp is not None else edges
+        flat = _finite(features.flat) if features.flat is not None else surfs
+        stamp = float(features.stamp)
+        if self._last_stamp is not None and stamp > self._last_stamp:
+            dt = stamp - self._last_stamp
+        else:
+            dt = self._last_dt
+        if self.frames == 0:
+            self._prev = _Target(edges, surfs)
+            self._add_to_map(edges, surfs, self.pose, force=True)
+            self._mid_prev = exp_se3(0.5 * self._deskew_xi)
+            self._deskew_xi = np.zeros(6)
+            self.frames = 1
+            self._last_stamp = stamp
+            return OdometryResult(np.eye(4), self._floor_cov(np.zeros((6, 6))), np.zeros((0, 6)), True)
+
+        # constant velocity, scaled to this frame's time step
+        scale = dt / self._last_dt if self._last_dt > 0 else 1.0
+        pred = exp_se3(log_se3(self.velocity) * scale) if abs(scale - 1.0) > 1e-6 else self.velocity.copy()
+        delta = pred
+        if cfg.scan_to_scan and self._prev is not None:
+            sol1 = self._solve(sharp, flat, self._prev, pred)
+            if sol1.rows >= 6:
+                delta = sol1.T
+        sol = self._solve(edges, _stride(surfs, cfg.registration.max_source_surfaces), self._map,
+                          self.pose @ delta)
+        jump = invert(self.pose @ pred) @ sol.T
+        sane = (np.linalg.norm(jump[:3, 3]) <= cfg.registration.max_jump_m
+                and rotation_angle(jump) <= cfg.registration.max_jump_rad and np.all(np.isfinite(sol.T)))
+        if sol.rows >= 6 and sane:
+            delta = invert(self.pose) @ sol.T
+            cov = self._covariance(sol)
+            degenerate = sol.degenerate
+            converged = sol.converged
+        else:  # nothing to match, or a jump away from the prediction: keep the prediction, unconstrained
+            delta = pred
+            cov = self._floor_cov(np.eye(6) * cfg.registration.degenerate_sigma ** 2)
+            degenerate = np.eye(6)
+            converged = False
+
+        self.pose = self.pose @ delta
+        # Velocity from mid-sweep poses. A deskew with a wrong velocity v + e shifts the cloud by about
+        # e/2 (its mean sweep time), so the pose at the stamp comes out e/2 off; feeding that pose's
+        # delta back as the next velocity makes an oscillation that does not decay. The pose at mid
+        # sweep, stamp pose * Exp(xi_used / 2), cancels the shift (KISS-ICP deskews to mid sweep).
+        mid = self.pose @ exp_se3(0.5 * self._deskew_xi)
+        self.velocity = invert(self._mid_prev) @ mid
+        self._mid_prev = mid
+        self._deskew_xi = np.zeros(6)
+        self._last_dt = dt
+        self._last_stamp = stamp
+        self._prev = _Target(edges, surfs)
+        self._add_to_map(edges, surfs, self.pose, force=self.frames == 1)
+        self.frames += 1
+        if self.frames == 2 and self.cfg.deskew and self._time_of_column is not None:
+            self._undistort_first_frames()
+        return OdometryResult(delta, cov, degenerate, converged)
+
+    # -------------------------------------------------------------------------------- internals
+    def _add_to_map(self, edges: np.ndarray, surfs: np.ndarray, pose: np.ndarray, force: bool = False
+                    ) -> None:
+        lm = self.cfg.local_map
+        if not force and self._last_map_pose is not None:
+            rel = invert(self._last_map_pose) @ pose
+            moved = np.linalg.norm(rel[:3, 3]) >= lm.add_translation_m
+            if not moved and rotation_angle(rel) < lm.add_rotation_rad:
+                return
+        self._map_frames.append((transform_points(pose, edges), transform_points(pose, surfs)))
+        self._last_map_pose = pose.copy()
+        self._rebuild_map()
+
+    def _rebuild_map(self) -> None:
+        lm = self.cfg.local_map
+        centre = self._last_map_pose[:3, 3] if self._last_map_pose is not None else np.zeros(3)
+        e = np.vstack([f[0] for f in self._map_frames])
+        s = np.vstack([f[1] for f in self._map_frames])
+        e = e[np.linalg.norm(e - centre, axis=1) < lm.max_range_m]
+        s = s[np.linalg.norm(s - centre, axis=1) < lm.max_range_m]
+        self._map = _Target(voxel_centroids(e, lm.voxel_m).astype(np.float64),
+                            voxel_centroids(s, lm.voxel_m).astype(np.float64))
+
+    def _solve(self, src_edges: np.ndarray, src_surfs: np.ndarray, target: _Target | None,
+               T0: np.ndarray) -> _Solution:
+        """Robust Gauss-Newton of ``T`` (target <- source) from ``T0``."""
+        rc = self.cfg.registration
+        T = T0.copy()
+        H = np.zeros((6, 6))
+        rows, sigma2, degenerate, converged = 0, 0.0, np.zeros((0, 6)), False
+        if target is None:
+            return _Solution(T, H, 0, 0.0, np.eye(6), False)
+        for _ in range(rc.max_iterations):
+            n, c, p = self._correspondences(src_edges, src_surfs, target, T)
+            rows = len(n)
+            if rows < 6:
+                break
+            R, t = T[:3, :3], T[:3, 3]
+            q = p @ R.T + t
+            r = np.einsum("ij,ij->i", n, q - c)
+            m = n @ R  # R^T n, row-wise
+            J = np.hstack([np.cross(p, m), m])
+            k2 = rc.kernel_m ** 2
+            w = (k2 / (k2 + r * r)) ** 2  # Geman-McClure
+            Jw = J * w[:, None]
+            H = Jw.T @ J
+            g = Jw.T @ r
+            sigma2 = float(np.sum(w * r * r) / max(np.sum(w), 1e-9))
+            lam, V = np.linalg.eigh(H / rows)
+            good = lam > rc.degeneracy_threshold
+            degenerate = V[:, ~good].T
+            lam_full = lam * rows
+            dx = -(V[:, good] @ ((V[:, good].T @ g) / lam_full[good]))
+            T = T @ exp_se3(dx)
+            if (np.degrees(np.linalg.norm(dx[:3])) < rc.stop_rotation_deg
+                    and np.linalg.norm(dx[3:]) < rc.stop_translation_m):
+                converged = True
+                break
+        return _Solution(T, H, rows, sigma2, degenerate, converged)
+
+    def _correspondences(self, src_edges: np.ndarray, src_surfs: np.ndarray, target: _Target,
+                         T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows (normal n, point c on the target feature, source point p): residual n . (T p - c).
+        An edge gives two rows (the two directions across its line)."""
+        rc = self.cfg.registration
+        ns, cs, ps = [], [], []
+        if target.edge_tree is not None and len(src_edges):
+            nb, ok, p = self._neighbours(target.edge_tree, target.edges, src_edges, T)
+            if ok.any():
+                nb, p = nb[ok], p[ok]
+                mean, lam, V = _pca(nb)
+                line = lam[:, 1] < rc.line_max_ratio * lam[:, 2]
+                for axis in (0, 1):  # directions across the line
+                    ns.append(V[line, :, axis])
+                    cs.append(mean[line])
+                    ps.append(p[line])
+        if target.surf_tree is not None and len(src_surfs):
+            nb, ok, p = self._neighbours(target.surf_tree, target.surfaces, src_surfs, T)
+            if ok.any():
+                nb, p = nb[ok], p[ok]
+                mean, lam, V = _pca(nb)
+                normal = V[:, :, 0]
+                thick = np.abs(np.einsum("nkj,nj->nk", nb - mean[:, None, :], normal)).max(axis=1)
+                plane = (lam[:, 0] < rc.plane_max_ratio * lam[:, 1]) & (thick < rc.plane_max_thickness_m)
+                ns.append(normal[plane])
+                cs.append(mean[plane])
+                ps.append(p[plane])
+        if not ns:
+            z = np.zeros((0, 3))
+            return z, z, z
+        return np.vstack(ns), np.vstack(cs), np.vstack(ps)
+
+    def _neighbours(self, tree: cKDTree, cloud: np.ndarray, src: np.ndarray, T: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rc = self.cfg.registration
+        p = src.astype(np.float64)
+        q = p @ T[:3, :3].T + T[:3, 3]
+        k = min(rc.knn, len(cloud))
+        d, idx = tree.query(q, k=k, distance_upper_bound=rc.max_correspondence_m, workers=-1)
+        ok = np.isfinite(d[:, -1])
+        idx = np.where(ok[:, None], idx, 0)
+        return cloud[idx], ok, p
+
+    def _covariance(self, sol: _Solution) -> np.ndarray:
+        rc = self.cfg.registration
+        lam, V = np.linalg.eigh(sol.H)
+        good = lam / max(sol.rows, 1) > rc.degeneracy_threshold
+        inv = np.zeros(6)
+        inv[good] = rc.covariance_scale * max(sol.sigma2, 1e-6) / lam[good]
+        inv[~good] = rc.degenerate_sigma ** 2
+        cov = (V * inv) @ V.T
+        return self._floor_cov(cov)
+
+    def _floor_cov(self, cov: np.ndarray) -> np.ndarray:
+        rc = self.cfg.registration
+        floor = np.array([rc.min_sigma_rotation_rad] * 3 + [rc.min_sigma_translation_m] * 3) ** 2
+        cov = 0.5 * (cov + cov.T) + np.diag(floor)
+        return cov
+
+
+def _finite(xyz: np.ndarray | None) -> np.ndarray:
+    if xyz is None:
+        return np.zeros((0, 3))
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    return xyz[np.all(np.isfinite(xyz), axis=1)]
+
+
+def _stride(xyz: np.ndarray, n_max: int) -> np.ndarray:
+    if len(xyz) <= n_max:
+        return xyz
+    return xyz[:: int(np.ceil(len(xyz) / n_max))]
+
+
+def _pca(nb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean (M, 3), eigenvalues ascending (M, 3) and eigenvectors (M, 3, 3) (columns) of the
+    neighbourhoods ``nb`` (M, k, 3)."""
+    mean = nb.mean(axis=1)
+    d = nb - mean[:, None, :]
+    cov = np.einsum("nki,nkj->nij", d, d) / nb.shape[1]
+    lam, V = np.linalg.eigh(cov)
+    return mean, lam, V

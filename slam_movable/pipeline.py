@@ -1,0 +1,389 @@
+"""The two loops of the paper: building a map (Sec. III-B "Ground Truth Map Building") and localizing in
+it (initial pose + continuous re-localization), each reading stage by stage.
+
+Frames: ``T_odo`` is the odometry's accumulated pose (its own frame, first scan = identity); every
+other pose is T_world_sensor in the map's ENU world frame (metres). Per-stage times are milliseconds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from slam_movable.config import Config
+from slam_movable.errors import ConfigError
+from slam_movable.graph.backend import GraphBackend
+from slam_movable.io.base import Dataset
+from slam_movable.localization.relocalize import GpsDeadReckoning, Match, Relocalizer
+from slam_movable.mapping.prior_map import PriorMap
+from slam_movable.mapping.store import LETTERS, MapStore
+from slam_movable.registration.icp import voxel_downsample
+from slam_movable.types import FeatureSet, Frame, OdometryResult, Trajectory, invert
+
+log = logging.getLogger("slam_movable.pipeline")
+STAGES = ("filter", "features", "odometry", "matching", "graph")
+
+
+class StageClock:
+    """Milliseconds spent per stage, summed over the run: ``with clock("filter"): ...``."""
+
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def __call__(self, stage: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.ms[stage] += (time.perf_counter() - t0) * 1e3
+
+
+@dataclass
+class FrontEnd:
+    """The per-frame stages built from the config: filter, feature extractor, odometry, keyframes."""
+
+    movable_filter: object
+    extractor: object
+    odometry: object
+    keyframes: object
+
+    @classmethod
+    def build(cls, cfg: Config, filter_mode: str) -> FrontEnd:
+        from slam_movable.features.extractor import FeatureExtractor
+        from slam_movable.odometry.keyframes import KeyframeSelector
+        from slam_movable.odometry.odometry import Odometry
+        from slam_movable.segmentation.filter import MovableFilter
+
+        return cls(MovableFilter.from_config(cfg, filter_mode), FeatureExtractor(cfg), Odometry(cfg),
+                   KeyframeSelector(cfg))
+
+
+def gps_enu(frame: Frame, dataset: Dataset) -> tuple[np.ndarray, np.ndarray] | None:
+    """The frame's GPS fix as (ENU position m, 3x3 covariance m^2) in the dataset's world frame."""
+    fix = frame.gps
+    if fix is None or dataset.origin is None or not fix.valid:
+        return None
+    return np.asarray(dataset.origin.to_enu(fix.lat, fix.lon, fix.alt), dtype=np.float64), fix.covariance
+
+
+def map_clouds(features: FeatureSet, static: Frame, cfg: Config) -> dict[str, np.ndarray]:
+    """What a map keyframe keeps (sensor frame): edges, surfaces (ground dropped when the paper says
+    so), and optionally a voxelled copy of the filtered scan."""
+    surfaces = features.surfaces_no_ground if cfg.paper.mapping.drop_ground_features else features.surfaces
+    v = cfg.mapping.feature_voxel_m
+    out = {"edge": voxel_downsample(features.edges, v), "surface": voxel_downsample(surfaces, v)}
+    if cfg.mapping.store_static:
+        out["static"] = voxel_downsample(static.xyz, cfg.mapping.static_voxel_m)
+    return out
+
+
+def config_hash(cfg: Config) -> str:
+    return hashlib.sha256(cfg.to_yaml().encode()).hexdigest()[:16]
+
+
+def progress(dataset: Dataset, show: bool, what: str):
+    return tqdm(dataset, total=len(dataset), unit=" frames", desc=what, disable=not show, dynamic_ncols=True)
+
+
+def warn_empty(frame: Frame) -> None:
+    log.warning("%s frame %d: no points left after the movable filter; frame skipped",
+                frame.source or "dataset", frame.index)
+
+
+# ======================================================================================== mapping
+@dataclass
+class MapBuildResult:
+    session: str
+    letter: str
+    keyframes: int
+    frames: int
+    skipped: list[int]
+    pose_source: str
+    stage_ms: dict[str, float]
+    seconds: float
+
+
+def build_map(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, session: str,
+              show_progress: bool = True) -> MapBuildResult:
+    """Add ``dataset`` to ``store`` as session ``session`` (one transaction). Keyframe poses: DGPS
+    ground truth when the data has it (the paper's GT-Map), else our odometry + GPS graph."""
+    fe, clock, t0 = FrontEnd.build(cfg, filter_mode), StageClock(), time.perf_counter()
+    source = cfg.mapping.pose_source
+    if source == "auto":
+        source = "dgps" if len(dataset) and dataset[0].gt_pose is not None else "graph"
+    builder = GraphPoses(cfg) if source == "graph" else None
+    keyframes, skipped, frames = [], [], 0
+    for frame in progress(dataset, show_progress, f"build-map {session}"):
+        frames += 1
+        with clock("filter"):
+            static = fe.movable_filter(frame).static
+        if len(static) == 0:
+            warn_empty(frame)
+            skipped.append(frame.index)
+            continue
+        with clock("features"):
+            features = fe.extractor(fe.odometry.deskew(static))
+        with clock("odometry"):
+            step = fe.keyframes.update(fe.odometry.register(features))
+        if step is None:
+            continue
+        if source == "dgps" and frame.gt_pose is None:
+            raise ConfigError(f"{frame.source}: frame {frame.index} has no DGPS pose; build with "
+                              f"mapping.pose_source: graph")
+        with clock("graph"):
+            if builder is not None:
+                builder.add(step, fe.odometry.pose, gps_enu(frame, dataset))
+        keyframes.append((frame, step, map_clouds(features, static, cfg), gps_enu(frame, dataset)))
+    with clock("graph"):
+        poses = builder.finish() if builder is not None else [k[0].gt_pose for k in keyframes]
+    with store.session_writer(session, day=None, sensor=cfg.sensor.name, config_hash=config_hash(cfg),
+                              pose_source=source, source=str(getattr(dataset, "path", ""))) as w:
+        for (frame, step, clouds, gps), pose in zip(keyframes, poses, strict=True):
+            gps_blob = None if gps is None else np.concatenate([gps[0], gps[1].ravel()])
+            i = w.add_keyframe(frame.index, frame.stamp, pose, clouds, dgps=frame.gt_pose, gps=gps_blob)
+            if i:
+                w.add_factor("odometry", i - 1, i, step.delta.ravel(), step.covariance.ravel())
+        letter = w.letter
+    return MapBuildResult(session, letter, len(keyframes), frames, skipped, source, dict(clock.ms),
+                          time.perf_counter() - t0)
+
+
+class GraphPoses:
+    """Keyframe poses from our own odometry + GPS graph, for data without DGPS. The graph starts once
+    the GPS track spans a few metres (the heading is then known); without GPS, at the odometry frame."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        self.graph = GraphBackend(cfg.graph, "a")
+        self.dead = GpsDeadReckoning()
+        self.pending: list[tuple[OdometryResult, np.ndarray, tuple | None]] = []
+
+    def add(self, step: OdometryResult, T_odo: np.ndarray, gps: tuple | None) -> None:
+        if gps is not None:
+            self.dead.add_fix(T_odo, gps[0])
+        if not self.graph.started:
+            self.pending.append((step, T_odo.copy(), gps))
+            if self.dead.aligned:
+                self._start()
+            return
+        self.graph.add_odometry(step)
+        if gps is not None:
+            self.graph.add_gps(*gps)
+        self.graph.update()
+
+    def _start(self) -> None:
+        pr = self.cfg.graph.prior
+        _, T0, _ = self.pending[0]
+        if self.dead.aligned:
+            gps_sig = np.sqrt(np.mean([np.diag(g[1]) for _, _, g in self.pending if g is not None], axis=0))
+            sig = np.concatenate([pr.gps_anchor_rot_sigmas[:2], [0.1], gps_sig])
+        else:
+            sig = np.asarray(pr.first_sigmas)
+        self.graph.start(self.dead.pose(T0), sig)
+        for step, _, gps in self.pending[1:]:
+            self.graph.add_odometry(step)
+            if gps is not None:
+                self.graph.add_gps(*gps)
+        self.graph.update()
+        self.pending = []
+
+    def finish(self) -> list[np.ndarray]:
+        if not self.graph.started and self.pending:
+            self._start()
+        est = self.graph.estimates()
+        return [est[i] for i in range(len(est))]
+
+
+# ======================================================================================== localization
+@dataclass
+class FrameRecord:
+    """Per frame: the online pose, and how to rebuild the final one (keyframe index + offset)."""
+
+    index: int
+    stamp: float
+    online: np.ndarray
+    key: int  # graph index of the frame's (last) keyframe, -1 before the graph exists
+    offset: np.ndarray  # T_key_frame
+    gt: np.ndarray | None
+    accepted: bool = False
+    skipped: bool = False
+
+
+@dataclass
+class LocalizationResult:
+    online: Trajectory
+    final: Trajectory
+    groundtruth: Trajectory | None
+    records: list[FrameRecord]
+    matches: list[dict]  # relocalization.csv rows
+    stage_ms: dict[str, float]
+    update_ms: list[float]
+    diagnostics: dict
+    seconds: float
+    overlap: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+
+class Localizer:
+    """State of one localization run: before the initial pose, GPS dead reckoning and a buffer of
+    keyframes; from it on, the iSAM2 graph holding them (every frame is a keyframe: the paper
+    re-localizes every frame)."""
+
+    def __init__(self, cfg: Config, prior_map: PriorMap):
+        self.cfg = cfg
+        used = set(prior_map.letters.values())
+        self.graph = GraphBackend(cfg.graph, next(c for c in LETTERS if c not in used))
+        self.relocalizer = Relocalizer(cfg, prior_map)
+        self.dead = GpsDeadReckoning()
+        self.pending: list[tuple[OdometryResult, np.ndarray]] = []  # (step, T_odo) before the initial pose
+        self.T_odo_key = np.eye(4)  # odometry pose at the newest keyframe
+        self.last_gps: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.n_keys = 0
+
+    @property
+    def localized(self) -> bool:
+        return self.graph.started
+
+    def add_odometry(self, step: OdometryResult, T_odo: np.ndarray) -> None:
+        self.T_odo_key = T_odo.copy()
+        self.n_keys += 1
+        if self.localized:
+            self.graph.add_odometry(step)
+        else:
+            self.pending.append((step, T_odo.copy()))
+
+    def add_gps(self, stamp: float, fix: tuple[np.ndarray, np.ndarray] | None, T_odo: np.ndarray) -> None:
+        if fix is None:
+            return
+        self.last_gps = (stamp, fix[0], T_odo.copy())
+        self.dead.add_fix(T_odo, fix[0])
+        if self.localized:
+            self.graph.add_gps(*fix)
+
+    def gps_guess(self, stamp: float) -> np.ndarray | None:
+        """GPS position for the initial pose: the newest fix, if recent enough."""
+        if self.last_gps is None or stamp - self.last_gps[0] > self.cfg.localization.initial.max_gps_age_s:
+            return None
+        return self.dead.pose(self.T_odo_key)[:3, 3] if self.dead.aligned else self.last_gps[1]
+
+    def match(self, source: np.ndarray, stamp: float) -> Match | None:
+        if self.localized:
+            if (self.n_keys - 1) % self.cfg.localization.reloc.every_n_keyframes:
+                return None
+            return self.relocalizer.match(source, self.graph.predicted_pose())
+        guess = self.gps_guess(stamp)
+        if guess is None or (self.n_keys - 1) % self.cfg.localization.initial.every_n_keyframes:
+            return None
+        return self.relocalizer.initial(source, guess)
+
+    def add_map_match(self, match: Match | None) -> bool:
+        """Turn an accepted match into a factor (the first one starts the graph); True if added."""
+        if match is None or not match.accepted:
+            return False
+        if self.localized:
+            return self.graph.add_map_match(match.map_letter, match.map_idx, match.map_pose, match.T,
+                                            match.fitness).accepted
+        # initial pose: the buffered keyframes enter the graph, placed by odometry back from T_init
+        T_world_odo = match.T @ invert(self.T_odo_key)
+        self.graph.start(T_world_odo @ self.pending[0][1], None)
+        for step, _ in self.pending[1:]:
+            self.graph.add_odometry(step)
+        self.pending = []
+        return self.graph.add_map_match(match.map_letter, match.map_idx, match.map_pose, match.T,
+                                        match.fitness, gate=False).accepted
+
+    def update(self) -> None:
+        if self.localized:
+            self.graph.update()
+
+    def pose(self, T_odo: np.ndarray) -> tuple[np.ndarray, int, np.ndarray]:
+        """(online T_world_sensor, graph key index or -1, T_key_frame) for the odometry pose T_odo."""
+        offset = invert(self.T_odo_key) @ T_odo
+        if self.localized:
+            return self.graph.predicted_pose() @ offset, self.graph.n - 1, offset
+        return self.dead.pose(T_odo), len(self.pending) - 1, offset
+
+
+def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: str,
+             show_progress: bool = True) -> LocalizationResult:
+    """Localize ``dataset`` in ``prior_map``; the loop of the paper's Sec. III-B."""
+    fe, clock, t0 = FrontEnd.build(cfg, filter_mode), StageClock(), time.perf_counter()
+    loc = Localizer(cfg, prior_map)
+    records: list[FrameRecord] = []
+    matches: list[dict] = []
+    for frame in progress(dataset, show_progress, "localize"):
+        with clock("filter"):
+            static = fe.movable_filter(frame).static
+        if len(static) == 0:
+            warn_empty(frame)
+            records.append(skipped_record(frame, records, loc))
+            continue
+        with clock("features"):
+            features = fe.extractor(fe.odometry.deskew(static))
+        with clock("odometry"):
+            step = fe.odometry.register(features)
+        with clock("graph"):
+            loc.add_odometry(step, fe.odometry.pose)
+            loc.add_gps(frame.stamp, gps_enu(frame, dataset), fe.odometry.pose)
+        with clock("matching"):
+            match = loc.match(match_source(features, cfg), frame.stamp)
+        with clock("graph"):
+            accepted = loc.add_map_match(match)
+            loc.update()
+        online, key, offset = loc.pose(fe.odometry.pose)
+        records.append(FrameRecord(frame.index, frame.stamp, online, key, offset, frame.gt_pose, accepted))
+        if match is not None:
+            matches.append(match_row(frame.index, match, accepted))
+    return finish_localization(records, matches, loc, prior_map, clock, time.perf_counter() - t0)
+
+
+def match_source(features: FeatureSet, cfg: Config) -> np.ndarray:
+    return features.edges if cfg.localization.source == "edges" else features.map_points()
+
+
+def skipped_record(frame: Frame, records: list[FrameRecord], loc: Localizer) -> FrameRecord:
+    """An emptied scan: the frame keeps the previous frame's pose (no odometry to move it)."""
+    if records:
+        p = records[-1]
+        return FrameRecord(frame.index, frame.stamp, p.online.copy(), p.key, p.offset.copy(), frame.gt_pose,
+                           False, True)
+    return FrameRecord(frame.index, frame.stamp, loc.dead.pose(np.eye(4)), -1, np.eye(4), frame.gt_pose,
+                       False, True)
+
+
+def match_row(index: int, match: Match, accepted: bool) -> dict:
+    return {"frame": index, "accepted": int(accepted), "fitness": float(match.fitness),
+            "map_keyframe": f"{match.map_letter}{match.map_idx}" if match.map_idx >= 0 else "",
+            "fitness_ok": int(match.accepted), "overlap": round(float(match.overlap), 4),
+            "kind": match.kind, "icp_ms": round(match.time_ms, 2)}
+
+
+def finish_localization(records: list[FrameRecord], matches: list[dict], loc: Localizer,
+                        prior_map: PriorMap, clock: StageClock, seconds: float) -> LocalizationResult:
+    stamps = np.array([r.stamp for r in records])
+    online = Trajectory.from_list(stamps, [r.online for r in records])
+    est = loc.graph.estimates() if loc.localized else {}
+    final = Trajectory.from_list(stamps, [est[r.key] @ r.offset if r.key in est else r.online
+                                          for r in records])
+    gt = None
+    if records and all(r.gt is not None for r in records):
+        gt = Trajectory.from_list(stamps, [r.gt for r in records])
+    overlap = None
+    if gt is not None:
+        overlap = prior_map.distance_to_map(gt.positions[:, :2]) <= prior_map_overlap_m(loc.cfg)
+    return LocalizationResult(online, final, gt, records, matches, dict(clock.ms),
+                              list(loc.graph.diag.update_ms), loc.graph.diag.to_dict(), seconds, overlap)
+
+
+def prior_map_overlap_m(cfg: Config) -> float:
+    """A frame 'overlaps the map' when a map keyframe lies within this x/y distance (m)."""
+    return cfg.localization.overlap_m

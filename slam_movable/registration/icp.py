@@ -1,0 +1,118 @@
+"""ICP over fast C++: small_gicp (default) or Open3D, both scored with PCL's fitness.
+
+A :class:`Target` is prepared once (downsampled, k-d tree, covariances/normals) and matched many
+times: the initial pose sweeps 8 rotations against one target; re-localization reuses the submap
+until the vehicle moves on. All clouds are (N, 3) metres; ``T`` is always ``T_target_source``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import small_gicp
+
+from slam_movable.registration.fitness import Fitness, fitness_score
+
+if TYPE_CHECKING:  # the ICP settings live in configs/localization.yaml
+    from slam_movable.localization.config import IcpParams
+
+_SMALL_GICP_TYPE = {"icp": "ICP", "plane_icp": "PLANE_ICP", "gicp": "GICP"}
+
+
+@dataclass
+class RegistrationResult:
+    """``T`` = T_target_source after ICP; ``fitness`` = PCL fitness score (m^2) at ``T``."""
+
+    T: np.ndarray
+    fitness: float
+    overlap: float
+    converged: bool
+    iterations: int
+    time_ms: float
+
+
+def voxel_downsample(xyz: np.ndarray, voxel_m: float) -> np.ndarray:
+    """Centroid per ``voxel_m`` cube (small_gicp, single thread: deterministic); (M, 3) float64 with
+    non-finite points dropped. ``voxel_m <= 0`` keeps every finite point."""
+    xyz = np.asarray(xyz, dtype=np.float64)[:, :3]
+    xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
+    if voxel_m <= 0 or len(xyz) == 0:
+        return xyz
+    return np.asarray(small_gicp.voxelgrid_sampling(xyz, voxel_m, 1).points())[:, :3].copy()
+
+
+class Target:
+    """A registration target prepared for one backend (and for fitness queries)."""
+
+    def __init__(self, xyz: np.ndarray, params: IcpParams, voxel_m: float = 0.0):
+        self.params = params
+        self.points = voxel_downsample(xyz, voxel_m)
+        self.tree = small_gicp.KdTree(self.points, num_threads=params.threads) if len(self.points) else None
+        self._sg_cloud: small_gicp.PointCloud | None = None
+        self._o3d = None
+        if len(self.points) >= 10:
+            if params.backend == "small_gicp":
+                self._sg_cloud = small_gicp.PointCloud(self.points)
+                if params.method == "gicp":
+                    small_gicp.estimate_covariances(self._sg_cloud, self.tree, num_neighbors=10,
+                                                   num_threads=params.threads)
+                elif params.method == "plane_icp":
+                    small_gicp.estimate_normals(self._sg_cloud, self.tree, num_neighbors=10,
+                                               num_threads=params.threads)
+            else:
+                import open3d as o3d
+
+                pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.points))
+                if params.method == "plane_icp":
+                    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(10))
+                self._o3d = pc
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def fitness(self, source: np.ndarray, T: np.ndarray, max_range_m: float) -> Fitness:
+        if self.tree is None:
+            return Fitness(float("inf"), 0.0, 0)
+        return fitness_score(source, self.tree, T, max_range_m, self.params.threads)
+
+
+def register(source: np.ndarray, target: Target, init: np.ndarray, fitness_range_m: float,
+             max_correspondence_m: float | None = None, max_iterations: int | None = None,
+             downsample_m: float | None = None) -> RegistrationResult:
+    """ICP of ``source`` (N, 3, source frame) onto ``target`` starting at ``init`` (T_target_source);
+    ``fitness_range_m`` is PCL's fitness max range; the other arguments override the target's params."""
+    p = target.params
+    t0 = time.perf_counter()
+    corr = p.max_correspondence_m if max_correspondence_m is None else max_correspondence_m
+    iters = p.max_iterations if max_iterations is None else max_iterations
+    src = voxel_downsample(source, p.downsample_m if downsample_m is None else downsample_m)
+    init = np.asarray(init, dtype=np.float64)
+    if len(src) < 10 or len(target) < 10:
+        return RegistrationResult(init.copy(), float("inf"), 0.0, False, 0, (time.perf_counter() - t0) * 1e3)
+    if p.backend == "small_gicp":
+        sg_src = small_gicp.PointCloud(src)
+        if p.method == "gicp":
+            small_gicp.estimate_covariances(sg_src, num_neighbors=10, num_threads=p.threads)
+        res = small_gicp.align(target._sg_cloud, sg_src, target.tree, init_T_target_source=init,
+                               registration_type=_SMALL_GICP_TYPE[p.method], max_correspondence_distance=corr,
+                               num_threads=p.threads, max_iterations=iters)
+        T, converged, n_iter = np.asarray(res.T_target_source), bool(res.converged), int(res.iterations)
+    else:
+        import open3d as o3d
+
+        reg = o3d.pipelines.registration
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
+        crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=iters)
+        if p.method == "gicp":  # Open3D estimates the covariances itself (pre-set ones give NaN)
+            res = reg.registration_generalized_icp(pc, target._o3d, corr, init,
+                                                   reg.TransformationEstimationForGeneralizedICP(), crit)
+        else:
+            est = reg.TransformationEstimationPointToPoint() if p.method == "icp" \
+                else reg.TransformationEstimationPointToPlane()
+            res = reg.registration_icp(pc, target._o3d, corr, init, est, crit)
+        T, converged, n_iter = np.asarray(res.transformation).copy(), True, iters
+    fit = target.fitness(src, T, fitness_range_m)
+    return RegistrationResult(T, fit.score, fit.overlap, converged, n_iter, (time.perf_counter() - t0) * 1e3)

@@ -1,0 +1,42 @@
+"""``configs/segmentation.yaml``: our own choices for the movable filter (the paper's constants are
+read from ``cfg.paper.front_view`` / ``birds_eye_view`` / ``training`` / ``fusion``)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from slam_movable.config import Strict
+
+
+class SegmentationConfig(Strict):
+    # --- projections
+    fv_mode: Literal["full", "paper"]
+    bev_mode: Literal["full", "paper"]
+    full_bev_range_m: float  # full mode BEV: square [-R, R] x [-R, R] around the sensor, metres
+    full_bev_cell_m: float  # full mode BEV cell size, metres
+    bev_z_scale_m: float  # heights stored as (z + cfg.sensor.mount_height_m) / scale
+    fv_range_scale_m: float  # front-view range channel = range / scale
+    ring_fallback_max_outside: float  # max share of points outside the laser table when rings are absent
+    # --- nets
+    fv_channels: tuple[int, int, int]  # widths of the three FV encoder levels
+    bev_channels: tuple[int, int, int, int, int]  # widths of the five BEV levels
+    # --- loss / training
+    class_weight: Literal["measured", "paper"]
+    class_weight_cap_fv: float
+    class_weight_cap_bev: float
+    fv_iterations: int
+    bev_iterations: int
+    fv_crop_width: int  # training crops along the FV width (the net is fully convolutional)
+    bev_crop: int  # square training crop of the BEV grid, cells
+    val_fraction: float
+    checkpoint_every: int
+    seed: int
+    device: Literal["auto", "cpu", "cuda"]
+    num_threads: int  # torch threads for training and inference
+    # --- fusion
+    candidate_probability: float  # a point is a cluster candidate when a view predicts >= this
+    cluster_tolerance_m: float  # Euclidean clustering distance, metres
+    # --- shipped weights
+    fv_weights: str
+    bev_weights: str
+    card: str

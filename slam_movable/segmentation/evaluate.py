@@ -1,0 +1,71 @@
+"""Held-out evaluation of the learned filter on one sequence: per-view pixel IoU, fused 3D IoU,
+precision, recall and latency (the figures ``slam-movable eval-seg`` prints).
+
+* ``fv_iou`` / ``bev_iou``: movable IoU of each net alone, on its own image (threshold 0.5 on
+  p(movable); targets = the ground-truth mask projected into the view; empty pixels ignored).
+* ``fused_iou``, ``precision``, ``recall``: over the 3D points, the filter's removed mask against the
+  ground-truth movable mask (labels, else boxes), summed over all evaluated frames.
+* ``ms_per_frame``: mean wall time of the whole filter (projections, both nets, fusion) per frame;
+  the first frame (warm-up) is excluded when there are more than one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from slam_movable.segmentation.filter import MovableFilter
+from slam_movable.segmentation.masks import ground_truth
+from slam_movable.segmentation.train import iou_counts, iou_of
+from slam_movable.types import Frame
+
+
+def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | None = None,
+                    progress: bool = True) -> dict[str, Any]:
+    """Run the learned filter over ``frames`` and compare with their ground truth."""
+    if filt.mode != "learned":
+        raise ValueError("evaluate_frames needs a learned filter")
+    pred = filt.predictor
+    fv_c = np.zeros(3, dtype=np.int64)
+    bev_c = np.zeros(3, dtype=np.int64)
+    pt_c = np.zeros(3, dtype=np.int64)
+    times: list[float] = []
+    stages: dict[str, list[float]] = {}
+    n_points = 0
+    for frame in tqdm(frames, total=total, desc="eval-seg", disable=not progress):
+        gt = ground_truth(frame)
+        res = filt(frame)
+        times.append(res.timings_ms["total"])
+        for k, v in res.timings_ms.items():
+            stages.setdefault(k, []).append(v)
+        # Per-view IoU on the images (the maps the filter computed are recomputed cheaply here).
+        fvp = pred.fv_grid.project(frame)
+        bevp = pred.bev_grid.project(frame)
+        fv_map = np.full(fvp.image.shape[1:], 0.0, dtype=np.float32).reshape(-1)
+        bev_map = np.full(bevp.image.shape[1:], 0.0, dtype=np.float32).reshape(-1)
+        ok_f = fvp.index >= 0
+        ok_b = bevp.index >= 0
+        fv_map[fvp.index[ok_f]] = res.p_fv[ok_f]
+        bev_map[bevp.index[ok_b]] = res.p_bev[ok_b]
+        fv_c += iou_counts(fv_map.reshape(fvp.image.shape[1:]), fvp.scatter_labels(gt))
+        bev_c += iou_counts(bev_map.reshape(bevp.image.shape[1:]), bevp.scatter_labels(gt))
+        rem = res.removed
+        pt_c += np.array([(rem & gt).sum(), (rem & ~gt).sum(), (~rem & gt).sum()], dtype=np.int64)
+        n_points += len(frame)
+    tp, fp, fn = (int(c) for c in pt_c)
+    timed = times[1:] if len(times) > 1 else times
+    return {
+        "frames": len(times),
+        "points": n_points,
+        "fv_iou": iou_of(fv_c),
+        "bev_iou": iou_of(bev_c),
+        "fused_iou": iou_of(pt_c),
+        "precision": tp / (tp + fp) if tp + fp else float("nan"),
+        "recall": tp / (tp + fn) if tp + fn else float("nan"),
+        "ms_per_frame": float(np.mean(timed)) if timed else float("nan"),
+        "ms_stages": {k: float(np.mean(v[1:] if len(v) > 1 else v)) for k, v in stages.items()},
+        "movable_points": tp + fn,
+    }

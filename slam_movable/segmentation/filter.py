@@ -1,0 +1,209 @@
+"""MovableFilter: remove the points of movable objects from a sweep before features are extracted.
+
+Modes
+-----
+``learned`` (default)
+    The paper's filter (Sec. III-A "Filtering Movable Objects"): the front-view and bird's-eye-view
+    nets each predict p(movable) per pixel / cell; both are read back onto the 3D points through the
+    index every point keeps; points that either view calls movable (``candidate_probability``) are
+    grouped by Euclidean clustering (``cluster_tolerance_m``); a cluster is accepted when it holds at
+    least ``cfg.paper.fusion.cluster_min_points`` points and its mean weighted probability
+    ``mean(w_bev * p_bev + w_fv * p_fv)`` reaches ``cfg.paper.fusion.cluster_threshold`` (weights 0.2 / 0.1);
+    finally every point within ``removal_radius_m`` (10 cm) of an accepted point is removed.
+    A point seen by only one view (outside the BEV grid, or outside the paper-mode camera FoV) gets
+    that view's probability times the sum of both weights, so the threshold keeps its meaning.
+``oracle``
+    Ground truth: the frame's per-point labels, else its 3D boxes of movable classes. An upper bound
+    for experiments, labelled as such -- never a silent substitute for ``learned``.
+``none``
+    Keeps every point.
+
+Points with non-finite coordinates are never removed (and never projected).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from slam_movable.errors import ConfigError, DataError
+from slam_movable.types import Frame
+
+if TYPE_CHECKING:
+    from slam_movable.config import Config
+
+MODES = ("learned", "oracle", "none")
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+
+@dataclass
+class FilterResult:
+    """What the filter did to one frame.
+
+    ``static`` holds the kept points (all per-point arrays follow), ``removed`` is a bool mask over the
+    input points, ``timings_ms`` the time of each stage in milliseconds. In learned mode ``p_fv`` /
+    ``p_bev`` hold each view's p(movable) per input point (NaN where the view does not see the point)
+    and ``score`` the fused per-point score that clusters are judged by.
+    """
+
+    static: Frame
+    removed: np.ndarray
+    mode: str
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    p_fv: np.ndarray | None = None
+    p_bev: np.ndarray | None = None
+    score: np.ndarray | None = None
+
+
+def fuse_scores(p_fv: np.ndarray, p_bev: np.ndarray, w_fv: float, w_bev: float) -> np.ndarray:
+    """Per-point weighted score ``w_bev * p_bev + w_fv * p_fv``; NaN = view does not see the point,
+    then the other view's probability is scaled by ``w_fv + w_bev`` (0 when neither sees it)."""
+    has_fv = np.isfinite(p_fv)
+    has_bev = np.isfinite(p_bev)
+    total = w_fv + w_bev
+    score = (np.where(has_fv, w_fv * np.nan_to_num(p_fv), 0.0)
+             + np.where(has_bev, w_bev * np.nan_to_num(p_bev), 0.0))
+    only_fv = has_fv & ~has_bev
+    only_bev = has_bev & ~has_fv
+    score[only_fv] = total * p_fv[only_fv]
+    score[only_bev] = total * p_bev[only_bev]
+    return score.astype(np.float32)
+
+
+def euclidean_clusters(xyz: np.ndarray, tolerance: float) -> np.ndarray:
+    """Cluster id per point (N,) by Euclidean connectivity at ``tolerance`` metres.
+
+    Points are first binned into voxels of ``tolerance / 2``; voxels whose centres lie within
+    ``tolerance`` of each other are connected (scipy cKDTree + connected components). This matches
+    point-wise Euclidean clustering up to the voxel quantisation and stays fast on dense objects.
+    """
+    n = len(xyz)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    voxel = tolerance / 2.0
+    keys = np.floor(np.asarray(xyz, dtype=np.float64) / voxel).astype(np.int64)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    uflat, inverse = np.unique(flat, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    uniq = np.stack([uflat // (span[1] * span[2]), (uflat // span[2]) % span[1], uflat % span[2]], axis=1)
+    centres = (uniq + 0.5) * voxel
+    pairs = cKDTree(centres).query_pairs(tolerance * 1.0001, output_type="ndarray")
+    m = len(uniq)
+    graph = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
+    _, comp = connected_components(graph, directed=False)
+    return comp[inverse].astype(np.int64)
+
+
+def select_movable(xyz: np.ndarray, score: np.ndarray, candidate: np.ndarray, *, tolerance: float,
+                   min_points: int, threshold: float, radius: float) -> np.ndarray:
+    """The paper's cluster validation and 10 cm removal (all points in metres, sensor frame).
+
+    ``candidate`` marks the points either view predicts movable; they are clustered, clusters with at
+    least ``min_points`` points whose mean ``score`` reaches ``threshold`` are accepted, and every point
+    of ``xyz`` within ``radius`` of an accepted point is returned as removed (bool (N,)).
+    """
+    removed = np.zeros(len(xyz), dtype=bool)
+    cand_idx = np.flatnonzero(candidate)
+    if len(cand_idx) < min_points:
+        return removed
+    labels = euclidean_clusters(xyz[cand_idx], tolerance)
+    counts = np.bincount(labels)
+    means = np.bincount(labels, weights=score[cand_idx]) / np.maximum(counts, 1)
+    good = (counts >= min_points) & (means >= threshold)
+    if not good.any():
+        return removed
+    accepted = cand_idx[good[labels]]
+    removed[accepted] = True
+    # Grow by the removal radius, querying only points inside the accepted clusters' boxes.
+    acc_xyz = xyz[accepted]
+    lo = acc_xyz.min(axis=0) - radius
+    hi = acc_xyz.max(axis=0) + radius
+    near = np.flatnonzero(np.all((xyz >= lo) & (xyz <= hi), axis=1) & ~removed)
+    if len(near):
+        dist, _ = cKDTree(acc_xyz).query(xyz[near], k=1, distance_upper_bound=radius)
+        removed[near[np.isfinite(dist)]] = True
+    return removed
+
+
+class MovableFilter:
+    """Remove movable objects from frames. Build with :meth:`from_config`; call on a :class:`Frame`."""
+
+    def __init__(self, cfg: Config, mode: str = "learned", predictor: Any = None):
+        if mode not in MODES:
+            raise ConfigError(f"movable filter: unknown mode '{mode}' (choose one of {', '.join(MODES)})")
+        if mode == "learned" and predictor is None:
+            raise ConfigError("movable filter: learned mode needs trained nets (use from_config)")
+        self.cfg = cfg
+        self.mode = mode
+        self.predictor = predictor
+
+    @classmethod
+    def from_config(cls, cfg: Config | None = None, mode: str = "learned",
+                    weights_dir: Path | str | None = None) -> MovableFilter:
+        """A filter in ``mode``; learned mode loads ``fv.pt`` and ``bev.pt`` (names from
+        ``cfg.segmentation``) from ``weights_dir`` (default: the weights shipped in the package)."""
+        if cfg is None:
+            from slam_movable.config import default_config
+
+            cfg = default_config()
+        if mode not in MODES:
+            raise ConfigError(f"movable filter: unknown mode '{mode}' (choose one of {', '.join(MODES)})")
+        predictor = None
+        if mode == "learned":
+            wdir = Path(weights_dir) if weights_dir is not None else WEIGHTS_DIR
+            fv_path = wdir / cfg.segmentation.fv_weights
+            bev_path = wdir / cfg.segmentation.bev_weights
+            for path in (fv_path, bev_path):
+                if not path.is_file():
+                    raise ConfigError(
+                        f"{path}: learned movable-filter weights not found; train them with "
+                        f"`slam-movable train` (or tools/train_shipped.py), pass weights_dir, or use "
+                        f"mode 'oracle' (ground-truth upper bound) / 'none'")
+            from slam_movable.segmentation.nets import DualViewPredictor
+
+            predictor = DualViewPredictor.load(cfg, fv_path, bev_path)
+        return cls(cfg, mode, predictor)
+
+    def __call__(self, frame: Frame) -> FilterResult:
+        t0 = time.perf_counter()
+        if self.mode == "none":
+            removed = np.zeros(len(frame), dtype=bool)
+            return FilterResult(frame, removed, "none", {"total": (time.perf_counter() - t0) * 1e3})
+        if self.mode == "oracle":
+            gt = frame.movable_mask()
+            if gt is None:
+                raise DataError(f"{frame.source or 'frame'} #{frame.index}: the oracle movable filter needs "
+                                f"per-point labels or 3D boxes, and this frame has neither")
+            removed = np.asarray(gt, dtype=bool)
+            return FilterResult(frame.select(~removed), removed, "oracle",
+                                {"total": (time.perf_counter() - t0) * 1e3})
+        return self._learned(frame, t0)
+
+    def _learned(self, frame: Frame, t0: float) -> FilterResult:
+        fus = self.cfg.paper.fusion
+        seg = self.cfg.segmentation
+        pred = self.predictor.predict(frame)
+        timings = dict(pred.timings_ms)
+        t1 = time.perf_counter()
+        score = fuse_scores(pred.p_fv, pred.p_bev, fus.fv_weight, fus.bev_weight)
+        p_thr = seg.candidate_probability
+        candidate = (np.nan_to_num(pred.p_fv) >= p_thr) | (np.nan_to_num(pred.p_bev) >= p_thr)
+        finite = np.all(np.isfinite(frame.xyz), axis=1)
+        candidate &= finite
+        xyz = np.where(finite[:, None], frame.xyz, 0.0).astype(np.float32)
+        removed = select_movable(xyz, score, candidate, tolerance=seg.cluster_tolerance_m,
+                                 min_points=fus.cluster_min_points, threshold=fus.cluster_threshold,
+                                 radius=fus.removal_radius_m)
+        removed &= finite
+        timings["fusion"] = (time.perf_counter() - t1) * 1e3
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return FilterResult(frame.select(~removed), removed, "learned", timings, pred.p_fv, pred.p_bev, score)

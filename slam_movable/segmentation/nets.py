@@ -1,0 +1,307 @@
+"""The two segmentation nets (paper Sec. III-A, Fig. 2) and the inference wrapper.
+
+``FrontViewNet``: the deconvolutional design the paper cites. A first 7x15 convolution with stride
+1:2 along the width (64 x W -> 64 x W/2), two more stride-2 downsamplings, and an expansive path of
+transposed convolutions that recovers them with skip connections; three heads give two-class logits
+at 1/4, 1/2 and full resolution (the three partial losses).
+
+``BevNet``: a U-Net with 5 contractive and 5 expansive levels; after every change of resolution a
+fire module (1x1 squeeze, then parallel 1x1 and 3x3 expands, concatenated); skips between levels
+of equal size; five heads give logits at 1/16 ... full resolution (the five partial losses). Inputs of
+any size are padded to a multiple of 32 and the outputs cropped back.
+
+Both use He (Kaiming) initialisation. Channel widths are ours (``cfg.segmentation.fv_channels`` /
+``bev_channels``), kept small for the CPU budget; parameter counts are in ``docs/segmentation.md``.
+At inference, batch norms are folded into the convolutions and the nets run channels-last under
+``torch.inference_mode``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from slam_movable.errors import ConfigError
+from slam_movable.segmentation.projection import BEV_CHANNELS, FV_CHANNELS, BevGrid, FrontViewGrid
+from slam_movable.types import Frame
+
+if TYPE_CHECKING:
+    from slam_movable.config import Config
+
+N_CLASSES = 2  # static, movable
+
+
+def conv_bn(cin: int, cout: int, kernel: int | tuple[int, int] = 3,
+            stride: int | tuple[int, int] = 1) -> nn.Sequential:
+    """Convolution ('same' padding for odd kernels) + batch norm + ReLU."""
+    k = (kernel, kernel) if isinstance(kernel, int) else tuple(kernel)
+    pad = (k[0] // 2, k[1] // 2)
+    return nn.Sequential(nn.Conv2d(cin, cout, k, stride=stride, padding=pad, bias=False),
+                         nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+def _conv1(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class Fire(nn.Module):
+    """SqueezeNet fire module: 1x1 squeeze to ``cout // 2``, then 1x1 and 3x3 expands of ``cout // 2``
+    each, concatenated (``cout`` channels out)."""
+
+    def __init__(self, cin: int, cout: int):
+        super().__init__()
+        s = max(cout // 2, 2)
+        e = cout // 2
+        self.squeeze = _conv1(cin, s)
+        self.expand1 = _conv1(s, e)
+        self.expand3 = nn.Sequential(nn.Conv2d(s, cout - e, 3, padding=1, bias=False),
+                                     nn.BatchNorm2d(cout - e), nn.ReLU(inplace=True))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.squeeze(x)
+        return torch.cat([self.expand1(x), self.expand3(x)], dim=1)
+
+
+def he_init(module: nn.Module) -> None:
+    """He (Kaiming normal, fan-out, ReLU) initialisation of every convolution; BN to identity."""
+    for m in module.modules():
+        if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+            nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+        elif isinstance(m, nn.BatchNorm2d):
+            nn.init.ones_(m.weight)
+            nn.init.zeros_(m.bias)
+
+
+class FrontViewNet(nn.Module):
+    """Front-view net: input (B, 2, H, W) with H divisible by 4 and W by 8; outputs a list of logits
+    [(B, 2, H, W), (B, 2, H, W/2), (B, 2, H/2, W/4)] (full resolution first)."""
+
+    def __init__(self, channels: tuple[int, int, int] = (16, 24, 32), first_kernel: tuple[int, int] = (7, 15),
+                 first_stride: tuple[int, int] = (1, 2), in_channels: int = FV_CHANNELS):
+        super().__init__()
+        c1, c2, c3 = channels
+        self.arch = {"channels": list(channels), "first_kernel": list(first_kernel),
+                     "first_stride": list(first_stride), "in_channels": in_channels}
+        self.stem = conv_bn(in_channels, c1, tuple(first_kernel), tuple(first_stride))  # H x W/2
+        self.down1 = nn.Sequential(conv_bn(c1, c2, 3, 2), conv_bn(c2, c2))  # H/2 x W/4
+        self.down2 = nn.Sequential(conv_bn(c2, c3, 3, 2), conv_bn(c3, c3))  # H/4 x W/8
+        self.up2 = nn.ConvTranspose2d(c3, c2, 2, stride=2)
+        self.fuse2 = conv_bn(2 * c2, c2)  # H/2 x W/4
+        self.up1 = nn.ConvTranspose2d(c2, c1, 2, stride=2)
+        self.fuse1 = conv_bn(2 * c1, c1)  # H x W/2
+        self.head2 = nn.Conv2d(c2, N_CLASSES, 1)
+        self.head1 = nn.Conv2d(c1, N_CLASSES, 1)
+        # Recover the first layer's 1:2 stride: a transposed conv straight to the full-width logits.
+        self.head0 = nn.ConvTranspose2d(c1, N_CLASSES, tuple(first_stride), stride=tuple(first_stride))
+        he_init(self)
+
+    def forward(self, x: torch.Tensor, all_scales: bool = True) -> list[torch.Tensor]:
+        s0 = self.stem(x)
+        s1 = self.down1(s0)
+        s2 = self.down2(s1)
+        d1 = self.fuse2(torch.cat([self.up2(s2), s1], dim=1))
+        d0 = self.fuse1(torch.cat([self.up1(d1), s0], dim=1))
+        full = self.head0(d0)
+        if not all_scales:
+            return [full]
+        return [full, self.head1(d0), self.head2(d1)]
+
+
+class BevNet(nn.Module):
+    """BEV U-Net: input (B, 6, H, W); outputs a list of 5 logit maps, full resolution first, then
+    1/2, 1/4, 1/8, 1/16."""
+
+    def __init__(self, channels: tuple[int, ...] = (8, 12, 16, 24, 32), in_channels: int = BEV_CHANNELS):
+        super().__init__()
+        ch = list(channels)
+        self.levels = len(ch)
+        self.arch = {"channels": ch, "in_channels": in_channels}
+        self.stem = conv_bn(in_channels, ch[0])
+        widths = [ch[0], *ch]  # width at resolution 1, 1/2, ..., 1/32
+        self.down = nn.ModuleList(
+            nn.Sequential(conv_bn(widths[i], widths[i + 1], 3, 2), Fire(widths[i + 1], widths[i + 1]))
+            for i in range(self.levels))
+        self.up = nn.ModuleList(nn.ConvTranspose2d(widths[i + 1], widths[i], 2, stride=2)
+                                for i in reversed(range(self.levels)))
+        self.fuse = nn.ModuleList(Fire(2 * widths[i], widths[i]) for i in reversed(range(self.levels)))
+        self.heads = nn.ModuleList(nn.Conv2d(widths[i], N_CLASSES, 1) for i in reversed(range(self.levels)))
+        he_init(self)
+
+    def forward(self, x: torch.Tensor, all_scales: bool = True) -> list[torch.Tensor]:
+        h, w = x.shape[-2:]
+        m = 2 ** self.levels
+        ph, pw = (-h) % m, (-w) % m
+        if ph or pw:
+            x = F.pad(x, (0, pw, 0, ph))
+        skips = [self.stem(x)]
+        for down in self.down:
+            skips.append(down(skips[-1]))
+        y = skips.pop()
+        outs = []
+        for j, (up, fuse, head) in enumerate(zip(self.up, self.fuse, self.heads, strict=True)):
+            y = fuse(torch.cat([up(y), skips.pop()], dim=1))
+            if all_scales or j == self.levels - 1:
+                outs.append(head(y))
+        outs = outs[::-1]  # full resolution first
+        if ph or pw:
+            outs = [o[..., : -(-h // 2 ** k), : -(-w // 2 ** k)] for k, o in enumerate(outs)] if all_scales \
+                else [outs[0][..., :h, :w]]
+        return outs
+
+
+def build_net(view: str, cfg: Config) -> nn.Module:
+    """A fresh (He-initialised) net for ``view`` ("fv" or "bev") with the configured widths."""
+    if view == "fv":
+        fv = cfg.paper.front_view
+        return FrontViewNet(tuple(cfg.segmentation.fv_channels), tuple(fv.first_kernel),
+                            tuple(fv.first_stride))
+    if view == "bev":
+        return BevNet(tuple(cfg.segmentation.bev_channels))
+    raise ConfigError(f"unknown view '{view}' (choose fv or bev)")
+
+
+def net_from_arch(view: str, arch: dict[str, Any]) -> nn.Module:
+    if view == "fv":
+        return FrontViewNet(tuple(arch["channels"]), tuple(arch["first_kernel"]), tuple(arch["first_stride"]),
+                            arch["in_channels"])
+    return BevNet(tuple(arch["channels"]), arch["in_channels"])
+
+
+def parameter_count(net: nn.Module) -> int:
+    return sum(p.numel() for p in net.parameters())
+
+
+def fold_batchnorm(net: nn.Module) -> nn.Module:
+    """Fold every (Conv2d, BatchNorm2d) pair of our ``conv_bn`` / Fire blocks into the convolution (for
+    inference; the net must be in eval mode). Returns the same module, changed in place."""
+    for mod in net.modules():
+        if not isinstance(mod, nn.Sequential):
+            continue
+        children = list(mod.children())
+        for i in range(len(children) - 1):
+            conv, bn = children[i], children[i + 1]
+            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                with torch.no_grad():
+                    conv.weight.mul_(scale.reshape(-1, 1, 1, 1))
+                    bias = bn.bias - bn.running_mean * scale
+                    if conv.bias is None:
+                        conv.bias = nn.Parameter(bias.clone())
+                    else:
+                        conv.bias.copy_(conv.bias * scale + bias)
+                mod[i + 1] = nn.Identity()
+    return net
+
+
+def save_checkpoint(path: Path | str, view: str, net: nn.Module, grid: FrontViewGrid | BevGrid,
+                    meta: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
+    """Write a checkpoint: view, architecture, projection geometry, weights, metadata (+ ``extra``,
+    e.g. optimiser state for resuming)."""
+    state = {"view": view, "arch": net.arch, "grid": grid.to_dict(),
+             "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}, "meta": meta}
+    if extra:
+        state.update(extra)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: Path | str) -> dict[str, Any]:
+    try:
+        return torch.load(Path(path), map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: weights file not found") from None
+    except Exception as exc:  # a corrupt or foreign file
+        raise ConfigError(f"{path}: not a slam-movable segmentation checkpoint ({exc})") from exc
+
+
+def load_net(path: Path | str, view: str | None = None) -> tuple[nn.Module, FrontViewGrid | BevGrid, dict]:
+    """Net (eval mode), its projection grid and metadata from a checkpoint."""
+    ck = load_checkpoint(path)
+    if not isinstance(ck, dict) or "state_dict" not in ck or "view" not in ck:
+        raise ConfigError(f"{path}: not a slam-movable segmentation checkpoint")
+    if view is not None and ck["view"] != view:
+        raise ConfigError(f"{path}: holds a '{ck['view']}' net, expected '{view}'")
+    net = net_from_arch(ck["view"], ck["arch"])
+    net.load_state_dict(ck["state_dict"])
+    net.eval()
+    grid = FrontViewGrid.from_dict(ck["grid"]) if ck["view"] == "fv" else BevGrid.from_dict(ck["grid"])
+    return net, grid, ck.get("meta", {})
+
+
+def pick_device(setting: str) -> torch.device:
+    if setting == "cuda" or (setting == "auto" and torch.cuda.is_available()):
+        return torch.device("cuda")
+    return torch.device("cpu")
+
+
+@dataclass
+class Prediction:
+    """Per-point p(movable) of each view (NaN where the view does not see the point), the per-pixel
+    probability maps, and timings in ms."""
+
+    p_fv: np.ndarray
+    p_bev: np.ndarray
+    fv_map: np.ndarray
+    bev_map: np.ndarray
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+def movable_probability(logits: torch.Tensor) -> torch.Tensor:
+    """p(movable) from two-class logits (B, 2, H, W) -> (B, H, W) (softmax of two = sigmoid of the
+    difference)."""
+    return torch.sigmoid(logits[:, 1] - logits[:, 0])
+
+
+class DualViewPredictor:
+    """Both nets with their projections: ``predict(frame)`` gives per-point probabilities."""
+
+    def __init__(self, fv_net: nn.Module, fv_grid: FrontViewGrid, bev_net: nn.Module, bev_grid: BevGrid,
+                 device: torch.device | None = None, meta: dict[str, Any] | None = None):
+        self.device = device or torch.device("cpu")
+        self.fv_net = fold_batchnorm(fv_net.eval()).to(self.device).to(memory_format=torch.channels_last)
+        self.bev_net = fold_batchnorm(bev_net.eval()).to(self.device).to(memory_format=torch.channels_last)
+        self.fv_grid = fv_grid
+        self.bev_grid = bev_grid
+        self.meta = meta or {}
+
+    @classmethod
+    def load(cls, cfg: Config, fv_path: Path | str, bev_path: Path | str) -> DualViewPredictor:
+        fv_net, fv_grid, fv_meta = load_net(fv_path, "fv")
+        bev_net, bev_grid, bev_meta = load_net(bev_path, "bev")
+        device = pick_device(cfg.segmentation.device)
+        if device.type == "cpu" and cfg.segmentation.num_threads > 0:
+            torch.set_num_threads(cfg.segmentation.num_threads)
+        return cls(fv_net, fv_grid, bev_net, bev_grid, device, {"fv": fv_meta, "bev": bev_meta})
+
+    def _run(self, net: nn.Module, image: np.ndarray) -> np.ndarray:
+        x = torch.from_numpy(image).unsqueeze(0).to(self.device).contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode():
+            prob = movable_probability(net(x, all_scales=False)[0])
+        return prob[0].float().cpu().numpy()
+
+    def predict(self, frame: Frame) -> Prediction:
+        t0 = time.perf_counter()
+        fvp = self.fv_grid.project(frame)
+        bevp = self.bev_grid.project(frame)
+        t1 = time.perf_counter()
+        fv_map = self._run(self.fv_net, fvp.image)
+        t2 = time.perf_counter()
+        bev_map = self._run(self.bev_net, bevp.image)
+        t3 = time.perf_counter()
+        p_fv = fvp.gather(fv_map)
+        p_bev = bevp.gather(bev_map)
+        timings = {"projection": (t1 - t0) * 1e3, "fv_net": (t2 - t1) * 1e3, "bev_net": (t3 - t2) * 1e3,
+                   "gather": (time.perf_counter() - t3) * 1e3}
+        return Prediction(p_fv, p_bev, fv_map, bev_map, timings)

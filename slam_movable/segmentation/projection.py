@@ -1,0 +1,229 @@
+"""Front-view and bird's-eye-view projections of a sweep (paper Sec. III-A), vectorised.
+
+Every projection returns the image *and* the flat pixel / cell index of every input point (-1 where
+the point falls outside the view or is not finite), so that predictions go back onto the 3D points.
+
+Front view (FV), ``(2, H, W)``: channel 0 range / ``fv_range_scale_m``, channel 1 reflectivity.
+Row = laser (``Frame.rings``, 0 = top beam); column = azimuth ``phi = atan2(y, x)``, from the left edge
+``+half_fov`` to the right edge ``-half_fov`` (x forward, y left, so left of the car is left in the
+image). *paper* mode: ``phi`` in +-40.5 deg over 448 columns; *full* mode: 360 deg over the sensor's
+2000 columns. When several points share a pixel the image holds one of them (a spinning LiDAR gives
+one return per laser and column); all of them read that pixel's prediction back.
+
+Bird's-eye view (BEV), ``(6, H', W')``: binary occupancy, point count (log-scaled), mean reflectivity,
+mean / min / max height. Row = x from ``x_max`` (row 0, far ahead) down, column = y from ``y_max`` (row
+0 = left). Heights are ``(z + mount_height) / bev_z_scale_m``, so the ground is near 0. *paper* mode:
+60 m x 50 m in front at 0.1 m (600 x 500); *full* mode: ``[-R, R]^2`` around the sensor.
+
+Frames without ``rings`` (e.g. a foreign driver) get rows from the elevation angle, matched to the
+nearest laser of ``cfg.sensor``'s table; when more than ``ring_fallback_max_outside`` of the points lie
+outside the table's elevation span (a different sensor, e.g. a 32-beam unit) a :class:`DataError`
+names the frame, because nets trained on the HDL-64E image would silently mispredict.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from slam_movable.errors import DataError
+from slam_movable.types import Frame
+
+if TYPE_CHECKING:
+    from slam_movable.config import Config
+
+FV_CHANNELS = 2
+BEV_CHANNELS = 6
+
+
+@dataclass
+class Projection:
+    """An image ``(C, H, W)`` float32 and the flat pixel index ``(N,)`` int64 of each input point."""
+
+    image: np.ndarray
+    index: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.index >= 0
+
+    def gather(self, per_pixel: np.ndarray, fill: float = np.nan) -> np.ndarray:
+        """Read a ``(H, W)`` map back onto the points; ``fill`` where a point has no pixel."""
+        flat = np.asarray(per_pixel).reshape(-1)
+        out = np.full(len(self.index), fill, dtype=np.float32)
+        ok = self.index >= 0
+        out[ok] = flat[self.index[ok]]
+        return out
+
+    def scatter_labels(self, point_mask: np.ndarray) -> np.ndarray:
+        """Per-pixel target (H, W) int64 from a per-point bool mask: 1 where any point in the pixel is
+        True, 0 where the pixel holds only False points, -1 (ignored) where it is empty."""
+        h, w = self.image.shape[1:]
+        target = np.full(h * w, -1, dtype=np.int64)
+        ok = self.index >= 0
+        idx = self.index[ok]
+        target[idx] = 0
+        target[idx[np.asarray(point_mask, dtype=bool)[ok]]] = 1
+        return target.reshape(h, w)
+
+
+@dataclass(frozen=True)
+class FrontViewGrid:
+    """Geometry of the front-view image: ``height`` lasers x ``width`` azimuth columns spanning
+    ``+half_fov_deg`` (column 0) to ``-half_fov_deg``."""
+
+    height: int
+    width: int
+    half_fov_deg: float
+    elevations_deg: tuple[float, ...]
+    range_scale_m: float
+    max_outside: float
+
+    @classmethod
+    def from_config(cls, cfg: Config, mode: str | None = None) -> FrontViewGrid:
+        mode = mode or cfg.segmentation.fv_mode
+        fv = cfg.paper.front_view
+        if mode == "paper":
+            width, half = fv.width, fv.azimuth_half_fov_deg
+        else:
+            width, half = cfg.sensor.columns, 180.0
+        return cls(fv.height, width, half, tuple(float(e) for e in cfg.sensor.elevations_deg),
+                   cfg.segmentation.fv_range_scale_m, cfg.segmentation.ring_fallback_max_outside)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"height": self.height, "width": self.width, "half_fov_deg": self.half_fov_deg,
+                "elevations_deg": list(self.elevations_deg), "range_scale_m": self.range_scale_m,
+                "max_outside": self.max_outside}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FrontViewGrid:
+        return cls(int(d["height"]), int(d["width"]), float(d["half_fov_deg"]),
+                   tuple(float(e) for e in d["elevations_deg"]), float(d["range_scale_m"]),
+                   float(d["max_outside"]))
+
+    def rows_from_elevation(self, xyz: np.ndarray, frame: Frame) -> np.ndarray:
+        """Laser row of each point from its elevation (nearest laser of the table); raises
+        :class:`DataError` when the scan does not look like this sensor."""
+        elev = np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
+        table = np.asarray(self.elevations_deg)  # decreasing, row 0 = top
+        gap = float(np.max(np.abs(np.diff(table)))) if len(table) > 1 else 1.0
+        outside = (elev > table[0] + gap) | (elev < table[-1] - gap)
+        if len(elev) and outside.mean() > self.max_outside:
+            raise DataError(
+                f"{frame.source or 'frame'} #{frame.index}: scan has no laser rings and "
+                f"{100 * outside.mean():.0f} % of its points lie outside the elevation span "
+                f"[{table[-1]:.1f}, {table[0]:.1f}] deg of the configured sensor; the front-view net was "
+                f"trained for that sensor (supply rings, or configure configs/sensor.yaml for this one)")
+        asc = table[::-1]
+        pos = np.clip(np.searchsorted(asc, elev), 1, len(asc) - 1)
+        nearer_low = (elev - asc[pos - 1]) < (asc[pos] - elev)
+        asc_idx = np.where(nearer_low, pos - 1, pos)
+        return (len(table) - 1 - asc_idx).astype(np.int64)
+
+    def project(self, frame: Frame) -> Projection:
+        """Front-view image (2, H, W) and per-point flat pixel index."""
+        pts = frame.points
+        xyz = pts[:, :3]
+        finite = np.all(np.isfinite(pts), axis=1)
+        if frame.rings is not None:
+            rings = np.asarray(frame.rings).astype(np.int64)
+            if len(rings) and rings[finite].max(initial=0) >= self.height:
+                raise DataError(f"{frame.source or 'frame'} #{frame.index}: laser ring "
+                                f"{int(rings[finite].max())} does not exist on a {self.height}-laser front "
+                                f"view (a different sensor?)")
+        else:
+            rings = np.zeros(len(pts), dtype=np.int64)
+            if finite.any():
+                rings[finite] = self.rows_from_elevation(xyz[finite], frame)
+        rng = np.sqrt(np.einsum("ij,ij->i", xyz, xyz, dtype=np.float32))
+        phi = np.degrees(np.arctan2(xyz[:, 1].astype(np.float64), xyz[:, 0]))
+        colf = (self.half_fov_deg - phi) * (self.width / (2.0 * self.half_fov_deg))
+        with np.errstate(invalid="ignore"):
+            cols = np.floor(colf).astype(np.int64)
+        if self.half_fov_deg >= 180.0:
+            cols = np.mod(cols, self.width)
+        ok = finite & (cols >= 0) & (cols < self.width) & (rings >= 0) & (rng > 0)
+        index = np.where(ok, rings * self.width + cols, -1).astype(np.int64)
+        image = np.zeros((FV_CHANNELS, self.height * self.width), dtype=np.float32)
+        idx = index[ok]
+        image[0, idx] = rng[ok] / self.range_scale_m
+        image[1, idx] = pts[ok, 3]
+        return Projection(image.reshape(FV_CHANNELS, self.height, self.width), index)
+
+
+@dataclass(frozen=True)
+class BevGrid:
+    """Geometry of the BEV grid: x in [x_min, x_max), y in [y_min, y_max), square cells of ``cell_m``;
+    row 0 = ``x_max`` side, column 0 = ``y_max`` side."""
+
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+    cell_m: float
+    z_offset_m: float
+    z_scale_m: float
+
+    @property
+    def height(self) -> int:
+        return round((self.x_max - self.x_min) / self.cell_m)
+
+    @property
+    def width(self) -> int:
+        return round((self.y_max - self.y_min) / self.cell_m)
+
+    @classmethod
+    def from_config(cls, cfg: Config, mode: str | None = None) -> BevGrid:
+        mode = mode or cfg.segmentation.bev_mode
+        seg = cfg.segmentation
+        if mode == "paper":
+            b = cfg.paper.birds_eye_view
+            return cls(0.0, b.length_m, -b.width_m / 2, b.width_m / 2, b.cell_m,
+                       cfg.sensor.mount_height_m, seg.bev_z_scale_m)
+        r = seg.full_bev_range_m
+        return cls(-r, r, -r, r, seg.full_bev_cell_m, cfg.sensor.mount_height_m, seg.bev_z_scale_m)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in ("x_min", "x_max", "y_min", "y_max", "cell_m", "z_offset_m",
+                                              "z_scale_m")}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> BevGrid:
+        return cls(**{k: float(v) for k, v in d.items()})
+
+    def cells(self, xyz: np.ndarray) -> np.ndarray:
+        """Flat cell index (N,) of points (N, 3) in the sensor frame, -1 outside the grid."""
+        with np.errstate(invalid="ignore"):
+            rows = np.floor((self.x_max - xyz[:, 0]) / self.cell_m).astype(np.int64)
+            cols = np.floor((self.y_max - xyz[:, 1]) / self.cell_m).astype(np.int64)
+        ok = np.all(np.isfinite(xyz), axis=1) & (rows >= 0) & (rows < self.height) & (cols >= 0) & (
+            cols < self.width)
+        return np.where(ok, rows * self.width + cols, -1).astype(np.int64)
+
+    def project(self, frame: Frame) -> Projection:
+        """BEV image (6, H', W') and per-point flat cell index."""
+        pts = frame.points
+        ok_refl = np.isfinite(pts[:, 3])
+        index = self.cells(pts[:, :3])
+        index[~ok_refl] = -1
+        n_cells = self.height * self.width
+        ok = index >= 0
+        idx = index[ok]
+        z = (pts[ok, 2] + self.z_offset_m) / self.z_scale_m
+        refl = pts[ok, 3]
+        count = np.bincount(idx, minlength=n_cells).astype(np.float32)
+        occupied = count > 0
+        safe = np.maximum(count, 1.0)
+        mean_refl = np.bincount(idx, weights=refl, minlength=n_cells) / safe
+        mean_z = np.bincount(idx, weights=z, minlength=n_cells) / safe
+        zmin = np.full(n_cells, np.inf, dtype=np.float32)
+        zmax = np.full(n_cells, -np.inf, dtype=np.float32)
+        np.minimum.at(zmin, idx, z.astype(np.float32))
+        np.maximum.at(zmax, idx, z.astype(np.float32))
+        zmin[~occupied] = 0.0
+        zmax[~occupied] = 0.0
+        image = np.stack([occupied.astype(np.float32), np.log1p(count) / np.log(64.0), mean_refl, mean_z,
+                          zmin, zmax]).astype(np.float32)
+        return Projection(image.reshape(BEV_CHANNELS, self.height, self.width), index)

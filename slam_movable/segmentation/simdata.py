@@ -1,0 +1,58 @@
+"""Training frames straight from the simulator: every ``stride``-th sweep of each sequence of the world
+of ``seed``, cast in memory (no scan files), so that a training set covers whole routes of many worlds
+instead of their first seconds. Uses the simulator's per-frame API (``SequenceSim.frame``, random
+access, the same casting ``slam_movable.sim.simulate`` writes to disk)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from slam_movable.errors import ConfigError
+from slam_movable.types import Frame
+
+if TYPE_CHECKING:
+    from slam_movable.config import Config
+
+
+def plan_sim_frames(cfg: Config, seeds: Sequence[int], stride: int, per_sequence: int | None = None,
+                    sequences: Sequence[str] | None = None) -> list[tuple[int, str, int]]:
+    """(seed, sequence, frame index) of the frames to cast: every ``stride``-th frame of each planned
+    sequence, at most ``per_sequence`` of them (spread evenly along the route)."""
+    out = []
+    for seed in seeds:
+        if int(seed) == cfg.sim.seed:
+            raise ConfigError(f"seed {seed} is the benchmark seed (configs/sim.yaml): training never sees "
+                              f"the benchmark world")
+        for s in cfg.sim.sequences:
+            if sequences and s.name not in sequences:
+                continue
+            picks = np.arange(0, s.frames, max(1, stride))
+            if per_sequence is not None and len(picks) > per_sequence:
+                picks = picks[np.linspace(0, len(picks) - 1, per_sequence).astype(int)]
+            out.extend((int(seed), s.name, int(i)) for i in picks)
+    return out
+
+
+def sim_frames(cfg: Config, items: Sequence[tuple[int, str, int]]) -> Iterator[Frame]:
+    """Cast the planned frames (grouped by seed and sequence, in the given order)."""
+    from slam_movable.sim.scenario import plan
+    from slam_movable.sim.simulate import SequenceSim
+    from slam_movable.sim.world import build_world
+
+    cur_seed, world, plans, sims = None, None, {}, {}
+    for seed, name, i in items:
+        if seed != cur_seed:
+            world = build_world(seed, cfg)
+            plans = {p.name: p for p in plan(world, cfg, seed)}
+            sims = {}
+            cur_seed = seed
+        sim = sims.get(name)
+        if sim is None:
+            sims.clear()  # one sequence at a time in memory
+            sim = sims[name] = SequenceSim(world, plans[name], cfg, seed)
+        stamp, _T0, scan, boxes, _ = sim.frame(i)
+        yield Frame(i, float(stamp), scan.points, times=scan.times, rings=scan.rings.astype(np.int16),
+                    labels=scan.labels, boxes=boxes, source=f"sim seed {seed} seq {name}")

@@ -1,0 +1,608 @@
+"""The static parking-lot world, deterministic from a seed.
+
+World frame: local ENU metres about ``cfg.sim.origin`` (x east, y north, z up), the parking area
+centred on the origin. North to south: the supermarket (facade with pillars, entrance recess, canopy,
+signs), its raised sidewalk, the front road, then 2-3 modules of two slot rows around an aisle, separated
+by kerbed islands with light poles and trees, a perimeter road, fences; cross aisles run north-south;
+an entrance road leaves the lot to a street with houses. A second building stands beside the lot.
+
+The ground is a height field with a gentle slope, metre-scale undulations, drain gutters along the
+aisles and centimetre roughness; its classes (road, parking, lane-marking, terrain) come from a raster.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from slam_movable import labels as sk
+from slam_movable.sim.mesh import Mesh, box, concat, cylinder, ellipsoid, grid
+
+# ground raster codes -> (SemanticKITTI class, base reflectivity)
+G_TERRAIN, G_ROAD, G_PARKING, G_MARKING, G_PAVED = 0, 1, 2, 3, 4
+GROUND_SEM = np.array([sk.TERRAIN, sk.ROAD, sk.PARKING, sk.LANE_MARKING, sk.SIDEWALK], np.uint16)
+GROUND_REFL = np.array([0.30, 0.14, 0.16, 0.75, 0.26], np.float32)
+
+CONCRETE, BRICK, METAL, GLASS, BARK, LEAVES, PLASTIC = 0.45, 0.35, 0.6, 0.07, 0.25, 0.4, 0.5
+
+
+def rng_for(seed: int, *tags: int) -> np.random.Generator:
+    """Independent random stream for one part of the simulation (same seed + tags -> same numbers)."""
+    return np.random.default_rng([int(seed) & 0xFFFFFFFF, *[int(t) for t in tags]])
+
+
+@dataclass
+class Slot:
+    x: float
+    y: float
+    yaw: float  # heading of a car parked nose-in (towards the aisle's far side)
+    row: int
+
+
+@dataclass
+class Tree:
+    x: float
+    y: float
+    trunk_h: float
+    trunk_r: float
+    crown_r: float
+    crown_h: float
+
+
+@dataclass
+class World:
+    """Layout, graph and meshes of one seed's world (day-independent parts)."""
+
+    seed: int
+    bounds: tuple[float, float, float, float]  # parking area x0, x1, y0, y1
+    ground_extent: tuple[float, float, float, float]
+    slots: list[Slot]
+    lanes_y: list[float]  # east-west lane centres: front road, aisles, perimeter road
+    cross_x: list[float]  # north-south cross aisle centres
+    entrance_x: float
+    street_y: float
+    nodes: np.ndarray  # (N, 2) drive-graph nodes
+    edges: list[tuple[int, int]]
+    outside_nodes: list[int]  # nodes outside the parking area (entrance road, street)
+    static: Mesh  # everything static that does not change by day (not the ground)
+    ground: Mesh
+    trees: list[Tree]
+    bushes: list[tuple[float, float, float, float]]  # x, y, radius, height
+    day_spots: dict[str, np.ndarray]  # candidate positions (x, y, yaw) for changeable things
+    walk_paths: list[np.ndarray]  # polylines pedestrians walk along
+    footprints: list[tuple[str, np.ndarray]] = field(default_factory=list)  # (class name, (k,2)) for plots
+    _slope: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    _waves: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    _drain_y: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    _drain_depth: float = 0.0
+    _raster: np.ndarray = field(default_factory=lambda: np.zeros((1, 1), np.uint8))
+    _raster_origin: tuple[float, float] = (0.0, 0.0)
+    _raster_cell: float = 0.1
+
+    # ------------------------------------------------------------------ ground
+    def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Smooth ground height (m) at world (x, y): slope + undulations + drains (no roughness)."""
+        x = np.asarray(x, np.float64)
+        y = np.asarray(y, np.float64)
+        h = self._slope[0] * x + self._slope[1] * y
+        for kx, ky, amp, ph in self._waves:
+            h = h + amp * np.sin(kx * x + ky * y + ph)
+        if len(self._drain_y):
+            d = np.min(np.abs(y[..., None] - self._drain_y), axis=-1)
+            h = h - self._drain_depth * np.exp(-((d / 0.5) ** 2))
+        return h
+
+    def ground_code(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Raster code (G_*) of the ground at world (x, y); terrain outside the raster."""
+        ox, oy = self._raster_origin
+        i = np.floor((np.asarray(y) - oy) / self._raster_cell).astype(np.int64)
+        j = np.floor((np.asarray(x) - ox) / self._raster_cell).astype(np.int64)
+        ok = (i >= 0) & (i < self._raster.shape[0]) & (j >= 0) & (j < self._raster.shape[1])
+        out = np.full(np.shape(x), G_TERRAIN, np.uint8)
+        out[ok] = self._raster[i[ok], j[ok]]
+        return out
+
+    def inside(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        x0, x1, y0, y1 = self.bounds
+        xy = np.asarray(xy)
+        return ((xy[..., 0] >= x0 - margin) & (xy[..., 0] <= x1 + margin)
+                & (xy[..., 1] >= y0 - margin) & (xy[..., 1] <= y1 + margin))
+
+
+# ---------------------------------------------------------------------------------------------
+# building blocks
+# ---------------------------------------------------------------------------------------------
+
+class _Builder:
+    def __init__(self, world_h) -> None:
+        self.parts: list[Mesh] = []
+        self.footprints: list[tuple[str, np.ndarray]] = []
+        self.h = world_h
+
+    def add(self, mesh: Mesh, kind: str | None = None) -> None:
+        self.parts.append(mesh)
+        if kind is not None:
+            lo, hi = mesh.bounds()
+            self.footprints.append((kind, np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]],
+                                                    [lo[0], hi[1]]])))
+
+    def grounded_box(self, x0: float, x1: float, y0: float, y1: float, height: float, sem: int,
+                     refl: float, kind: str | None = None, sink: float = 0.3) -> None:
+        """Box on the ground from x0..x1, y0..y1 rising ``height`` above the ground's highest point."""
+        xs = np.array([x0, x1, x0, x1, (x0 + x1) / 2])
+        ys = np.array([y0, y0, y1, y1, (y0 + y1) / 2])
+        hz = self.h(xs, ys)
+        lo, top = hz.min() - sink, hz.max() + height
+        self.add(box(((x0 + x1) / 2, (y0 + y1) / 2, (lo + top) / 2), (x1 - x0, y1 - y0, top - lo), sem, refl),
+                 kind)
+
+    def kerbed_strip(self, x0: float, x1: float, y0: float, y1: float, kerb: float, sem: int, refl: float,
+                     seg: float = 4.0, kind: str = "island") -> None:
+        """A raised strip (island, sidewalk) cut into segments so that its top follows the ground."""
+        long_x = (x1 - x0) >= (y1 - y0)
+        a0, a1 = (x0, x1) if long_x else (y0, y1)
+        n = max(1, int(np.ceil((a1 - a0) / seg)))
+        edges = np.linspace(a0, a1, n + 1)
+        for s0, s1 in zip(edges[:-1], edges[1:], strict=True):
+            if long_x:
+                self.grounded_box(s0, s1, y0, y1, kerb, sem, refl, None, sink=0.2)
+            else:
+                self.grounded_box(x0, x1, s0, s1, kerb, sem, refl, None, sink=0.2)
+        self.footprints.append((kind, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])))
+
+    def pole(self, x: float, y: float, height: float, arm_yaw: float) -> None:
+        z = float(self.h(x, y))
+        self.add(cylinder((x, y, z + height / 2 - 0.2), 0.11, height + 0.4, sk.POLE, METAL, sides=8), "pole")
+        self.add(box((x, y, z + 0.3), (0.4, 0.4, 0.6), sk.POLE, CONCRETE))  # foundation
+        c, s = np.cos(arm_yaw), np.sin(arm_yaw)
+        self.add(box((x + 0.7 * c, y + 0.7 * s, z + height - 0.1), (1.4, 0.1, 0.08), sk.POLE, METAL, yaw=arm_yaw))
+        self.add(box((x + 1.3 * c, y + 1.3 * s, z + height - 0.22), (0.6, 0.3, 0.14), sk.POLE, METAL, yaw=arm_yaw))
+
+    def sign(self, x: float, y: float, yaw: float, height: float = 2.4) -> None:
+        z = float(self.h(x, y))
+        self.add(cylinder((x, y, z + height / 2 - 0.2), 0.04, height + 0.4, sk.POLE, METAL, sides=6), "sign")
+        self.add(box((x, y, z + height + 0.05), (0.05, 0.65, 0.65), sk.TRAFFIC_SIGN, 0.9, yaw=yaw))
+
+    def bollard(self, x: float, y: float) -> None:
+        z = float(self.h(x, y))
+        self.add(cylinder((x, y, z + 0.4), 0.09, 1.1, sk.POLE, 0.55, sides=8), "bollard")
+
+    def fence(self, p0: np.ndarray, p1: np.ndarray, spacing: float, height: float, rng: np.random.Generator,
+              wall: bool = False) -> None:
+        p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+        d = p1 - p0
+        length = float(np.hypot(*d))
+        yaw = float(np.arctan2(d[1], d[0]))
+        n = max(1, int(round(length / spacing)))
+        if wall:  # low concrete wall in segments following the ground
+            for k in range(n):
+                a, b = p0 + d * k / n, p0 + d * (k + 1) / n
+                m = (a + b) / 2
+                z = float(self.h(m[0], m[1]))
+                self.add(box((m[0], m[1], z + height / 2 - 0.1), (length / n + 0.02, 0.25, height + 0.2),
+                             sk.FENCE, CONCRETE, yaw=yaw))
+            self.footprints.append(("fence", np.array([p0, p1])))
+            return
+        for k in range(n + 1):
+            q = p0 + d * k / n
+            z = float(self.h(q[0], q[1]))
+            self.add(box((q[0], q[1], z + height / 2 - 0.1), (0.08, 0.08, height + 0.2), sk.FENCE, METAL, yaw=yaw))
+        for k in range(n):
+            a, b = p0 + d * k / n, p0 + d * (k + 1) / n
+            m = (a + b) / 2
+            z = float(self.h(m[0], m[1]))
+            for zz in (0.15, height - 0.05):
+                self.add(box((m[0], m[1], z + zz), (length / n, 0.05, 0.06), sk.FENCE, METAL, yaw=yaw))
+            # mesh panel: a thin slab, half of the panels (lidar sees through chain-link at an angle)
+            if rng.random() < 0.5:
+                self.add(box((m[0], m[1], z + height / 2 + 0.05), (length / n - 0.1, 0.02, height - 0.3),
+                             sk.FENCE, 0.3, yaw=yaw))
+        self.footprints.append(("fence", np.array([p0, p1])))
+
+    def shelter(self, x: float, y: float, yaw: float, length: float) -> None:
+        """Shopping-cart shelter: posts, roof, back wall."""
+        z = float(self.h(x, y))
+        c, s = np.cos(yaw), np.sin(yaw)
+        for u in (-length / 2, length / 2):
+            for v in (-1.1, 1.1):
+                px, py = x + u * c - v * s, y + u * s + v * c
+                self.add(box((px, py, z + 1.1), (0.1, 0.1, 2.4), sk.OTHER_STRUCTURE, METAL))
+        self.add(box((x, y, z + 2.3), (length + 0.3, 2.6, 0.08), sk.OTHER_STRUCTURE, 0.5, yaw=yaw), "shelter")
+        self.add(box((x + 1.1 * s, y - 1.1 * c, z + 1.2), (length, 0.04, 1.6), sk.OTHER_STRUCTURE, 0.35, yaw=yaw))
+
+    def building(self, x0: float, x1: float, y0: float, y1: float, height: float, facade: str,
+                 rng: np.random.Generator, entrance: float | None) -> None:
+        """Block with facade relief on side ``facade`` ("south" or "west"): pillars, a recessed glass
+        entrance with canopy, window bands, signs; a parapet on the roof."""
+        self.grounded_box(x0, x1, y0, y1, height, sk.BUILDING, BRICK, "building", sink=0.5)
+        self.grounded_box(x0 - 0.15, x1 + 0.15, y0 - 0.15, y1 + 0.15, 0.0, sk.BUILDING, CONCRETE, sink=0.0)
+        zt = float(self.h(np.array([x0, x1]), np.array([y0, y1])).max()) + height
+        self.add(box(((x0 + x1) / 2, (y0 + y1) / 2, zt + 0.5), (x1 - x0 + 0.3, y1 - y0 + 0.3, 1.0),
+                     sk.BUILDING, CONCRETE))  # parapet (a slab slightly larger than the block)
+        if facade == "south":
+            along0, along1, fixed, out = x0, x1, y0, -1.0
+        else:
+            along0, along1, fixed, out = y0, y1, x0, -1.0
+
+        def at(u: float, v: float) -> tuple[float, float]:  # u along the facade, v outward distance
+            return (u, fixed + out * v) if facade == "south" else (fixed + out * v, u)
+
+        spacing = rng.uniform(5.0, 7.5)
+        n = int((along1 - along0) / spacing)
+        for k in range(1, n):
+            u = along0 + k * (along1 - along0) / n
+            if entrance is not None and abs(u - entrance) < 5.0:
+                continue
+            cx, cy = at(u, 0.25)
+            sz = (0.6, 0.5, height) if facade == "south" else (0.5, 0.6, height)
+            zb = float(self.h(cx, cy))
+            self.add(box((cx, cy, zb + height / 2 - 0.2), (sz[0], sz[1], height + 0.4), sk.BUILDING, CONCRETE))
+        # window band between pillars (glass, slightly proud) and a cornice
+        mid = (along0 + along1) / 2
+        for v, zc, hh, refl, dz in ((0.06, 1.6, 2.0, GLASS, 0.0), (0.35, height - 0.6, 0.5, CONCRETE, 0.0)):
+            cx, cy = at(mid, v)
+            length = along1 - along0 - 1.0
+            sz = (length, 0.12, hh) if facade == "south" else (0.12, length, hh)
+            zb = float(self.h(cx, cy))
+            self.add(box((cx, cy, zb + zc + dz), sz, sk.BUILDING, refl))
+        if entrance is not None:
+            w = rng.uniform(7.0, 10.0)
+            # glass vestibule proud of the facade, canopy above on two columns, sign above the canopy
+            cx, cy = at(entrance, 1.5)
+            zb = float(self.h(cx, cy))
+            sz = (w, 3.0, 3.0) if facade == "south" else (3.0, w, 3.0)
+            self.add(box((cx, cy, zb + 1.5), sz, sk.BUILDING, GLASS), "entrance")
+            cx, cy = at(entrance, 3.5)
+            sz = (w + 4.0, 7.0, 0.35) if facade == "south" else (7.0, w + 4.0, 0.35)
+            self.add(box((cx, cy, zb + 4.0), sz, sk.BUILDING, 0.55))
+            for side in (-1, 1):
+                px, py = at(entrance + side * (w / 2 + 1.5), 6.5)
+                self.add(cylinder((px, py, zb + 2.0), 0.2, 4.2, sk.BUILDING, CONCRETE, sides=8))
+            cx, cy = at(entrance, 0.4)
+            sz = (w + 2.0, 0.5, 1.4) if facade == "south" else (0.5, w + 2.0, 1.4)
+            self.add(box((cx, cy, zb + min(height - 1.0, 5.6)), sz, sk.BUILDING, 0.85))  # shop sign
+            for k in range(int(rng.integers(1, 3))):  # advert boards on the facade
+                u = entrance + (-1) ** k * rng.uniform(9.0, 16.0)
+                if along0 + 2 < u < along1 - 2:
+                    cx, cy = at(u, 0.55)
+                    sz = (2.4, 0.15, 1.6) if facade == "south" else (0.15, 2.4, 1.6)
+                    self.add(box((cx, cy, zb + 2.8), sz, sk.BUILDING, 0.7))
+
+
+# ---------------------------------------------------------------------------------------------
+# the world
+# ---------------------------------------------------------------------------------------------
+
+def build_world(seed: int, cfg) -> World:
+    """The static world of ``seed`` (``cfg`` is the full Config; uses ``cfg.sim.world``)."""
+    wc = cfg.sim.world
+    rng = rng_for(seed, 1)
+    W, H = wc.size_m
+    x0, x1, y0, y1 = -W / 2, W / 2, -H / 2, H / 2
+    margin = wc.ground_margin_m
+    ext = (x0 - margin, x1 + margin, y0 - margin, y1 + margin)
+
+    # ---- ground height model
+    g = rng.uniform(-1, 1, 2)
+    slope = g / max(1e-9, np.hypot(*g)) * rng.uniform(0.3, 1.0) * wc.slope_max
+    waves = []
+    for wl in (7.0, 11.0, 19.0, 31.0, 47.0):
+        th = rng.uniform(0, np.pi)
+        k = 2 * np.pi / (wl * rng.uniform(0.85, 1.15))
+        waves.append([k * np.cos(th), k * np.sin(th), wc.relief_m * rng.uniform(0.3, 1.0) * (wl / 30) ** 0.5,
+                      rng.uniform(0, 2 * np.pi)])
+    world = World(seed=seed, bounds=(x0, x1, y0, y1), ground_extent=ext, slots=[], lanes_y=[], cross_x=[],
+                  entrance_x=0.0, street_y=0.0, nodes=np.zeros((0, 2)), edges=[], outside_nodes=[],
+                  static=Mesh.empty(), ground=Mesh.empty(), trees=[], bushes=[], day_spots={}, walk_paths=[],
+                  _slope=slope, _waves=np.asarray(waves))
+
+    # ---- north-south layout
+    facade_y = y1 - rng.uniform(6.0, 10.0)
+    n_mod = int(rng.integers(wc.modules[0], wc.modules[1] + 1))
+    sw, lane, isl, (slot_w, slot_d), aisle = wc.sidewalk_m, wc.lane_m, wc.island_m, wc.slot_m, wc.aisle_m
+    y = facade_y - sw
+    front_y = y - lane / 2
+    y -= lane
+    islands_y: list[tuple[float, float]] = [(y - isl, y)]
+    y -= isl
+    rows: list[tuple[float, float, int]] = []  # (y of the slot row's aisle edge, direction to aisle, row)
+    aisles: list[float] = []
+    for m in range(n_mod):
+        rows.append((y - slot_d, -1, 2 * m))  # row A: y-slot_d .. y, aisle below
+        y -= slot_d
+        aisles.append(y - aisle / 2)
+        y -= aisle
+        rows.append((y, +1, 2 * m + 1))  # row B: y-slot_d .. y, aisle above
+        y -= slot_d
+        if m < n_mod - 1:
+            islands_y.append((y - isl, y))
+            y -= isl
+    islands_y.append((y - 1.5, y))  # kerb strip south of the last row
+    y -= 1.5
+    perim_y = y - lane / 2
+    y -= lane
+    south_y = y
+    world._drain_y = np.array(aisles + [front_y, perim_y])
+    world._drain_depth = wc.drain_depth_m
+
+    cx_w, cx_e = x0 + lane / 2 + 1.0, x1 - lane / 2 - 1.0
+    cross = [cx_w, cx_e]
+    if rng.random() < wc.middle_aisle:
+        cross.insert(1, rng.uniform(-0.15, 0.15) * W)
+    entrance_x = cross[-1] if rng.random() < 0.6 else cross[0]
+    street_y = south_y - rng.uniform(38.0, 50.0)
+    world.lanes_y = [front_y, *aisles, perim_y]
+    world.cross_x = cross
+    world.entrance_x = entrance_x
+    world.street_y = street_y
+
+    # ---- ground raster
+    cell = wc.label_cell_m
+    rx0, ry0 = x0 - 20.0, street_y - 12.0
+    nx, ny = int((x1 + 45.0 - rx0) / cell), int((y1 + 5.0 - ry0) / cell)
+    raster = np.full((ny, nx), G_TERRAIN, np.uint8)
+
+    def paint(a0: float, a1: float, b0: float, b1: float, code: int) -> None:
+        j0, j1 = int(np.clip((a0 - rx0) / cell, 0, nx)), int(np.clip((a1 - rx0) / cell, 0, nx))
+        i0, i1 = int(np.clip((b0 - ry0) / cell, 0, ny)), int(np.clip((b1 - ry0) / cell, 0, ny))
+        raster[i0:i1, j0:j1] = code
+
+    paint(x0, x1, south_y, facade_y, G_PARKING)
+    paint(x0, x1, front_y - lane / 2, front_y + lane / 2, G_ROAD)
+    paint(x0, x1, perim_y - lane / 2, perim_y + lane / 2, G_ROAD)
+    for ay in aisles:
+        paint(x0, x1, ay - aisle / 2, ay + aisle / 2, G_ROAD)
+    for cx in cross:
+        paint(cx - lane / 2, cx + lane / 2, perim_y, front_y, G_ROAD)
+    paint(entrance_x - lane / 2, entrance_x + lane / 2, street_y, perim_y, G_ROAD)
+    paint(rx0, x1 + 45.0, street_y - 4.0, street_y + 4.0, G_ROAD)
+    paint(rx0, x1 + 45.0, street_y + 4.0, street_y + 6.0, G_PAVED)
+    paint(rx0, x1 + 45.0, street_y - 6.0, street_y - 4.0, G_PAVED)
+
+    # ---- slots (blocks between the cross aisles)
+    blocks = []
+    for a, b in zip(cross[:-1], cross[1:], strict=True):
+        blocks.append((a + lane / 2 + 0.5, b - lane / 2 - 0.5))
+    for ya, direction, row in rows:
+        for bx0, bx1 in blocks:
+            n = int((bx1 - bx0) // slot_w)
+            off = bx0 + ((bx1 - bx0) - n * slot_w) / 2
+            for k in range(n):
+                sx = off + (k + 0.5) * slot_w
+                sy = ya + slot_d / 2
+                world.slots.append(Slot(sx, sy, -np.pi / 2 if direction < 0 else np.pi / 2, row))
+            for k in range(n + 1):  # slot lines
+                lx = off + k * slot_w
+                paint(lx - 0.06, lx + 0.06, ya + 0.3, ya + slot_d, G_MARKING)
+            edge = ya if direction < 0 else ya + slot_d
+            paint(off, off + n * slot_w, edge - 0.06, edge + 0.06, G_MARKING)
+    for ay in aisles + [front_y, perim_y]:  # dashed centre lines
+        for lx in np.arange(x0 + 2.0, x1 - 2.0, 6.0):
+            paint(lx, lx + 3.0, ay - 0.06, ay + 0.06, G_MARKING)
+    world._raster, world._raster_origin, world._raster_cell = raster, (rx0, ry0), cell
+
+    # ---- ground mesh
+    gc = wc.ground_cell_m
+    gx = np.arange(ext[0], ext[1] + gc / 2, gc)
+    gy = np.arange(ext[2], min(ext[3], facade_y + 60.0) + gc / 2, gc)
+    gy = np.arange(min(ext[2], street_y - 80.0), gy[-1] + gc / 2, gc)
+    GX, GY = np.meshgrid(gx, gy)
+    GZ = world.height(GX, GY) + rng.normal(0.0, wc.roughness_m, GX.shape)
+    world.ground = grid(gx, gy, GZ, sk.ROAD, 0.15)
+    world.ground_extent = (float(gx[0]), float(gx[-1]), float(gy[0]), float(gy[-1]))
+
+    b = _Builder(world.height)
+    # ---- supermarket and sidewalk
+    bx0 = x0 + rng.uniform(2.0, 18.0)
+    bx1 = x1 - rng.uniform(2.0, 22.0)
+    bh = rng.uniform(*wc.building_height_m)
+    ent = rng.uniform(bx0 + 0.3 * (bx1 - bx0), bx0 + 0.7 * (bx1 - bx0))
+    b.building(bx0, bx1, facade_y, facade_y + rng.uniform(35.0, 50.0), bh, "south", rng, ent)
+    b.kerbed_strip(x0 - 2.0, x1 + 2.0, facade_y - sw, facade_y, wc.kerb_m, sk.SIDEWALK, 0.28, seg=5.0,
+                   kind="sidewalk")
+    # second building beside the lot (east or west), facing the lot; a kiosk on the other side maybe
+    east = entrance_x > 0 if rng.random() < 0.5 else entrance_x <= 0
+    w2 = rng.uniform(12.0, 20.0)
+    y2a, y2b = rng.uniform(south_y + 5.0, aisles[-1]), rng.uniform(front_y, facade_y)
+    h2 = rng.uniform(4.5, 7.0)
+    if east:
+        b.grounded_box(x1 + 4.0, x1 + 4.0 + w2, y2a, y2b, h2, sk.BUILDING, BRICK, "building", sink=0.5)
+        fx = x1 + 4.0
+    else:
+        b.grounded_box(x0 - 4.0 - w2, x0 - 4.0, y2a, y2b, h2, sk.BUILDING, BRICK, "building", sink=0.5)
+        fx = x0 - 4.0
+    for yy in np.arange(y2a + 3.0, y2b - 2.0, rng.uniform(4.0, 6.0)):  # pillars / downpipes on its facade
+        zb = float(world.height(fx, yy))
+        b.add(box((fx - 0.2 if east else fx + 0.2, yy, zb + h2 / 2), (0.4, 0.5, h2 + 0.4), sk.BUILDING, CONCRETE))
+    zb = float(world.height(fx, (y2a + y2b) / 2))
+    b.add(box((fx - 1.2 if east else fx + 1.2, (y2a + y2b) / 2, zb + 3.0), (2.4, rng.uniform(4, 8), 0.3),
+              sk.BUILDING, 0.5))  # its canopy
+    if rng.random() < 0.7:  # kiosk / recycling container block on the opposite side
+        kx = x0 - 6.0 if east else x1 + 6.0
+        ky = rng.uniform(south_y + 8.0, front_y - 5.0)
+        b.grounded_box(kx - 2.5, kx + 2.5, ky - 4.0, ky + 4.0, rng.uniform(2.5, 3.5), sk.BUILDING, 0.4, "building")
+
+    # ---- islands: kerbs, poles, trees, shelters
+    trees: list[Tree] = []
+    pole_h = rng.uniform(7.0, 9.0)
+    shelters_left = int(rng.integers(2, 4))
+    for iy0, iy1 in islands_y:
+        grassy = rng.random() < 0.6
+        for bx0_, bx1_ in blocks:
+            b.kerbed_strip(bx0_, bx1_, iy0, iy1, wc.kerb_m, sk.TERRAIN if grassy else sk.SIDEWALK,
+                           0.3 if grassy else 0.27, seg=5.0)
+            ymid = (iy0 + iy1) / 2
+            if iy1 - iy0 < 2.0:
+                continue
+            n_p = max(1, int((bx1_ - bx0_) / wc.pole_spacing_m))
+            pxs = np.linspace(bx0_, bx1_, n_p + 2)[1:-1] + rng.uniform(-1.0, 1.0, n_p)
+            for px in pxs:
+                b.pole(float(px), ymid, pole_h, float(rng.choice([0.0, np.pi])) + np.pi / 2)
+            tx = bx0_ + rng.uniform(2.0, 5.0)
+            while tx < bx1_ - 2.0:
+                if np.min(np.abs(pxs - tx)) > 2.5 and rng.random() < 0.8:
+                    trees.append(Tree(tx, ymid + rng.uniform(-0.2, 0.2), rng.uniform(1.8, 2.8),
+                                      rng.uniform(0.12, 0.22), rng.uniform(1.4, 2.6), rng.uniform(2.0, 3.6)))
+                tx += wc.tree_spacing_m * rng.uniform(0.7, 1.3)
+            if shelters_left and rng.random() < 0.5 and bx1_ - bx0_ > 20:
+                sx = rng.uniform(bx0_ + 6.0, bx1_ - 6.0)
+                if min(abs(t.x - sx) for t in trees[-6:] or [Tree(1e9, 0, 0, 0, 0, 0)]) < 3.5:
+                    trees = [t for t in trees if not (abs(t.x - sx) < 3.5 and abs(t.y - ymid) < 2.0)]
+                b.shelter(sx, ymid, 0.0, rng.uniform(4.0, 7.0))
+                shelters_left -= 1
+    # ---- border: fences, wall, trees along the south and the sides; bushes along the sidewalk
+    gap = (entrance_x - lane / 2 - 1.0, entrance_x + lane / 2 + 1.0)
+    fh = rng.uniform(1.2, 1.9)
+    fy = south_y - 1.0
+    b.fence((x0 - 1.0, fy), (gap[0], fy), wc.fence_post_m, fh, rng)
+    b.fence((gap[1], fy), (x1 + 1.0, fy), wc.fence_post_m, fh, rng)
+    side_x = x0 - 1.0 if east else x1 + 1.0
+    b.fence((side_x, fy), (side_x, front_y - lane / 2), wc.fence_post_m, rng.uniform(0.7, 1.0), rng,
+            wall=rng.random() < 0.6)
+    for tx in np.arange(x0 + 3.0, x1 - 3.0, wc.tree_spacing_m * rng.uniform(0.9, 1.4)):
+        if gap[0] - 3 < tx < gap[1] + 3:
+            continue
+        trees.append(Tree(float(tx), fy - rng.uniform(2.5, 4.0), rng.uniform(2.0, 3.5), rng.uniform(0.15, 0.3),
+                          rng.uniform(2.0, 3.2), rng.uniform(2.5, 4.5)))
+    bushes: list[tuple[float, float, float, float]] = []
+    for bxx in np.arange(bx0 + 2.0, bx1 - 2.0, rng.uniform(3.0, 5.0)):
+        if abs(bxx - ent) > 9.0 and rng.random() < 0.6:
+            bushes.append((float(bxx), facade_y - sw + 1.0, rng.uniform(0.6, 1.1), rng.uniform(0.7, 1.3)))
+    for tyy in np.arange(south_y + 3.0, front_y - 3.0, rng.uniform(3.0, 6.0)):
+        bushes.append((side_x + (-2.0 if side_x < 0 else 2.0), float(tyy), rng.uniform(0.8, 1.5),
+                       rng.uniform(0.8, 1.6)))
+    # bollards in front of the entrance, signs at the entrance road and the cross aisles
+    for bxx in np.arange(ent - 8.0, ent + 8.01, 1.6):
+        b.bollard(float(bxx), facade_y - sw + 0.3)
+    b.sign(entrance_x + lane / 2 + 0.8, south_y - 3.0, 0.0)
+    b.sign(entrance_x - lane / 2 - 0.8, street_y + 7.0, 0.0)
+    for cx in cross:
+        b.sign(cx + lane / 2 + 0.6, front_y - lane / 2 - 0.6, np.pi / 2)
+    # street outside: houses south of it, trees along it, light poles
+    for k in range(wc.outside_houses):
+        hx = rng.uniform(x0 - 10.0, x1 + 35.0)
+        hw, hd = rng.uniform(8.0, 16.0), rng.uniform(8.0, 12.0)
+        hy = street_y - 8.0 - rng.uniform(2.0, 10.0)
+        if abs(hx - entrance_x) < hw / 2 + 6 or any(abs(hx - t.x) < 1 for t in trees):
+            continue
+        b.grounded_box(hx - hw / 2, hx + hw / 2, hy - hd, hy, rng.uniform(5.0, 9.0), sk.BUILDING, BRICK, "building")
+        _ = k
+    for tx in np.arange(x0 - 15.0, x1 + 40.0, wc.tree_spacing_m * 1.4):
+        if abs(tx - entrance_x) > 8:
+            trees.append(Tree(float(tx), street_y + 6.5, rng.uniform(2.0, 3.0), rng.uniform(0.15, 0.25),
+                              rng.uniform(1.8, 2.8), rng.uniform(2.5, 4.0)))
+    for px in np.arange(x0 - 10.0, x1 + 40.0, 30.0):
+        b.pole(float(px), street_y - 5.0, pole_h, np.pi / 2)
+    # tree trunks are static for every day; crowns (foliage) are built per day
+    for t in trees:
+        z = float(world.height(t.x, t.y))
+        b.add(cylinder((t.x, t.y, z + t.trunk_h / 2 - 0.1), t.trunk_r, t.trunk_h + 0.2 + t.crown_h * 0.3,
+                       sk.TRUNK, BARK, sides=7), "tree")
+    world.trees, world.bushes = trees, bushes
+    world.static = concat(b.parts)
+    world.footprints = b.footprints
+
+    # ---- candidate spots for changeable things (per day): sidewalk, island ends, near shelters
+    spots = []
+    for sx in np.arange(bx0 + 1.0, bx1 - 1.0, 1.3):
+        spots.append((sx, facade_y - sw + rng.uniform(1.6, 3.4), rng.uniform(0, 2 * np.pi)))
+    for iy0, iy1 in islands_y:
+        for bx0_, bx1_ in blocks:
+            for sx in (bx0_ + 0.8, bx1_ - 0.8):
+                spots.append((sx, (iy0 + iy1) / 2, rng.uniform(0, 2 * np.pi)))
+    world.day_spots = {"sidewalk": np.asarray(spots)}
+
+    # ---- drive graph: lanes x cross aisles, entrance road, street
+    nodes, idx = [], {}
+    for li, ly in enumerate(world.lanes_y):
+        for ci, cx in enumerate(cross):
+            idx[(li, ci)] = len(nodes)
+            nodes.append((cx, ly))
+    edges = []
+    for li in range(len(world.lanes_y)):
+        for ci in range(len(cross) - 1):
+            edges.append((idx[(li, ci)], idx[(li, ci + 1)]))
+    for ci in range(len(cross)):
+        for li in range(len(world.lanes_y) - 1):
+            edges.append((idx[(li, ci)], idx[(li + 1, ci)]))
+    ent_ci = cross.index(entrance_x)
+    n_gate = len(nodes)
+    nodes.append((entrance_x, street_y))
+    edges.append((idx[(len(world.lanes_y) - 1, ent_ci)], n_gate))
+    outside = [n_gate]
+    for dx in (-1, 1):
+        prev = n_gate
+        for k in (1, 2):
+            nodes.append((entrance_x + dx * 30.0 * k, street_y))
+            edges.append((prev, len(nodes) - 1))
+            outside.append(len(nodes) - 1)
+            prev = len(nodes) - 1
+    world.nodes = np.asarray(nodes, np.float64)
+    world.edges = edges
+    world.outside_nodes = outside
+    # pedestrian paths: from the aisles' edges to the sidewalk along the cross aisles' edges
+    paths = []
+    for ay in aisles:
+        for cx in cross:
+            paths.append(np.array([[cx + lane / 2 - 0.8, ay], [cx + lane / 2 - 0.8, facade_y - sw - 0.7]]))
+        paths.append(np.array([[x0 + 6.0, ay + aisle / 2 - 0.9], [x1 - 6.0, ay + aisle / 2 - 0.9]]))
+    paths.append(np.array([[bx0 + 1.0, facade_y - 1.8], [bx1 - 1.0, facade_y - 1.8]]))
+    world.walk_paths = paths
+    return world
+
+
+# ---------------------------------------------------------------------------------------------
+# per-day changeable things
+# ---------------------------------------------------------------------------------------------
+
+def _bin(x: float, y: float, z: float, yaw: float, rng: np.random.Generator) -> Mesh:
+    c = rng.uniform(0.2, 0.6)
+    return concat([box((x, y, z + 0.5), (0.6, 0.7, 1.0), sk.OTHER_OBJECT, c, yaw=yaw),
+                   box((x, y, z + 1.04), (0.66, 0.76, 0.08), sk.OTHER_OBJECT, c, yaw=yaw)])
+
+
+def _trolley(x: float, y: float, z: float, yaw: float) -> Mesh:
+    parts = [box((x, y, z + 0.7), (0.9, 0.55, 0.42), sk.OTHER_OBJECT, METAL, yaw=yaw)]
+    c, s = np.cos(yaw), np.sin(yaw)
+    for u in (-0.35, 0.35):
+        for v in (-0.22, 0.22):
+            parts.append(box((x + u * c - v * s, y + u * s + v * c, z + 0.25), (0.04, 0.04, 0.5),
+                             sk.OTHER_OBJECT, METAL))
+    parts.append(box((x - 0.5 * c, y - 0.5 * s, z + 1.0), (0.04, 0.55, 0.04), sk.OTHER_OBJECT, 0.5, yaw=yaw))
+    return concat(parts)
+
+
+def _aframe(x: float, y: float, z: float, yaw: float) -> Mesh:
+    return box((x, y, z + 0.5), (0.35, 0.7, 1.0), sk.TRAFFIC_SIGN, 0.85, yaw=yaw)
+
+
+def day_mesh(world: World, day, seed: int) -> Mesh:
+    """What changes by day in the static world: foliage volume, bins, trolleys, A-frame signs, a
+    stack of pallets by the entrance."""
+    rng = rng_for(seed, 2, day.day)
+    parts = []
+    for t in world.trees:
+        z = float(world.height(t.x, t.y))
+        r = t.crown_r * day.foliage_scale
+        hz = t.crown_h * day.foliage_scale
+        parts.append(ellipsoid((t.x, t.y, z + t.trunk_h + hz / 2 - 0.2), (r, r, hz / 2), sk.VEGETATION, LEAVES,
+                               rng=rng, bumpiness=0.18, rings=6, segments=10))
+    for bx, by, br, bh in world.bushes:
+        z = float(world.height(bx, by))
+        s = day.foliage_scale
+        parts.append(ellipsoid((bx, by, z + bh * s / 2), (br * s, br * s * 0.8, bh * s / 2), sk.VEGETATION,
+                               LEAVES, rng=rng, bumpiness=0.2, rings=5, segments=8))
+    spots = world.day_spots["sidewalk"]
+    n = min(len(spots), day.bins + day.trolleys + day.signs)
+    pick = rng.choice(len(spots), size=n, replace=False)
+    for k, i in enumerate(pick):
+        x, y, yaw = spots[i]
+        z = float(world.height(x, y)) + 0.13
+        if k < day.bins:
+            parts.append(_bin(x, y, z, yaw, rng))
+        elif k < day.bins + day.trolleys:
+            parts.append(_trolley(x, y, z, yaw))
+        else:
+            parts.append(_aframe(x, y, z, yaw))
+    return concat(parts)

@@ -1,0 +1,150 @@
+"""Map store: round trip, R*Tree submap queries, one transaction per session, version/corruption errors,
+a writer killed with SIGKILL mid-session leaves the earlier sessions readable."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slam_movable.errors import MapStoreError
+from slam_movable.mapping.store import MapStore, decode_cloud, encode_cloud
+from slam_movable.types import make_pose
+
+
+def add_session(store: MapStore, name: str, n: int, seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    edges = []
+    with store.session_writer(name, day="d1", sensor="HDL-64E", pose_source="dgps") as w:
+        for i in range(n):
+            e = rng.normal(size=(50 + i, 3)).astype(np.float32)
+            edges.append(e)
+            pose = make_pose(t=[2.0 * i, 0.0, 0.0])
+            w.add_keyframe(i, 0.1 * i, pose, {"edge": e, "surface": rng.normal(size=(30, 3))}, dgps=pose)
+            if i:
+                w.add_factor("odometry", i - 1, i, np.eye(4).ravel(), np.full(6, 0.01))
+    return edges
+
+
+def test_round_trip_and_rtree(tmp_path):
+    path = tmp_path / "map.db"
+    with MapStore(path, create=True) as store:
+        edges = add_session(store, "day1", 10)
+    with MapStore(path) as store:
+        (s,) = store.sessions()
+        assert (s.name, s.letter, s.keyframes, s.pose_source) == ("day1", "a", 10, "dgps")
+        near = store.keyframes_near(6.5, 0.0, 3.0)
+        assert [k.idx for k in near] == [3, 4, 2]  # x = 6, 8, 4 within 3 m, nearest first
+        clouds = store.clouds([near[0].id], ("edge",))
+        np.testing.assert_array_equal(clouds[near[0].id]["edge"], edges[3])
+        assert "surface" not in clouds[near[0].id]
+        kf = store.keyframes(s.id)[5]
+        np.testing.assert_allclose(kf.pose[:3, 3], [10.0, 0, 0])
+        np.testing.assert_allclose(kf.dgps, kf.pose)
+        assert len(store.factors(s.id)) == 9
+
+
+def test_cloud_codec_is_lossless_and_compresses():
+    xyz = np.round(np.random.default_rng(0).normal(size=(5000, 3)) * 10, 2).astype(np.float32)
+    n, blob = encode_cloud(xyz)
+    np.testing.assert_array_equal(decode_cloud(n, blob), xyz)
+    assert len(blob) < xyz.nbytes
+
+
+def test_session_rolled_back_on_error_keeps_earlier(tmp_path):
+    path = tmp_path / "map.db"
+    with MapStore(path, create=True) as store:
+        add_session(store, "day1", 3)
+        with pytest.raises(RuntimeError), store.session_writer("day2") as w:
+            w.add_keyframe(0, 0.0, np.eye(4), {"edge": np.zeros((5, 3))})
+            raise RuntimeError("crash in the middle")
+        assert [s.name for s in store.sessions()] == ["day1"]
+        assert len(store.keyframes()) == 3
+        with pytest.raises(MapStoreError, match="already in the map"), store.session_writer("day1"):
+            pass
+        add_session(store, "day2", 2)
+        assert [s.letter for s in store.sessions()] == ["a", "b"]
+
+
+def digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_other_schema_version_fails_and_touches_nothing(tmp_path):
+    path = tmp_path / "map.db"
+    with MapStore(path, create=True) as store:
+        add_session(store, "day1", 2)
+    con = sqlite3.connect(path)
+    con.execute("UPDATE meta SET value='99' WHERE key='schema_version'")
+    con.commit()
+    con.close()
+    before = digest(path)
+    with pytest.raises(MapStoreError, match=r"schema version 99.*version 1"):
+        MapStore(path)
+    assert digest(path) == before
+
+
+GARBAGE = [b"this is not a database" * 100, b"SQLite format 3\x00" + b"\xff" * 4000]
+
+
+@pytest.mark.parametrize("content", GARBAGE)
+def test_corrupt_file_fails_and_touches_nothing(tmp_path, content):
+    path = tmp_path / "map.db"
+    path.write_bytes(content)
+    before = digest(path)
+    with pytest.raises(MapStoreError, match="map"):
+        MapStore(path)
+    with pytest.raises(MapStoreError):
+        MapStore(path, create=True)
+    assert digest(path) == before
+
+
+def test_missing_file_and_foreign_sqlite(tmp_path):
+    with pytest.raises(MapStoreError, match="not found"):
+        MapStore(tmp_path / "none.db")
+    other = tmp_path / "other.db"
+    con = sqlite3.connect(other)
+    con.execute("CREATE TABLE t (x)")
+    con.commit()
+    con.close()
+    with pytest.raises(MapStoreError, match="not a slam-movable map"):
+        MapStore(other)
+
+
+WRITER = """
+import sys, time, numpy as np
+from slam_movable.mapping.store import MapStore
+store = MapStore(sys.argv[1])
+with store.session_writer("day2") as w:
+    for i in range(100000):
+        w.add_keyframe(i, 0.1 * i, np.eye(4), {"edge": np.random.rand(200, 3)})
+        if i == 20:
+            print("writing", flush=True)
+"""
+
+
+def test_sigkill_mid_session_keeps_earlier_sessions(tmp_path):
+    path = tmp_path / "map.db"
+    with MapStore(path, create=True) as store:
+        add_session(store, "day1", 4)
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert proc.stdout.readline().strip() == b"writing"
+    time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    with MapStore(path) as store:
+        assert [s.name for s in store.sessions()] == ["day1"]
+        assert len(store.keyframes()) == 4
+        assert len(store.keyframes_near(0, 0, 100)) == 4
+        add_session(store, "day2", 2)  # and it can be written again
+        assert [s.keyframes for s in store.sessions()] == [4, 2]

@@ -1,0 +1,90 @@
+"""MovableFilter: oracle / none modes, and the paper's fusion (clusters >= 50 points, weighted mean
+probability vs 0.13, 10 cm removal) on a cast scene with a car, a wall and a pole."""
+
+import numpy as np
+import pytest
+
+from slam_movable import labels as sk
+from slam_movable.config import default_config
+from slam_movable.errors import ConfigError, DataError
+from slam_movable.segmentation.filter import MovableFilter, euclidean_clusters, fuse_scores, select_movable
+from slam_movable.segmentation.toy import ToyBox, ToyCylinder, toy_frame
+
+
+@pytest.fixture(scope="module")
+def scene():
+    cfg = default_config()
+    z0 = -cfg.sensor.mount_height_m
+    boxes = [ToyBox((9.0, 3.0, z0 + 0.75), (4.3, 1.8, 1.5), 0.3, sk.CAR),
+             ToyBox((16.0, 0.0, z0 + 2.5), (0.4, 30.0, 5.0), 0.0, sk.BUILDING)]
+    cyl = [ToyCylinder((6.0, -5.0), 0.12, (z0, z0 + 6.0), sk.POLE)]
+    frame = toy_frame(cfg.sensor.elevations_deg, 1000, cfg.sensor.mount_height_m, boxes, cyl, index=3)
+    return cfg, frame
+
+
+def test_oracle_and_none(scene):
+    cfg, frame = scene
+    car = sk.semantic(frame.labels) == sk.CAR
+    res = MovableFilter.from_config(cfg, "oracle")(frame)
+    assert res.mode == "oracle"
+    np.testing.assert_array_equal(res.removed, car)
+    assert len(res.static) == len(frame) - car.sum()
+    assert not np.any(sk.is_movable(res.static.labels))
+    res = MovableFilter.from_config(cfg, "none")(frame)
+    assert not res.removed.any() and len(res.static) == len(frame)
+    bare = frame.select(np.ones(len(frame), bool))
+    bare.labels, bare.boxes = None, None
+    with pytest.raises(DataError, match="#3"):
+        MovableFilter.from_config(cfg, "oracle")(bare)
+    with pytest.raises(ConfigError, match="unknown mode"):
+        MovableFilter.from_config(cfg, "magic")
+    with pytest.raises(ConfigError, match="weights not found"):
+        MovableFilter.from_config(cfg, "learned", weights_dir="/nonexistent")
+
+
+def test_fusion_removes_car_keeps_wall_and_pole(scene):
+    cfg, frame = scene
+    fus = cfg.paper.fusion
+    sem = sk.semantic(frame.labels)
+    car, wall, pole = sem == sk.CAR, sem == sk.BUILDING, sem == sk.POLE
+    assert car.sum() > 300 and pole.sum() > 60 and wall.sum() > 1000
+    rng = np.random.default_rng(0)
+    p_fv = np.where(car, 0.9, 0.02).astype(np.float32)
+    p_bev = np.where(car, 0.8, 0.01).astype(np.float32)
+    # The pole fools the front view only: 0.2 * 0.1 + 0.1 * 0.9 = 0.11 < 0.13 -> rejected.
+    p_fv[pole] = 0.9
+    p_bev[pole] = 0.1
+    # A few wall points fool both views, but they are a cluster of fewer than 50 points.
+    fooled = np.flatnonzero(wall)[:30]
+    p_fv[fooled] = 0.95
+    p_bev[fooled] = 0.95
+    # Five points on the car's near side are missed by both views: they lie within 10 cm of accepted
+    # neighbours (ray spacing ~5 cm there), so the removal radius takes them too.
+    near_side = np.flatnonzero(car & (frame.xyz[:, 0] < 7.5))
+    missed = rng.choice(near_side, 5, replace=False)
+    p_fv[missed] = 0.0
+    p_bev[missed] = 0.0
+    score = fuse_scores(p_fv, p_bev, fus.fv_weight, fus.bev_weight)
+    assert score[pole].max() < fus.cluster_threshold
+    cand = (p_fv >= 0.5) | (p_bev >= 0.5)
+    removed = select_movable(frame.xyz, score, cand, tolerance=cfg.segmentation.cluster_tolerance_m,
+                             min_points=fus.cluster_min_points, threshold=fus.cluster_threshold,
+                             radius=fus.removal_radius_m)
+    assert removed[missed].all()
+    # The car goes, except thin roof strips seen at grazing angles (> 0.5 m apart, < 50 points each).
+    assert removed[car].mean() > 0.95
+    assert not removed[pole].any()
+    assert not removed[wall].any()
+    # Ground right next to the car's bottom lies within 10 cm and goes too, but nothing far away.
+    gone_ground = removed & (sem == sk.ROAD)
+    if gone_ground.any():
+        d = np.linalg.norm(frame.xyz[gone_ground][:, None] - frame.xyz[car][None, ::7], axis=2)
+        assert d.min(axis=1).max() < 0.5
+
+
+def test_fuse_scores_single_view_and_clusters():
+    s = fuse_scores(np.array([0.5, np.nan, 0.5, np.nan]), np.array([0.5, 0.6, np.nan, np.nan]), 0.1, 0.2)
+    np.testing.assert_allclose(s, [0.15, 0.18, 0.15, 0.0], atol=1e-6)
+    xyz = np.array([[0, 0, 0], [0.3, 0, 0], [0.6, 0, 0], [5, 5, 5], [5.2, 5, 5]], float)
+    lab = euclidean_clusters(xyz, 0.5)
+    assert lab[0] == lab[1] == lab[2] and lab[3] == lab[4] and lab[0] != lab[3]

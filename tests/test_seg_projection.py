@@ -1,0 +1,106 @@
+"""Front-view and BEV projections: known points and a known box land in the right pixels / cells and
+come back to the right points."""
+
+import numpy as np
+import pytest
+
+from slam_movable import labels as sk
+from slam_movable.config import default_config
+from slam_movable.errors import DataError
+from slam_movable.segmentation.masks import ground_truth
+from slam_movable.segmentation.projection import BevGrid, FrontViewGrid
+from slam_movable.segmentation.toy import ToyBox, toy_frame
+from slam_movable.types import Frame
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return default_config()
+
+
+def test_front_view_full_known_points(cfg):
+    grid = FrontViewGrid.from_config(cfg, "full")
+    assert (grid.height, grid.width) == (64, 2000)
+    pts = np.array([[10.0, 0.0, 0.0, 0.5], [0.0, 10.0, 0.0, 0.25], [0.0, -20.0, 1.0, 0.75]], np.float32)
+    frame = Frame(0, 0.0, pts, rings=np.array([5, 0, 63], np.int16))
+    proj = grid.project(frame)
+    rows, cols = np.divmod(proj.index, grid.width)
+    # phi = 0 is the middle column, phi = +90 (left) a quarter of the way, phi = -90 three quarters.
+    assert list(rows) == [5, 0, 63]
+    assert list(cols) == [1000, 500, 1500]
+    assert proj.image.shape == (2, 64, 2000)
+    assert proj.image[0, 5, 1000] == pytest.approx(10.0 / cfg.segmentation.fv_range_scale_m)
+    assert proj.image[1, 63, 1500] == pytest.approx(0.75)
+    back = proj.gather(proj.image[1])
+    np.testing.assert_allclose(back, pts[:, 3])
+
+
+def test_front_view_paper_mode_fov(cfg):
+    grid = FrontViewGrid.from_config(cfg, "paper")
+    assert (grid.height, grid.width) == (cfg.paper.front_view.height, cfg.paper.front_view.width)
+    pts = np.array([[10, 0, 0, 0], [10, 10 * np.tan(np.radians(50)), 0, 0], [-10, 0, 0, 0],
+                    [10, 10 * np.tan(np.radians(40)), 0, 0]], np.float32)
+    proj = grid.project(Frame(0, 0.0, pts, rings=np.array([1, 1, 1, 1], np.int16)))
+    assert proj.index[1] == -1 and proj.index[2] == -1  # outside the camera FoV / behind
+    assert proj.index[0] % grid.width == grid.width // 2
+    assert 0 <= proj.index[3] % grid.width < 10  # 40 deg left: near the left edge
+
+
+def test_box_lands_in_its_cells_and_back(cfg):
+    e = cfg.sensor.elevations_deg
+    car = ToyBox((8.0, 4.0, -1.73 + 0.75), (4.2, 1.8, 1.5), 0.4, sk.CAR)
+    frame = toy_frame(e, 2000, cfg.sensor.mount_height_m, [car])
+    gt = ground_truth(frame)
+    assert gt.sum() > 200
+    bev = BevGrid.from_config(cfg, "full")
+    proj = bev.project(frame)
+    target = proj.scatter_labels(gt)
+    # Every car point's cell centre lies in the box footprint grown by one cell diagonal.
+    rows, cols = np.divmod(proj.index[gt], bev.width)
+    cx = bev.x_max - (rows + 0.5) * bev.cell_m
+    cy = bev.y_max - (cols + 0.5) * bev.cell_m
+    box = frame.boxes[0]
+    inside = box.contains(np.column_stack([cx, cy, np.full_like(cx, box.center[2])]),
+                          margin=bev.cell_m * 0.75)
+    assert inside.all()
+    # ... and reading the target back gives 1 on every car point.
+    assert np.all(proj.gather(target, fill=-1)[gt] == 1)
+    # Front view: the car's pixels span its azimuth interval and read back as movable.
+    fv = FrontViewGrid.from_config(cfg, "full")
+    fproj = fv.project(frame)
+    ftarget = fproj.scatter_labels(gt)
+    assert np.all(fproj.gather(ftarget, fill=-1)[gt] == 1)
+    phi = np.degrees(np.arctan2(frame.xyz[gt, 1], frame.xyz[gt, 0]))
+    cols_expected = np.floor((180.0 - phi) * 2000 / 360.0).astype(int)
+    np.testing.assert_array_equal(fproj.index[gt] % 2000, cols_expected)
+    np.testing.assert_array_equal(fproj.index[gt] // 2000, frame.rings[gt])
+    # BEV channels: occupancy 1 where points fell, heights of the car above the ground.
+    occ = proj.image[0].reshape(-1)
+    assert np.all(occ[proj.index[proj.index >= 0]] == 1)
+    assert proj.image[5].reshape(-1)[proj.index[gt]].max() > 0.6  # max height ~ roof
+
+
+def test_bev_paper_mode_shape_and_extent(cfg):
+    bev = BevGrid.from_config(cfg, "paper")
+    assert (bev.height, bev.width) == (cfg.paper.birds_eye_view.height, cfg.paper.birds_eye_view.width)
+    idx = bev.cells(np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [59.95, 24.95, 0], [30, -30, 0]]))
+    assert idx[0] >= 0 and idx[1] == -1 and idx[2] == 0 and idx[3] == -1
+
+
+def test_nan_points_and_foreign_sensor(cfg):
+    grid = FrontViewGrid.from_config(cfg, "full")
+    pts = np.array([[np.nan, 1, 1, 0.1], [10, 0, -1.0, 0.1]], np.float32)
+    proj = grid.project(Frame(0, 0.0, pts, rings=np.array([0, 40], np.int16)))
+    assert proj.index[0] == -1 and proj.index[1] >= 0
+    assert BevGrid.from_config(cfg).project(Frame(0, 0.0, pts)).index[0] == -1
+    # No rings: rows from elevation for an HDL-64E-like scan ...
+    el = np.radians(cfg.sensor.elevations_deg[[3, 40]])
+    pts = np.column_stack([10 * np.cos(el), [0, 0], 10 * np.sin(el), [0, 0]]).astype(np.float32)
+    assert list(grid.project(Frame(0, 0.0, pts)).index // grid.width) == [3, 40]
+    # ... a clear error for a scan that is not (e.g. a 32-beam unit reaching +15 deg).
+    up = np.radians(np.linspace(15, -25, 32))
+    pts = np.column_stack([10 * np.cos(up), np.zeros(32), 10 * np.sin(up), np.zeros(32)]).astype(np.float32)
+    with pytest.raises(DataError, match=r"vlp.bin #7.*no laser rings"):
+        grid.project(Frame(7, 0.0, pts, source="vlp.bin"))
+    with pytest.raises(DataError, match="ring 70"):
+        grid.project(Frame(1, 0.0, pts[:1], rings=np.array([70], np.int16)))

@@ -1,0 +1,182 @@
+#!/usr/bin/env python
+"""Benchmark our LeGO-LOAM-style odometry against KISS-ICP on the very same frames, in the same run.
+
+    .venv/bin/python tools/bench_odometry.py --data /work/data/bench --sequence 03 --json out.json
+
+For each method: KITTI-style relative translation error (% of the segment length) and rotation error
+(deg/m) over the KITTI segment lengths 100..800 m that the sequence allows (shorter sequences use
+eight lengths from 1/10 to 8/10 of the path), ATE (RMSE of positions after an SE(3) Umeyama
+alignment, m), frames per second (compute only, reading the files excluded), and the ratios
+ours / KISS-ICP. Works on the simulator's output and on any KITTI odometry folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from slam_movable.config import load_config  # noqa: E402
+from slam_movable.errors import SlamMovableError  # noqa: E402
+from slam_movable.features.extractor import FeatureExtractor  # noqa: E402
+from slam_movable.odometry.odometry import Odometry, rotation_angle  # noqa: E402
+from slam_movable.types import invert  # noqa: E402
+
+KITTI_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
+
+
+def segment_lengths(gt: np.ndarray) -> list[float]:
+    """KITTI's lengths shorter than the path, else eight fractions of it."""
+    dist = path_distances(gt)
+    total = float(dist[-1]) if len(dist) else 0.0
+    lengths = [ln for ln in KITTI_LENGTHS if ln < total]
+    if lengths:
+        return lengths
+    return [total * f for f in np.linspace(0.1, 0.8, 8)] if total > 0 else []
+
+
+def path_distances(gt: np.ndarray) -> np.ndarray:
+    steps = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def kitti_errors(est: np.ndarray, gt: np.ndarray, lengths: list[float]) -> tuple[float, float]:
+    """Mean translation error (%) and rotation error (deg/m) over all segments (every first frame)."""
+    dist = path_distances(gt)
+    t_err, r_err = [], []
+    for length in lengths:
+        last = np.searchsorted(dist, dist + length)  # first j with dist[j] >= dist[i] + length
+        for i in np.flatnonzero(last < len(gt)):
+            j = last[i]
+            e = invert(invert(gt[i]) @ gt[j]) @ (invert(est[i]) @ est[j])
+            t_err.append(np.linalg.norm(e[:3, 3]) / length)
+            r_err.append(rotation_angle(e) / length)
+    if not t_err:
+        return float("nan"), float("nan")
+    return 100.0 * float(np.mean(t_err)), float(np.degrees(np.mean(r_err)))
+
+
+def ate(est: np.ndarray, gt: np.ndarray) -> float:
+    """RMSE (m) of the positions after the best rigid alignment (Umeyama, no scale)."""
+    a, b = est[:, :3, 3], gt[:, :3, 3]
+    ma, mb = a.mean(0), b.mean(0)
+    U, _, Vt = np.linalg.svd((b - mb).T @ (a - ma))
+    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ S @ Vt
+    aligned = (a - ma) @ R.T + mb
+    return float(np.sqrt(np.mean(np.sum((aligned - b) ** 2, axis=1))))
+
+
+def metrics(est: np.ndarray, gt: np.ndarray, seconds: float, lengths: list[float]) -> dict:
+    rte, rre = kitti_errors(est, gt, lengths)
+    return {"rte_percent": rte, "rre_deg_per_m": rre, "ate_m": ate(est, gt),
+            "fps": len(est) / seconds if seconds > 0 else float("nan"), "seconds": seconds,
+            "frames": len(est)}
+
+
+def open_frames(data: Path, sequence: str):
+    from slam_movable.io import open_dataset
+
+    return open_dataset(data, sequence=sequence)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, required=True, help="dataset root (sim output or KITTI odometry)")
+    ap.add_argument("--sequence", default="00")
+    ap.add_argument("--frames", type=int, default=None, help="only the first N frames")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--config", type=Path, default=None, help="user config overriding configs/")
+    ap.add_argument("--no-kiss", action="store_true", help="run ours only")
+    ap.add_argument("--trajectories", type=Path, default=None, help="save est/gt poses (.npz) here")
+    args = ap.parse_args(argv)
+
+    try:
+        cfg = load_config(args.config)
+        ds = open_frames(args.data, args.sequence)
+    except SlamMovableError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    n = len(ds) if args.frames is None else min(args.frames, len(ds))
+
+    extractor = FeatureExtractor(cfg)
+    odom = Odometry(cfg)
+    kiss = None
+    if not args.no_kiss:
+        from kiss_icp.config import load_config as kiss_load_config
+        from kiss_icp.kiss_icp import KissICP
+
+        kiss_cfg = kiss_load_config(None)
+        kiss = KissICP(kiss_cfg)
+
+    ours, theirs, gts = [], [], []
+    t_ours = t_extract = t_kiss = 0.0
+    period = cfg.sensor.period_s
+    for i in tqdm(range(n), unit=" frames", desc=f"seq {args.sequence}"):
+        frame = ds[i]
+        if frame.gt_pose is None:
+            print(f"error: {ds.path}: frame {i} has no ground-truth pose", file=sys.stderr)
+            return 2
+        gts.append(frame.gt_pose)
+        t0 = time.perf_counter()
+        f = odom.deskew(frame)
+        t1 = time.perf_counter()
+        feats = extractor(f)
+        t2 = time.perf_counter()
+        odom.register(feats)
+        t3 = time.perf_counter()
+        t_ours += t3 - t0
+        t_extract += t2 - t1
+        ours.append(odom.pose.copy())
+        if kiss is not None:
+            xyz = frame.xyz.astype(np.float64)
+            ts = (frame.times.astype(np.float64) / period if frame.times is not None
+                  else np.zeros(0))
+            t0 = time.perf_counter()
+            kiss.register_frame(xyz, ts)
+            t_kiss += time.perf_counter() - t0
+            theirs.append(kiss.last_pose.copy())
+
+    gt = np.stack(gts)
+    gt = invert(gt[0])[None] @ gt  # world = first sensor frame, as both odometries
+    lengths = segment_lengths(gt)
+    out = {"data": str(args.data), "sequence": args.sequence, "frames": n,
+           "segment_lengths_m": [round(x, 3) for x in lengths],
+           "path_length_m": float(path_distances(gt)[-1]),
+           "ours": metrics(np.stack(ours), gt, t_ours, lengths)}
+    out["ours"]["extraction_ms"] = 1000.0 * t_extract / max(n, 1)
+    if kiss is not None:
+        out["kiss_icp"] = metrics(np.stack(theirs), gt, t_kiss, lengths)
+        out["ratio_ours_over_kiss"] = {k: out["ours"][k] / out["kiss_icp"][k]
+                                       for k in ("rte_percent", "rre_deg_per_m", "ate_m", "fps")
+                                       if out["kiss_icp"][k] not in (0.0,)}
+    print(f"sequence {args.sequence}: {n} frames, {out['path_length_m']:.1f} m, segments "
+          f"{', '.join(f'{x:.0f}' for x in lengths)} m")
+    print(f"{'method':<10} {'RTE %':>8} {'RRE deg/m':>10} {'ATE m':>8} {'fps':>7}")
+    for name in ("ours", "kiss_icp"):
+        if name in out:
+            m = out[name]
+            print(f"{name:<10} {m['rte_percent']:>8.3f} {m['rre_deg_per_m']:>10.5f} {m['ate_m']:>8.3f} "
+                  f"{m['fps']:>7.1f}")
+    if "ratio_ours_over_kiss" in out:
+        r = out["ratio_ours_over_kiss"]
+        print("ours/kiss  " + "  ".join(f"{k}={v:.2f}" for k, v in r.items()))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=2))
+    if args.trajectories:
+        np.savez(args.trajectories, ours=np.stack(ours), gt=gt,
+                 kiss=np.stack(theirs) if theirs else np.zeros((0, 4, 4)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,151 @@
+"""Benchmarks of the movable filter (figures printed, ``--json PATH`` writes them). Not a test.
+
+    .venv/bin/python tools/bench_segmentation.py latency [--data DIR --sequence NN] [--weights DIR]
+    .venv/bin/python tools/bench_segmentation.py grid --data DIR --sequence NN
+
+``latency``: per-stage milliseconds of the learned filter (projection, FV net, BEV net, fusion) on
+real scans (``--data``) or cast toy scenes, with ``--threads`` torch threads (default: config, 2).
+With no shipped/given weights it times freshly initialised nets of the configured size (the cost of a
+forward pass does not depend on the weights; the fusion time then does, so say which).
+``grid``: the full-mode BEV extent / cell-size sweep behind ``configs/segmentation.yaml``: for each
+(range R, cell) the share of ground-truth movable points inside the grid, the best 3D IoU a perfect
+BEV net could reach at that cell size (every point of a cell holding a movable point is called
+movable), and the BEV net's forward time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from slam_movable.config import default_config
+from slam_movable.segmentation.masks import ground_truth
+from slam_movable.segmentation.nets import BevNet, build_net, fold_batchnorm, parameter_count
+from slam_movable.segmentation.projection import BevGrid, FrontViewGrid
+
+
+def load_frames(args, cfg) -> list:
+    if args.data:
+        from slam_movable.io.detect import open_dataset
+
+        ds = open_dataset(args.data, sequence=args.sequence)
+        idx = np.linspace(0, len(ds) - 1, min(args.frames, len(ds))).astype(int)
+        return [ds[int(i)] for i in idx]
+    from slam_movable.segmentation.toy import toy_parking_frame
+
+    e = cfg.sensor.elevations_deg
+    return [toy_parking_frame(e, cfg.sensor.columns, cfg.sensor.mount_height_m, seed=s, index=s)
+            for s in range(args.frames)]
+
+
+def time_net(net: torch.nn.Module, shape: tuple[int, ...], reps: int = 10) -> float:
+    net = fold_batchnorm(net.eval()).to(memory_format=torch.channels_last)
+    x = torch.rand(*shape).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        for _ in range(3):
+            net(x, all_scales=False)
+        t = time.perf_counter()
+        for _ in range(reps):
+            net(x, all_scales=False)
+    return (time.perf_counter() - t) / reps * 1e3
+
+
+def bench_latency(args, cfg) -> dict:
+    from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter
+    from slam_movable.segmentation.nets import DualViewPredictor
+
+    wdir = Path(args.weights) if args.weights else WEIGHTS_DIR
+    untrained = not (wdir / cfg.segmentation.fv_weights).is_file()
+    if untrained:
+        tmp = Path(tempfile.mkdtemp())
+        from slam_movable.segmentation.nets import save_checkpoint
+
+        for view, grid in (("fv", FrontViewGrid.from_config(cfg)), ("bev", BevGrid.from_config(cfg))):
+            save_checkpoint(tmp / getattr(cfg.segmentation, f"{view}_weights"), view, build_net(view, cfg),
+                            grid, {"untrained": True})
+        wdir = tmp
+    filt = MovableFilter.from_config(cfg, "learned", wdir)
+    torch.set_num_threads(args.threads)
+    pred: DualViewPredictor = filt.predictor
+    frames = load_frames(args, cfg)
+    stages: dict[str, list[float]] = {}
+    filt(frames[0])  # warm-up
+    for f in frames:
+        res = filt(f)
+        for k, v in res.timings_ms.items():
+            stages.setdefault(k, []).append(v)
+    out = {"weights": "untrained (random init)" if untrained else str(wdir), "threads": args.threads,
+           "frames": len(frames), "points_mean": float(np.mean([len(f) for f in frames])),
+           "fv_params": parameter_count(pred.fv_net), "bev_params": parameter_count(pred.bev_net),
+           "fv_shape": [pred.fv_grid.height, pred.fv_grid.width],
+           "bev_shape": [pred.bev_grid.height, pred.bev_grid.width]}
+    out.update({f"ms_{k}": float(np.mean(v)) for k, v in stages.items()})
+    out["ms_total_p90"] = float(np.percentile(stages["total"], 90))
+    return out
+
+
+def bench_grid(args, cfg) -> dict:
+    frames = load_frames(args, cfg)
+    gts = [ground_truth(f) for f in frames]
+    rows = []
+    for R in args.ranges:
+        for cell in args.cells:
+            grid = BevGrid(-R, R, -R, R, cell, cfg.sensor.mount_height_m, cfg.segmentation.bev_z_scale_m)
+            inside = tp = fp = mov = 0
+            for f, gt in zip(frames, gts, strict=True):
+                idx = grid.cells(f.xyz)
+                ok = idx >= 0
+                mov += int(gt.sum())
+                inside += int((gt & ok).sum())
+                cell_mov = np.zeros(grid.height * grid.width, bool)
+                cell_mov[idx[ok & gt]] = True
+                pred = np.zeros(len(f), bool)
+                pred[ok] = cell_mov[idx[ok]]
+                tp += int((pred & gt).sum())
+                fp += int((pred & ~gt).sum())
+            net_ms = time_net(BevNet(tuple(cfg.segmentation.bev_channels)), (1, 6, grid.height, grid.width),
+                              reps=5)
+            rows.append({"range_m": R, "cell_m": cell, "shape": [grid.height, grid.width],
+                         "movable_inside": inside / max(mov, 1),
+                         "best_iou_inside": tp / max(tp + fp + (inside - tp), 1),
+                         "best_iou_all": tp / max(tp + fp + (mov - tp), 1), "bev_net_ms": net_ms})
+            r = rows[-1]
+            print(f"R {R:5.1f} m cell {cell:.2f} m {r['shape']}: movable inside {r['movable_inside']:.3f} "
+                  f"best IoU inside {r['best_iou_inside']:.3f} best IoU all {r['best_iou_all']:.3f} "
+                  f"BEV net {net_ms:.1f} ms", flush=True)
+    return {"frames": len(frames), "threads": args.threads, "rows": rows}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("what", choices=["latency", "grid"])
+    ap.add_argument("--data", type=Path, default=None)
+    ap.add_argument("--sequence", default=None)
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--ranges", type=float, nargs="+", default=[24.0, 32.0, 40.0, 48.0])
+    ap.add_argument("--cells", type=float, nargs="+", default=[0.1, 0.15, 0.2, 0.25])
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    cfg = default_config()
+    args.threads = args.threads or cfg.segmentation.num_threads
+    torch.set_num_threads(args.threads)
+    res = bench_latency(args, cfg) if args.what == "latency" else bench_grid(args, cfg)
+    res["note"] = "2-core machine shared with the rest of the team while measuring"
+    print(json.dumps(res, indent=1))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
