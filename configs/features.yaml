@@ -37,7 +37,13 @@ curvature:
 
 selection:
   sub_regions: 6                # featureAssociation.cpp extractFeatures: for (j = 0; j < 6; j++)
-  edge_threshold: 0.1           # utility.h: edgeThreshold = 0.1
+  # utility.h: edgeThreshold = 0.1. 64-beam: 0.5. The curvature (sum of 10 range differences)^2 is not
+  # normalised; with the HDL-64E's 2 cm range noise its noise floor is 110 sigma^2 = 0.044, so 0.1 (a
+  # 1.5-sigma test) makes ~13 % of the points on a flat wall edge candidates, and over 2000 columns x 64
+  # rings those fill the sharp quota of every corner-less sub-region and pin the motion along walls
+  # (tests/test_odometry_registration.py, one long wall). 0.5 is a 3.4-sigma test; a 90-degree corner
+  # seen at 45 deg from 8 m or more, and every depth jump of a pole or box silhouette, still pass.
+  edge_threshold: 0.5
   surf_threshold: 0.1           # utility.h: surfThreshold = 0.1
   sharp_per_region: 2           # featureAssociation.cpp: largestPickedNum <= 2 -> cornerPointsSharp
   less_sharp_per_region: 20     # featureAssociation.cpp: largestPickedNum <= 20 -> cornerPointsLessSharp

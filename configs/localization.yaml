@@ -8,14 +8,14 @@ icp:
   downsample_m: 0.25
   threads: 2
 initial:
-  submap_radius_m: 40.0
+  submap_radius_m: 70.0          # >= fitness.source_range_m + 10 m: matched scan points have map around
   coarse_max_correspondence_m: 5.0
   coarse_iterations: 30
   coarse_downsample_m: 1.0
   max_gps_age_s: 1.0
   every_n_keyframes: 1
 reloc:
-  submap_radius_m: 40.0
+  submap_radius_m: 70.0          # >= fitness.source_range_m + 10 m: matched scan points have map around
   submap_rebuild_m: 5.0
   every_n_keyframes: 1
 fitness:
@@ -24,7 +24,7 @@ fitness:
   # wrong place stays below 0.3 (tests/test_localization_relocalize.py), at 3 m it does not.
   max_range_m: 3.0
   min_overlap: 0.3
-  source_range_m: 50.0
+  source_range_m: 60.0
 source: map_points
 map_voxel_m: 0.2
 overlap_m: 10.0                 # n_reloc target counts frames within 10 m of a map keyframe

@@ -16,13 +16,17 @@ registration:
   max_source_surfaces: 3000   # ours: LeGO-LOAM uses every less-flat point (its C++ affords it)
   knn: 5                      # mapOptimization.cpp: 5 nearest map points per feature
   line_max_ratio: 0.33        # mapOptimization.cpp cornerOptimization: matD1[0] > 3 * matD1[1]
+  # ours / 64-beam: LeGO-LOAM's curvature threshold lets the HDL-64E's 2 cm range noise pick "edges" on
+  # flat walls; five such points scattered over a wall often pass the 1/3 test and then pin the motion
+  # along the wall. A real edge's neighbours lie within a few cm of their line.
+  line_max_distance_m: 0.1
   plane_max_ratio: 0.33       # ours: the 5 neighbours must spread in two directions
   plane_max_thickness_m: 0.2  # mapOptimization.cpp surfOptimization: |pa x + pb y + pc z + pd| > 0.2 -> reject
   kernel_m: 0.2               # ours (LeGO-LOAM: weight s = 1 - 0.9 |d|, kept when s > 0.1)
-  # ours: eigenvalue of (J^T W J) / N; LeGO-LOAM thresholds the raw J^T J at 10 (featureAssociation.cpp
-  # eignThre = 10) which depends on the feature count. The per-row mean is count-free: a direction
-  # with < 2 % of the information of one perfectly aligned plane row is degenerate.
-  degeneracy_threshold: 0.02
+  # mapOptimization.cpp (and LOAM laserMapping): eigenvalues of J^T J below 100 mark degenerate
+  # directions (featureAssociation.cpp uses 10); ours is J^T W J with robust weights <= 1. Measured: one
+  # long wall + ground gives ~10 along the wall, an open parking lot >= 300 in every direction.
+  degeneracy_threshold: 100.0
   degenerate_sigma: 10.0
   min_sigma_rotation_rad: 0.0005
   min_sigma_translation_m: 0.005

@@ -4,8 +4,11 @@
 # of the car (600 x 500 at 0.1 m). "full" = the whole scan: a map needs all of it cleaned.
 fv_mode: full                # full: 64 x 2000 (360 deg at the sensor's 0.18 deg step)
 bev_mode: full
-full_bev_range_m: 32.0       # full BEV covers [-32, 32]^2 m around the sensor (benchmark, docs/segmentation.md)
-full_bev_cell_m: 0.2         # 320 x 320 cells: 4x fewer than 0.1 m for the same extent, fits the 50 ms budget
+# Full-mode BEV: [-40, 40]^2 m at 0.2 m = 400 x 400 cells. Chosen with `tools/bench_segmentation.py grid`
+# (docs/segmentation.md): 95.5 % of movable points lie inside (32 m: 93 %, 48 m: 97 %); a perfect BEV net
+# at 0.2 m cells reaches 3D IoU 0.950 on them (0.1 m: 0.967, 0.25 m: 0.946); net 8 ms vs 37 ms at 0.1 m.
+full_bev_range_m: 40.0
+full_bev_cell_m: 0.2
 bev_z_scale_m: 2.0           # heights stored as (z + sensor mount height) / 2.0: ground ~0, car roof ~0.8
 fv_range_scale_m: 50.0       # FV range channel = range / 50 m
 ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of points off the table = foreign sensor
@@ -18,11 +21,17 @@ bev_channels: [8, 12, 16, 24, 32]
 class_weight: measured       # omega = inverse class ratio on the training set (paper: 25 FV, 1000 BEV)
 class_weight_cap_fv: 25.0    # ... capped at the paper's values
 class_weight_cap_bev: 1000.0
-fv_iterations: 3000          # CPU budget (2 shared cores, ~20 min per net); the paper ran 400,000 on a GPU
-bev_iterations: 3000         # lr halving schedule is the paper's scaled to this budget
-fv_crop_width: 512           # random 64 x 512 crops for training; inference runs on the full width
-bev_crop: 192                # random 192 x 192 crops for training; inference runs on the full grid
-val_fraction: 0.1
+# CPU budget: 2 cores shared with the whole team (training measured 1.5-3 s per iteration under that
+# load), about 25 min per net; the paper ran 400,000 iterations on a GPU. The lr halving schedule is the
+# paper's scaled to this budget (halve after 37.5 %, then every 12.5 %).
+fv_iterations: 2000
+bev_iterations: 2000
+fv_crop_width: 256           # random 64 x 256 crops (46 deg) for training; inference runs on the full width
+bev_crop: 128                # random 128 x 128 crops (25.6 m) for training; inference runs on the full grid
+val_fraction: 0.1            # validation = the last 10 % of each training sequence's frames
+train_seeds: [101, 102, 103, 104]  # training worlds (the benchmark world is cfg.sim.seed = 2019)
+train_stride: 5              # every 5th sweep (0.5 s) ...
+train_per_sequence: 40       # ... at most 40 per sequence: 4 worlds x 7 sequences x 40 = 1120 frames
 checkpoint_every: 250
 seed: 7
 device: auto                 # cuda when present, else cpu

@@ -22,7 +22,7 @@ world:
   sidewalk_m: 4.0
   kerb_m: 0.13
   modules: [3, 3]
-  middle_aisle: 0.75
+  middle_aisle_m: 15.0
   building_height_m: [6.0, 9.0]
   pole_spacing_m: 18.0
   tree_spacing_m: 9.0
@@ -45,14 +45,13 @@ sequences:                 # paper Sec. IV-A: seq 1 day 1, 2-3 day 2, 4-7 day 3;
   - {name: "07", day: 3, frames: 350, hour: 17.0, region: all, start: inside}
 route:
   speed_mps: [2.0, 7.0]
-  turn_radius_m: 6.0
+  turn_radius_m: 4.5
   lateral_accel: 1.8
   accel: 1.2
   decel: 1.8
   stop_probability: 0.3
   stop_s: [1.0, 3.0]
   keep_right_m: 1.0
-  west_fraction: 0.55
   outside_margin_m: 20.0
   mover_speed_mps: [2.5, 5.5]
   walk_speed_mps: [0.9, 1.5]

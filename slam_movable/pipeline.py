@@ -121,7 +121,7 @@ def build_map(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, 
     if source == "auto":
         source = "dgps" if len(dataset) and dataset[0].gt_pose is not None else "graph"
     builder = GraphPoses(cfg) if source == "graph" else None
-    keyframes, skipped, frames = [], [], 0
+    keyframes, skipped, frames, last = [], [], 0, None
     for frame in progress(dataset, show_progress, f"build-map {session}"):
         frames += 1
         with clock("filter"):
@@ -134,27 +134,45 @@ def build_map(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, 
             features = fe.extractor(fe.odometry.deskew(static))
         with clock("odometry"):
             step = fe.keyframes.update(fe.odometry.register(features))
+        if source == "dgps":  # GT-Map: keyframes every keyframe_distance_m of DGPS travel
+            step = dgps_keyframe(frame, last, cfg)
         if step is None:
             continue
-        if source == "dgps" and frame.gt_pose is None:
-            raise ConfigError(f"{frame.source}: frame {frame.index} has no DGPS pose; build with "
-                              f"mapping.pose_source: graph")
         with clock("graph"):
             if builder is not None:
                 builder.add(step, fe.odometry.pose, gps_enu(frame, dataset))
         keyframes.append((frame, step, map_clouds(features, static, cfg), gps_enu(frame, dataset)))
+        last = frame
     with clock("graph"):
         poses = builder.finish() if builder is not None else [k[0].gt_pose for k in keyframes]
+    sigmas = np.asarray(cfg.graph.prior.map_sigmas)
     with store.session_writer(session, day=None, sensor=cfg.sensor.name, config_hash=config_hash(cfg),
                               pose_source=source, source=str(getattr(dataset, "path", ""))) as w:
         for (frame, step, clouds, gps), pose in zip(keyframes, poses, strict=True):
             gps_blob = None if gps is None else np.concatenate([gps[0], gps[1].ravel()])
             i = w.add_keyframe(frame.index, frame.stamp, pose, clouds, dgps=frame.gt_pose, gps=gps_blob)
-            if i:
+            if source == "dgps":
+                w.add_factor("prior", i, None, pose.ravel(), sigmas)
+            elif i:
                 w.add_factor("odometry", i - 1, i, step.delta.ravel(), step.covariance.ravel())
         letter = w.letter
     return MapBuildResult(session, letter, len(keyframes), frames, skipped, source, dict(clock.ms),
                           time.perf_counter() - t0)
+
+
+def dgps_keyframe(frame: Frame, last: Frame | None, cfg: Config) -> OdometryResult | None:
+    """A map keyframe once the DGPS pose moved ``keyframe_distance_m`` or turned ``keyframe_angle_rad``
+    since the last one (the DGPS relative pose is returned as the step)."""
+    if frame.gt_pose is None:
+        raise ConfigError(f"{frame.source}: frame {frame.index} has no DGPS pose; build with "
+                          f"mapping.pose_source: graph")
+    if last is None:
+        return OdometryResult(np.eye(4), np.zeros((6, 6)))
+    d = invert(last.gt_pose) @ frame.gt_pose
+    angle = float(np.arccos(np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+    if np.linalg.norm(d[:3, 3]) < cfg.mapping.keyframe_distance_m and angle < cfg.mapping.keyframe_angle_rad:
+        return None
+    return OdometryResult(d, np.zeros((6, 6)))
 
 
 class GraphPoses:

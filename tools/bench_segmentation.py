@@ -2,6 +2,7 @@
 
     .venv/bin/python tools/bench_segmentation.py latency [--data DIR --sequence NN] [--weights DIR]
     .venv/bin/python tools/bench_segmentation.py grid --data DIR --sequence NN
+    .venv/bin/python tools/bench_segmentation.py fusion --val-of /work/data/segtrain/cache --weights DIR
 
 ``latency``: per-stage milliseconds of the learned filter (projection, FV net, BEV net, fusion) on
 real scans (``--data``) or cast toy scenes, with ``--threads`` torch threads (default: config, 2).
@@ -11,6 +12,9 @@ forward pass does not depend on the weights; the fusion time then does, so say w
 (range R, cell) the share of ground-truth movable points inside the grid, the best 3D IoU a perfect
 BEV net could reach at that cell size (every point of a cell holding a movable point is called
 movable), and the BEV net's forward time.
+``fusion``: the fusion choices of ``configs/segmentation.yaml`` (candidate probability, cluster
+tolerance) swept on the *validation* frames of a training cache (``--val-of``; re-cast from the
+simulator), never on the benchmark world: 3D IoU, precision and recall for each setting.
 """
 
 from __future__ import annotations
@@ -38,6 +42,12 @@ def load_frames(args, cfg) -> list:
         ds = open_dataset(args.data, sequence=args.sequence)
         idx = np.linspace(0, len(ds) - 1, min(args.frames, len(ds))).astype(int)
         return [ds[int(i)] for i in idx]
+    if args.seed is not None:
+        from slam_movable.segmentation.simdata import plan_sim_frames, sim_frames
+
+        items = plan_sim_frames(cfg, [args.seed], 1, sequences=[args.sequence] if args.sequence else None)
+        picks = np.linspace(0, len(items) - 1, min(args.frames, len(items))).astype(int)
+        return list(sim_frames(cfg, [items[i] for i in picks]))
     from slam_movable.segmentation.toy import toy_parking_frame
 
     e = cfg.sensor.elevations_deg
@@ -123,12 +133,52 @@ def bench_grid(args, cfg) -> dict:
     return {"frames": len(frames), "threads": args.threads, "rows": rows}
 
 
+def bench_fusion(args, cfg) -> dict:
+    from slam_movable.segmentation.filter import WEIGHTS_DIR, fuse_scores, select_movable
+    from slam_movable.segmentation.nets import DualViewPredictor
+    from slam_movable.segmentation.simdata import sim_frames
+
+    index = json.loads((Path(args.val_of) / "index.json").read_text())
+    val = [(f["seed"], f["sequence"], f["index"]) for f in index["frames"] if f["split"] == "val"]
+    val = [val[i] for i in np.linspace(0, len(val) - 1, min(args.frames, len(val))).astype(int)]
+    wdir = Path(args.weights) if args.weights else WEIGHTS_DIR
+    seg = cfg.segmentation
+    pred = DualViewPredictor.load(cfg, wdir / seg.fv_weights, wdir / seg.bev_weights)
+    fus = cfg.paper.fusion
+    cache = []
+    for f in sim_frames(cfg, val):
+        p = pred.predict(f)
+        cache.append((f.xyz.copy(), ground_truth(f), p.p_fv, p.p_bev))
+    rows = []
+    for cp in args.candidates:
+        for tol in args.tolerances:
+            c = np.zeros(3, np.int64)
+            for xyz, gt, pf, pb in cache:
+                score = fuse_scores(pf, pb, fus.fv_weight, fus.bev_weight)
+                cand = (np.nan_to_num(pf) >= cp) | (np.nan_to_num(pb) >= cp)
+                rem = select_movable(xyz, score, cand, tolerance=tol, min_points=fus.cluster_min_points,
+                                     threshold=fus.cluster_threshold, radius=fus.removal_radius_m)
+                c += [(rem & gt).sum(), (rem & ~gt).sum(), (~rem & gt).sum()]
+            tp, fp, fn = (int(v) for v in c)
+            rows.append({"candidate_probability": cp, "cluster_tolerance_m": tol,
+                         "iou": tp / max(tp + fp + fn, 1), "precision": tp / max(tp + fp, 1),
+                         "recall": tp / max(tp + fn, 1)})
+            r = rows[-1]
+            print(f"cand {cp:.2f} tol {tol:.2f}: IoU {r['iou']:.4f} P {r['precision']:.4f} "
+                  f"R {r['recall']:.4f}", flush=True)
+    return {"frames": len(cache), "split": "validation of the training worlds", "rows": rows}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["latency", "grid"])
+    ap.add_argument("what", choices=["latency", "grid", "fusion"])
+    ap.add_argument("--val-of", type=Path, default=Path("/work/data/segtrain/cache"))
+    ap.add_argument("--candidates", type=float, nargs="+", default=[0.3, 0.5, 0.7, 0.85])
+    ap.add_argument("--tolerances", type=float, nargs="+", default=[0.3, 0.5, 0.8])
     ap.add_argument("--data", type=Path, default=None)
     ap.add_argument("--sequence", default=None)
     ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=None, help="cast frames of this (non-benchmark) sim world")
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--ranges", type=float, nargs="+", default=[24.0, 32.0, 40.0, 48.0])
@@ -138,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = default_config()
     args.threads = args.threads or cfg.segmentation.num_threads
     torch.set_num_threads(args.threads)
-    res = bench_latency(args, cfg) if args.what == "latency" else bench_grid(args, cfg)
+    res = {"latency": bench_latency, "grid": bench_grid, "fusion": bench_fusion}[args.what](args, cfg)
     res["note"] = "2-core machine shared with the rest of the team while measuring"
     print(json.dumps(res, indent=1))
     if args.json:

@@ -4,15 +4,18 @@ merged into one voxelled world-frame cloud, cropped into submaps around a positi
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from slam_movable.errors import MapStoreError
-from slam_movable.localization.config import IcpParams
 from slam_movable.mapping.store import Keyframe, MapStore
 from slam_movable.registration.icp import Target, voxel_downsample
 from slam_movable.types import transform_points
+
+if TYPE_CHECKING:
+    from slam_movable.localization.config import IcpParams
 
 
 @dataclass

@@ -15,6 +15,7 @@ class RegistrationConfig(Strict):
     max_source_surfaces: int  # planar source points used per stage (evenly strided subset)
     knn: int  # neighbours fitted to a line / plane
     line_max_ratio: float  # a line fit needs lambda2 / lambda3 below this (PCA, largest = lambda3)
+    line_max_distance_m: float  # ... and its neighbours within this of the line
     plane_max_ratio: float  # a plane fit needs lambda1 / lambda2 below this
     plane_max_thickness_m: float  # ... and its neighbours within this of the plane
     kernel_m: float  # Geman-McClure robust kernel scale

@@ -11,8 +11,8 @@ One step (:meth:`Odometry.register`):
 3. refine: all edges and (a strided subset of) the surfaces against the local map -- the last
    ``local_map.frames`` frames that moved enough, in the world frame;
 4. the Gauss-Newton information ``J^T W J`` of step 3, scaled by the residual variance, is the
-   covariance of the relative pose; directions of the mean information below
-   ``degeneracy_threshold`` are degenerate: the update keeps the prediction there (LOAM's solution
+   covariance of the relative pose; its eigen-directions below ``degeneracy_threshold`` are
+   degenerate: the update keeps the prediction there (LOAM's solution
    remapping) and the covariance reports ``degenerate_sigma`` along them.
 
 Poses are ``T_world_sensor`` with the world frame = the first scan's sensor frame. Perturbations are
@@ -44,6 +44,20 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
     T[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
     T[:3, 3] = xi[3:]
     return T
+
+
+def rigid(T: np.ndarray) -> np.ndarray:
+    """``T`` with its rotation block projected back onto SO(3) (products of many poses drift off it,
+    and the rigid-inverse formula amplifies that drift)."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    out = np.eye(4)
+    out[:3, :3] = R
+    out[:3, 3] = T[:3, 3]
+    return out
 
 
 def log_se3(T: np.ndarray) -> np.ndarray:
@@ -113,6 +127,7 @@ class Odometry:
         self._mid_prev = np.eye(4)  # pose at the middle of the previous sweep
         self._columns = cfg.sensor.columns
         self.frames = 0
+        self.workers = 1  # KD-tree query threads (-1: all cores)
 
     # -------------------------------------------------------------------------------- deskew
     def deskew(self, frame: Frame) -> Frame:
@@ -129,23 +144,30 @@ class Odometry:
         xi = log_se3(self.velocity)
         if not np.all(np.isfinite(xi)):
             return frame
-        s = frame.times.astype(np.float64) / self._last_dt  # fraction of one inter-frame motion
-        s = np.where(np.isfinite(s), s, 0.0)
+        s = frame.times.astype(np.float32) * np.float32(1.0 / self._last_dt)  # fraction of one step
+        s[~np.isfinite(s)] = 0.0
         w = xi[:3]
-        theta = np.linalg.norm(w)
-        p = frame.points[:, :3].astype(np.float64)
+        theta = float(np.linalg.norm(w))
+        p = frame.points[:, :3]
+        out = p + s[:, None] * xi[None, 3:].astype(np.float32)
         if theta > 1e-12:
-            k = w / theta
-            ang = s * theta
-            c, sn = np.cos(ang)[:, None], np.sin(ang)[:, None]
-            kxp = np.cross(k[None, :], p)
-            kdp = (p @ k)[:, None]
-            p = p * c + kxp * sn + k[None, :] * kdp * (1.0 - c)
-        p = p + s[:, None] * xi[None, 3:]
+            k = (w / theta).astype(np.float32)
+            ang = s * np.float32(theta)
+            if theta < 0.1:  # series to 4th order: < 1e-5 m error at 100 m
+                a2 = ang * ang
+                sn = ang * (1.0 - a2 / 6.0)
+                omc = a2 * (0.5 - a2 / 24.0)
+            else:
+                sn, omc = np.sin(ang), 1.0 - np.cos(ang)
+            x, y, z = p[:, 0], p[:, 1], p[:, 2]
+            kxp = np.stack([k[1] * z - k[2] * y, k[2] * x - k[0] * z, k[0] * y - k[1] * x], axis=1)
+            kdp = x * k[0] + y * k[1] + z * k[2]
+            # Rodrigues: R p = p + sin(a) k x p + (1 - cos(a)) k x (k x p), k x (k x p) = k (k.p) - p
+            out += sn[:, None] * kxp + omc[:, None] * (kdp[:, None] * k[None, :] - p)
         # the motion assumed over one inter-frame step: register() needs it (see _mid_sweep)
         self._deskew_xi = xi
         pts = frame.points.copy()
-        pts[:, :3] = p.astype(np.float32)
+        pts[:, :3] = out
         return Frame(frame.index, frame.stamp, pts, frame.times, frame.rings, frame.gps, frame.gt_pose,
                      frame.labels, frame.boxes, frame.source)
 
@@ -217,13 +239,13 @@ class Odometry:
         # constant velocity, scaled to this frame's time step
         scale = dt / self._last_dt if self._last_dt > 0 else 1.0
         pred = exp_se3(log_se3(self.velocity) * scale) if abs(scale - 1.0) > 1e-6 else self.velocity.copy()
-        delta = pred
+        delta, refined = pred, False
         if cfg.scan_to_scan and self._prev is not None:
             sol1 = self._solve(sharp, flat, self._prev, pred)
             if sol1.rows >= 6:
-                delta = sol1.T
+                delta, refined = sol1.T, True
         sol = self._solve(edges, _stride(surfs, cfg.registration.max_source_surfaces), self._map,
-                          self.pose @ delta)
+                          self.pose @ delta, anneal=not refined)
         jump = invert(self.pose @ pred) @ sol.T
         sane = (np.linalg.norm(jump[:3, 3]) <= cfg.registration.max_jump_m
                 and rotation_angle(jump) <= cfg.registration.max_jump_rad and np.all(np.isfinite(sol.T)))
@@ -238,13 +260,14 @@ class Odometry:
             degenerate = np.eye(6)
             converged = False
 
-        self.pose = self.pose @ delta
+        delta = rigid(delta)
+        self.pose = rigid(self.pose @ delta)
         # Velocity from mid-sweep poses. A deskew with a wrong velocity v + e shifts the cloud by about
         # e/2 (its mean sweep time), so the pose at the stamp comes out e/2 off; feeding that pose's
         # delta back as the next velocity makes an oscillation that does not decay. The pose at mid
         # sweep, stamp pose * Exp(xi_used / 2), cancels the shift (KISS-ICP deskews to mid sweep).
         mid = self.pose @ exp_se3(0.5 * self._deskew_xi)
-        self.velocity = invert(self._mid_prev) @ mid
+        self.velocity = rigid(invert(self._mid_prev) @ mid)
         self._mid_prev = mid
         self._deskew_xi = np.zeros(6)
         self._last_dt = dt
@@ -280,15 +303,16 @@ class Odometry:
                             voxel_centroids(s, lm.voxel_m).astype(np.float64))
 
     def _solve(self, src_edges: np.ndarray, src_surfs: np.ndarray, target: _Target | None,
-               T0: np.ndarray) -> _Solution:
-        """Robust Gauss-Newton of ``T`` (target <- source) from ``T0``."""
+               T0: np.ndarray, anneal: bool = True) -> _Solution:
+        """Robust Gauss-Newton of ``T`` (target <- source) from ``T0``; ``anneal`` starts with a wide
+        robust kernel (for a prediction that may be far off) and narrows it to ``kernel_m``."""
         rc = self.cfg.registration
         T = T0.copy()
         H = np.zeros((6, 6))
         rows, sigma2, degenerate, converged = 0, 0.0, np.zeros((0, 6)), False
         if target is None:
             return _Solution(T, H, 0, 0.0, np.eye(6), False)
-        for _ in range(rc.max_iterations):
+        for it in range(rc.max_iterations):
             n, c, p = self._correspondences(src_edges, src_surfs, target, T)
             rows = len(n)
             if rows < 6:
@@ -298,19 +322,19 @@ class Odometry:
             r = np.einsum("ij,ij->i", n, q - c)
             m = n @ R  # R^T n, row-wise
             J = np.hstack([np.cross(p, m), m])
-            k2 = rc.kernel_m ** 2
+            # annealed kernel: wide while the prediction may be far off, kernel_m once close
+            k2 = max(rc.kernel_m, rc.max_correspondence_m * 0.5 ** (it + 1) if anneal else 0.0) ** 2
             w = (k2 / (k2 + r * r)) ** 2  # Geman-McClure
             Jw = J * w[:, None]
             H = Jw.T @ J
             g = Jw.T @ r
             sigma2 = float(np.sum(w * r * r) / max(np.sum(w), 1e-9))
-            lam, V = np.linalg.eigh(H / rows)
+            lam, V = np.linalg.eigh(H)
             good = lam > rc.degeneracy_threshold
             degenerate = V[:, ~good].T
-            lam_full = lam * rows
-            dx = -(V[:, good] @ ((V[:, good].T @ g) / lam_full[good]))
-            T = T @ exp_se3(dx)
-            if (np.degrees(np.linalg.norm(dx[:3])) < rc.stop_rotation_deg
+            dx = -(V[:, good] @ ((V[:, good].T @ g) / lam[good]))
+            T = rigid(T @ exp_se3(dx))
+            if (k2 <= rc.kernel_m ** 2 and np.degrees(np.linalg.norm(dx[:3])) < rc.stop_rotation_deg
                     and np.linalg.norm(dx[3:]) < rc.stop_translation_m):
                 converged = True
                 break
@@ -326,18 +350,20 @@ class Odometry:
             nb, ok, p = self._neighbours(target.edge_tree, target.edges, src_edges, T)
             if ok.any():
                 nb, p = nb[ok], p[ok]
-                mean, lam, V = _pca(nb)
-                line = lam[:, 1] < rc.line_max_ratio * lam[:, 2]
-                for axis in (0, 1):  # directions across the line
-                    ns.append(V[line, :, axis])
+                mean, lam, _, direction = _pca(nb)
+                d = nb - mean[:, None, :]
+                along = np.einsum("nkj,nj->nk", d, direction)
+                off = np.sqrt(np.maximum(np.einsum("nkj,nkj->nk", d, d) - along ** 2, 0.0)).max(axis=1)
+                line = (lam[:, 1] < rc.line_max_ratio * lam[:, 2]) & (off < rc.line_max_distance_m)
+                for across in _perpendiculars(direction[line]):  # two directions across the line
+                    ns.append(across)
                     cs.append(mean[line])
                     ps.append(p[line])
         if target.surf_tree is not None and len(src_surfs):
             nb, ok, p = self._neighbours(target.surf_tree, target.surfaces, src_surfs, T)
             if ok.any():
                 nb, p = nb[ok], p[ok]
-                mean, lam, V = _pca(nb)
-                normal = V[:, :, 0]
+                mean, lam, normal, _ = _pca(nb)
                 thick = np.abs(np.einsum("nkj,nj->nk", nb - mean[:, None, :], normal)).max(axis=1)
                 plane = (lam[:, 0] < rc.plane_max_ratio * lam[:, 1]) & (thick < rc.plane_max_thickness_m)
                 ns.append(normal[plane])
@@ -354,7 +380,8 @@ class Odometry:
         p = src.astype(np.float64)
         q = p @ T[:3, :3].T + T[:3, 3]
         k = min(rc.knn, len(cloud))
-        d, idx = tree.query(q, k=k, distance_upper_bound=rc.max_correspondence_m, workers=-1)
+        d, idx = tree.query(q, k=k, distance_upper_bound=rc.max_correspondence_m,
+                            workers=self.workers)
         ok = np.isfinite(d[:, -1])
         idx = np.where(ok[:, None], idx, 0)
         return cloud[idx], ok, p
@@ -362,7 +389,7 @@ class Odometry:
     def _covariance(self, sol: _Solution) -> np.ndarray:
         rc = self.cfg.registration
         lam, V = np.linalg.eigh(sol.H)
-        good = lam / max(sol.rows, 1) > rc.degeneracy_threshold
+        good = lam > rc.degeneracy_threshold
         inv = np.zeros(6)
         inv[good] = rc.covariance_scale * max(sol.sigma2, 1e-6) / lam[good]
         inv[~good] = rc.degenerate_sigma ** 2
@@ -389,11 +416,57 @@ def _stride(xyz: np.ndarray, n_max: int) -> np.ndarray:
     return xyz[:: int(np.ceil(len(xyz) / n_max))]
 
 
-def _pca(nb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean (M, 3), eigenvalues ascending (M, 3) and eigenvectors (M, 3, 3) (columns) of the
+def _pca(nb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean (M, 3), eigenvalues ascending (M, 3), smallest and largest eigenvector (M, 3) each of the
     neighbourhoods ``nb`` (M, k, 3)."""
     mean = nb.mean(axis=1)
     d = nb - mean[:, None, :]
     cov = np.einsum("nki,nkj->nij", d, d) / nb.shape[1]
-    lam, V = np.linalg.eigh(cov)
-    return mean, lam, V
+    lam, v_small, v_large = sym3_eig(cov)
+    return mean, lam, v_small, v_large
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+
+
+def _null_vector(A: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """Unit vector spanning the null space of ``A - lam I`` (M, 3, 3): the largest cross product of
+    two of its rows."""
+    B = A - lam[:, None, None] * np.eye(3)
+    c = np.stack([_cross(B[:, 0], B[:, 1]), _cross(B[:, 0], B[:, 2]), _cross(B[:, 1], B[:, 2])], axis=1)
+    norms = np.einsum("nkj,nkj->nk", c, c)
+    best = c[np.arange(len(c)), norms.argmax(axis=1)]
+    n = np.linalg.norm(best, axis=1, keepdims=True)
+    return np.where(n > 1e-30, best / np.maximum(n, 1e-30), np.array([0.0, 0.0, 1.0]))
+
+
+def sym3_eig(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed-form eigen-decomposition of symmetric 3x3 matrices (M, 3, 3) (trigonometric method,
+    ~10x faster than a LAPACK call per matrix): eigenvalues ascending (M, 3), the eigenvectors of the
+    smallest and the largest. Vectors are arbitrary where those eigenvalues repeat."""
+    a00, a11, a22 = A[:, 0, 0], A[:, 1, 1], A[:, 2, 2]
+    a01, a02, a12 = A[:, 0, 1], A[:, 0, 2], A[:, 1, 2]
+    q = (a00 + a11 + a22) / 3.0
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
+    p = np.sqrt(np.maximum(p2, 0.0) / 6.0)
+    ps = np.where(p > 1e-30, p, 1.0)
+    b00, b11, b22 = (a00 - q) / ps, (a11 - q) / ps, (a22 - q) / ps
+    b01, b02, b12 = a01 / ps, a02 / ps, a12 / ps
+    det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) + b02 * (b01 * b12 - b11 * b02)
+    phi = np.arccos(np.clip(det / 2.0, -1.0, 1.0)) / 3.0
+    big = q + 2.0 * p * np.cos(phi)
+    small = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    mid = 3.0 * q - big - small
+    lam = np.stack([small, mid, big], axis=1)
+    return lam, _null_vector(A, small), _null_vector(A, big)
+
+
+def _perpendiculars(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (M, 3) perpendicular to the unit directions ``d`` and to each other."""
+    helper = np.where(np.abs(d[:, [0]]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    e1 = _cross(d, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, _cross(d, e1)

@@ -29,6 +29,9 @@ class SegmentationConfig(Strict):
     fv_crop_width: int  # training crops along the FV width (the net is fully convolutional)
     bev_crop: int  # square training crop of the BEV grid, cells
     val_fraction: float
+    train_seeds: tuple[int, ...]  # simulator worlds the shipped weights are trained on (never cfg.sim.seed)
+    train_stride: int  # every k-th sweep of each sequence ...
+    train_per_sequence: int  # ... at most this many per sequence, spread along the route
     checkpoint_every: int
     seed: int
     device: Literal["auto", "cpu", "cuda"]

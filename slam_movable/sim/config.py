@@ -34,7 +34,7 @@ class WorldSim(Strict):
     sidewalk_m: float  # raised sidewalk in front of the supermarket
     kerb_m: float  # kerb height
     modules: tuple[int, int]  # min/max number of double slot rows (aisle with slots on both sides)
-    middle_aisle: float  # probability of a north-south cross aisle through the middle
+    middle_aisle_m: float  # the middle north-south cross aisle lies within +- this of the lot's centre
     building_height_m: tuple[float, float]
     pole_spacing_m: float  # light poles along the islands
     tree_spacing_m: float  # trees along islands and borders
@@ -82,7 +82,6 @@ class RouteSim(Strict):
     stop_probability: float  # chance to stop at an intersection
     stop_s: tuple[float, float]
     keep_right_m: float  # drive this far right of the lane centre
-    west_fraction: float  # "west" region: x below this fraction of the lot width (from its west edge)
     outside_margin_m: float  # an "outside" start lies farther than this from every pose of 01 and 03
     mover_speed_mps: tuple[float, float]
     walk_speed_mps: tuple[float, float]

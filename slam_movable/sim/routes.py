@@ -209,19 +209,23 @@ def rotation_rpy(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.nda
     return R
 
 
-def sensor_poses(path: Path, t: np.ndarray, height_fn, mount_height: float) -> np.ndarray:
-    """(N, 4, 4) T_world_sensor at times ``t``: on the ground (z = ground + mount height), heading
-    along the path, roll and pitch from the ground slope over the wheelbase."""
+def sensor_poses(path: Path, t: np.ndarray, height_fn, mount_height: float, attitude_fn=None) -> np.ndarray:
+    """(N, 4, 4) T_world_sensor at times ``t``: on the ground (z = mean ground height under the wheels
+    + mount height), heading along the path, roll and pitch from ``attitude_fn`` (default
+    ``height_fn``) over the wheelbase and track."""
+    attitude_fn = attitude_fn or height_fn
     xy, yaw = path.at(t)
     fx, fy = np.cos(yaw), np.sin(yaw)
-    half = 1.35
-    hf = height_fn(xy[:, 0] + half * fx, xy[:, 1] + half * fy)
-    hb = height_fn(xy[:, 0] - half * fx, xy[:, 1] - half * fy)
-    hl = height_fn(xy[:, 0] - 0.8 * fy, xy[:, 1] + 0.8 * fx)
-    hr = height_fn(xy[:, 0] + 0.8 * fy, xy[:, 1] - 0.8 * fx)
+    half, track = 1.35, 0.8
+    wheels = [(half, track), (half, -track), (-half, track), (-half, -track)]
+    z = sum(height_fn(xy[:, 0] + a * fx - b * fy, xy[:, 1] + a * fy + b * fx) for a, b in wheels) / 4
+    hf = attitude_fn(xy[:, 0] + half * fx, xy[:, 1] + half * fy)
+    hb = attitude_fn(xy[:, 0] - half * fx, xy[:, 1] - half * fy)
+    hl = attitude_fn(xy[:, 0] - track * fy, xy[:, 1] + track * fx)
+    hr = attitude_fn(xy[:, 0] + track * fy, xy[:, 1] - track * fx)
     pitch = -np.arctan2(hf - hb, 2 * half)
-    roll = np.arctan2(hl - hr, 1.6)
-    z = (hf + hb + hl + hr) / 4 + mount_height
+    roll = np.arctan2(hl - hr, 2 * track)
+    z = z + mount_height
     T = np.tile(np.eye(4), (len(yaw), 1, 1))
     T[:, :3, :3] = rotation_rpy(roll, pitch, yaw)
     T[:, 0, 3], T[:, 1, 3], T[:, 2, 3] = xy[:, 0], xy[:, 1], z

@@ -105,11 +105,13 @@ def constellations(world: World, cfg, seed: int) -> dict[str, list[Placed]]:
             nonlocal next_id
             s = world.slots[slot]
             model = random_vehicle(rng)
-            while model.size[0] > 6.6:  # long trucks do not fit a slot
+            while model.size[0] > 6.0:  # long trucks do not fit a slot
                 model = random_vehicle(rng)
             yaw = s.yaw + (np.pi if rng.random() < 0.3 else 0.0) + np.radians(rng.normal(0, 2.0))
-            c, sn = np.cos(s.yaw), np.sin(s.yaw)
-            lat, lon = rng.normal(0, 0.12), rng.normal(0, 0.15)
+            c, sn = np.cos(s.yaw), np.sin(s.yaw)  # s.yaw points from the slot towards its aisle
+            # long vehicles stick out into the aisle, never over the kerb behind the slot
+            lon = max(0.0, (model.size[0] - cfg.sim.world.slot_m[1]) / 2 + 0.12) + abs(rng.normal(0, 0.08))
+            lat = rng.normal(0, 0.12)
             x, y = s.x + lon * c - lat * sn, s.y + lon * sn + lat * c
             p = Placed(next_id, model, x, y, float(world.height(x, y)), yaw, slot)
             next_id += 1
@@ -127,28 +129,32 @@ def constellations(world: World, cfg, seed: int) -> dict[str, list[Placed]]:
                 for slot in rng.choice(free, size=min(n_churn, len(free)), replace=False):
                     parked[int(slot)] = park(int(slot))
             people = []
-            spots = world.day_spots["sidewalk"]
-            for _ in range(dcfg.standing_people):
-                x, y, yaw = spots[int(rng.integers(len(spots)))]
-                x += rng.uniform(-0.5, 0.5)
-                people.append(Placed(next_id, person(rng), x, y, float(world.height(x, y)) + cfg.sim.world.kerb_m,
-                                     yaw))
+            spots = world.day_spots["people"]
+            for i in rng.choice(len(spots), size=min(len(spots), dcfg.standing_people), replace=False):
+                x, y, yaw = spots[int(i)]
+                x += rng.uniform(-0.3, 0.3)
+                people.append(Placed(next_id, person(rng), x, y, float(world.walk_z(x, y)), yaw))
                 next_id += 1
             out[seq.name] = [parked[s] for s in sorted(parked)] + people
     return out
 
 
+def west_limit(world: World) -> float:
+    """East edge (x, m) of the "west" region: the middle cross aisle."""
+    return float(world.cross_x[(len(world.cross_x) - 1) // 2])
+
+
 def ego_routes(world: World, cfg, seed: int) -> dict[str, Path]:
     """Ego path of every sequence (always all of them, in order, so each is fixed by the seed)."""
     rc = cfg.sim.route
-    x0, x1, _, _ = world.bounds
     nodes = world.nodes
     inside = np.ones(len(nodes), bool)
     inside[world.outside_nodes] = False
-    west = inside & (nodes[:, 0] <= x0 + rc.west_fraction * (x1 - x0))
+    west = inside & (nodes[:, 0] <= west_limit(world) + 0.1)
     covered: list[np.ndarray] = []  # xy samples of the "west" sequences (01 and 03)
     routes: dict[str, Path] = {}
     used_starts: list[int] = []
+    covered_nodes: set[int] = set()
     for k, seq in enumerate(cfg.sim.sequences):
         rng = rng_for(seed, 5, k)
         need = seq.frames / cfg.sensor.rate_hz + 3.0
@@ -157,11 +163,19 @@ def ego_routes(world: World, cfg, seed: int) -> dict[str, Path]:
             cov = np.vstack(covered) if covered else np.zeros((0, 2))
             cand = [i for i in range(len(nodes))
                     if not cov.size or np.min(np.linalg.norm(cov - nodes[i], axis=1)) > rc.outside_margin_m + 10]
-            far = [i for i in cand if i in world.outside_nodes[1:] and i not in used_starts]
-            start = int(rng.choice(far or cand))
+            # the first such sequence comes in from the street (30 m from the gate), the next one
+            # starts in the part of the lot that 01 and 03 never saw
+            street = [i for i in cand if i in (world.outside_nodes[1], world.outside_nodes[3])]
+            lot = [i for i in cand if inside[i] and i not in used_starts]
+            pool = street if len(used_starts) % 2 == 0 else lot
+            start = int(rng.choice(pool or cand))
             used_starts.append(start)
-            goal = int(rng.choice(np.nonzero(west)[0]))
-            prefix = shortest_path(nodes, world.edges, start, goal)
+            # head for the nearest node that 01 / 03 drove through, so that the overlap comes (late)
+            targets = sorted(covered_nodes) or list(np.nonzero(west)[0])
+            paths = [shortest_path(nodes, world.edges, start, int(g)) for g in targets]
+            lengths = [sum(np.hypot(*(nodes[a] - nodes[b])) for a, b in zip(q[:-1], q[1:], strict=True))
+                       for q in paths]
+            prefix = paths[int(np.argmin(lengths))]
         else:
             start = int(rng.choice(np.nonzero(allowed)[0]))
             prefix = None
@@ -176,7 +190,11 @@ def ego_routes(world: World, cfg, seed: int) -> dict[str, Path]:
             prefix = walk
         routes[seq.name] = path
         if seq.region == "west":
-            covered.append(path.at(np.arange(0, need, 0.5))[0])
+            pts = path.at(np.arange(0, need, 0.5))[0]
+            covered.append(pts)
+            for i in set(walk):
+                if np.min(np.linalg.norm(pts - nodes[i], axis=1)) < 2.0:
+                    covered_nodes.add(int(i))
     return routes
 
 
@@ -232,7 +250,7 @@ def movers(world: World, cfg, seed: int, seq_index: int, seq, ego: Path) -> list
     for _ in range(day.pedestrians):
         add(person(rng), walk, rc.mover_clearance_m / 2)
     for _ in range(day.cyclists):
-        add(cyclist(rng), drive(rc.cycle_speed_mps, 2.6), rc.mover_clearance_m / 2)
+        add(cyclist(rng), drive(rc.cycle_speed_mps, 2.0), rc.mover_clearance_m / 2)
     return out
 
 

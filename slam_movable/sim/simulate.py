@@ -45,7 +45,8 @@ class SequenceSim:
         self.period = cfg.sensor.period_s
 
     def poses_at(self, t: np.ndarray) -> np.ndarray:
-        return sensor_poses(self.plan.route, t, self.world.height, self.cfg.sensor.mount_height_m)
+        return sensor_poses(self.plan.route, t, self.world.height, self.cfg.sensor.mount_height_m,
+                            self.world.attitude_height)
 
     def frame(self, i: int, keep_world: bool = False):
         """Cast frame ``i``: returns (stamp, true pose at stamp, scan, boxes in the sensor frame at stamp)."""
@@ -62,7 +63,7 @@ class SequenceSim:
             az = np.arctan2(y - T0[1, 3], x - T0[0, 3]) - yaw0
             frac = ((np.pi - az) % (2 * np.pi)) / (2 * np.pi)
             x, y, h = m.pose(stamp + frac * self.period)
-            z = float(self.world.height(x, y))
+            z = float(self.world.walk_z(x, y))
             mesh = m.model.mesh.with_inst(m.track_id).placed(x, y, z, h)
             size = m.model.size
             movers.append(Mover(mesh, np.array([x, y]), float(np.hypot(size[0], size[1]) / 2 + 0.1)))

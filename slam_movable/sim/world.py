@@ -72,6 +72,9 @@ class World:
     day_spots: dict[str, np.ndarray]  # candidate positions (x, y, yaw) for changeable things
     walk_paths: list[np.ndarray]  # polylines pedestrians walk along
     footprints: list[tuple[str, np.ndarray]] = field(default_factory=list)  # (class name, (k,2)) for plots
+    sidewalk: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # raised sidewalk x0, x1, y0, y1
+    kerb: float = 0.0
+    strips: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))  # kerbed segments x0 x1 y0 y1 top
     _slope: np.ndarray = field(default_factory=lambda: np.zeros(2))
     _waves: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     _drain_y: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -92,6 +95,27 @@ class World:
             d = np.min(np.abs(y[..., None] - self._drain_y), axis=-1)
             h = h - self._drain_depth * np.exp(-((d / 0.5) ** 2))
         return h
+
+    def attitude_height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The ground as a vehicle's suspension feels it: slope and long undulations only (no drains,
+        no short waves); gives the roll and pitch of the ego vehicle."""
+        x = np.asarray(x, np.float64)
+        y = np.asarray(y, np.float64)
+        h = self._slope[0] * x + self._slope[1] * y
+        for kx, ky, amp, ph in self._waves:
+            if np.hypot(kx, ky) < 2 * np.pi / 15.0:
+                h = h + amp * np.sin(kx * x + ky * y + ph)
+        return h
+
+    def walk_z(self, x: float, y: float) -> float:
+        """Height of the surface people stand on at (x, y): the top of a kerbed strip (sidewalk, island)
+        or the ground."""
+        s = self.strips
+        if len(s):
+            inside = (s[:, 0] <= x) & (x <= s[:, 1]) & (s[:, 2] <= y) & (y <= s[:, 3])
+            if inside.any():
+                return float(s[inside, 4].max())
+        return float(self.height(x, y))
 
     def ground_code(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Raster code (G_*) of the ground at world (x, y); terrain outside the raster."""
@@ -118,6 +142,7 @@ class _Builder:
     def __init__(self, world_h) -> None:
         self.parts: list[Mesh] = []
         self.footprints: list[tuple[str, np.ndarray]] = []
+        self.strips: list[tuple[float, float, float, float, float]] = []
         self.h = world_h
 
     def add(self, mesh: Mesh, kind: str | None = None) -> None:
@@ -128,14 +153,16 @@ class _Builder:
                                                     [lo[0], hi[1]]])))
 
     def grounded_box(self, x0: float, x1: float, y0: float, y1: float, height: float, sem: int,
-                     refl: float, kind: str | None = None, sink: float = 0.3) -> None:
-        """Box on the ground from x0..x1, y0..y1 rising ``height`` above the ground's highest point."""
+                     refl: float, kind: str | None = None, sink: float = 0.3) -> float:
+        """Box on the ground from x0..x1, y0..y1 rising ``height`` above the ground's highest point;
+        returns its top (z)."""
         xs = np.array([x0, x1, x0, x1, (x0 + x1) / 2])
         ys = np.array([y0, y0, y1, y1, (y0 + y1) / 2])
         hz = self.h(xs, ys)
         lo, top = hz.min() - sink, hz.max() + height
         self.add(box(((x0 + x1) / 2, (y0 + y1) / 2, (lo + top) / 2), (x1 - x0, y1 - y0, top - lo), sem, refl),
                  kind)
+        return float(top)
 
     def kerbed_strip(self, x0: float, x1: float, y0: float, y1: float, kerb: float, sem: int, refl: float,
                      seg: float = 4.0, kind: str = "island") -> None:
@@ -146,9 +173,11 @@ class _Builder:
         edges = np.linspace(a0, a1, n + 1)
         for s0, s1 in zip(edges[:-1], edges[1:], strict=True):
             if long_x:
-                self.grounded_box(s0, s1, y0, y1, kerb, sem, refl, None, sink=0.2)
+                top = self.grounded_box(s0, s1, y0, y1, kerb, sem, refl, None, sink=0.2)
+                self.strips.append((s0, s1, y0, y1, top))
             else:
-                self.grounded_box(x0, x1, s0, s1, kerb, sem, refl, None, sink=0.2)
+                top = self.grounded_box(x0, x1, s0, s1, kerb, sem, refl, None, sink=0.2)
+                self.strips.append((x0, x1, s0, s1, top))
         self.footprints.append((kind, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])))
 
     def pole(self, x: float, y: float, height: float, arm_yaw: float) -> None:
@@ -253,11 +282,11 @@ class _Builder:
             zb = float(self.h(cx, cy))
             sz = (w, 3.0, 3.0) if facade == "south" else (3.0, w, 3.0)
             self.add(box((cx, cy, zb + 1.5), sz, sk.BUILDING, GLASS), "entrance")
-            cx, cy = at(entrance, 3.5)
-            sz = (w + 4.0, 7.0, 0.35) if facade == "south" else (7.0, w + 4.0, 0.35)
+            cx, cy = at(entrance, 2.1)
+            sz = (w + 4.0, 4.2, 0.35) if facade == "south" else (4.2, w + 4.0, 0.35)
             self.add(box((cx, cy, zb + 4.0), sz, sk.BUILDING, 0.55))
             for side in (-1, 1):
-                px, py = at(entrance + side * (w / 2 + 1.5), 6.5)
+                px, py = at(entrance + side * (w / 2 + 1.5), 3.6)
                 self.add(cylinder((px, py, zb + 2.0), 0.2, 4.2, sk.BUILDING, CONCRETE, sides=8))
             cx, cy = at(entrance, 0.4)
             sz = (w + 2.0, 0.5, 1.4) if facade == "south" else (0.5, w + 2.0, 1.4)
@@ -313,7 +342,7 @@ def build_world(seed: int, cfg) -> World:
         y -= slot_d
         aisles.append(y - aisle / 2)
         y -= aisle
-        rows.append((y, +1, 2 * m + 1))  # row B: y-slot_d .. y, aisle above
+        rows.append((y - slot_d, +1, 2 * m + 1))  # row B: y-slot_d .. y, aisle above
         y -= slot_d
         if m < n_mod - 1:
             islands_y.append((y - isl, y))
@@ -328,8 +357,7 @@ def build_world(seed: int, cfg) -> World:
 
     cx_w, cx_e = x0 + lane / 2 + 1.0, x1 - lane / 2 - 1.0
     cross = [cx_w, cx_e]
-    if rng.random() < wc.middle_aisle:
-        cross.insert(1, rng.uniform(-0.15, 0.15) * W)
+    cross.insert(1, rng.uniform(-wc.middle_aisle_m, wc.middle_aisle_m))
     entrance_x = cross[-1] if rng.random() < 0.6 else cross[0]
     street_y = south_y - rng.uniform(38.0, 50.0)
     world.lanes_y = [front_y, *aisles, perim_y]
@@ -442,7 +470,7 @@ def build_world(seed: int, cfg) -> World:
             tx = bx0_ + rng.uniform(2.0, 5.0)
             while tx < bx1_ - 2.0:
                 if np.min(np.abs(pxs - tx)) > 2.5 and rng.random() < 0.8:
-                    trees.append(Tree(tx, ymid + rng.uniform(-0.2, 0.2), rng.uniform(1.8, 2.8),
+                    trees.append(Tree(tx, ymid + rng.uniform(-0.2, 0.2), rng.uniform(3.6, 4.4),
                                       rng.uniform(0.12, 0.22), rng.uniform(1.4, 2.6), rng.uniform(2.0, 3.6)))
                 tx += wc.tree_spacing_m * rng.uniform(0.7, 1.3)
             if shelters_left and rng.random() < 0.5 and bx1_ - bx0_ > 20:
@@ -468,7 +496,7 @@ def build_world(seed: int, cfg) -> World:
     bushes: list[tuple[float, float, float, float]] = []
     for bxx in np.arange(bx0 + 2.0, bx1 - 2.0, rng.uniform(3.0, 5.0)):
         if abs(bxx - ent) > 9.0 and rng.random() < 0.6:
-            bushes.append((float(bxx), facade_y - sw + 1.0, rng.uniform(0.6, 1.1), rng.uniform(0.7, 1.3)))
+            bushes.append((float(bxx), facade_y - 3.6, rng.uniform(0.4, 0.6), rng.uniform(0.6, 1.0)))
     for tyy in np.arange(south_y + 3.0, front_y - 3.0, rng.uniform(3.0, 6.0)):
         bushes.append((side_x + (-2.0 if side_x < 0 else 2.0), float(tyy), rng.uniform(0.8, 1.5),
                        rng.uniform(0.8, 1.6)))
@@ -502,16 +530,24 @@ def build_world(seed: int, cfg) -> World:
     world.trees, world.bushes = trees, bushes
     world.static = concat(b.parts)
     world.footprints = b.footprints
+    world.strips = np.asarray(b.strips, np.float64).reshape(-1, 5)
 
     # ---- candidate spots for changeable things (per day): sidewalk, island ends, near shelters
-    spots = []
-    for sx in np.arange(bx0 + 1.0, bx1 - 1.0, 1.3):
-        spots.append((sx, facade_y - sw + rng.uniform(1.6, 3.4), rng.uniform(0, 2 * np.pi)))
+    # sidewalk, from the facade out: pillars (0-0.5 m), walkers (1.2 m), people standing (2.0 m), changeable
+    # things (2.2-2.7 m), bushes and bollards (3.6 m); island ends take things and people too
+    things, people = [], []
+    for k, sx in enumerate(np.arange(bx0 + 1.0, bx1 - 1.0, 1.3)):
+        if (k % 2 == 0) and abs(sx - ent) > 6.0:
+            things.append((sx, facade_y - rng.uniform(2.2, 2.7), rng.uniform(0, 2 * np.pi)))
+        elif k % 2 == 1:
+            people.append((sx, facade_y - 2.0, rng.uniform(0, 2 * np.pi)))
     for iy0, iy1 in islands_y:
         for bx0_, bx1_ in blocks:
-            for sx in (bx0_ + 0.8, bx1_ - 0.8):
-                spots.append((sx, (iy0 + iy1) / 2, rng.uniform(0, 2 * np.pi)))
-    world.day_spots = {"sidewalk": np.asarray(spots)}
+            things.append((bx0_ + 0.8, (iy0 + iy1) / 2, rng.uniform(0, 2 * np.pi)))
+            people.append((bx1_ - 0.8, (iy0 + iy1) / 2, rng.uniform(0, 2 * np.pi)))
+    world.day_spots = {"things": np.asarray(things), "people": np.asarray(people)}
+    world.sidewalk = (x0 - 2.0, x1 + 2.0, facade_y - sw, facade_y)
+    world.kerb = wc.kerb_m
 
     # ---- drive graph: lanes x cross aisles, entrance road, street
     nodes, idx = [], {}
@@ -545,9 +581,10 @@ def build_world(seed: int, cfg) -> World:
     paths = []
     for ay in aisles:
         for cx in cross:
-            paths.append(np.array([[cx + lane / 2 - 0.8, ay], [cx + lane / 2 - 0.8, facade_y - sw - 0.7]]))
-        paths.append(np.array([[x0 + 6.0, ay + aisle / 2 - 0.9], [x1 - 6.0, ay + aisle / 2 - 0.9]]))
-    paths.append(np.array([[bx0 + 1.0, facade_y - 1.8], [bx1 - 1.0, facade_y - 1.8]]))
+            paths.append(np.array([[cx + lane / 2 - 0.5, ay], [cx + lane / 2 - 0.5, facade_y - sw - 0.7]]))
+    for a, b_ in ((bx0 + 1.0, ent - 7.0), (ent + 7.0, bx1 - 1.0)):  # along the shop, not into the entrance
+        if b_ - a > 5.0:
+            paths.append(np.array([[a, facade_y - 1.2], [b_, facade_y - 1.2]]))
     world.walk_paths = paths
     return world
 
@@ -593,12 +630,12 @@ def day_mesh(world: World, day, seed: int) -> Mesh:
         s = day.foliage_scale
         parts.append(ellipsoid((bx, by, z + bh * s / 2), (br * s, br * s * 0.8, bh * s / 2), sk.VEGETATION,
                                LEAVES, rng=rng, bumpiness=0.2, rings=5, segments=8))
-    spots = world.day_spots["sidewalk"]
+    spots = world.day_spots["things"]
     n = min(len(spots), day.bins + day.trolleys + day.signs)
     pick = rng.choice(len(spots), size=n, replace=False)
     for k, i in enumerate(pick):
         x, y, yaw = spots[i]
-        z = float(world.height(x, y)) + 0.13
+        z = world.walk_z(x, y)
         if k < day.bins:
             parts.append(_bin(x, y, z, yaw, rng))
         elif k < day.bins + day.trolleys:

@@ -1,0 +1,138 @@
+"""End to end on a tiny simulated lot: build-map (oracle filter, DGPS poses, day 2) then localize day 1;
+the run folder is what evo reads; an emptied scan is skipped with a warning, never a crash."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from slam_movable.config import default_config
+from slam_movable.io import open_dataset
+from slam_movable.mapping.prior_map import PriorMap
+from slam_movable.mapping.store import MapStore
+from slam_movable.pipeline import build_map, localize, map_clouds
+from slam_movable.types import FeatureSet, Frame
+
+FRAMES = 30
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    from slam_movable.sim import simulate
+
+    out = tmp_path_factory.mktemp("sim")
+    simulate(out, sequences=["01", "03"], frames=FRAMES, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def map_db(data, tmp_path_factory):
+    path = tmp_path_factory.mktemp("map") / "map.db"
+    cfg = default_config().replace("mapping", keyframe_distance_m=0.3)  # the car starts slowly
+    with MapStore(path, create=True) as store:
+        res = build_map(open_dataset(data, sequence="03"), store, cfg, "oracle", "seq03", show_progress=False)
+        assert res.pose_source == "dgps" and res.keyframes >= 2 and res.letter == "a"
+    return path
+
+
+class EmptiedScan:
+    """The sequence with one scan emptied (what a filter that removes everything would leave)."""
+
+    def __init__(self, ds, index: int):
+        self.ds, self.index = ds, index
+        self.kind, self.path, self.origin = ds.kind, ds.path, ds.origin
+
+    def __len__(self) -> int:
+        return len(self.ds)
+
+    def __getitem__(self, i: int) -> Frame:
+        f = self.ds[i]
+        if i == self.index:
+            f = f.select(np.zeros(len(f), dtype=bool))
+        return f
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def info(self):
+        return self.ds.info()
+
+
+def test_map_store_holds_filtered_features(map_db):
+    with MapStore(map_db) as store:
+        (s,) = store.sessions()
+        kfs = store.keyframes(s.id)
+        clouds = store.clouds([k.id for k in kfs], ("edge", "surface", "static"))
+    for k in kfs:
+        c = clouds[k.id]
+        assert set(c) == {"edge", "surface", "static"} and len(c["surface"]) > 100
+        np.testing.assert_allclose(k.pose, k.dgps)
+
+
+def test_map_clouds_drop_ground_features_as_the_paper_says():
+    rng = np.random.default_rng(0)
+    surf = rng.uniform(-20, 20, (400, 3)).astype(np.float32)
+    ground = np.zeros(400, dtype=bool)
+    ground[:150] = True
+    surf[:, 2] = np.where(ground, -1.73, np.abs(surf[:, 2]))
+    feats = FeatureSet(rng.uniform(-20, 20, (50, 3)).astype(np.float32), surf, ground)
+    static = Frame(0, 0.0, np.hstack([surf, np.ones((400, 1), np.float32)]))
+    cfg = default_config().replace("mapping", feature_voxel_m=0.0)
+    assert cfg.paper.mapping.drop_ground_features
+    kept = map_clouds(feats, static, cfg)
+    assert len(kept["surface"]) == 250 and np.all(kept["surface"][:, 2] > -1.73)
+    assert len(kept["edge"]) == 50 and "static" in kept
+    cfg_all = cfg.replace("paper", mapping={"drop_ground_features": False})
+    assert len(map_clouds(feats, static, cfg_all)["surface"]) == 400
+
+
+def test_localize_with_an_emptied_scan(data, map_db, caplog):
+    cfg = default_config()
+    with MapStore(map_db) as store:
+        prior = PriorMap(store, voxel_m=cfg.localization.map_voxel_m)
+    ds = EmptiedScan(open_dataset(data, sequence="01"), 6)
+    with caplog.at_level(logging.WARNING, logger="slam_movable.pipeline"):
+        res = localize(ds, prior, cfg, "oracle", show_progress=False)
+    assert any("frame 6" in r.getMessage() and "skipped" in r.getMessage() for r in caplog.records)
+    assert len(res.online) == len(res.final) == FRAMES
+    assert [r.index for r in res.records if r.skipped] == [6]
+    err = np.linalg.norm(res.online.positions - res.groundtruth.positions, axis=1)
+    first = next(i for i, r in enumerate(res.records) if r.accepted)
+    assert first <= 3
+    assert err[first:].mean() < 0.3
+
+
+def test_cli_run_folder_matches_evo(data, map_db, tmp_path):
+    from evo.core import metrics
+    from evo.tools import file_interface
+
+    from slam_movable.cli import _load_commands
+    from slam_movable.cli.app import app
+
+    _load_commands()
+    out = tmp_path / "run"
+    r = CliRunner().invoke(app, ["localize", str(data), "--sequence", "01", "--map", str(map_db), "--out",
+                                 str(out), "--filter", "oracle", "--quiet"])
+    assert r.exit_code == 0, r.output
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("first_reloc", "n_reloc", "mae_online", "mae_final", "frames", "fps", "stage_ms_per_frame",
+                "isam2_update_ms"):
+        assert key in m
+    assert set(m["stage_ms_per_frame"]) == {"filter", "features", "odometry", "matching", "graph"}
+    gt = file_interface.read_tum_trajectory_file(str(out / "groundtruth.tum"))
+    for name, mae in (("trajectory_online.tum", m["mae_online"]), ("trajectory_final.tum", m["mae_final"])):
+        est = file_interface.read_tum_trajectory_file(str(out / name))
+        ape = metrics.APE(metrics.PoseRelation.translation_part)
+        ape.process_data((gt, est))
+        assert ape.get_statistic(metrics.StatisticsType.mean) == pytest.approx(mae, abs=1e-6)
+    rows = (out / "relocalization.csv").read_text().splitlines()
+    assert rows[0].startswith("frame,accepted,fitness,map_keyframe") and len(rows) > 1
+    assert (out / "error.png").stat().st_size > 0 and (out / "trajectory_map.png").stat().st_size > 0
+    # a missing map is one clear message, exit status 2
+    r = CliRunner().invoke(app, ["localize", str(data), "--sequence", "03", "--map", str(tmp_path / "no.db"),
+                                 "--out", str(out), "--filter", "oracle", "--quiet"])
+    assert r.exit_code == 2 and "map file not found" in r.output

@@ -1,0 +1,99 @@
+"""Simulator world and plans: determinism, seed variation, occupancy per day, route overlaps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from slam_movable.config import default_config
+from slam_movable.sim.scenario import constellations, ego_routes, west_limit
+from slam_movable.sim.world import build_world, day_mesh
+
+CFG = default_config()
+SEED = CFG.sim.seed
+
+
+@pytest.fixture(scope="module")
+def world():
+    return build_world(SEED, CFG)
+
+
+@pytest.fixture(scope="module")
+def routes(world):
+    return ego_routes(world, CFG, SEED)
+
+
+def test_same_seed_same_world_other_seed_other_world(world):
+    again = build_world(SEED, CFG)
+    assert np.array_equal(world.static.vertices, again.static.vertices)
+    assert np.array_equal(world.ground.vertices, again.ground.vertices)
+    other = build_world(SEED + 1, CFG)
+    slots_a = np.array([(s.x, s.y) for s in world.slots])
+    slots_b = np.array([(s.x, s.y) for s in other.slots])
+    assert len(slots_a) != len(slots_b) or not np.allclose(slots_a, slots_b)
+    assert world.static.vertices.shape != other.static.vertices.shape or not np.allclose(
+        world.static.vertices, other.static.vertices)
+    # placement and routes vary with the seed too
+    a = constellations(world, CFG, SEED)["04"]
+    b = constellations(other, CFG, SEED + 1)["04"]
+    assert [o.slot for o in a] != [o.slot for o in b]
+    ra, rb = ego_routes(world, CFG, SEED)["01"], ego_routes(other, CFG, SEED + 1)["01"]
+    assert not np.allclose(ra.at(np.arange(0, 20, 1.0))[0], rb.at(np.arange(0, 20, 1.0))[0])
+
+
+def test_ground_is_not_flat(world):
+    x, y = np.meshgrid(np.linspace(-50, 50, 101), np.linspace(-30, 30, 61))
+    h = world.height(x, y)
+    assert np.ptp(h) > 0.1  # gentle slope and undulations over the lot
+    rough = np.diff(world.ground.vertices[:2000, 2])
+    assert np.std(rough) > 0.004  # centimetre roughness between neighbouring vertices
+
+
+def test_occupancy_per_day_and_churn(world):
+    parked = constellations(world, CFG, SEED)
+    n_slots = len(world.slots)
+    day_of = {s.name: s.day for s in CFG.sim.sequences}
+    occ = {d.day: d.occupancy for d in CFG.sim.days}
+    for name, objs in parked.items():
+        cars = [o for o in objs if o.slot >= 0]
+        assert abs(len(cars) / n_slots - occ[day_of[name]]) < 0.02, name
+        assert len({o.slot for o in cars}) == len(cars)  # one vehicle per slot
+    ids = {n: {o.track_id for o in objs if o.slot >= 0} for n, objs in parked.items()}
+    assert ids["04"] != ids["05"]  # day 3: cars leave and arrive between sequences
+    assert len(ids["04"] & ids["05"]) > 0.6 * len(ids["04"])
+    assert not ids["01"] & ids["02"]  # a new day, a new constellation
+
+
+def test_changeable_static_things_differ_by_day(world):
+    d1, d3 = (day_mesh(world, d, SEED) for d in (CFG.sim.days[0], CFG.sim.days[2]))
+    assert len(d1) != len(d3) or not np.allclose(d1.vertices, d3.vertices)
+
+
+def test_route_overlaps_and_speeds(world, routes):
+    rc = CFG.sim.route
+    rate = CFG.sensor.rate_hz
+    seqs = {s.name: s for s in CFG.sim.sequences}
+    xy = {n: routes[n].at(np.arange(seqs[n].frames) / rate)[0] for n in routes}
+    covered = np.vstack([xy["01"], xy["03"]])
+    for n in ("01", "03"):  # west part only
+        assert xy[n][:, 0].max() <= west_limit(world) + rc.keep_right_m + 0.5
+    for n in ("05", "06"):  # start outside what 01 and 03 cover, come into it later
+        d0 = np.min(np.linalg.norm(covered - xy[n][0], axis=1))
+        assert d0 > rc.outside_margin_m, (n, d0)
+        dmin = [np.min(np.linalg.norm(covered - p, axis=1)) for p in xy[n][::10]]
+        assert min(dmin) < 3.0, n
+        assert int(np.argmax(np.array(dmin) < 3.0)) * 10 > 100  # late, as in the paper's Table I
+    for n in ("02", "04", "07"):
+        dmin = min(np.min(np.linalg.norm(covered - p, axis=1)) for p in xy[n][::10])
+        assert dmin < 3.0, n
+    assert not np.allclose(xy["05"][0], xy["06"][0])
+    for n, path in routes.items():
+        ts = np.arange(0, seqs[n].frames / rate, 0.1)
+        v = path.speed(ts)
+        assert v.max() <= rc.speed_mps[1] + 0.3
+        assert 300 <= seqs[n].frames <= 700
+        assert np.percentile(v[v > 0.5], 50) >= rc.speed_mps[0] - 0.6
+        _, h = path.at(ts)
+        assert np.ptp(h) > np.radians(60), n  # at least one turn
+    all_v = np.concatenate([routes[n].speed(np.arange(5, seqs[n].frames / rate, 0.1)) for n in routes])
+    assert (all_v < 0.05).any()  # somebody stops

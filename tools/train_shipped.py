@@ -1,0 +1,217 @@
+"""Reproduce the shipped segmentation weights in one command:
+
+    .venv/bin/python tools/train_shipped.py [--work /work/data/segtrain] [--bench DIR] [--stage all]
+
+Stages (``--stage`` runs one, ``all`` runs them in order, skipping what is already done):
+
+1. ``data``: cast training frames from the simulator worlds ``cfg.segmentation.train_seeds`` (never
+   the benchmark seed ``cfg.sim.seed``): every ``train_stride``-th sweep of each of the 7 sequences,
+   at most ``train_per_sequence`` per sequence, projected into both views and cached under
+   ``WORK/cache`` (validation = the last ``val_fraction`` of each sequence).
+2. ``fv`` / ``bev``: train each net (``slam_movable.segmentation.train``), weights in ``WORK/fv.pt`` /
+   ``WORK/bev.pt`` (resumable from ``*.ckpt``), logs in ``WORK/train_*.log``.
+3. ``eval``: held-out evaluation of the learned filter on the benchmark world (``--bench``, default
+   ``/work/data/bench`` if ready, else ``/work/data/bench_small``), every ``--eval-stride``-th frame of
+   every sequence -> ``WORK/heldout.json``.
+4. ``ship``: copy the weights into ``slam_movable/segmentation/weights/`` with ``card.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from slam_movable.config import load_config
+from slam_movable.segmentation.data import cache_frames
+from slam_movable.segmentation.filter import WEIGHTS_DIR
+from slam_movable.segmentation.simdata import plan_sim_frames, sim_frames
+
+STAGES = ("data", "fv", "bev", "eval", "ship")
+
+
+def stage_data(cfg, work: Path) -> Path:
+    cache = work / "cache"
+    if (cache / "index.json").is_file():
+        print(f"cache exists: {cache}")
+        return cache
+    seg = cfg.segmentation
+    items = plan_sim_frames(cfg, seg.train_seeds, seg.train_stride, seg.train_per_sequence)
+    # Split per (seed, sequence): the last val_fraction of each sequence's frames is validation.
+    split = []
+    groups: dict[tuple[int, str], list[int]] = {}
+    for k, (seed, name, _) in enumerate(items):
+        groups.setdefault((seed, name), []).append(k)
+    val = set()
+    for ks in groups.values():
+        n_val = round(len(ks) * seg.val_fraction)
+        val.update(ks[len(ks) - n_val:])
+    split = ["val" if k in val else "train" for k in range(len(items))]
+    t0 = time.perf_counter()
+
+    def frames():
+        for k, frame in enumerate(sim_frames(cfg, items)):
+            seed, name, i = items[k]
+            yield frame, {"seed": seed, "sequence": name, "index": i}, split[k]
+
+    cache_frames(frames(), len(items), cfg, cache,
+                 extra={"seeds": list(seg.train_seeds), "stride": seg.train_stride,
+                        "per_sequence": seg.train_per_sequence, "benchmark_seed": cfg.sim.seed,
+                        "cast_s": None})
+    index = json.loads((cache / "index.json").read_text())
+    index["cast_s"] = time.perf_counter() - t0
+    (cache / "index.json").write_text(json.dumps(index, indent=1))
+    print(f"cached {len(items)} frames in {index['cast_s']:.0f} s: {cache}")
+    return cache
+
+
+def stage_train(cfg, work: Path, view: str) -> dict:
+    from slam_movable.segmentation.train import train_view
+
+    out = work / f"{view}.pt"
+    meta_file = work / f"{view}.json"
+    if meta_file.is_file() and json.loads(meta_file.read_text()).get("iterations") == getattr(
+            cfg.segmentation, f"{view}_iterations") and not (work / f"{view}.pt.ckpt").is_file():
+        print(f"{view} already trained: {out}")
+        return json.loads(meta_file.read_text())
+    with open(work / f"train_{view}.log", "a") as log:
+        def say(msg: str) -> None:
+            print(msg, flush=True)
+            log.write(msg + "\n")
+            log.flush()
+
+        meta = train_view(cfg, view, work / "cache", out, resume=True, log=say)
+    (work / f"{view}.pt.ckpt").unlink(missing_ok=True)
+    return meta
+
+
+def default_bench() -> Path:
+    if Path("/work/data/READY_bench").exists():
+        return Path("/work/data/bench")
+    return Path("/work/data/bench_small")
+
+
+def stage_eval(cfg, work: Path, bench: Path, stride: int) -> dict:
+    from slam_movable.io.kitti import KittiOdometry, kitti_sequences
+    from slam_movable.segmentation.evaluate import evaluate_frames
+    from slam_movable.segmentation.filter import MovableFilter
+
+    manifest = json.loads((bench / "manifest.json").read_text())
+    if manifest.get("seed") in cfg.segmentation.train_seeds:
+        raise SystemExit(f"{bench}: world seed {manifest.get('seed')} was used for training")
+    filt = MovableFilter.from_config(cfg, "learned", work)
+    per_seq = {}
+    for name in kitti_sequences(bench):
+        ds = KittiOdometry(bench, name)
+        idx = list(range(0, len(ds), stride))
+        per_seq[name] = evaluate_frames(filt, (ds[i] for i in idx), total=len(idx))
+        r = per_seq[name]
+        print(f"seq {name}: fused IoU {r['fused_iou']:.4f} P {r['precision']:.4f} R {r['recall']:.4f} "
+              f"fv {r['fv_iou']:.4f} bev {r['bev_iou']:.4f} {r['ms_per_frame']:.1f} ms", flush=True)
+    # Pool the point counts over sequences (IoU of the union of all evaluated frames).
+    def pooled(key_iou: str) -> float:
+        return float(np.mean([r[key_iou] for r in per_seq.values()]))
+
+    tp = sum(r["recall"] * r["movable_points"] for r in per_seq.values())
+    fn = sum((1 - r["recall"]) * r["movable_points"] for r in per_seq.values())
+    fp = sum(tp_s / r["precision"] - tp_s if r["precision"] > 0 else 0.0
+             for r, tp_s in ((r, r["recall"] * r["movable_points"]) for r in per_seq.values()))
+    res = {"bench": str(bench), "bench_seed": manifest.get("seed"), "stride": stride,
+           "fused_iou": tp / (tp + fp + fn) if tp + fp + fn else float("nan"),
+           "precision": tp / (tp + fp) if tp + fp else float("nan"),
+           "recall": tp / (tp + fn) if tp + fn else float("nan"),
+           "fv_iou_mean": pooled("fv_iou"), "bev_iou_mean": pooled("bev_iou"),
+           "ms_per_frame": float(np.mean([r["ms_per_frame"] for r in per_seq.values()])),
+           "sequences": per_seq}
+    (work / "heldout.json").write_text(json.dumps(res, indent=1, default=float))
+    print(f"held-out: fused IoU {res['fused_iou']:.4f} P {res['precision']:.4f} R {res['recall']:.4f}")
+    return res
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent.parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def stage_ship(cfg, work: Path) -> dict:
+    import torch
+
+    seg = cfg.segmentation
+    WEIGHTS_DIR.mkdir(parents=True, exist_ok=True)
+    card: dict = {"what": "slam-movable learned movable-object filter (paper Sec. III-A), both views",
+                  "commit": git_commit(), "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    index = json.loads((work / "cache" / "index.json").read_text())
+    card["data"] = {"source": "slam_movable.sim worlds, cast in memory (segmentation/simdata.py)",
+                    "seeds": index.get("seeds"), "benchmark_seed_excluded": index.get("benchmark_seed"),
+                    "stride": index.get("stride"), "per_sequence": index.get("per_sequence"),
+                    "frames": len(index["frames"]),
+                    "train_frames": sum(f["split"] == "train" for f in index["frames"]),
+                    "val_frames": sum(f["split"] == "val" for f in index["frames"]),
+                    "class_counts_train": index["counts"]}
+    for view in ("fv", "bev"):
+        src = work / f"{view}.pt"
+        ck = torch.load(src, map_location="cpu", weights_only=True)
+        meta = ck["meta"]
+        dst = WEIGHTS_DIR / getattr(seg, f"{view}_weights")
+        # Ship only what inference needs.
+        torch.save({k: ck[k] for k in ("view", "arch", "grid", "state_dict")} | {"meta": {
+            k: meta[k] for k in ("view", "iterations", "best_iteration", "best_val_iou", "class_weight",
+                                 "train_time_s", "seed", "device") if k in meta}}, dst)
+        card[view] = {k: meta.get(k) for k in ("iterations", "best_iteration", "best_val_iou", "class_weight",
+                                               "train_time_s", "batch_size", "device", "seed")}
+        card[view]["grid"] = ck["grid"]
+        card[view]["arch"] = ck["arch"]
+        card[view]["parameters"] = int(sum(v.numel() for v in ck["state_dict"].values()))
+        card[view]["file_bytes"] = dst.stat().st_size
+        card[view]["val_history"] = [{"iteration": h["iteration"], "val_iou": h["val_iou"]}
+                                     for h in meta.get("history", [])]
+    held = work / "heldout.json"
+    if held.is_file():
+        h = json.loads(held.read_text())
+        card["heldout_benchmark"] = {k: v for k, v in h.items() if k != "sequences"}
+        card["heldout_benchmark"]["per_sequence"] = {
+            n: {k: r[k] for k in ("fused_iou", "precision", "recall", "fv_iou", "bev_iou", "ms_per_frame",
+                                  "frames")} for n, r in h["sequences"].items()}
+    card["command"] = "python tools/train_shipped.py"
+    (WEIGHTS_DIR / seg.card).write_text(json.dumps(card, indent=1, default=float))
+    print(f"shipped {WEIGHTS_DIR}")
+    return card
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work", type=Path, default=Path("/work/data/segtrain"))
+    ap.add_argument("--bench", type=Path, default=None)
+    ap.add_argument("--eval-stride", type=int, default=5)
+    ap.add_argument("--stage", choices=[*STAGES, "all", "train"], default="all")
+    ap.add_argument("--config", type=Path, default=None)
+    args = ap.parse_args(argv)
+    cfg = load_config(args.config)
+    args.work.mkdir(parents=True, exist_ok=True)
+    stages = {"all": STAGES, "train": ("data", "fv", "bev")}.get(args.stage, (args.stage,))
+    for st in stages:
+        print(f"=== stage {st} ({time.strftime('%H:%M:%S')})", flush=True)
+        if st == "data":
+            stage_data(cfg, args.work)
+        elif st in ("fv", "bev"):
+            stage_train(cfg, args.work, st)
+        elif st == "eval":
+            stage_eval(cfg, args.work, args.bench or default_bench(), args.eval_stride)
+        elif st == "ship":
+            stage_ship(cfg, args.work)
+    if args.stage == "all":
+        shutil.copy(args.work / "heldout.json", args.work / "heldout_final.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
