@@ -6,7 +6,7 @@ icp:
   max_correspondence_m: 1.0
   max_iterations: 30
   downsample_m: 0.25
-  threads: 2
+  threads: 1                    # 2 OpenMP threads on a shared 2-core machine run 30x slower (spin-wait)
 initial:
   submap_radius_m: 70.0          # >= fitness.source_range_m + 10 m: matched scan points have map around
   coarse_max_correspondence_m: 5.0
@@ -18,6 +18,8 @@ reloc:
   submap_radius_m: 70.0          # >= fitness.source_range_m + 10 m: matched scan points have map around
   submap_rebuild_m: 5.0
   every_n_keyframes: 1
+  lost_after: 3
+  reinit_every: 10
 fitness:
   # LeGO-LOAM calls getFitnessScore() with PCL's default max_range (all points). A submap does not
   # cover every scan point, so points with no map point within 3 m are left out; at 1 m the score of a

@@ -4,15 +4,34 @@
 # src/mapOptimization.cpp, include/utility.h).
 
 scan_to_scan: true
+
+# ours: a 15-35 deg pivot within one sweep smears the scan that the constant-velocity deskew does not
+# fix; when the motion found differs from the assumed one by more than this, the features are deskewed
+# again with the difference (sweep time per azimuth, learnt from the first scan) and re-registered.
+redeskew:
+  rotation_deg: 1.0
+  translation_m: 0.1
+  iterations: 2
+
+# ours (LeGO-LOAM has an IMU for this): the simulated vehicle pivots at lane ends, 15-35 deg of yaw
+# between two sweeps at 2 m/s; constant velocity is then metres off at 20 m. Before registering, yaw
+# offsets around the prediction are scored against the previous scan (cheap: 1-NN of 400 points).
+yaw_search:
+  enabled: true
+  range_deg: 40.0
+  step_deg: 4.0
+  points: 400
+  truncate_m: 1.0
+  accept_ratio: 0.7
 deskew: true                  # featureAssociation.cpp adjustDistortion (IMU there, constant velocity here)
 
 registration:
   max_iterations: 10          # featureAssociation.cpp: 25 LM iterations per step (we converge in fewer)
   stop_rotation_deg: 0.05     # featureAssociation.cpp: deltaR < 0.1 deg ...
-  stop_translation_m: 0.0005  # ... and deltaT < 0.1 cm
+  stop_translation_m: 0.001   # ... and deltaT < 0.1 cm
   max_correspondence_m: 2.0   # utility.h: nearestFeatureSearchSqDist = 25 (5 m); tighter with a prediction
   max_jump_m: 1.5             # ours: a vehicle does not change its velocity by 15 m/s in 0.1 s
-  max_jump_rad: 0.3           # ours: nor its yaw rate by 3 rad/s
+  max_jump_rad: 0.8           # ours: above the 40 deg yaw search (a pivot turns up to 36 deg per sweep)
   max_source_surfaces: 3000   # ours: LeGO-LOAM uses every less-flat point (its C++ affords it)
   knn: 5                      # mapOptimization.cpp: 5 nearest map points per feature
   line_max_ratio: 0.33        # mapOptimization.cpp cornerOptimization: matD1[0] > 3 * matD1[1]

@@ -14,8 +14,8 @@ fv_range_scale_m: 50.0       # FV range channel = range / 50 m
 ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of points off the table = foreign sensor
 
 # Nets: small widths (speed budget 50 ms per frame on 2 CPU cores for both nets + fusion).
-fv_channels: [16, 24, 32]
-bev_channels: [8, 12, 16, 24, 32]
+fv_channels: [24, 32, 48]
+bev_channels: [12, 16, 24, 32, 48]
 
 # Loss / training.
 class_weight: measured       # omega = inverse class ratio on the training set (paper: 25 FV, 1000 BEV)
@@ -24,10 +24,10 @@ class_weight_cap_bev: 1000.0
 # CPU budget: 2 cores shared with the whole team (training measured 1.5-3 s per iteration under that
 # load), about 25 min per net; the paper ran 400,000 iterations on a GPU. The lr halving schedule is the
 # paper's scaled to this budget (halve after 37.5 %, then every 12.5 %).
-fv_iterations: 2000
-bev_iterations: 2000
+fv_iterations: 3000
+bev_iterations: 3000
 fv_crop_width: 256           # random 64 x 256 crops (46 deg) for training; inference runs on the full width
-bev_crop: 128                # random 128 x 128 crops (25.6 m) for training; inference runs on the full grid
+bev_crop: 160                # random 160 x 160 crops (32 m) for training; inference runs on the full grid
 val_fraction: 0.1            # validation = the last 10 % of each training sequence's frames
 train_seeds: [101, 102, 103, 104]  # training worlds (the benchmark world is cfg.sim.seed = 2019)
 train_stride: 5              # every 5th sweep (0.5 s) ...
@@ -38,7 +38,10 @@ device: auto                 # cuda when present, else cpu
 num_threads: 2
 
 # Fusion.
-candidate_probability: 0.5   # a point joins clustering when either view gives it p(movable) >= 0.5
+# A point joins clustering when its fused score 0.2 p_bev + 0.1 p_fv reaches this (max 0.3; 0.15 = both
+# views at 0.5). Chosen on the training worlds' validation frames (`tools/bench_segmentation.py fusion`):
+# 0.15 -> IoU 0.57, 0.20 -> 0.74, 0.25 -> 0.84 (first weights); it demands that both views agree.
+candidate_score: 0.25
 cluster_tolerance_m: 0.5     # Euclidean clustering: neighbours closer than 0.5 m join a cluster
 
 # Shipped weights (slam_movable/segmentation/weights/).

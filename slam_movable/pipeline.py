@@ -266,6 +266,7 @@ class Localizer:
         self.T_odo_key = np.eye(4)  # odometry pose at the newest keyframe
         self.last_gps: tuple[float, np.ndarray, np.ndarray] | None = None
         self.n_keys = 0
+        self.lost = 0  # keyframes since the last accepted map match
 
     @property
     def localized(self) -> bool:
@@ -291,13 +292,28 @@ class Localizer:
         """GPS position for the initial pose: the newest fix, if recent enough."""
         if self.last_gps is None or stamp - self.last_gps[0] > self.cfg.localization.initial.max_gps_age_s:
             return None
-        return self.dead.pose(self.T_odo_key)[:3, 3] if self.dead.aligned else self.last_gps[1]
+        return self.last_gps[1]
 
     def match(self, source: np.ndarray, stamp: float) -> Match | None:
+        """Initial pose until it is found, then continuous re-localization; when the track is lost,
+        the wide coarse pass from the prediction, and the initial-pose sweep every few keyframes."""
+        rc = self.cfg.localization.reloc
         if self.localized:
-            if (self.n_keys - 1) % self.cfg.localization.reloc.every_n_keyframes:
+            if (self.n_keys - 1) % rc.every_n_keyframes:
                 return None
-            return self.relocalizer.match(source, self.graph.predicted_pose())
+            pred = self.graph.predicted_pose()
+            m = self.relocalizer.match(source, pred)
+            if m.accepted or self.lost < rc.lost_after:
+                return m
+            m = self.relocalizer.recover(source, pred)
+            guess = self.gps_guess(stamp)
+            if m.accepted or guess is None or (self.lost - rc.lost_after) % rc.reinit_every:
+                return m
+            # a re-initialization is held to the re-localization threshold, not the initial one
+            m = self.relocalizer.initial(source, guess, self.cfg.paper.localization.reloc_fitness_max)
+            if m is not None:
+                m.kind = "reinit"
+            return m
         guess = self.gps_guess(stamp)
         if guess is None or (self.n_keys - 1) % self.cfg.localization.initial.every_n_keyframes:
             return None
@@ -305,11 +321,18 @@ class Localizer:
 
     def add_map_match(self, match: Match | None) -> bool:
         """Turn an accepted match into a factor (the first one starts the graph); True if added."""
+        ok = self._add_map_match(match)
+        self.lost = 0 if ok else self.lost + 1
+        return ok
+
+    def _add_map_match(self, match: Match | None) -> bool:
         if match is None or not match.accepted:
             return False
         if self.localized:
+            # while lost, the prediction is what is wrong: no gate, no kernel against the map
+            normal = match.kind == "reloc" and self.lost < self.cfg.localization.reloc.lost_after
             return self.graph.add_map_match(match.map_letter, match.map_idx, match.map_pose, match.T,
-                                            match.fitness).accepted
+                                            match.fitness, gate=normal, robust=normal).accepted
         # initial pose: the buffered keyframes enter the graph, placed by odometry back from T_init
         T_world_odo = match.T @ invert(self.T_odo_key)
         self.graph.start(T_world_odo @ self.pending[0][1], None)
@@ -317,7 +340,7 @@ class Localizer:
             self.graph.add_odometry(step)
         self.pending = []
         return self.graph.add_map_match(match.map_letter, match.map_idx, match.map_pose, match.T,
-                                        match.fitness, gate=False).accepted
+                                        match.fitness, gate=False, robust=False).accepted
 
     def update(self) -> None:
         if self.localized:

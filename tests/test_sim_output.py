@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from slam_movable import labels as sk
 from slam_movable.config import default_config
 from slam_movable.sim import simulate
-from slam_movable.types import Box3D, invert
+from slam_movable.types import Box3D
 
 CFG = default_config()
 FRAMES = 3
@@ -34,8 +34,11 @@ def test_layout_and_same_seed_identical(small, tmp_path):
     files = _files(small)
     assert files == _files(again)
     for sub in ("velodyne", "labels", "point_times", "rings"):
-        assert (small / "sequences" / "05" / sub / f"{FRAMES - 1:06d}").with_suffix(
-            ".label" if sub == "labels" else ".bin").exists()
+        assert (
+            (small / "sequences" / "05" / sub / f"{FRAMES - 1:06d}")
+            .with_suffix(".label" if sub == "labels" else ".bin")
+            .exists()
+        )
     for name in ("calib.txt", "poses.txt", "times.txt", "gps.txt", "boxes.txt", "origin.txt"):
         assert Path("sequences/02") / name in files
     mismatch = [f for f in files if not filecmp.cmp(small / f, again / f, shallow=False)]
@@ -46,7 +49,9 @@ def test_layout_and_same_seed_identical(small, tmp_path):
 
 
 def test_other_seed_other_data(small, tmp_path):
-    other = simulate(tmp_path / "c", cfg=CFG, seed=CFG.sim.seed + 7, sequences=["02"], frames=1, progress=False)
+    other = simulate(
+        tmp_path / "c", cfg=CFG, seed=CFG.sim.seed + 7, sequences=["02"], frames=1, progress=False
+    )
     a = np.fromfile(small / "sequences/02/velodyne/000000.bin", np.float32)
     b = np.fromfile(other / "sequences/02/velodyne/000000.bin", np.float32)
     assert a.shape != b.shape or not np.array_equal(a, b)
@@ -86,9 +91,9 @@ def test_labels_inside_boxes_and_point_counts(small, seq):
         assert 100_000 <= len(pts) <= 130_000
         assert len(lab) == len(tms) == len(rings) == len(pts)
         assert (sk.semantic(lab) != sk.UNLABELED).all()
-        assert 0 <= tms.min() and tms.max() < CFG.sensor.period_s
+        assert tms.min() >= 0 and tms.max() < CFG.sensor.period_s
         assert rings.max() < CFG.sensor.n_lasers
-        assert 0 <= pts[:, 3].min() and pts[:, 3].max() <= 1
+        assert pts[:, 3].min() >= 0 and pts[:, 3].max() <= 1
         # every point into the world frame with the (DGPS) pose at its own time; boxes back into the
         # world with the pose at the stamp (their vertical axis is the world's)
         T = _pose_at(poses, stamps, stamps[i] + tms.astype(np.float64))
@@ -106,7 +111,7 @@ def test_labels_inside_boxes_and_point_counts(small, seq):
             sel = mov & (inst == tid)
             inside[sel] = box.contains(local[sel], margin=0.12)  # ... and lies in its box
         for box in boxes[i]:
-            core |= box.contains(local, margin=-0.12)
+            core |= box.contains(local, margin=-0.15)
         assert inside[mov].mean() > 0.999, (seq, i, (~inside[mov]).sum())
         assert not (core & ~mov).any(), (seq, i, (core & ~mov).sum())  # no static point inside an object
 

@@ -32,7 +32,8 @@ def test_same_seed_same_world_other_seed_other_world(world):
     slots_b = np.array([(s.x, s.y) for s in other.slots])
     assert len(slots_a) != len(slots_b) or not np.allclose(slots_a, slots_b)
     assert world.static.vertices.shape != other.static.vertices.shape or not np.allclose(
-        world.static.vertices, other.static.vertices)
+        world.static.vertices, other.static.vertices
+    )
     # placement and routes vary with the seed too
     a = constellations(world, CFG, SEED)["04"]
     b = constellations(other, CFG, SEED + 1)["04"]

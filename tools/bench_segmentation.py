@@ -12,7 +12,7 @@ forward pass does not depend on the weights; the fusion time then does, so say w
 (range R, cell) the share of ground-truth movable points inside the grid, the best 3D IoU a perfect
 BEV net could reach at that cell size (every point of a cell holding a movable point is called
 movable), and the BEV net's forward time.
-``fusion``: the fusion choices of ``configs/segmentation.yaml`` (candidate probability, cluster
+``fusion``: the fusion choices of ``configs/segmentation.yaml`` (candidate score, cluster
 tolerance) swept on the *validation* frames of a training cache (``--val-of``; re-cast from the
 simulator), never on the benchmark world: 3D IoU, precision and recall for each setting.
 """
@@ -155,12 +155,12 @@ def bench_fusion(args, cfg) -> dict:
             c = np.zeros(3, np.int64)
             for xyz, gt, pf, pb in cache:
                 score = fuse_scores(pf, pb, fus.fv_weight, fus.bev_weight)
-                cand = (np.nan_to_num(pf) >= cp) | (np.nan_to_num(pb) >= cp)
+                cand = score >= cp
                 rem = select_movable(xyz, score, cand, tolerance=tol, min_points=fus.cluster_min_points,
                                      threshold=fus.cluster_threshold, radius=fus.removal_radius_m)
                 c += [(rem & gt).sum(), (rem & ~gt).sum(), (~rem & gt).sum()]
             tp, fp, fn = (int(v) for v in c)
-            rows.append({"candidate_probability": cp, "cluster_tolerance_m": tol,
+            rows.append({"candidate_score": cp, "cluster_tolerance_m": tol,
                          "iou": tp / max(tp + fp + fn, 1), "precision": tp / max(tp + fp, 1),
                          "recall": tp / max(tp + fn, 1)})
             r = rows[-1]
@@ -173,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=["latency", "grid", "fusion"])
     ap.add_argument("--val-of", type=Path, default=Path("/work/data/segtrain/cache"))
-    ap.add_argument("--candidates", type=float, nargs="+", default=[0.3, 0.5, 0.7, 0.85])
+    ap.add_argument("--candidates", type=float, nargs="+", default=[0.1, 0.15, 0.2, 0.22, 0.25])
     ap.add_argument("--tolerances", type=float, nargs="+", default=[0.3, 0.5, 0.8])
     ap.add_argument("--data", type=Path, default=None)
     ap.add_argument("--sequence", default=None)

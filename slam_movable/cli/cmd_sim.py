@@ -12,10 +12,16 @@ from slam_movable.config import load_config
 
 @app.command("simulate")
 def simulate_cmd(
-    out: Path = typer.Option(..., "--out", "-o", help="Output folder (KITTI-like layout, docs/simulator.md)."),
-    sequences: str | None = typer.Option(None, "--sequences", "-s", help="Comma-separated subset, e.g. 01,03."),
+    out: Path = typer.Option(
+        ..., "--out", "-o", help="Output folder (KITTI-like layout, docs/simulator.md)."
+    ),
+    sequences: str | None = typer.Option(
+        None, "--sequences", "-s", help="Comma-separated subset, e.g. 01,03."
+    ),
     frames: int | None = typer.Option(None, "--frames", "-n", help="Cap on frames per sequence."),
-    seed: int | None = typer.Option(None, "--seed", help="World seed (default: the benchmark seed of sim.yaml)."),
+    seed: int | None = typer.Option(
+        None, "--seed", help="World seed (default: the benchmark seed of sim.yaml)."
+    ),
     bag: bool = typer.Option(False, "--bag", help="Also write a ROS2 bag per sequence under OUT/bags/NN."),
     preview: bool = typer.Option(False, "--preview", help="Write preview PNGs under OUT/preview."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
@@ -26,6 +32,7 @@ def simulate_cmd(
 
     cfg = load_config(config)
     seqs = [s.strip() for s in sequences.split(",") if s.strip()] if sequences else None
-    path = simulate(out, cfg=cfg, seed=seed, sequences=seqs, frames=frames, bag=bag, preview=preview,
-                    progress=not quiet)
+    path = simulate(
+        out, cfg=cfg, seed=seed, sequences=seqs, frames=frames, bag=bag, preview=preview, progress=not quiet
+    )
     typer.echo(f"wrote {path}")

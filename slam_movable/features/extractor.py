@@ -45,15 +45,13 @@ def _window_extremum(values: np.ndarray, cand: np.ndarray, row: np.ndarray, col:
                      half: int, max_gap: int, largest: bool) -> np.ndarray:
     """Candidates whose value is the largest (smallest) among the candidates within +-``half``
     positions of the same row and within ``max_gap`` columns; ties go to the earlier point."""
-    n = len(values)
+    v = np.where(cand, values if largest else -values, -np.inf).astype(np.float32)
     keep = cand.copy()
-    v = values if largest else -values
-    for k in range(1, half + 1):
-        a, b = np.arange(n - k), np.arange(k, n)  # pairs (i, i+k)
-        near = cand[a] & cand[b] & (row[a] == row[b]) & (np.abs(col[b] - col[a]) <= max_gap)
-        # i loses to i+k when v[i+k] > v[i]; i+k loses to i when v[i] >= v[i+k]
-        keep[a[near & (v[b] > v[a])]] = False
-        keep[b[near & (v[a] >= v[b])]] = False
+    for k in range(1, half + 1):  # pairs (i, i + k) as slices: no fancy indexing
+        near = (row[k:] == row[:-k]) & (np.abs(col[k:] - col[:-k]) <= max_gap)
+        a, b = v[:-k], v[k:]
+        keep[:-k] &= ~(near & (b > a))  # i loses to a larger i+k
+        keep[k:] &= ~(near & (a >= b))  # i+k loses to a larger or equal i
     return keep
 
 

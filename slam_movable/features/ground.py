@@ -46,14 +46,19 @@ def mark_ground(img: RangeImage, cfg: GroundConfig, mount_height_m: float) -> np
     lower = img.xyz[first + s:rows_n]
     both = img.valid[first:rows_n - s] & img.valid[first + s:rows_n]
     d = upper - lower
-    angle = np.degrees(np.arctan2(d[..., 2], np.hypot(d[..., 0], d[..., 1])))
-    ok = both & (np.abs(angle - cfg.sensor_mount_angle_deg) <= cfg.max_slope_deg)
+    # |atan2(dz, dxy) - mount| <= max_slope, as a comparison of tangents (no arctan)
+    lo_t = np.tan(np.radians(cfg.sensor_mount_angle_deg - cfg.max_slope_deg))
+    hi_t = np.tan(np.radians(cfg.sensor_mount_angle_deg + cfg.max_slope_deg))
+    dxy = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+    ok = both & (d[..., 2] >= lo_t * dxy) & (d[..., 2] <= hi_t * dxy) & (dxy > 0)
     ground = np.zeros(img.shape, dtype=bool)
     ground[first:rows_n - s] |= ok
     ground[first + s:rows_n] |= ok
     if not ground.any():
         return ground
-    pts = img.xyz[ground][::4]  # a quarter of the candidates fit the plane as well
-    a, b, c = fit_ground_plane(pts, mount_height_m, cfg.plane_tolerance_m)
-    resid = img.xyz[..., 2] - (a * img.xyz[..., 0] + b * img.xyz[..., 1] + c)
-    return ground & (np.abs(resid) < cfg.plane_tolerance_m)
+    where = np.flatnonzero(ground)
+    pts = img.xyz.reshape(-1, 3)[where]
+    a, b, c = fit_ground_plane(pts[::4], mount_height_m, cfg.plane_tolerance_m)  # a quarter fits as well
+    resid = pts[:, 2] - (a * pts[:, 0] + b * pts[:, 1] + c)
+    ground.reshape(-1)[where[np.abs(resid) >= cfg.plane_tolerance_m]] = False
+    return ground

@@ -62,7 +62,9 @@ def segment(range_img: np.ndarray, candidates: np.ndarray, elevations_deg: np.nd
     dst = np.concatenate([np.roll(node, -1, axis=1)[h_ok], node[1:][v_ok]])
     n = rows_n * cols_n
     graph = coo_matrix((np.ones(len(src), dtype=np.int8), (src, dst)), shape=(n, n))
-    _, comp = connected_components(graph, directed=False)
+    # weak components of the one-way pair graph = components of the undirected one, without the
+    # transpose that directed=False builds
+    _, comp = connected_components(graph.tocsr(), directed=True, connection="weak")
     comp = comp.astype(np.int32).reshape(rows_n, cols_n)
 
     labels = np.where(candidates, comp, -1)

@@ -212,11 +212,13 @@ class GraphBackend:
         return np.array([rot, rot, rot, tr, tr, tr])
 
     def add_map_match(self, map_letter: str, map_idx: int, map_pose: np.ndarray, T_match: np.ndarray,
-                      fitness: float, gate: bool = True) -> Decision:
+                      fitness: float, gate: bool = True, robust: bool = True) -> Decision:
         """Map match: the newest keyframe registered at ``T_match`` (T_world_sensor) against map
         keyframe ``map_idx`` of session ``map_letter`` whose stored pose is ``map_pose``. Adds
         BetweenFactorPose3(map key, current key, map_pose^-1 T_match) with fitness-scaled robust noise;
-        ``gate=False`` (the initial pose) skips the consistency gates."""
+        ``gate=False`` (the initial pose, a re-localization after the track was lost) skips the
+        consistency gates; ``robust=False`` drops the kernel (a lost track's prediction is so far off that
+        a kernel would weigh the correct match down to nothing)."""
         m = self.cfg.map_match
         sig = self.match_noise(fitness)
         if gate:
@@ -225,7 +227,7 @@ class GraphBackend:
                 self.diag.count(self.diag.match_rejected, d.reason)
                 return d
         else:
-            d = Decision(True, "initial", sigma=float(sig[3]))
+            d = Decision(True, "ungated", sigma=float(sig[3]))
         mk = gtsam.symbol(map_letter, map_idx)
         if mk not in self._map_keys:
             self._values.insert(mk, gtsam.Pose3(map_pose))
@@ -235,7 +237,7 @@ class GraphBackend:
             self._map_keys.add(mk)
             self.diag.factors["map_prior"] += 1
         rel = np.linalg.inv(map_pose) @ np.asarray(T_match, dtype=np.float64)
-        noise = _robust(m.robust, m.robust_k, gtsam.noiseModel.Diagonal.Sigmas(sig))
+        noise = _robust(m.robust if robust else "none", m.robust_k, gtsam.noiseModel.Diagonal.Sigmas(sig))
         self._graph.add(gtsam.BetweenFactorPose3(mk, self.key(self.n - 1), gtsam.Pose3(rel), noise))
         self.diag.factors["map_match"] += 1
         self._had_match = True

@@ -35,6 +35,10 @@ class RelocParams(Strict):
     #: rebuild the cached submap when the predicted pose moved more than this (m) since it was built
     submap_rebuild_m: float
     every_n_keyframes: int  # 1 = at every keyframe (paper)
+    #: lost = this many keyframes without an accepted match: try the wide coarse pass from the prediction
+    lost_after: int
+    #: ... and the full initial-pose sweep around the GPS fix every this many keyframes while lost
+    reinit_every: int
 
 
 class FitnessParams(Strict):

@@ -65,11 +65,13 @@ class Relocalizer:
         ok = bool(np.isfinite(fitness) and fitness < threshold and overlap >= self.cfg.fitness.min_overlap)
         return Match(T, fitness, overlap, ok, letter, kf.idx, kf.pose, rot, ms, kind)
 
-    def initial(self, source: np.ndarray, gps_xyz: np.ndarray) -> Match | None:
+    def initial(self, source: np.ndarray, gps_xyz: np.ndarray, threshold: float | None = None
+                ) -> Match | None:
         """Paper's initial pose: submap around the GPS position, ICP over rotations of the current
         features in steps of ``init_rotation_step_deg``; the best fitness is accepted below
-        ``init_fitness_max``. T_init = T_GPS * T_ICP * T_Rot (the ICP runs in the GPS-centred frame;
-        the height of T_GPS is the nearest map keyframe's, consumer GPS altitude being poor)."""
+        ``init_fitness_max`` (or ``threshold``). T_init = T_GPS * T_ICP * T_Rot (the ICP runs in the
+        GPS-centred frame; the height of T_GPS is the nearest map keyframe's, consumer GPS altitude being
+        poor)."""
         src = crop_range(source, self.cfg.fitness.source_range_m)
         _, kf, dist = self.map.nearest_keyframe(gps_xyz)
         if dist > self.cfg.initial.submap_radius_m:
@@ -93,7 +95,20 @@ class Relocalizer:
                 best = (fine.fitness, fine.overlap, fine.T, deg)
         if best is None:
             return Match(T_gps, float("inf"), 0.0, False, "", -1, T_gps, 0.0, ms, "initial")
-        return self._finish(best[2], best[0], best[1], self.paper.init_fitness_max, best[3], ms, "initial")
+        thr = self.paper.init_fitness_max if threshold is None else threshold
+        return self._finish(best[2], best[0], best[1], thr, best[3], ms, "initial")
+
+    def recover(self, source: np.ndarray, T_pred: np.ndarray) -> Match:
+        """Re-localization after the track was lost: the initial pose's wide coarse pass, but from the
+        predicted pose (no rotation sweep), accepted below ``reloc_fitness_max``."""
+        src = crop_range(source, self.cfg.fitness.source_range_m)
+        sm = self._target(T_pred[:3, 3], self.cfg.reloc.submap_radius_m)
+        ini, fr = self.cfg.initial, self.cfg.fitness
+        coarse = register(src, sm.target, T_pred, fr.max_range_m, ini.coarse_max_correspondence_m,
+                          ini.coarse_iterations, ini.coarse_downsample_m)
+        fine = register(src, sm.target, coarse.T, fr.max_range_m)
+        return self._finish(fine.T, fine.fitness, fine.overlap, self.paper.reloc_fitness_max, 0.0,
+                            coarse.time_ms + fine.time_ms, "recover")
 
     def match(self, source: np.ndarray, T_pred: np.ndarray) -> Match:
         """Continuous re-localization: ICP from the predicted pose T_c, T_reloc = T_ICP * T_c, accepted

@@ -39,7 +39,24 @@ class KeyframeConfig(Strict):
     min_rotation_rad: float
 
 
+class YawSearchConfig(Strict):
+    enabled: bool
+    range_deg: float  # yaw offsets tried around the prediction: +-range ...
+    step_deg: float  # ... in these steps
+    points: int  # non-ground source points scored
+    truncate_m: float  # nearest-neighbour distances truncated here
+    accept_ratio: float  # an offset replaces the prediction when its score is below this x the prediction's
+
+
+class RedeskewConfig(Strict):
+    rotation_deg: float  # deskew the features again when the motion found differs from the assumed
+    translation_m: float  # one by this much ...
+    iterations: int  # ... at most this many times
+
+
 class OdometryConfig(Strict):
+    yaw_search: YawSearchConfig
+    redeskew: RedeskewConfig
     scan_to_scan: bool  # run the sharp/flat -> previous scan stage before the local map refinement
     deskew: bool  # use per-point times (constant velocity) when present
     registration: RegistrationConfig

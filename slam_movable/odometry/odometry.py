@@ -187,8 +187,8 @@ class Odometry:
         self._time_of_column = np.interp(idx, idx[good], table[good])
 
     def _undistort(self, xyz: np.ndarray, xi: np.ndarray) -> np.ndarray:
-        """Points of a scan that was not deskewed, moved to its stamp with the sweep-time fraction
-        looked up from their azimuth."""
+        """Points (sensor frame) moved by ``Exp(s xi)``, ``s`` the sweep-time fraction looked up from
+        their azimuth: deskews a scan that was not, or corrects one deskewed with the wrong motion."""
         if self._time_of_column is None or len(xyz) == 0:
             return xyz
         s = self._time_of_column[columns_from_azimuth(xyz, self._columns)] * (self.period / self._last_dt)
@@ -240,12 +240,17 @@ class Odometry:
         scale = dt / self._last_dt if self._last_dt > 0 else 1.0
         pred = exp_se3(log_se3(self.velocity) * scale) if abs(scale - 1.0) > 1e-6 else self.velocity.copy()
         delta, refined = pred, False
+        if self._prev is not None and cfg.yaw_search.enabled:
+            structure = _finite(features.surfaces[~features.ground]) if len(features.ground) else surfs
+            pred = self._yaw_search(np.vstack([sharp, structure]), self._prev, pred)
+            delta = pred
         if cfg.scan_to_scan and self._prev is not None:
             sol1 = self._solve(sharp, flat, self._prev, pred)
             if sol1.rows >= 6:
                 delta, refined = sol1.T, True
         sol = self._solve(edges, _stride(surfs, cfg.registration.max_source_surfaces), self._map,
                           self.pose @ delta, anneal=not refined)
+        edges, surfs, sol = self._redeskew(edges, surfs, sol)
         jump = invert(self.pose @ pred) @ sol.T
         sane = (np.linalg.norm(jump[:3, 3]) <= cfg.registration.max_jump_m
                 and rotation_angle(jump) <= cfg.registration.max_jump_rad and np.all(np.isfinite(sol.T)))
@@ -302,6 +307,57 @@ class Odometry:
         self._map = _Target(voxel_centroids(e, lm.voxel_m).astype(np.float64),
                             voxel_centroids(s, lm.voxel_m).astype(np.float64))
 
+    def _redeskew(self, edges: np.ndarray, surfs: np.ndarray, sol: _Solution
+                  ) -> tuple[np.ndarray, np.ndarray, _Solution]:
+        """When the motion found differs much from the one the deskew assumed (the yaw rate jumped),
+        deskew the features again with the difference (sweep time from the azimuth) and refine."""
+        rd = self.cfg.redeskew
+        if not self.cfg.deskew or self._time_of_column is None or self.frames < 2 or sol.rows < 6:
+            return edges, surfs, sol
+        for _ in range(rd.iterations):
+            xi = log_se3(invert(self.pose) @ sol.T)
+            corr = xi - self._deskew_xi
+            small_turn = np.degrees(np.linalg.norm(corr[:3])) < rd.rotation_deg
+            if small_turn and np.linalg.norm(corr[3:]) < rd.translation_m:
+                break
+            edges, surfs = self._undistort(edges, corr), self._undistort(surfs, corr)
+            self._deskew_xi = xi
+            new = self._solve(edges, _stride(surfs, self.cfg.registration.max_source_surfaces), self._map,
+                              sol.T, anneal=False)
+            if new.rows < 6:
+                break
+            sol = new
+        return edges, surfs, sol
+
+    def _yaw_search(self, src: np.ndarray, target: _Target, T0: np.ndarray) -> np.ndarray:
+        """The prediction, or a yaw-rotated copy of it that fits the target clearly better.
+
+        Constant velocity fails when the yaw rate jumps (a vehicle pivoting at a lane end turns
+        15-35 deg between two sweeps): points 20 m out then land metres from their match, beyond the
+        correspondence radius. Score each yaw offset in +-``range_deg`` by the truncated mean squared
+        nearest-neighbour distance of up to ``points`` non-ground source points; take the best when it
+        beats the prediction's score by ``accept_ratio``."""
+        ys = self.cfg.yaw_search
+        tree = target.surf_tree
+        if tree is None or len(src) < 10:
+            return T0
+        p = _stride(src, ys.points)
+        trunc = ys.truncate_m
+        offsets = np.radians(np.arange(-ys.range_deg, ys.range_deg + 1e-9, ys.step_deg))
+        offsets = offsets[np.argsort(np.abs(offsets))]  # 0 first
+        scores = np.empty(len(offsets))
+        cands = []
+        for k, yaw in enumerate(offsets):
+            T = T0 @ exp_se3(np.array([0.0, 0.0, yaw, 0.0, 0.0, 0.0]))
+            q = p @ T[:3, :3].T + T[:3, 3]
+            d, _ = tree.query(q, k=1, distance_upper_bound=trunc, workers=self.workers)
+            scores[k] = np.mean(np.minimum(d, trunc) ** 2)
+            cands.append(T)
+        best = int(np.argmin(scores))
+        if best != 0 and scores[best] < ys.accept_ratio * scores[0]:
+            return cands[best]
+        return T0
+
     def _solve(self, src_edges: np.ndarray, src_surfs: np.ndarray, target: _Target | None,
                T0: np.ndarray, anneal: bool = True) -> _Solution:
         """Robust Gauss-Newton of ``T`` (target <- source) from ``T0``; ``anneal`` starts with a wide
@@ -312,8 +368,13 @@ class Odometry:
         rows, sigma2, degenerate, converged = 0, 0.0, np.zeros((0, 6)), False
         if target is None:
             return _Solution(T, H, 0, 0.0, np.eye(6), False)
+        corr, small_step = None, False
         for it in range(rc.max_iterations):
-            n, c, p = self._correspondences(src_edges, src_surfs, target, T)
+            # re-associate while the steps are large; near the optimum a Gauss-Newton step on the
+            # same pairs is as good and skips the KD-tree queries and the PCA
+            if corr is None or not small_step:
+                corr = self._correspondences(src_edges, src_surfs, target, T)
+            n, c, p = corr
             rows = len(n)
             if rows < 6:
                 break
@@ -334,8 +395,9 @@ class Odometry:
             degenerate = V[:, ~good].T
             dx = -(V[:, good] @ ((V[:, good].T @ g) / lam[good]))
             T = rigid(T @ exp_se3(dx))
-            if (k2 <= rc.kernel_m ** 2 and np.degrees(np.linalg.norm(dx[:3])) < rc.stop_rotation_deg
-                    and np.linalg.norm(dx[3:]) < rc.stop_translation_m):
+            rot_deg, trans_m = np.degrees(np.linalg.norm(dx[:3])), np.linalg.norm(dx[3:])
+            small_step = rot_deg < 10 * rc.stop_rotation_deg and trans_m < 10 * rc.stop_translation_m
+            if k2 <= rc.kernel_m ** 2 and rot_deg < rc.stop_rotation_deg and trans_m < rc.stop_translation_m:
                 converged = True
                 break
         return _Solution(T, H, rows, sigma2, degenerate, converged)

@@ -37,7 +37,7 @@ class SegmentationConfig(Strict):
     device: Literal["auto", "cpu", "cuda"]
     num_threads: int  # torch threads for training and inference
     # --- fusion
-    candidate_probability: float  # a point is a cluster candidate when a view predicts >= this
+    candidate_score: float  # a point joins clustering when its fused score w_bev p_bev + w_fv p_fv >= this
     cluster_tolerance_m: float  # Euclidean clustering distance, metres
     # --- shipped weights
     fv_weights: str

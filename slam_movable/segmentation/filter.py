@@ -5,10 +5,10 @@ Modes
 ``learned`` (default)
     The paper's filter (Sec. III-A "Filtering Movable Objects"): the front-view and bird's-eye-view
     nets each predict p(movable) per pixel / cell; both are read back onto the 3D points through the
-    index every point keeps; points that either view calls movable (``candidate_probability``) are
-    grouped by Euclidean clustering (``cluster_tolerance_m``); a cluster is accepted when it holds at
-    least ``cfg.paper.fusion.cluster_min_points`` points and its mean weighted probability
-    ``mean(w_bev * p_bev + w_fv * p_fv)`` reaches ``cfg.paper.fusion.cluster_threshold`` (weights 0.2 / 0.1);
+    index every point keeps, giving the per-point score ``w_bev * p_bev + w_fv * p_fv`` (weights 0.2 /
+    0.1 from ``cfg.paper.fusion``); points whose score reaches ``candidate_score`` (ours) are grouped by
+    Euclidean clustering (``cluster_tolerance_m``); a cluster is accepted when it holds at least
+    ``cluster_min_points`` (50) points and its mean score reaches ``cluster_threshold`` (0.13);
     finally every point within ``removal_radius_m`` (10 cm) of an accepted point is removed.
     A point seen by only one view (outside the BEV grid, or outside the paper-mode camera FoV) gets
     that view's probability times the sum of both weights, so the threshold keeps its meaning.
@@ -195,8 +195,7 @@ class MovableFilter:
         timings = dict(pred.timings_ms)
         t1 = time.perf_counter()
         score = fuse_scores(pred.p_fv, pred.p_bev, fus.fv_weight, fus.bev_weight)
-        p_thr = seg.candidate_probability
-        candidate = (np.nan_to_num(pred.p_fv) >= p_thr) | (np.nan_to_num(pred.p_bev) >= p_thr)
+        candidate = score >= seg.candidate_score
         finite = np.all(np.isfinite(frame.xyz), axis=1)
         candidate &= finite
         xyz = np.where(finite[:, None], frame.xyz, 0.0).astype(np.float32)

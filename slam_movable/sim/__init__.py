@@ -16,9 +16,16 @@ if TYPE_CHECKING:
 __all__ = ["simulate"]
 
 
-def simulate(out: Path, cfg: Config | None = None, seed: int | None = None,
-             sequences: list[str] | None = None, frames: int | None = None, bag: bool = False,
-             preview: bool = False, progress: bool = True) -> Path:
+def simulate(
+    out: Path,
+    cfg: Config | None = None,
+    seed: int | None = None,
+    sequences: list[str] | None = None,
+    frames: int | None = None,
+    bag: bool = False,
+    preview: bool = False,
+    progress: bool = True,
+) -> Path:
     """Simulate the benchmark (or the world of another ``seed``) and write it to ``out``.
 
     ``seed`` None is the benchmark seed ``cfg.sim.seed``; ``sequences`` picks a subset of "01".."07";
@@ -27,5 +34,13 @@ def simulate(out: Path, cfg: Config | None = None, seed: int | None = None,
     """
     from slam_movable.sim.simulate import run_simulation
 
-    return run_simulation(Path(out), cfg=cfg, seed=seed, sequences=sequences, frames=frames, bag=bag,
-                          preview=preview, progress=progress)
+    return run_simulation(
+        Path(out),
+        cfg=cfg,
+        seed=seed,
+        sequences=sequences,
+        frames=frames,
+        bag=bag,
+        preview=preview,
+        progress=progress,
+    )

@@ -24,9 +24,14 @@ from slam_movable.errors import DataError
 
 CLOUD_TOPIC = "/velodyne_points"
 GPS_TOPIC = "/gps/fix"
-_DTYPE = np.dtype({"names": ["x", "y", "z", "intensity", "ring", "time"],
-                   "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
-                   "offsets": [0, 4, 8, 12, 16, 18], "itemsize": 22})
+_DTYPE = np.dtype(
+    {
+        "names": ["x", "y", "z", "intensity", "ring", "time"],
+        "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
+        "offsets": [0, 4, 8, 12, 16, 18],
+        "itemsize": 22,
+    }
+)
 
 
 def _base_stamp(seq_dir: Path) -> float:
@@ -50,7 +55,11 @@ def write_bag(seq_dir: Path, bag_dir: Path, cfg=None, base_stamp: float | None =
     base = _base_stamp(seq_dir) if base_stamp is None else float(base_stamp)
     try:
         stamps = np.atleast_1d(np.loadtxt(seq_dir / "times.txt", ndmin=1))
-        gps = np.loadtxt(seq_dir / "gps.txt", ndmin=2) if (seq_dir / "gps.txt").stat().st_size else np.zeros((0, 13))
+        gps = (
+            np.loadtxt(seq_dir / "gps.txt", ndmin=2)
+            if (seq_dir / "gps.txt").stat().st_size
+            else np.zeros((0, 13))
+        )
     except OSError as exc:
         raise DataError(f"{seq_dir}: cannot read times.txt / gps.txt ({exc})") from exc
     ts = get_typestore(Stores.ROS2_HUMBLE)
@@ -58,14 +67,17 @@ def write_bag(seq_dir: Path, bag_dir: Path, cfg=None, base_stamp: float | None =
     Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
     PointField, PointCloud2 = T["sensor_msgs/msg/PointField"], T["sensor_msgs/msg/PointCloud2"]
     NavSatFix, NavSatStatus = T["sensor_msgs/msg/NavSatFix"], T["sensor_msgs/msg/NavSatStatus"]
-    fields = [PointField(name="x", offset=0, datatype=7, count=1), PointField(name="y", offset=4, datatype=7, count=1),
-              PointField(name="z", offset=8, datatype=7, count=1),
-              PointField(name="intensity", offset=12, datatype=7, count=1),
-              PointField(name="ring", offset=16, datatype=4, count=1),
-              PointField(name="time", offset=18, datatype=7, count=1)]
+    fields = [
+        PointField(name="x", offset=0, datatype=7, count=1),
+        PointField(name="y", offset=4, datatype=7, count=1),
+        PointField(name="z", offset=8, datatype=7, count=1),
+        PointField(name="intensity", offset=12, datatype=7, count=1),
+        PointField(name="ring", offset=16, datatype=4, count=1),
+        PointField(name="time", offset=18, datatype=7, count=1),
+    ]
 
     def stamp_msg(t: float):
-        ns = int(round(t * 1e9))
+        ns = round(t * 1e9)
         return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), ns
 
     if bag_dir.exists():
@@ -92,16 +104,29 @@ def write_bag(seq_dir: Path, bag_dir: Path, cfg=None, base_stamp: float | None =
                 rec["ring"] = (n_rings - 1 - rings.astype(np.int64)).astype(np.uint16)
                 rec["time"] = tms
                 stamp, _ = stamp_msg(base + stamps[idx])
-                msg = PointCloud2(header=Header(stamp=stamp, frame_id="velodyne"), height=1, width=len(pts),
-                                  fields=fields, is_bigendian=False, point_step=22, row_step=22 * len(pts),
-                                  data=rec.view(np.uint8).reshape(-1), is_dense=True)
+                msg = PointCloud2(
+                    header=Header(stamp=stamp, frame_id="velodyne"),
+                    height=1,
+                    width=len(pts),
+                    fields=fields,
+                    is_bigendian=False,
+                    point_step=22,
+                    row_step=22 * len(pts),
+                    data=rec.view(np.uint8).reshape(-1),
+                    is_dense=True,
+                )
                 writer.write(c_cloud, ns, ts.serialize_cdr(msg, PointCloud2.__msgtype__))
             else:
                 row = gps[idx]
                 stamp, _ = stamp_msg(base + row[0])
-                msg = NavSatFix(header=Header(stamp=stamp, frame_id="gps"),
-                                status=NavSatStatus(status=0, service=1), latitude=float(row[1]),
-                                longitude=float(row[2]), altitude=float(row[3]),
-                                position_covariance=np.asarray(row[4:13], np.float64), position_covariance_type=3)
+                msg = NavSatFix(
+                    header=Header(stamp=stamp, frame_id="gps"),
+                    status=NavSatStatus(status=0, service=1),
+                    latitude=float(row[1]),
+                    longitude=float(row[2]),
+                    altitude=float(row[3]),
+                    position_covariance=np.asarray(row[4:13], np.float64),
+                    position_covariance_type=3,
+                )
                 writer.write(c_gps, ns, ts.serialize_cdr(msg, NavSatFix.__msgtype__))
     return bag_dir

@@ -53,6 +53,7 @@ class DaySim(Strict):
     pedestrians: int  # people walking during each sequence
     standing_people: int  # people standing still (static movable objects)
     cyclists: int
+    bicycles: int  # parked at the rack by the shop (static movable objects)
     bins: int  # changeable static things (differ by day)
     trolleys: int
     signs: int

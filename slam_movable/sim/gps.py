@@ -45,7 +45,7 @@ def consumer_gps(truth_fn, duration_s: float, gcfg, rng: np.random.Generator) ->
     while k < n:
         if rng.random() < gcfg.outage_probability:
             length = int(np.ceil(rng.uniform(*gcfg.outage_s) / period))
-            delivered[k:k + length] = False
+            delivered[k : k + length] = False
             k += length
         k += 1
     cov = np.diag([gcfg.reported_sigma_m**2, gcfg.reported_sigma_m**2, gcfg.reported_sigma_up_m**2])

@@ -22,14 +22,24 @@ class Mesh:
 
     @staticmethod
     def empty() -> Mesh:
-        return Mesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.uint16),
-                    np.zeros(0, np.uint32), np.zeros(0, np.float32))
+        return Mesh(
+            np.zeros((0, 3)),
+            np.zeros((0, 3), np.int64),
+            np.zeros(0, np.uint16),
+            np.zeros(0, np.uint32),
+            np.zeros(0, np.float32),
+        )
 
     @staticmethod
     def of(vertices: np.ndarray, triangles: np.ndarray, sem: int, refl: float, inst: int = 0) -> Mesh:
         n = len(triangles)
-        return Mesh(np.asarray(vertices, np.float64), np.asarray(triangles, np.int64),
-                    np.full(n, sem, np.uint16), np.full(n, inst, np.uint32), np.full(n, refl, np.float32))
+        return Mesh(
+            np.asarray(vertices, np.float64),
+            np.asarray(triangles, np.int64),
+            np.full(n, sem, np.uint16),
+            np.full(n, inst, np.uint32),
+            np.full(n, refl, np.float32),
+        )
 
     def __len__(self) -> int:
         return len(self.triangles)
@@ -55,10 +65,13 @@ def concat(meshes: list[Mesh]) -> Mesh:
     if not meshes:
         return Mesh.empty()
     offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
-    return Mesh(np.concatenate([m.vertices for m in meshes]),
-                np.concatenate([m.triangles + o for m, o in zip(meshes, offsets, strict=True)]),
-                np.concatenate([m.sem for m in meshes]), np.concatenate([m.inst for m in meshes]),
-                np.concatenate([m.refl for m in meshes]))
+    return Mesh(
+        np.concatenate([m.vertices for m in meshes]),
+        np.concatenate([m.triangles + o for m, o in zip(meshes, offsets, strict=True)]),
+        np.concatenate([m.sem for m in meshes]),
+        np.concatenate([m.inst for m in meshes]),
+        np.concatenate([m.refl for m in meshes]),
+    )
 
 
 def rot_z(yaw: float) -> np.ndarray:
@@ -76,22 +89,64 @@ def rot_y(a: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-_BOX_T = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
-                   [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+_BOX_T = np.array(
+    [
+        [0, 2, 1],
+        [0, 3, 2],
+        [4, 5, 6],
+        [4, 6, 7],
+        [0, 1, 5],
+        [0, 5, 4],
+        [1, 2, 6],
+        [1, 6, 5],
+        [2, 3, 7],
+        [2, 7, 6],
+        [3, 0, 4],
+        [3, 4, 7],
+    ]
+)
 
 
-def box(center: tuple[float, float, float], size: tuple[float, float, float], sem: int, refl: float,
-        yaw: float = 0.0, inst: int = 0) -> Mesh:
+def box(
+    center: tuple[float, float, float],
+    size: tuple[float, float, float],
+    sem: int,
+    refl: float,
+    yaw: float = 0.0,
+    inst: int = 0,
+) -> Mesh:
     """Axis-aligned box (rotated by ``yaw`` about its centre)."""
     h = np.asarray(size, np.float64) / 2.0
-    corners = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
-                        [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], np.float64) * h
+    corners = (
+        np.array(
+            [
+                [-1, -1, -1],
+                [1, -1, -1],
+                [1, 1, -1],
+                [-1, 1, -1],
+                [-1, -1, 1],
+                [1, -1, 1],
+                [1, 1, 1],
+                [-1, 1, 1],
+            ],
+            np.float64,
+        )
+        * h
+    )
     v = corners @ rot_z(yaw).T + np.asarray(center, np.float64)
     return Mesh.of(v, _BOX_T, sem, refl, inst)
 
 
-def cylinder(center: tuple[float, float, float], radius: float, height: float, sem: int, refl: float,
-             sides: int = 8, axis: str = "z", inst: int = 0) -> Mesh:
+def cylinder(
+    center: tuple[float, float, float],
+    radius: float,
+    height: float,
+    sem: int,
+    refl: float,
+    sides: int = 8,
+    axis: str = "z",
+    inst: int = 0,
+) -> Mesh:
     """Closed prism with ``sides`` sides around ``axis`` ("x", "y" or "z") through ``center``."""
     a = np.linspace(0, 2 * np.pi, sides, endpoint=False)
     ring = np.stack([radius * np.cos(a), radius * np.sin(a)], axis=1)
@@ -100,9 +155,14 @@ def cylinder(center: tuple[float, float, float], radius: float, height: float, s
     v = np.vstack([bottom, top, [[0, 0, -height / 2], [0, 0, height / 2]]])
     i = np.arange(sides)
     j = (i + 1) % sides
-    tris = np.concatenate([np.stack([i, j, sides + j], 1), np.stack([i, sides + j, sides + i], 1),
-                           np.stack([np.full(sides, 2 * sides), j, i], 1),
-                           np.stack([np.full(sides, 2 * sides + 1), sides + i, sides + j], 1)])
+    tris = np.concatenate(
+        [
+            np.stack([i, j, sides + j], 1),
+            np.stack([i, sides + j, sides + i], 1),
+            np.stack([np.full(sides, 2 * sides), j, i], 1),
+            np.stack([np.full(sides, 2 * sides + 1), sides + i, sides + j], 1),
+        ]
+    )
     if axis == "x":
         v = v @ rot_y(np.pi / 2).T
     elif axis == "y":
@@ -110,9 +170,17 @@ def cylinder(center: tuple[float, float, float], radius: float, height: float, s
     return Mesh.of(v + np.asarray(center, np.float64), tris, sem, refl, inst)
 
 
-def ellipsoid(center: tuple[float, float, float], radii: tuple[float, float, float], sem: int, refl: float,
-              rng: np.random.Generator | None = None, bumpiness: float = 0.0, rings: int = 6,
-              segments: int = 10, inst: int = 0) -> Mesh:
+def ellipsoid(
+    center: tuple[float, float, float],
+    radii: tuple[float, float, float],
+    sem: int,
+    refl: float,
+    rng: np.random.Generator | None = None,
+    bumpiness: float = 0.0,
+    rings: int = 6,
+    segments: int = 10,
+    inst: int = 0,
+) -> Mesh:
     """UV ellipsoid; ``bumpiness`` > 0 perturbs the radius per vertex (foliage)."""
     th = np.linspace(0, np.pi, rings + 1)[1:-1]
     ph = np.linspace(0, 2 * np.pi, segments, endpoint=False)
@@ -138,27 +206,49 @@ def ellipsoid(center: tuple[float, float, float], radii: tuple[float, float, flo
     return Mesh.of(v, np.asarray(tris), sem, refl, inst)
 
 
-def extrude_profile(xs: np.ndarray, top: np.ndarray, bottom: np.ndarray, width: float, sem: int,
-                    refl: float, y0: float = 0.0, inst: int = 0) -> Mesh:
+def extrude_profile(
+    xs: np.ndarray,
+    top: np.ndarray,
+    bottom: np.ndarray,
+    width: float,
+    sem: int,
+    refl: float,
+    y0: float = 0.0,
+    inst: int = 0,
+) -> Mesh:
     """Closed solid from an x-monotone side profile (z between ``bottom(x)`` and ``top(x)``), extruded
     over y in [y0 - width/2, y0 + width/2]."""
     xs, top, bottom = (np.asarray(a, np.float64) for a in (xs, top, bottom))
     k = len(xs)
-    left = np.concatenate([np.column_stack([xs, np.full(k, y0 + width / 2), bottom]),
-                           np.column_stack([xs, np.full(k, y0 + width / 2), top])])
+    left = np.concatenate(
+        [
+            np.column_stack([xs, np.full(k, y0 + width / 2), bottom]),
+            np.column_stack([xs, np.full(k, y0 + width / 2), top]),
+        ]
+    )
     right = left.copy()
     right[:, 1] = y0 - width / 2
     v = np.vstack([left, right])  # left: bottom 0..k-1, top k..2k-1; right: + 2k
     i = np.arange(k - 1)
     L_b, L_t, R_b, R_t = i, k + i, 2 * k + i, 3 * k + i
-    tris = np.concatenate([
-        np.stack([L_b, L_b + 1, L_t + 1], 1), np.stack([L_b, L_t + 1, L_t], 1),  # left side
-        np.stack([R_b, R_t + 1, R_b + 1], 1), np.stack([R_b, R_t, R_t + 1], 1),  # right side
-        np.stack([L_t, L_t + 1, R_t + 1], 1), np.stack([L_t, R_t + 1, R_t], 1),  # top
-        np.stack([L_b, R_b + 1, L_b + 1], 1), np.stack([L_b, R_b, R_b + 1], 1),  # bottom
-        [[0, k, 3 * k], [0, 3 * k, 2 * k],  # rear cap
-         [k - 1, 3 * k - 1, 4 * k - 1], [k - 1, 4 * k - 1, 2 * k - 1]],  # front cap
-    ])
+    tris = np.concatenate(
+        [
+            np.stack([L_b, L_b + 1, L_t + 1], 1),
+            np.stack([L_b, L_t + 1, L_t], 1),  # left side
+            np.stack([R_b, R_t + 1, R_b + 1], 1),
+            np.stack([R_b, R_t, R_t + 1], 1),  # right side
+            np.stack([L_t, L_t + 1, R_t + 1], 1),
+            np.stack([L_t, R_t + 1, R_t], 1),  # top
+            np.stack([L_b, R_b + 1, L_b + 1], 1),
+            np.stack([L_b, R_b, R_b + 1], 1),  # bottom
+            [
+                [0, k, 3 * k],
+                [0, 3 * k, 2 * k],  # rear cap
+                [k - 1, 3 * k - 1, 4 * k - 1],
+                [k - 1, 4 * k - 1, 2 * k - 1],
+            ],  # front cap
+        ]
+    )
     return Mesh.of(v, tris, sem, refl, inst)
 
 
@@ -167,7 +257,7 @@ def grid(xs: np.ndarray, ys: np.ndarray, z: np.ndarray, sem: int, refl: float) -
     X, Y = np.meshgrid(xs, ys)
     v = np.column_stack([X.ravel(), Y.ravel(), np.asarray(z).ravel()])
     nx, ny = len(xs), len(ys)
-    I, J = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1))
-    a = (J * nx + I).ravel()
+    ci, cj = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1))
+    a = (cj * nx + ci).ravel()
     tris = np.concatenate([np.stack([a, a + 1, a + nx + 1], 1), np.stack([a, a + nx + 1, a + nx], 1)])
     return Mesh.of(v, tris, sem, refl)

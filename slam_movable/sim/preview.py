@@ -11,17 +11,43 @@ import numpy as np
 from slam_movable import labels as sk
 
 _CLASS_COLOURS = {
-    sk.ROAD: "#5a5a5a", sk.PARKING: "#8a6fa8", sk.SIDEWALK: "#c08fc0", sk.LANE_MARKING: "#ffffff",
-    sk.TERRAIN: "#9bbf5a", sk.BUILDING: "#e6a020", sk.FENCE: "#b4783c", sk.OTHER_STRUCTURE: "#dd7744",
-    sk.VEGETATION: "#2e8b2e", sk.TRUNK: "#7a4a1a", sk.POLE: "#f0f060", sk.TRAFFIC_SIGN: "#ff3030",
-    sk.OTHER_OBJECT: "#40e0d0", sk.CAR: "#1f5fff", sk.TRUCK: "#1030a0", sk.OTHER_VEHICLE: "#6060ff",
-    sk.PERSON: "#ff40ff", sk.BICYCLIST: "#ff9090", sk.BICYCLE: "#ff9090",
-    sk.MOVING_CAR: "#00e5ff", sk.MOVING_TRUCK: "#00e5ff", sk.MOVING_OTHER_VEHICLE: "#00e5ff",
-    sk.MOVING_PERSON: "#ff0080", sk.MOVING_BICYCLIST: "#ff6000",
+    sk.ROAD: "#5a5a5a",
+    sk.PARKING: "#8a6fa8",
+    sk.SIDEWALK: "#c08fc0",
+    sk.LANE_MARKING: "#ffffff",
+    sk.TERRAIN: "#9bbf5a",
+    sk.BUILDING: "#e6a020",
+    sk.FENCE: "#b4783c",
+    sk.OTHER_STRUCTURE: "#dd7744",
+    sk.VEGETATION: "#2e8b2e",
+    sk.TRUNK: "#7a4a1a",
+    sk.POLE: "#f0f060",
+    sk.TRAFFIC_SIGN: "#ff3030",
+    sk.OTHER_OBJECT: "#40e0d0",
+    sk.CAR: "#1f5fff",
+    sk.TRUCK: "#1030a0",
+    sk.OTHER_VEHICLE: "#6060ff",
+    sk.PERSON: "#ff40ff",
+    sk.BICYCLIST: "#ff9090",
+    sk.BICYCLE: "#ff9090",
+    sk.MOVING_CAR: "#00e5ff",
+    sk.MOVING_TRUCK: "#00e5ff",
+    sk.MOVING_OTHER_VEHICLE: "#00e5ff",
+    sk.MOVING_PERSON: "#ff0080",
+    sk.MOVING_BICYCLIST: "#ff6000",
 }
-_FOOT = {"building": "#e6a020", "sidewalk": "#d8c0d8", "island": "#b8d890", "pole": "#b0b020",
-         "tree": "#2e8b2e", "fence": "#b4783c", "shelter": "#dd7744", "bollard": "#888800", "sign": "#ff3030",
-         "entrance": "#80c0ff"}
+_FOOT = {
+    "building": "#e6a020",
+    "sidewalk": "#d8c0d8",
+    "island": "#b8d890",
+    "pole": "#b0b020",
+    "tree": "#2e8b2e",
+    "fence": "#b4783c",
+    "shelter": "#dd7744",
+    "bollard": "#888800",
+    "sign": "#ff3030",
+    "entrance": "#80c0ff",
+}
 
 
 def label_colours(labels: np.ndarray) -> np.ndarray:
@@ -82,8 +108,10 @@ def plot_day(world, plans: list, day: int, path: Path) -> None:
             ax.plot(mxy[:, 0], mxy[:, 1], ":", color="#404040", lw=0.7, zorder=4)
         _ = k
     occupied = sum(1 for o in day_plans[0].parked if o.slot >= 0) if day_plans else 0
-    ax.set_title(f"day {day}: {occupied}/{len(world.slots)} slots taken "
-                 f"({100.0 * occupied / max(1, len(world.slots)):.0f} %), seed {world.seed}; o start, s end")
+    ax.set_title(
+        f"day {day}: {occupied}/{len(world.slots)} slots taken "
+        f"({100.0 * occupied / max(1, len(world.slots)):.0f} %), seed {world.seed}; o start, s end"
+    )
     ax.set_aspect("equal")
     ax.set_xlim(x0 - 30, x1 + 30)
     ax.set_ylim(world.street_y - 20, y1 + 15)
@@ -95,7 +123,9 @@ def plot_day(world, plans: list, day: int, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_scan(points: np.ndarray, labels: np.ndarray, rings: np.ndarray | None, title: str, path: Path) -> None:
+def plot_scan(
+    points: np.ndarray, labels: np.ndarray, rings: np.ndarray | None, title: str, path: Path
+) -> None:
     """One scan coloured by label: top view (60 m around the sensor) and the range image."""
     plt = _plt()
     col = label_colours(labels)
@@ -103,16 +133,28 @@ def plot_scan(points: np.ndarray, labels: np.ndarray, rings: np.ndarray | None, 
     ax = fig.add_axes((0.05, 0.3, 0.9, 0.66))
     ax.set_facecolor("black")
     order = np.argsort(points[:, 2])
-    ax.scatter(points[order, 0], points[order, 1], c=col[order], s=0.3, marker=".", linewidths=0)
+    ax.scatter(points[order, 0], points[order, 1], c=col[order], s=1.2, marker=".", linewidths=0)
     ax.set_xlim(-60, 60)
     ax.set_ylim(-45, 45)
     ax.set_aspect("equal")
     ax.set_title(title)
+    present = sorted(set(sk.semantic(labels).tolist()))
+    from matplotlib.patches import Patch
+
+    ax.legend(
+        handles=[
+            Patch(color=_CLASS_COLOURS.get(c, "#808080"), label=sk.NAMES.get(c, str(c))) for c in present
+        ],
+        loc="upper left",
+        fontsize=7,
+        ncol=2,
+        framealpha=0.6,
+    )
     if rings is not None:
         ax2 = fig.add_axes((0.05, 0.04, 0.9, 0.22))
         az = np.degrees(np.arctan2(points[:, 1], points[:, 0]))
         ax2.set_facecolor("black")
-        ax2.scatter(-az, -rings.astype(float), c=col, s=0.6, marker="s", linewidths=0)
+        ax2.scatter(-az, -rings.astype(float), c=col, s=1.5, marker="s", linewidths=0)
         ax2.set_xlim(-180, 180)
         ax2.set_xlabel("azimuth (deg, clockwise)")
         ax2.set_ylabel("-ring")
@@ -138,7 +180,11 @@ def write_previews(out: Path, world, plans: list, cfg, seed: int) -> list[Path]:
             continue
         f = scans[len(scans) // 2]
         pts = np.fromfile(f, np.float32).reshape(-1, 4)
-        lab = read_label(sdir / "labels" / f"{f.stem}.label") if (sdir / "labels").exists() else np.zeros(len(pts))
+        lab = (
+            read_label(sdir / "labels" / f"{f.stem}.label")
+            if (sdir / "labels").exists()
+            else np.zeros(len(pts))
+        )
         ring_file = sdir / "rings" / f"{f.stem}.bin"
         rings = np.fromfile(ring_file, np.uint8) if ring_file.exists() else None
         path = pdir / f"scan_{p.name}_{f.stem}.png"

@@ -8,6 +8,7 @@ x east = 0) and speed; :func:`sensor_poses` lifts it to 6-DoF sensor poses on th
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,14 +71,20 @@ def shortest_path(nodes: np.ndarray, edges: list[tuple[int, int]], a: int, b: in
     return out[::-1]
 
 
-def random_walk(nodes: np.ndarray, edges: list[tuple[int, int]], start: int, length_m: float,
-                rng: np.random.Generator, allowed: np.ndarray | None = None, prefix: list[int] | None = None,
-                ) -> list[int]:
+def random_walk(
+    nodes: np.ndarray,
+    edges: list[tuple[int, int]],
+    start: int,
+    length_m: float,
+    rng: np.random.Generator,
+    allowed: np.ndarray | None = None,
+    prefix: list[int] | None = None,
+) -> list[int]:
     """Node sequence from ``start`` (or continuing ``prefix``) without immediate U-turns, at least
     ``length_m`` long; ``allowed`` (N,) bool restricts the nodes it may enter."""
     adj, _ = _graph(nodes, edges)
     walk = list(prefix) if prefix else [start]
-    total = sum(float(np.hypot(*(nodes[a] - nodes[b]))) for a, b in zip(walk[:-1], walk[1:], strict=True))
+    total = sum(float(np.hypot(*(nodes[a] - nodes[b]))) for a, b in itertools.pairwise(walk))
     while total < length_m:
         cur = walk[-1]
         prev = walk[-2] if len(walk) > 1 else None
@@ -132,10 +139,19 @@ def smooth_polyline(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.n
     return xy, at_vertex
 
 
-def make_path(points: np.ndarray, rng: np.random.Generator, speed: tuple[float, float], radius: float,
-              lateral_accel: float, accel: float, decel: float, keep_right: float = 0.0,
-              stop_probability: float = 0.0, stop_s: tuple[float, float] = (1.0, 3.0),
-              start_speed: float | None = 0.0) -> Path:
+def make_path(
+    points: np.ndarray,
+    rng: np.random.Generator,
+    speed: tuple[float, float],
+    radius: float,
+    lateral_accel: float,
+    accel: float,
+    decel: float,
+    keep_right: float = 0.0,
+    stop_probability: float = 0.0,
+    stop_s: tuple[float, float] = (1.0, 3.0),
+    start_speed: float | None = 0.0,
+) -> Path:
     """Path through ``points`` (corners rounded), offset ``keep_right`` to the right, with a speed
     profile: a cruise speed per leg in ``speed``, slower in turns, stops at some vertices."""
     xy, s_vertex = smooth_polyline(points, radius)
@@ -180,8 +196,8 @@ def make_path(points: np.ndarray, rng: np.random.Generator, speed: tuple[float, 
     offset = 0.0
     last = 0
     for i in stops:
-        t_list.append(t_grid[last:i + 1] + offset)
-        s_list.append(grid_s[last:i + 1])
+        t_list.append(t_grid[last : i + 1] + offset)
+        s_list.append(grid_s[last : i + 1])
         offset += dwell[i]
         last = i
     t_list.append(t_grid[last:] + offset)
@@ -195,7 +211,14 @@ def make_path(points: np.ndarray, rng: np.random.Generator, speed: tuple[float, 
 
 def rotation_rpy(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """(N, 3, 3) R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    cr, sr, cp, sp, cy, sy = (
+        np.cos(roll),
+        np.sin(roll),
+        np.cos(pitch),
+        np.sin(pitch),
+        np.cos(yaw),
+        np.sin(yaw),
+    )
     R = np.empty((len(yaw), 3, 3))
     R[:, 0, 0] = cy * cp
     R[:, 0, 1] = cy * sp * sr - sy * cr

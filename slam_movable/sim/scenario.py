@@ -8,6 +8,7 @@ only some are simulated), so a subset gives the same frames as the full set.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ from slam_movable import labels as sk
 from slam_movable.sim.mesh import Mesh, rot_z
 from slam_movable.sim.routes import Path, make_path, random_walk, shortest_path
 from slam_movable.sim.sensor import moving_label
-from slam_movable.sim.vehicles import ObjectModel, cyclist, person, random_vehicle
+from slam_movable.sim.vehicles import ObjectModel, bicycle, cyclist, person, random_vehicle
 from slam_movable.sim.world import World, rng_for
 from slam_movable.types import Box3D
 
@@ -54,8 +55,9 @@ class MovingObject:
         return float(xy[0, 0]), float(xy[0, 1]), float(h[0])
 
 
-def object_box(model: ObjectModel, track_id: int, x: float, y: float, z: float, yaw: float, moving: bool,
-               margin: float) -> Box3D:
+def object_box(
+    model: ObjectModel, track_id: int, x: float, y: float, z: float, yaw: float, moving: bool, margin: float
+) -> Box3D:
     """World-frame box of a placed model: its mesh bounds grown by ``margin``."""
     lo, hi = model.mesh.bounds()
     c_local = (lo + hi) / 2
@@ -64,10 +66,71 @@ def object_box(model: ObjectModel, track_id: int, x: float, y: float, z: float, 
     return Box3D(c, hi - lo + 2 * margin, yaw, label, track_id, moving)
 
 
+@dataclass
+class BoxArray:
+    """Boxes as arrays: centres (N, 3), sizes (N, 3), yaw (N,), class (N,), track id (N,), moving (N,)."""
+
+    center: np.ndarray
+    size: np.ndarray
+    yaw: np.ndarray
+    label: np.ndarray
+    track_id: np.ndarray
+    moving: np.ndarray
+
+    @staticmethod
+    def of(boxes: list[Box3D]) -> BoxArray:
+        n = len(boxes)
+        return BoxArray(
+            np.array([b.center for b in boxes]).reshape(n, 3),
+            np.array([b.size for b in boxes]).reshape(n, 3),
+            np.array([b.yaw for b in boxes], np.float64),
+            np.array([b.label for b in boxes], np.int64),
+            np.array([b.track_id for b in boxes], np.int64),
+            np.array([b.moving for b in boxes], bool),
+        )
+
+    def __len__(self) -> int:
+        return len(self.yaw)
+
+    def __add__(self, other: BoxArray) -> BoxArray:
+        return BoxArray(
+            *(np.concatenate([a, b]) for a, b in zip(self.astuple(), other.astuple(), strict=True))
+        )
+
+    def astuple(self) -> tuple[np.ndarray, ...]:
+        return (self.center, self.size, self.yaw, self.label, self.track_id, self.moving)
+
+    def transformed(self, T: np.ndarray) -> BoxArray:
+        """The boxes in another frame, ``T`` mapping this frame into that one (yaw-only, as Box3D)."""
+        c = self.center @ T[:3, :3].T + T[:3, 3]
+        return BoxArray(
+            c,
+            self.size,
+            self.yaw + float(np.arctan2(T[1, 0], T[0, 0])),
+            self.label,
+            self.track_id,
+            self.moving,
+        )
+
+    def to_list(self) -> list[Box3D]:
+        return [
+            Box3D(
+                self.center[k],
+                self.size[k],
+                float(self.yaw[k]),
+                int(self.label[k]),
+                int(self.track_id[k]),
+                bool(self.moving[k]),
+            )
+            for k in range(len(self))
+        ]
+
+
 def _moving_model(model: ObjectModel) -> ObjectModel:
     m = model.mesh
-    return ObjectModel(model.kind, model.label,
-                       Mesh(m.vertices, m.triangles, moving_label(m.sem), m.inst, m.refl))
+    return ObjectModel(
+        model.kind, model.label, Mesh(m.vertices, m.triangles, moving_label(m.sem), m.inst, m.refl)
+    )
 
 
 @dataclass
@@ -97,11 +160,11 @@ def constellations(world: World, cfg, seed: int) -> dict[str, list[Placed]]:
     for dcfg in cfg.sim.days:
         rng = rng_for(seed, 3, dcfg.day)
         seqs = [s for s in cfg.sim.sequences if s.day == dcfg.day]
-        n_occ = int(round(dcfg.occupancy * n_slots))
+        n_occ = round(dcfg.occupancy * n_slots)
         next_id = dcfg.day * 10000 + 1
         parked: dict[int, Placed] = {}
 
-        def park(slot: int) -> Placed:
+        def park(slot: int, rng: np.random.Generator = rng) -> Placed:
             nonlocal next_id
             s = world.slots[slot]
             model = random_vehicle(rng)
@@ -113,7 +176,13 @@ def constellations(world: World, cfg, seed: int) -> dict[str, list[Placed]]:
             lon = max(0.0, (model.size[0] - cfg.sim.world.slot_m[1]) / 2 + 0.12) + abs(rng.normal(0, 0.08))
             lat = rng.normal(0, 0.12)
             x, y = s.x + lon * c - lat * sn, s.y + lon * sn + lat * c
-            p = Placed(next_id, model, x, y, float(world.height(x, y)), yaw, slot)
+            # stand on the highest of the ground under the footprint's corners and centre
+            hl, hw = model.size[0] / 2, model.size[1] / 2
+            cy_, sy_ = np.cos(yaw), np.sin(yaw)
+            u = np.array([hl, hl, -hl, -hl, 0.0])
+            v = np.array([hw, -hw, hw, -hw, 0.0])
+            z = float(world.height(x + u * cy_ - v * sy_, y + u * sy_ + v * cy_).max())
+            p = Placed(next_id, model, x, y, z, yaw, slot)
             next_id += 1
             return p
 
@@ -121,7 +190,7 @@ def constellations(world: World, cfg, seed: int) -> dict[str, list[Placed]]:
             parked[int(slot)] = park(int(slot))
         for k, seq in enumerate(seqs):
             if k > 0 and dcfg.churn > 0:
-                n_churn = int(round(dcfg.churn * len(parked)))
+                n_churn = round(dcfg.churn * len(parked))
                 leave = rng.choice(sorted(parked), size=n_churn, replace=False)
                 for slot in leave:
                     del parked[int(slot)]
@@ -134,6 +203,11 @@ def constellations(world: World, cfg, seed: int) -> dict[str, list[Placed]]:
                 x, y, yaw = spots[int(i)]
                 x += rng.uniform(-0.3, 0.3)
                 people.append(Placed(next_id, person(rng), x, y, float(world.walk_z(x, y)), yaw))
+                next_id += 1
+            bikes = world.day_spots["bicycles"]
+            for i in rng.choice(len(bikes), size=min(len(bikes), dcfg.bicycles), replace=False):
+                x, y, yaw = bikes[int(i)]
+                people.append(Placed(next_id, bicycle(rng), x, y, float(world.walk_z(x, y)), yaw))
                 next_id += 1
             out[seq.name] = [parked[s] for s in sorted(parked)] + people
     return out
@@ -161,8 +235,11 @@ def ego_routes(world: World, cfg, seed: int) -> dict[str, Path]:
         allowed = west if seq.region == "west" else inside
         if seq.start == "outside":
             cov = np.vstack(covered) if covered else np.zeros((0, 2))
-            cand = [i for i in range(len(nodes))
-                    if not cov.size or np.min(np.linalg.norm(cov - nodes[i], axis=1)) > rc.outside_margin_m + 10]
+            cand = [
+                i
+                for i in range(len(nodes))
+                if not cov.size or np.min(np.linalg.norm(cov - nodes[i], axis=1)) > rc.outside_margin_m + 10
+            ]
             # the first such sequence comes in from the street (30 m from the gate), the next one
             # starts in the part of the lot that 01 and 03 never saw
             street = [i for i in cand if i in (world.outside_nodes[1], world.outside_nodes[3])]
@@ -173,8 +250,7 @@ def ego_routes(world: World, cfg, seed: int) -> dict[str, Path]:
             # head for the nearest node that 01 / 03 drove through, so that the overlap comes (late)
             targets = sorted(covered_nodes) or list(np.nonzero(west)[0])
             paths = [shortest_path(nodes, world.edges, start, int(g)) for g in targets]
-            lengths = [sum(np.hypot(*(nodes[a] - nodes[b])) for a, b in zip(q[:-1], q[1:], strict=True))
-                       for q in paths]
+            lengths = [sum(np.hypot(*(nodes[a] - nodes[b])) for a, b in itertools.pairwise(q)) for q in paths]
             prefix = paths[int(np.argmin(lengths))]
         else:
             start = int(rng.choice(np.nonzero(allowed)[0]))
@@ -182,8 +258,19 @@ def ego_routes(world: World, cfg, seed: int) -> dict[str, Path]:
         length = need * rc.speed_mps[1]
         for _ in range(10):
             walk = random_walk(nodes, world.edges, start, length, rng, allowed, prefix)
-            path = make_path(nodes[walk], rng, rc.speed_mps, rc.turn_radius_m, rc.lateral_accel, rc.accel,
-                             rc.decel, rc.keep_right_m, rc.stop_probability, rc.stop_s, start_speed=0.0)
+            path = make_path(
+                nodes[walk],
+                rng,
+                rc.speed_mps,
+                rc.turn_radius_m,
+                rc.lateral_accel,
+                rc.accel,
+                rc.decel,
+                rc.keep_right_m,
+                rc.stop_probability,
+                rc.stop_s,
+                start_speed=0.0,
+            )
             if path.duration >= need:
                 break
             length *= 1.5
@@ -229,9 +316,21 @@ def movers(world: World, cfg, seed: int, seq_index: int, seq, ego: Path) -> list
         def make():
             start = int(rng.choice(np.nonzero(inside)[0]))
             walk = random_walk(world.nodes, world.edges, start, (duration + 30) * speed[1], rng, inside)
-            p = make_path(world.nodes[walk], rng, speed, rc.turn_radius_m, rc.lateral_accel, rc.accel, rc.decel,
-                          keep_right, 0.1, rc.stop_s, start_speed=None)
+            p = make_path(
+                world.nodes[walk],
+                rng,
+                speed,
+                rc.turn_radius_m,
+                rc.lateral_accel,
+                rc.accel,
+                rc.decel,
+                keep_right,
+                0.1,
+                rc.stop_s,
+                start_speed=None,
+            )
             return p, float(rng.uniform(0, max(0.1, p.duration - duration)))
+
         return make
 
     def walk():
@@ -260,8 +359,17 @@ def plan(world: World, cfg, seed: int) -> list[SequencePlan]:
     routes = ego_routes(world, cfg, seed)
     plans = []
     for k, seq in enumerate(cfg.sim.sequences):
-        plans.append(SequencePlan(seq.name, k, _day_of(cfg, seq.day), seq.frames, routes[seq.name],
-                                  parked[seq.name], movers(world, cfg, seed, k, seq, routes[seq.name])))
+        plans.append(
+            SequencePlan(
+                seq.name,
+                k,
+                _day_of(cfg, seq.day),
+                seq.frames,
+                routes[seq.name],
+                parked[seq.name],
+                movers(world, cfg, seed, k, seq, routes[seq.name]),
+            )
+        )
     return plans
 
 

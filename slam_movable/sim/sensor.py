@@ -36,15 +36,18 @@ def _tensor(a: np.ndarray):
 class StaticScene:
     """Ground + one mesh of everything else that does not move during a sequence."""
 
-    def __init__(self, ground: Mesh, objects: Mesh, ground_code_fn, ground_sem: np.ndarray,
-                 ground_refl: np.ndarray) -> None:
+    def __init__(
+        self, ground: Mesh, objects: Mesh, ground_code_fn, ground_sem: np.ndarray, ground_refl: np.ndarray
+    ) -> None:
         import open3d as o3d
 
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.ground_id = self.scene.add_triangles(_tensor(ground.vertices.astype(np.float32)),
-                                                  _tensor(ground.triangles.astype(np.uint32)))
-        self.objects_id = self.scene.add_triangles(_tensor(objects.vertices.astype(np.float32)),
-                                                   _tensor(objects.triangles.astype(np.uint32)))
+        self.ground_id = self.scene.add_triangles(
+            _tensor(ground.vertices.astype(np.float32)), _tensor(ground.triangles.astype(np.uint32))
+        )
+        self.objects_id = self.scene.add_triangles(
+            _tensor(objects.vertices.astype(np.float32)), _tensor(objects.triangles.astype(np.uint32))
+        )
         self.objects = objects
         self.ground_code_fn = ground_code_fn
         self.ground_sem = ground_sem
@@ -90,8 +93,14 @@ class Lidar:
         self._dirs_flat = self.dirs.reshape(-1, 3).astype(np.float32)
         self.dirs32 = self.dirs.astype(np.float32)
 
-    def scan(self, static: StaticScene, poses: np.ndarray, movers: list[Mover], rng: np.random.Generator,
-             keep_world: bool = False) -> Scan:
+    def scan(
+        self,
+        static: StaticScene,
+        poses: np.ndarray,
+        movers: list[Mover],
+        rng: np.random.Generator,
+        keep_world: bool = False,
+    ) -> Scan:
         """Cast one sweep; ``poses`` (cols, 4, 4) T_world_sensor at each column's firing time."""
         C, R = self.cols, self.rows
         Rw = poses[:, :3, :3].astype(np.float32)
@@ -150,9 +159,19 @@ class Lidar:
             world = rays[idx, :3].astype(np.float64) + rays[idx, 3:].astype(np.float64) * tv[:, None]
         return Scan(pts, labels, self.ray_times[idx], self.ray_rings[idx], world)
 
-    def _cast_movers(self, rays: np.ndarray, poses: np.ndarray, movers: list[Mover], t: np.ndarray,
-                     sem: np.ndarray, inst: np.ndarray, refl: np.ndarray, normal: np.ndarray,
-                     hit: np.ndarray, is_ground: np.ndarray) -> None:
+    def _cast_movers(
+        self,
+        rays: np.ndarray,
+        poses: np.ndarray,
+        movers: list[Mover],
+        t: np.ndarray,
+        sem: np.ndarray,
+        inst: np.ndarray,
+        refl: np.ndarray,
+        normal: np.ndarray,
+        hit: np.ndarray,
+        is_ground: np.ndarray,
+    ) -> None:
         import open3d as o3d
 
         from slam_movable.sim.mesh import concat
@@ -176,7 +195,9 @@ class Lidar:
             return
         mesh = concat([m.mesh for m in near])
         scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(_tensor(mesh.vertices.astype(np.float32)), _tensor(mesh.triangles.astype(np.uint32)))
+        scene.add_triangles(
+            _tensor(mesh.vertices.astype(np.float32)), _tensor(mesh.triangles.astype(np.uint32))
+        )
         ray_idx = (np.nonzero(cols)[0][:, None] * R + np.arange(R)).ravel()
         res = scene.cast_rays(_tensor(rays[ray_idx]))
         tm = res["t_hit"].numpy()

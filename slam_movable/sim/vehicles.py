@@ -14,11 +14,18 @@ from slam_movable.sim.mesh import Mesh, box, concat, cylinder, ellipsoid, extrud
 VEHICLE_KINDS = ("hatchback", "sedan", "suv", "van", "truck", "trailer")
 #: Share of each kind among parked and moving vehicles.
 VEHICLE_MIX = {"hatchback": 0.30, "sedan": 0.26, "suv": 0.24, "van": 0.11, "truck": 0.06, "trailer": 0.03}
-VEHICLE_CLASS = {"hatchback": sk.CAR, "sedan": sk.CAR, "suv": sk.CAR, "van": sk.CAR, "truck": sk.TRUCK,
-                 "trailer": sk.OTHER_VEHICLE}
+VEHICLE_CLASS = {
+    "hatchback": sk.CAR,
+    "sedan": sk.CAR,
+    "suv": sk.CAR,
+    "van": sk.CAR,
+    "truck": sk.TRUCK,
+    "trailer": sk.OTHER_VEHICLE,
+}
 
 GLASS = 0.08
 TYRE = 0.04
+PLATE = 0.95
 PAINTS = np.array([0.85, 0.75, 0.6, 0.45, 0.3, 0.15, 0.1, 0.55])  # white, silver, ..., black
 
 
@@ -36,8 +43,15 @@ class ObjectModel:
         return hi - lo
 
 
-def _body_profile(length: float, clearance: float, belt: float, nose: float, tail: float,
-                  wheels: list[tuple[float, float]], n: int = 40) -> tuple[np.ndarray, ...]:
+def _body_profile(
+    length: float,
+    clearance: float,
+    belt: float,
+    nose: float,
+    tail: float,
+    wheels: list[tuple[float, float]],
+    n: int = 40,
+) -> tuple[np.ndarray, ...]:
     """Lower body side profile: top rises from ``nose`` (front height) to the belt line and falls to
     ``tail`` at the rear; the bottom has arches over the wheels (x, radius)."""
     xs = np.linspace(-length / 2, length / 2, n)
@@ -56,8 +70,16 @@ def _body_profile(length: float, clearance: float, belt: float, nose: float, tai
     return xs, top, bottom
 
 
-def _cabin(x0: float, x1: float, base: float, roof: float, rake_front: float, rake_rear: float,
-           width: float, refl: float) -> Mesh:
+def _cabin(
+    x0: float,
+    x1: float,
+    base: float,
+    roof: float,
+    rake_front: float,
+    rake_rear: float,
+    width: float,
+    refl: float,
+) -> Mesh:
     """Greenhouse from x0 (rear) to x1 (front) on the belt line, roof ``roof`` high."""
     xs = np.array([x0, x0 + rake_rear, x1 - rake_front, x1])
     top = np.array([base + 0.02, roof, roof, base + 0.02])
@@ -77,10 +99,12 @@ def vehicle(kind: str, rng: np.random.Generator) -> ObjectModel:
     paint = float(rng.choice(PAINTS)) + rng.uniform(-0.04, 0.04)
     parts: list[Mesh] = []
     if kind in ("hatchback", "sedan", "suv", "van"):
-        L, W, H = {"hatchback": (rng.uniform(3.7, 4.2), rng.uniform(1.68, 1.78), rng.uniform(1.42, 1.52)),
-                   "sedan": (rng.uniform(4.5, 4.95), rng.uniform(1.75, 1.85), rng.uniform(1.40, 1.48)),
-                   "suv": (rng.uniform(4.4, 4.9), rng.uniform(1.82, 1.95), rng.uniform(1.62, 1.78)),
-                   "van": (rng.uniform(4.9, 5.4), rng.uniform(1.90, 2.02), rng.uniform(1.95, 2.15))}[kind]
+        L, W, H = {
+            "hatchback": (rng.uniform(3.7, 4.2), rng.uniform(1.68, 1.78), rng.uniform(1.42, 1.52)),
+            "sedan": (rng.uniform(4.5, 4.95), rng.uniform(1.75, 1.85), rng.uniform(1.40, 1.48)),
+            "suv": (rng.uniform(4.4, 4.9), rng.uniform(1.82, 1.95), rng.uniform(1.62, 1.78)),
+            "van": (rng.uniform(4.9, 5.4), rng.uniform(1.90, 2.02), rng.uniform(1.95, 2.15)),
+        }[kind]
         rw = {"hatchback": 0.31, "sedan": 0.32, "suv": 0.36, "van": 0.34}[kind]
         overhang_f, overhang_r = 0.85 if kind != "van" else 0.7, 0.75
         wheels = [(L / 2 - overhang_f, rw), (-L / 2 + overhang_r, rw)]
@@ -100,24 +124,45 @@ def vehicle(kind: str, rng: np.random.Generator) -> ObjectModel:
             x0, x1, rr, rf = -L / 2 + 0.05, L / 2 - 0.8, 0.05, 0.55
         parts.append(_cabin(x0, x1, belt, H, rf, rr, W - 0.12, GLASS))
         if kind == "van":  # side panels up to the roof behind the front doors (vans have few windows)
-            parts.append(box(((x0 + x1) / 2 - 0.6, 0, (belt + H) / 2 - 0.01),
-                             (x1 - x0 - 1.3, W - 0.08, H - belt - 0.04), sk.CAR, paint))
+            parts.append(
+                box(
+                    ((x0 + x1) / 2 - 0.6, 0, (belt + H) / 2 - 0.01),
+                    (x1 - x0 - 1.3, W - 0.08, H - belt - 0.04),
+                    sk.CAR,
+                    paint,
+                )
+            )
         parts += _wheels(wheels, W / 2 - 0.14)
-        # mirrors
+        # mirrors, retro-reflecting licence plates front and back
         for side in (-1, 1):
-            parts.append(box((x1 - 0.15, side * (W / 2 + 0.04), belt + 0.12), (0.12, 0.1, 0.12), sk.CAR, paint))
+            parts.append(
+                box((x1 - 0.15, side * (W / 2 + 0.04), belt + 0.12), (0.12, 0.1, 0.12), sk.CAR, paint)
+            )
+            parts.append(box((side * (L / 2 + 0.005), 0.0, 0.45), (0.02, 0.52, 0.12), sk.CAR, PLATE))
     elif kind == "truck":  # small box truck: cabin + cargo box on a chassis
         L, W = rng.uniform(6.0, 7.5), rng.uniform(2.1, 2.3)
         Hc, Hb = rng.uniform(2.3, 2.6), rng.uniform(2.8, 3.3)
         rw = 0.42
         wheels = [(L / 2 - 1.0, rw), (-L / 2 + 1.4, rw)]
         cab_len = 1.9
-        xs, top, bottom = _body_profile(cab_len, 0.35, 1.2, 1.05, 1.2, [(wheels[0][0] - (L / 2 - cab_len / 2), rw)])
-        parts.append(extrude_profile(xs, top, bottom, W, sk.TRUCK, paint).transformed(t=np.array([L / 2 - cab_len / 2, 0, 0])))
+        xs, top, bottom = _body_profile(
+            cab_len, 0.35, 1.2, 1.05, 1.2, [(wheels[0][0] - (L / 2 - cab_len / 2), rw)]
+        )
+        parts.append(
+            extrude_profile(xs, top, bottom, W, sk.TRUCK, paint).transformed(
+                t=np.array([L / 2 - cab_len / 2, 0, 0])
+            )
+        )
         parts.append(_cabin(L / 2 - cab_len, L / 2 - 0.05, 1.2, Hc, 0.35, 0.0, W - 0.06, GLASS))
         box_len = L - cab_len - 0.15
-        parts.append(box((-L / 2 + box_len / 2, 0, 0.95 + (Hb - 0.95) / 2), (box_len, W + 0.05, Hb - 0.95),
-                         sk.TRUCK, rng.uniform(0.5, 0.9)))
+        parts.append(
+            box(
+                (-L / 2 + box_len / 2, 0, 0.95 + (Hb - 0.95) / 2),
+                (box_len, W + 0.05, Hb - 0.95),
+                sk.TRUCK,
+                rng.uniform(0.5, 0.9),
+            )
+        )
         parts.append(box((-L / 2 + box_len / 2, 0, 0.7), (box_len, 0.9, 0.5), sk.TRUCK, 0.1))  # chassis
         parts += _wheels(wheels, W / 2 - 0.18)
         for m in parts:
@@ -139,12 +184,14 @@ def person(rng: np.random.Generator) -> ObjectModel:
     """Pedestrian: legs, torso, arms, head; 1.55-1.95 m tall."""
     s = rng.uniform(1.55, 1.95) / 1.75
     cloth, skin = rng.uniform(0.1, 0.7), 0.45
-    parts = [box((0, 0.1 * s, 0.43 * s), (0.16 * s, 0.13 * s, 0.86 * s), sk.PERSON, cloth),
-             box((0.04 * s, -0.1 * s, 0.43 * s), (0.16 * s, 0.13 * s, 0.86 * s), sk.PERSON, cloth),
-             box((0, 0, 1.17 * s), (0.24 * s, 0.42 * s, 0.62 * s), sk.PERSON, rng.uniform(0.1, 0.8)),
-             box((0.03 * s, 0.26 * s, 1.13 * s), (0.1 * s, 0.09 * s, 0.58 * s), sk.PERSON, cloth),
-             box((-0.03 * s, -0.26 * s, 1.13 * s), (0.1 * s, 0.09 * s, 0.58 * s), sk.PERSON, cloth),
-             ellipsoid((0, 0, 1.62 * s), (0.1 * s, 0.09 * s, 0.12 * s), sk.PERSON, skin, rings=4, segments=6)]
+    parts = [
+        box((0, 0.1 * s, 0.43 * s), (0.16 * s, 0.13 * s, 0.86 * s), sk.PERSON, cloth),
+        box((0.04 * s, -0.1 * s, 0.43 * s), (0.16 * s, 0.13 * s, 0.86 * s), sk.PERSON, cloth),
+        box((0, 0, 1.17 * s), (0.24 * s, 0.42 * s, 0.62 * s), sk.PERSON, rng.uniform(0.1, 0.8)),
+        box((0.03 * s, 0.26 * s, 1.13 * s), (0.1 * s, 0.09 * s, 0.58 * s), sk.PERSON, cloth),
+        box((-0.03 * s, -0.26 * s, 1.13 * s), (0.1 * s, 0.09 * s, 0.58 * s), sk.PERSON, cloth),
+        ellipsoid((0, 0, 1.62 * s), (0.1 * s, 0.09 * s, 0.12 * s), sk.PERSON, skin, rings=4, segments=6),
+    ]
     return ObjectModel("person", sk.PERSON, concat(parts))
 
 
@@ -153,15 +200,32 @@ def cyclist(rng: np.random.Generator) -> ObjectModel:
     s = rng.uniform(0.92, 1.08)
     r = 0.34
     frame_refl = rng.uniform(0.2, 0.8)
-    parts = [cylinder((0.52, 0, r), r, 0.04, sk.BICYCLIST, TYRE, sides=12, axis="y"),
-             cylinder((-0.52, 0, r), r, 0.04, sk.BICYCLIST, TYRE, sides=12, axis="y"),
-             box((0.0, 0, 0.62), (1.0, 0.05, 0.05), sk.BICYCLIST, frame_refl),
-             box((0.25, 0, 0.5), (0.05, 0.05, 0.35), sk.BICYCLIST, frame_refl),
-             box((0.48, 0, 0.95), (0.05, 0.55, 0.04), sk.BICYCLIST, frame_refl),  # handlebar
-             box((-0.15, 0, 0.9 * s), (0.22, 0.14, 0.42 * s), sk.BICYCLIST, rng.uniform(0.1, 0.6)),  # legs
-             box((0.05, 0, 1.3 * s), (0.45 * s, 0.4 * s, 0.22 * s), sk.BICYCLIST, rng.uniform(0.1, 0.8)),
-             ellipsoid((0.3 * s, 0, 1.55 * s), (0.11, 0.1, 0.13), sk.BICYCLIST, 0.45, rings=4, segments=6)]
+    parts = [
+        cylinder((0.52, 0, r), r, 0.04, sk.BICYCLIST, TYRE, sides=12, axis="y"),
+        cylinder((-0.52, 0, r), r, 0.04, sk.BICYCLIST, TYRE, sides=12, axis="y"),
+        box((0.0, 0, 0.62), (1.0, 0.05, 0.05), sk.BICYCLIST, frame_refl),
+        box((0.25, 0, 0.5), (0.05, 0.05, 0.35), sk.BICYCLIST, frame_refl),
+        box((0.48, 0, 0.95), (0.05, 0.55, 0.04), sk.BICYCLIST, frame_refl),  # handlebar
+        box((-0.15, 0, 0.9 * s), (0.22, 0.14, 0.42 * s), sk.BICYCLIST, rng.uniform(0.1, 0.6)),  # legs
+        box((0.05, 0, 1.3 * s), (0.45 * s, 0.4 * s, 0.22 * s), sk.BICYCLIST, rng.uniform(0.1, 0.8)),
+        ellipsoid((0.3 * s, 0, 1.55 * s), (0.11, 0.1, 0.13), sk.BICYCLIST, 0.45, rings=4, segments=6),
+    ]
     return ObjectModel("cyclist", sk.BICYCLIST, concat(parts))
+
+
+def bicycle(rng: np.random.Generator) -> ObjectModel:
+    """A parked bicycle (no rider): class bicycle."""
+    r = 0.34
+    refl = rng.uniform(0.2, 0.8)
+    parts = [
+        cylinder((0.52, 0, r), r, 0.04, sk.BICYCLE, TYRE, sides=12, axis="y"),
+        cylinder((-0.52, 0, r), r, 0.04, sk.BICYCLE, TYRE, sides=12, axis="y"),
+        box((0.0, 0, 0.62), (1.0, 0.05, 0.05), sk.BICYCLE, refl),
+        box((0.25, 0, 0.5), (0.05, 0.05, 0.35), sk.BICYCLE, refl),
+        box((-0.2, 0, 0.85), (0.22, 0.1, 0.05), sk.BICYCLE, 0.1),  # saddle
+        box((0.48, 0, 0.95), (0.05, 0.55, 0.04), sk.BICYCLE, refl),
+    ]
+    return ObjectModel("bicycle", sk.BICYCLE, concat(parts))
 
 
 def random_vehicle(rng: np.random.Generator, allow_trailer: bool = True) -> ObjectModel:

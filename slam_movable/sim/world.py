@@ -12,6 +12,7 @@ aisles and centimetre roughness; its classes (road, parking, lane-marking, terra
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -130,13 +131,18 @@ class World:
     def inside(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
         x0, x1, y0, y1 = self.bounds
         xy = np.asarray(xy)
-        return ((xy[..., 0] >= x0 - margin) & (xy[..., 0] <= x1 + margin)
-                & (xy[..., 1] >= y0 - margin) & (xy[..., 1] <= y1 + margin))
+        return (
+            (xy[..., 0] >= x0 - margin)
+            & (xy[..., 0] <= x1 + margin)
+            & (xy[..., 1] >= y0 - margin)
+            & (xy[..., 1] <= y1 + margin)
+        )
 
 
 # ---------------------------------------------------------------------------------------------
 # building blocks
 # ---------------------------------------------------------------------------------------------
+
 
 class _Builder:
     def __init__(self, world_h) -> None:
@@ -149,29 +155,51 @@ class _Builder:
         self.parts.append(mesh)
         if kind is not None:
             lo, hi = mesh.bounds()
-            self.footprints.append((kind, np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]],
-                                                    [lo[0], hi[1]]])))
+            self.footprints.append(
+                (kind, np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]))
+            )
 
-    def grounded_box(self, x0: float, x1: float, y0: float, y1: float, height: float, sem: int,
-                     refl: float, kind: str | None = None, sink: float = 0.3) -> float:
+    def grounded_box(
+        self,
+        x0: float,
+        x1: float,
+        y0: float,
+        y1: float,
+        height: float,
+        sem: int,
+        refl: float,
+        kind: str | None = None,
+        sink: float = 0.3,
+    ) -> float:
         """Box on the ground from x0..x1, y0..y1 rising ``height`` above the ground's highest point;
         returns its top (z)."""
         xs = np.array([x0, x1, x0, x1, (x0 + x1) / 2])
         ys = np.array([y0, y0, y1, y1, (y0 + y1) / 2])
         hz = self.h(xs, ys)
         lo, top = hz.min() - sink, hz.max() + height
-        self.add(box(((x0 + x1) / 2, (y0 + y1) / 2, (lo + top) / 2), (x1 - x0, y1 - y0, top - lo), sem, refl),
-                 kind)
+        self.add(
+            box(((x0 + x1) / 2, (y0 + y1) / 2, (lo + top) / 2), (x1 - x0, y1 - y0, top - lo), sem, refl), kind
+        )
         return float(top)
 
-    def kerbed_strip(self, x0: float, x1: float, y0: float, y1: float, kerb: float, sem: int, refl: float,
-                     seg: float = 4.0, kind: str = "island") -> None:
+    def kerbed_strip(
+        self,
+        x0: float,
+        x1: float,
+        y0: float,
+        y1: float,
+        kerb: float,
+        sem: int,
+        refl: float,
+        seg: float = 4.0,
+        kind: str = "island",
+    ) -> None:
         """A raised strip (island, sidewalk) cut into segments so that its top follows the ground."""
         long_x = (x1 - x0) >= (y1 - y0)
         a0, a1 = (x0, x1) if long_x else (y0, y1)
         n = max(1, int(np.ceil((a1 - a0) / seg)))
         edges = np.linspace(a0, a1, n + 1)
-        for s0, s1 in zip(edges[:-1], edges[1:], strict=True):
+        for s0, s1 in itertools.pairwise(edges):
             if long_x:
                 top = self.grounded_box(s0, s1, y0, y1, kerb, sem, refl, None, sink=0.2)
                 self.strips.append((s0, s1, y0, y1, top))
@@ -185,8 +213,12 @@ class _Builder:
         self.add(cylinder((x, y, z + height / 2 - 0.2), 0.11, height + 0.4, sk.POLE, METAL, sides=8), "pole")
         self.add(box((x, y, z + 0.3), (0.4, 0.4, 0.6), sk.POLE, CONCRETE))  # foundation
         c, s = np.cos(arm_yaw), np.sin(arm_yaw)
-        self.add(box((x + 0.7 * c, y + 0.7 * s, z + height - 0.1), (1.4, 0.1, 0.08), sk.POLE, METAL, yaw=arm_yaw))
-        self.add(box((x + 1.3 * c, y + 1.3 * s, z + height - 0.22), (0.6, 0.3, 0.14), sk.POLE, METAL, yaw=arm_yaw))
+        self.add(
+            box((x + 0.7 * c, y + 0.7 * s, z + height - 0.1), (1.4, 0.1, 0.08), sk.POLE, METAL, yaw=arm_yaw)
+        )
+        self.add(
+            box((x + 1.3 * c, y + 1.3 * s, z + height - 0.22), (0.6, 0.3, 0.14), sk.POLE, METAL, yaw=arm_yaw)
+        )
 
     def sign(self, x: float, y: float, yaw: float, height: float = 2.4) -> None:
         z = float(self.h(x, y))
@@ -197,26 +229,42 @@ class _Builder:
         z = float(self.h(x, y))
         self.add(cylinder((x, y, z + 0.4), 0.09, 1.1, sk.POLE, 0.55, sides=8), "bollard")
 
-    def fence(self, p0: np.ndarray, p1: np.ndarray, spacing: float, height: float, rng: np.random.Generator,
-              wall: bool = False) -> None:
+    def fence(
+        self,
+        p0: np.ndarray,
+        p1: np.ndarray,
+        spacing: float,
+        height: float,
+        rng: np.random.Generator,
+        wall: bool = False,
+    ) -> None:
         p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
         d = p1 - p0
         length = float(np.hypot(*d))
         yaw = float(np.arctan2(d[1], d[0]))
-        n = max(1, int(round(length / spacing)))
+        n = max(1, round(length / spacing))
         if wall:  # low concrete wall in segments following the ground
             for k in range(n):
                 a, b = p0 + d * k / n, p0 + d * (k + 1) / n
                 m = (a + b) / 2
                 z = float(self.h(m[0], m[1]))
-                self.add(box((m[0], m[1], z + height / 2 - 0.1), (length / n + 0.02, 0.25, height + 0.2),
-                             sk.FENCE, CONCRETE, yaw=yaw))
+                self.add(
+                    box(
+                        (m[0], m[1], z + height / 2 - 0.1),
+                        (length / n + 0.02, 0.25, height + 0.2),
+                        sk.FENCE,
+                        CONCRETE,
+                        yaw=yaw,
+                    )
+                )
             self.footprints.append(("fence", np.array([p0, p1])))
             return
         for k in range(n + 1):
             q = p0 + d * k / n
             z = float(self.h(q[0], q[1]))
-            self.add(box((q[0], q[1], z + height / 2 - 0.1), (0.08, 0.08, height + 0.2), sk.FENCE, METAL, yaw=yaw))
+            self.add(
+                box((q[0], q[1], z + height / 2 - 0.1), (0.08, 0.08, height + 0.2), sk.FENCE, METAL, yaw=yaw)
+            )
         for k in range(n):
             a, b = p0 + d * k / n, p0 + d * (k + 1) / n
             m = (a + b) / 2
@@ -225,8 +273,15 @@ class _Builder:
                 self.add(box((m[0], m[1], z + zz), (length / n, 0.05, 0.06), sk.FENCE, METAL, yaw=yaw))
             # mesh panel: a thin slab, half of the panels (lidar sees through chain-link at an angle)
             if rng.random() < 0.5:
-                self.add(box((m[0], m[1], z + height / 2 + 0.05), (length / n - 0.1, 0.02, height - 0.3),
-                             sk.FENCE, 0.3, yaw=yaw))
+                self.add(
+                    box(
+                        (m[0], m[1], z + height / 2 + 0.05),
+                        (length / n - 0.1, 0.02, height - 0.3),
+                        sk.FENCE,
+                        0.3,
+                        yaw=yaw,
+                    )
+                )
         self.footprints.append(("fence", np.array([p0, p1])))
 
     def shelter(self, x: float, y: float, yaw: float, length: float) -> None:
@@ -238,17 +293,34 @@ class _Builder:
                 px, py = x + u * c - v * s, y + u * s + v * c
                 self.add(box((px, py, z + 1.1), (0.1, 0.1, 2.4), sk.OTHER_STRUCTURE, METAL))
         self.add(box((x, y, z + 2.3), (length + 0.3, 2.6, 0.08), sk.OTHER_STRUCTURE, 0.5, yaw=yaw), "shelter")
-        self.add(box((x + 1.1 * s, y - 1.1 * c, z + 1.2), (length, 0.04, 1.6), sk.OTHER_STRUCTURE, 0.35, yaw=yaw))
+        self.add(
+            box((x + 1.1 * s, y - 1.1 * c, z + 1.2), (length, 0.04, 1.6), sk.OTHER_STRUCTURE, 0.35, yaw=yaw)
+        )
 
-    def building(self, x0: float, x1: float, y0: float, y1: float, height: float, facade: str,
-                 rng: np.random.Generator, entrance: float | None) -> None:
+    def building(
+        self,
+        x0: float,
+        x1: float,
+        y0: float,
+        y1: float,
+        height: float,
+        facade: str,
+        rng: np.random.Generator,
+        entrance: float | None,
+    ) -> None:
         """Block with facade relief on side ``facade`` ("south" or "west"): pillars, a recessed glass
         entrance with canopy, window bands, signs; a parapet on the roof."""
         self.grounded_box(x0, x1, y0, y1, height, sk.BUILDING, BRICK, "building", sink=0.5)
         self.grounded_box(x0 - 0.15, x1 + 0.15, y0 - 0.15, y1 + 0.15, 0.0, sk.BUILDING, CONCRETE, sink=0.0)
         zt = float(self.h(np.array([x0, x1]), np.array([y0, y1])).max()) + height
-        self.add(box(((x0 + x1) / 2, (y0 + y1) / 2, zt + 0.5), (x1 - x0 + 0.3, y1 - y0 + 0.3, 1.0),
-                     sk.BUILDING, CONCRETE))  # parapet (a slab slightly larger than the block)
+        self.add(
+            box(
+                ((x0 + x1) / 2, (y0 + y1) / 2, zt + 0.5),
+                (x1 - x0 + 0.3, y1 - y0 + 0.3, 1.0),
+                sk.BUILDING,
+                CONCRETE,
+            )
+        )  # parapet (a slab slightly larger than the block)
         if facade == "south":
             along0, along1, fixed, out = x0, x1, y0, -1.0
         else:
@@ -266,7 +338,9 @@ class _Builder:
             cx, cy = at(u, 0.25)
             sz = (0.6, 0.5, height) if facade == "south" else (0.5, 0.6, height)
             zb = float(self.h(cx, cy))
-            self.add(box((cx, cy, zb + height / 2 - 0.2), (sz[0], sz[1], height + 0.4), sk.BUILDING, CONCRETE))
+            self.add(
+                box((cx, cy, zb + height / 2 - 0.2), (sz[0], sz[1], height + 0.4), sk.BUILDING, CONCRETE)
+            )
         # window band between pillars (glass, slightly proud) and a cornice
         mid = (along0 + along1) / 2
         for v, zc, hh, refl, dz in ((0.06, 1.6, 2.0, GLASS, 0.0), (0.35, height - 0.6, 0.5, CONCRETE, 0.0)):
@@ -303,6 +377,7 @@ class _Builder:
 # the world
 # ---------------------------------------------------------------------------------------------
 
+
 def build_world(seed: int, cfg) -> World:
     """The static world of ``seed`` (``cfg`` is the full Config; uses ``cfg.sim.world``)."""
     wc = cfg.sim.world
@@ -319,12 +394,35 @@ def build_world(seed: int, cfg) -> World:
     for wl in (7.0, 11.0, 19.0, 31.0, 47.0):
         th = rng.uniform(0, np.pi)
         k = 2 * np.pi / (wl * rng.uniform(0.85, 1.15))
-        waves.append([k * np.cos(th), k * np.sin(th), wc.relief_m * rng.uniform(0.3, 1.0) * (wl / 30) ** 0.5,
-                      rng.uniform(0, 2 * np.pi)])
-    world = World(seed=seed, bounds=(x0, x1, y0, y1), ground_extent=ext, slots=[], lanes_y=[], cross_x=[],
-                  entrance_x=0.0, street_y=0.0, nodes=np.zeros((0, 2)), edges=[], outside_nodes=[],
-                  static=Mesh.empty(), ground=Mesh.empty(), trees=[], bushes=[], day_spots={}, walk_paths=[],
-                  _slope=slope, _waves=np.asarray(waves))
+        waves.append(
+            [
+                k * np.cos(th),
+                k * np.sin(th),
+                wc.relief_m * rng.uniform(0.3, 1.0) * (wl / 30) ** 0.5,
+                rng.uniform(0, 2 * np.pi),
+            ]
+        )
+    world = World(
+        seed=seed,
+        bounds=(x0, x1, y0, y1),
+        ground_extent=ext,
+        slots=[],
+        lanes_y=[],
+        cross_x=[],
+        entrance_x=0.0,
+        street_y=0.0,
+        nodes=np.zeros((0, 2)),
+        edges=[],
+        outside_nodes=[],
+        static=Mesh.empty(),
+        ground=Mesh.empty(),
+        trees=[],
+        bushes=[],
+        day_spots={},
+        walk_paths=[],
+        _slope=slope,
+        _waves=np.asarray(waves),
+    )
 
     # ---- north-south layout
     facade_y = y1 - rng.uniform(6.0, 10.0)
@@ -352,7 +450,7 @@ def build_world(seed: int, cfg) -> World:
     perim_y = y - lane / 2
     y -= lane
     south_y = y
-    world._drain_y = np.array(aisles + [front_y, perim_y])
+    world._drain_y = np.array([*aisles, front_y, perim_y])
     world._drain_depth = wc.drain_depth_m
 
     cx_w, cx_e = x0 + lane / 2 + 1.0, x1 - lane / 2 - 1.0
@@ -390,7 +488,7 @@ def build_world(seed: int, cfg) -> World:
 
     # ---- slots (blocks between the cross aisles)
     blocks = []
-    for a, b in zip(cross[:-1], cross[1:], strict=True):
+    for a, b in itertools.pairwise(cross):
         blocks.append((a + lane / 2 + 0.5, b - lane / 2 - 0.5))
     for ya, direction, row in rows:
         for bx0, bx1 in blocks:
@@ -405,7 +503,7 @@ def build_world(seed: int, cfg) -> World:
                 paint(lx - 0.06, lx + 0.06, ya + 0.3, ya + slot_d, G_MARKING)
             edge = ya if direction < 0 else ya + slot_d
             paint(off, off + n * slot_w, edge - 0.06, edge + 0.06, G_MARKING)
-    for ay in aisles + [front_y, perim_y]:  # dashed centre lines
+    for ay in [*aisles, front_y, perim_y]:  # dashed centre lines
         for lx in np.arange(x0 + 2.0, x1 - 2.0, 6.0):
             paint(lx, lx + 3.0, ay - 0.06, ay + 0.06, G_MARKING)
     world._raster, world._raster_origin, world._raster_cell = raster, (rx0, ry0), cell
@@ -427,8 +525,9 @@ def build_world(seed: int, cfg) -> World:
     bh = rng.uniform(*wc.building_height_m)
     ent = rng.uniform(bx0 + 0.3 * (bx1 - bx0), bx0 + 0.7 * (bx1 - bx0))
     b.building(bx0, bx1, facade_y, facade_y + rng.uniform(35.0, 50.0), bh, "south", rng, ent)
-    b.kerbed_strip(x0 - 2.0, x1 + 2.0, facade_y - sw, facade_y, wc.kerb_m, sk.SIDEWALK, 0.28, seg=5.0,
-                   kind="sidewalk")
+    b.kerbed_strip(
+        x0 - 2.0, x1 + 2.0, facade_y - sw, facade_y, wc.kerb_m, sk.SIDEWALK, 0.28, seg=5.0, kind="sidewalk"
+    )
     # second building beside the lot (east or west), facing the lot; a kiosk on the other side maybe
     east = entrance_x > 0 if rng.random() < 0.5 else entrance_x <= 0
     w2 = rng.uniform(12.0, 20.0)
@@ -442,14 +541,26 @@ def build_world(seed: int, cfg) -> World:
         fx = x0 - 4.0
     for yy in np.arange(y2a + 3.0, y2b - 2.0, rng.uniform(4.0, 6.0)):  # pillars / downpipes on its facade
         zb = float(world.height(fx, yy))
-        b.add(box((fx - 0.2 if east else fx + 0.2, yy, zb + h2 / 2), (0.4, 0.5, h2 + 0.4), sk.BUILDING, CONCRETE))
+        b.add(
+            box(
+                (fx - 0.2 if east else fx + 0.2, yy, zb + h2 / 2), (0.4, 0.5, h2 + 0.4), sk.BUILDING, CONCRETE
+            )
+        )
     zb = float(world.height(fx, (y2a + y2b) / 2))
-    b.add(box((fx - 1.2 if east else fx + 1.2, (y2a + y2b) / 2, zb + 3.0), (2.4, rng.uniform(4, 8), 0.3),
-              sk.BUILDING, 0.5))  # its canopy
+    b.add(
+        box(
+            (fx - 1.2 if east else fx + 1.2, (y2a + y2b) / 2, zb + 3.0),
+            (2.4, rng.uniform(4, 8), 0.3),
+            sk.BUILDING,
+            0.5,
+        )
+    )  # its canopy
     if rng.random() < 0.7:  # kiosk / recycling container block on the opposite side
         kx = x0 - 6.0 if east else x1 + 6.0
         ky = rng.uniform(south_y + 8.0, front_y - 5.0)
-        b.grounded_box(kx - 2.5, kx + 2.5, ky - 4.0, ky + 4.0, rng.uniform(2.5, 3.5), sk.BUILDING, 0.4, "building")
+        b.grounded_box(
+            kx - 2.5, kx + 2.5, ky - 4.0, ky + 4.0, rng.uniform(2.5, 3.5), sk.BUILDING, 0.4, "building"
+        )
 
     # ---- islands: kerbs, poles, trees, shelters
     trees: list[Tree] = []
@@ -458,8 +569,16 @@ def build_world(seed: int, cfg) -> World:
     for iy0, iy1 in islands_y:
         grassy = rng.random() < 0.6
         for bx0_, bx1_ in blocks:
-            b.kerbed_strip(bx0_, bx1_, iy0, iy1, wc.kerb_m, sk.TERRAIN if grassy else sk.SIDEWALK,
-                           0.3 if grassy else 0.27, seg=5.0)
+            b.kerbed_strip(
+                bx0_,
+                bx1_,
+                iy0,
+                iy1,
+                wc.kerb_m,
+                sk.TERRAIN if grassy else sk.SIDEWALK,
+                0.3 if grassy else 0.27,
+                seg=5.0,
+            )
             ymid = (iy0 + iy1) / 2
             if iy1 - iy0 < 2.0:
                 continue
@@ -470,8 +589,16 @@ def build_world(seed: int, cfg) -> World:
             tx = bx0_ + rng.uniform(2.0, 5.0)
             while tx < bx1_ - 2.0:
                 if np.min(np.abs(pxs - tx)) > 2.5 and rng.random() < 0.8:
-                    trees.append(Tree(tx, ymid + rng.uniform(-0.2, 0.2), rng.uniform(3.6, 4.4),
-                                      rng.uniform(0.12, 0.22), rng.uniform(1.4, 2.6), rng.uniform(2.0, 3.6)))
+                    trees.append(
+                        Tree(
+                            tx,
+                            ymid + rng.uniform(-0.2, 0.2),
+                            rng.uniform(3.6, 4.4),
+                            rng.uniform(0.12, 0.22),
+                            rng.uniform(1.4, 2.6),
+                            rng.uniform(2.0, 3.6),
+                        )
+                    )
                 tx += wc.tree_spacing_m * rng.uniform(0.7, 1.3)
             if shelters_left and rng.random() < 0.5 and bx1_ - bx0_ > 20:
                 sx = rng.uniform(bx0_ + 6.0, bx1_ - 6.0)
@@ -486,20 +613,43 @@ def build_world(seed: int, cfg) -> World:
     b.fence((x0 - 1.0, fy), (gap[0], fy), wc.fence_post_m, fh, rng)
     b.fence((gap[1], fy), (x1 + 1.0, fy), wc.fence_post_m, fh, rng)
     side_x = x0 - 1.0 if east else x1 + 1.0
-    b.fence((side_x, fy), (side_x, front_y - lane / 2), wc.fence_post_m, rng.uniform(0.7, 1.0), rng,
-            wall=rng.random() < 0.6)
+    b.fence(
+        (side_x, fy),
+        (side_x, front_y - lane / 2),
+        wc.fence_post_m,
+        rng.uniform(0.7, 1.0),
+        rng,
+        wall=rng.random() < 0.6,
+    )
     for tx in np.arange(x0 + 3.0, x1 - 3.0, wc.tree_spacing_m * rng.uniform(0.9, 1.4)):
         if gap[0] - 3 < tx < gap[1] + 3:
             continue
-        trees.append(Tree(float(tx), fy - rng.uniform(2.5, 4.0), rng.uniform(2.0, 3.5), rng.uniform(0.15, 0.3),
-                          rng.uniform(2.0, 3.2), rng.uniform(2.5, 4.5)))
+        trees.append(
+            Tree(
+                float(tx),
+                fy - rng.uniform(2.5, 4.0),
+                rng.uniform(2.0, 3.5),
+                rng.uniform(0.15, 0.3),
+                rng.uniform(2.0, 3.2),
+                rng.uniform(2.5, 4.5),
+            )
+        )
     bushes: list[tuple[float, float, float, float]] = []
     for bxx in np.arange(bx0 + 2.0, bx1 - 2.0, rng.uniform(3.0, 5.0)):
         if abs(bxx - ent) > 9.0 and rng.random() < 0.6:
             bushes.append((float(bxx), facade_y - 3.6, rng.uniform(0.4, 0.6), rng.uniform(0.6, 1.0)))
     for tyy in np.arange(south_y + 3.0, front_y - 3.0, rng.uniform(3.0, 6.0)):
-        bushes.append((side_x + (-2.0 if side_x < 0 else 2.0), float(tyy), rng.uniform(0.8, 1.5),
-                       rng.uniform(0.8, 1.6)))
+        bushes.append(
+            (side_x + (-2.0 if side_x < 0 else 2.0), float(tyy), rng.uniform(0.8, 1.5), rng.uniform(0.8, 1.6))
+        )
+    # bicycle rack on the sidewalk east of the shop: posts between the places (bikes come per day)
+    bike_spots = []
+    for k in range(int(min(x1 + 1.5 - (bx1 + 0.5), 6.0) // 0.8)):
+        px = bx1 + 0.5 + k * 0.8
+        zb = world.height(px, facade_y - 1.5)
+        b.add(box((px, facade_y - 1.5, zb + 0.45), (0.05, 0.05, 0.7), sk.OTHER_STRUCTURE, METAL))
+        if k > 0:
+            bike_spots.append((px - 0.4, facade_y - 1.5, -np.pi / 2))
     # bollards in front of the entrance, signs at the entrance road and the cross aisles
     for bxx in np.arange(ent - 8.0, ent + 8.01, 1.6):
         b.bollard(float(bxx), facade_y - sw + 0.3)
@@ -514,19 +664,38 @@ def build_world(seed: int, cfg) -> World:
         hy = street_y - 8.0 - rng.uniform(2.0, 10.0)
         if abs(hx - entrance_x) < hw / 2 + 6 or any(abs(hx - t.x) < 1 for t in trees):
             continue
-        b.grounded_box(hx - hw / 2, hx + hw / 2, hy - hd, hy, rng.uniform(5.0, 9.0), sk.BUILDING, BRICK, "building")
+        b.grounded_box(
+            hx - hw / 2, hx + hw / 2, hy - hd, hy, rng.uniform(5.0, 9.0), sk.BUILDING, BRICK, "building"
+        )
         _ = k
     for tx in np.arange(x0 - 15.0, x1 + 40.0, wc.tree_spacing_m * 1.4):
         if abs(tx - entrance_x) > 8:
-            trees.append(Tree(float(tx), street_y + 6.5, rng.uniform(2.0, 3.0), rng.uniform(0.15, 0.25),
-                              rng.uniform(1.8, 2.8), rng.uniform(2.5, 4.0)))
+            trees.append(
+                Tree(
+                    float(tx),
+                    street_y + 6.5,
+                    rng.uniform(2.0, 3.0),
+                    rng.uniform(0.15, 0.25),
+                    rng.uniform(1.8, 2.8),
+                    rng.uniform(2.5, 4.0),
+                )
+            )
     for px in np.arange(x0 - 10.0, x1 + 40.0, 30.0):
         b.pole(float(px), street_y - 5.0, pole_h, np.pi / 2)
     # tree trunks are static for every day; crowns (foliage) are built per day
     for t in trees:
         z = float(world.height(t.x, t.y))
-        b.add(cylinder((t.x, t.y, z + t.trunk_h / 2 - 0.1), t.trunk_r, t.trunk_h + 0.2 + t.crown_h * 0.3,
-                       sk.TRUNK, BARK, sides=7), "tree")
+        b.add(
+            cylinder(
+                (t.x, t.y, z + t.trunk_h / 2 - 0.1),
+                t.trunk_r,
+                t.trunk_h + 0.2 + t.crown_h * 0.3,
+                sk.TRUNK,
+                BARK,
+                sides=7,
+            ),
+            "tree",
+        )
     world.trees, world.bushes = trees, bushes
     world.static = concat(b.parts)
     world.footprints = b.footprints
@@ -545,7 +714,11 @@ def build_world(seed: int, cfg) -> World:
         for bx0_, bx1_ in blocks:
             things.append((bx0_ + 0.8, (iy0 + iy1) / 2, rng.uniform(0, 2 * np.pi)))
             people.append((bx1_ - 0.8, (iy0 + iy1) / 2, rng.uniform(0, 2 * np.pi)))
-    world.day_spots = {"things": np.asarray(things), "people": np.asarray(people)}
+    world.day_spots = {
+        "things": np.asarray(things),
+        "people": np.asarray(people),
+        "bicycles": np.asarray(bike_spots).reshape(-1, 3),
+    }
     world.sidewalk = (x0 - 2.0, x1 + 2.0, facade_y - sw, facade_y)
     world.kerb = wc.kerb_m
 
@@ -593,10 +766,15 @@ def build_world(seed: int, cfg) -> World:
 # per-day changeable things
 # ---------------------------------------------------------------------------------------------
 
+
 def _bin(x: float, y: float, z: float, yaw: float, rng: np.random.Generator) -> Mesh:
     c = rng.uniform(0.2, 0.6)
-    return concat([box((x, y, z + 0.5), (0.6, 0.7, 1.0), sk.OTHER_OBJECT, c, yaw=yaw),
-                   box((x, y, z + 1.04), (0.66, 0.76, 0.08), sk.OTHER_OBJECT, c, yaw=yaw)])
+    return concat(
+        [
+            box((x, y, z + 0.5), (0.6, 0.7, 1.0), sk.OTHER_OBJECT, c, yaw=yaw),
+            box((x, y, z + 1.04), (0.66, 0.76, 0.08), sk.OTHER_OBJECT, c, yaw=yaw),
+        ]
+    )
 
 
 def _trolley(x: float, y: float, z: float, yaw: float) -> Mesh:
@@ -604,8 +782,14 @@ def _trolley(x: float, y: float, z: float, yaw: float) -> Mesh:
     c, s = np.cos(yaw), np.sin(yaw)
     for u in (-0.35, 0.35):
         for v in (-0.22, 0.22):
-            parts.append(box((x + u * c - v * s, y + u * s + v * c, z + 0.25), (0.04, 0.04, 0.5),
-                             sk.OTHER_OBJECT, METAL))
+            parts.append(
+                box(
+                    (x + u * c - v * s, y + u * s + v * c, z + 0.25),
+                    (0.04, 0.04, 0.5),
+                    sk.OTHER_OBJECT,
+                    METAL,
+                )
+            )
     parts.append(box((x - 0.5 * c, y - 0.5 * s, z + 1.0), (0.04, 0.55, 0.04), sk.OTHER_OBJECT, 0.5, yaw=yaw))
     return concat(parts)
 
@@ -623,13 +807,33 @@ def day_mesh(world: World, day, seed: int) -> Mesh:
         z = float(world.height(t.x, t.y))
         r = t.crown_r * day.foliage_scale
         hz = t.crown_h * day.foliage_scale
-        parts.append(ellipsoid((t.x, t.y, z + t.trunk_h + hz / 2 - 0.2), (r, r, hz / 2), sk.VEGETATION, LEAVES,
-                               rng=rng, bumpiness=0.18, rings=6, segments=10))
+        parts.append(
+            ellipsoid(
+                (t.x, t.y, z + t.trunk_h + hz / 2 - 0.2),
+                (r, r, hz / 2),
+                sk.VEGETATION,
+                LEAVES,
+                rng=rng,
+                bumpiness=0.18,
+                rings=6,
+                segments=10,
+            )
+        )
     for bx, by, br, bh in world.bushes:
         z = float(world.height(bx, by))
         s = day.foliage_scale
-        parts.append(ellipsoid((bx, by, z + bh * s / 2), (br * s, br * s * 0.8, bh * s / 2), sk.VEGETATION,
-                               LEAVES, rng=rng, bumpiness=0.2, rings=5, segments=8))
+        parts.append(
+            ellipsoid(
+                (bx, by, z + bh * s / 2),
+                (br * s, br * s * 0.8, bh * s / 2),
+                sk.VEGETATION,
+                LEAVES,
+                rng=rng,
+                bumpiness=0.2,
+                rings=5,
+                segments=8,
+            )
+        )
     spots = world.day_spots["things"]
     n = min(len(spots), day.bins + day.trolleys + day.signs)
     pick = rng.choice(len(spots), size=n, replace=False)

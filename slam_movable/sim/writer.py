@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from slam_movable.errors import DataError
-from slam_movable.types import Box3D
+from slam_movable.sim.scenario import BoxArray
 
 CALIB = (
     "P0: 7.188560e+02 0.000000e+00 6.071928e+02 0.000000e+00 0.000000e+00 7.188560e+02 1.852157e+02 "
@@ -47,21 +47,37 @@ class SequenceWriter:
         self.poses: list[np.ndarray] = []
         self.box_lines: list[str] = []
 
-    def frame_files(self, index: int, points: np.ndarray, labels: np.ndarray, times: np.ndarray,
-                    rings: np.ndarray, boxes: list[Box3D]) -> None:
+    def frame_files(
+        self,
+        index: int,
+        points: np.ndarray,
+        labels: np.ndarray,
+        times: np.ndarray,
+        rings: np.ndarray,
+        boxes: BoxArray,
+    ) -> None:
         """Queue the files of frame ``index`` (arrays as the lidar produced them; boxes in the sensor
         frame at the stamp). Stamps and DGPS poses are set on ``stamps`` / ``poses``."""
-        for b in boxes:
-            self.box_lines.append(
-                f"{index} {b.track_id} {b.label} {int(b.moving)} {b.center[0]:.4f} {b.center[1]:.4f} "
-                f"{b.center[2]:.4f} {b.size[0]:.4f} {b.size[1]:.4f} {b.size[2]:.4f} {b.yaw:.6f}")
+        c, sz = boxes.center.tolist(), boxes.size.tolist()
+        ids, lab, mov, yaw = (
+            boxes.track_id.tolist(),
+            boxes.label.tolist(),
+            boxes.moving.tolist(),
+            boxes.yaw.tolist(),
+        )
+        self.box_lines.extend(
+            f"{index} {ids[k]} {lab[k]} {int(mov[k])} {c[k][0]:.4f} {c[k][1]:.4f} {c[k][2]:.4f} "
+            f"{sz[k][0]:.4f} {sz[k][1]:.4f} {sz[k][2]:.4f} {yaw[k]:.6f}"
+            for k in range(len(ids))
+        )
         name = f"{index:06d}"
         if len(self._pending) > 8:
             self._pending.pop(0).result()
         self._pending.append(self._pool.submit(self._write, name, points, labels, times, rings))
 
-    def _write(self, name: str, points: np.ndarray, labels: np.ndarray, times: np.ndarray,
-               rings: np.ndarray) -> None:
+    def _write(
+        self, name: str, points: np.ndarray, labels: np.ndarray, times: np.ndarray, rings: np.ndarray
+    ) -> None:
         np.ascontiguousarray(points, np.float32).tofile(self.dir / "velodyne" / f"{name}.bin")
         np.ascontiguousarray(labels, np.uint32).tofile(self.dir / "labels" / f"{name}.label")
         np.ascontiguousarray(times, np.float32).tofile(self.dir / "point_times" / f"{name}.bin")
@@ -82,7 +98,9 @@ class SequenceWriter:
         with open(self.dir / "gps.txt", "w") as fh:
             fh.writelines(line + "\n" for line in gps_lines)
         with open(self.dir / "boxes.txt", "w") as fh:
-            fh.write("# frame track_id class_id moving cx cy cz length width height yaw (sensor frame at stamp)\n")
+            fh.write(
+                "# frame track_id class_id moving cx cy cz length width height yaw (sensor frame at stamp)\n"
+            )
             fh.writelines(line + "\n" for line in self.box_lines)
         (self.dir / "calib.txt").write_text(CALIB)
         (self.dir / "origin.txt").write_text(f"{origin[0]:.9f} {origin[1]:.9f} {origin[2]:.4f}\n")

@@ -1,0 +1,108 @@
+"""Benchmark the parking-lot simulator: scans per second including writing, and the full 7-sequence set.
+
+    .venv/bin/python tools/bench_sim.py [--frames N] [--sequence 04] [--full] [--json PATH]
+
+``scans_per_s``: frames of one day-3 sequence (the most crowded) cast and written per second, after
+the one-time set-up (world, plans, scene). ``full_set_s``: wall time of ``simulate`` for all seven
+sequences (measured with ``--full``, else estimated from the set-up times and ``scans_per_s``).
+The machine may be shared: the figures say what this run saw.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from slam_movable.config import default_config
+from slam_movable.sim import simulate
+from slam_movable.sim.scenario import plan
+from slam_movable.sim.simulate import SequenceSim
+from slam_movable.sim.world import build_world
+from slam_movable.sim.writer import SequenceWriter
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=None, help="frames to time (default: sim.bench.frames)")
+    ap.add_argument("--sequence", default="04", help="sequence to time (default 04, day 3)")
+    ap.add_argument("--full", action="store_true", help="also time the full 7-sequence set")
+    ap.add_argument("--out", type=Path, default=None, help="scratch folder (default: a temp folder, removed)")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")
+    args = ap.parse_args(argv)
+    cfg = default_config()
+    sc = cfg.sim
+    frames = args.frames or sc.bench.frames
+    scratch = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_sim_", dir="/tmp"))
+    try:
+        t0 = time.perf_counter()
+        world = build_world(sc.seed, cfg)
+        t_world = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        plans = plan(world, cfg, sc.seed)
+        t_plan = time.perf_counter() - t0
+        p = next(q for q in plans if q.name == args.sequence)
+        frames = min(frames, p.frames)
+        t0 = time.perf_counter()
+        sim = SequenceSim(world, p, cfg, sc.seed)
+        sim.frame(0)  # first cast builds the BVH
+        t_scene = time.perf_counter() - t0
+        writer = SequenceWriter(scratch / "timed", p.name)
+        n_points = []
+        t_frame = 0.0
+        t0 = time.perf_counter()
+        for i in range(frames):
+            a = time.perf_counter()
+            stamp, T0, scan, boxes, _ = sim.frame_arrays(i)
+            t_frame += time.perf_counter() - a
+            writer.stamps.append(stamp)
+            writer.poses.append(T0)
+            writer.frame_files(i, scan.points, scan.labels, scan.times, scan.rings, boxes)
+            n_points.append(len(scan.points))
+        writer.close([], (sc.origin.lat0, sc.origin.lon0, sc.origin.alt0))
+        loop = time.perf_counter() - t0
+        scans_per_s = frames / loop
+        total_frames = sum(q.frames for q in plans)
+        estimate = t_world + t_plan + len(plans) * t_scene + total_frames / scans_per_s
+        figures = {
+            "scans_per_s": round(scans_per_s, 2),
+            "frame_ms_per_scan": round(1000 * t_frame / frames, 2),
+            "ms_per_scan": round(1000 * loop / frames, 2),
+            "frames_timed": frames,
+            "sequence": p.name,
+            "points_per_scan_mean": int(np.mean(n_points)),
+            "points_per_scan_min": int(np.min(n_points)),
+            "points_per_scan_max": int(np.max(n_points)),
+            "world_s": round(t_world, 3),
+            "plan_s": round(t_plan, 3),
+            "scene_s": round(t_scene, 3),
+            "full_set_frames": total_frames,
+            "full_set_s": round(estimate, 1),
+            "full_set_measured": False,
+            "cpus": os.cpu_count(),
+            "load_avg_1min": round(os.getloadavg()[0], 2),
+        }
+        if args.full:
+            t0 = time.perf_counter()
+            simulate(scratch / "full", cfg=cfg, progress=False)
+            figures["full_set_s"] = round(time.perf_counter() - t0, 1)
+            figures["full_set_measured"] = True
+    finally:
+        if args.out is None:
+            shutil.rmtree(scratch, ignore_errors=True)
+    for k, v in figures.items():
+        print(f"{k:24s} {v}")
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
