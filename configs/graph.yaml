@@ -30,3 +30,9 @@ prior:
   map_sigmas: [1.0e-4, 1.0e-4, 1.0e-4, 1.0e-3, 1.0e-3, 1.0e-3]
   gps_anchor_rot_sigmas: [0.05, 0.05, 3.2]
   first_sigmas: [1.0e-3, 1.0e-3, 1.0e-3, 1.0e-2, 1.0e-2, 1.0e-2]
+height:                         # map-height prior (ours): z of nearby map keyframes (mount height on the same road)
+  use: true
+  sigma_m: 0.05
+  sigma_per_m: 0.02
+  max_distance_m: 5.0
+  neighbours: 3

@@ -20,6 +20,8 @@ reloc:
   every_n_keyframes: 1
   lost_after: 3
   reinit_every: 10
+  refine_above: 0.1             # good matches score 0.02-0.06 here; a wrong heading 0.15-0.3 (still < 0.3)
+  refine_yaw_deg: [-6.0, -4.0, -2.0, 2.0, 4.0, 6.0]
 fitness:
   # LeGO-LOAM calls getFitnessScore() with PCL's default max_range (all points). A submap does not
   # cover every scan point, so points with no map point within 3 m are left out; at 1 m the score of a

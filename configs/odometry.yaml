@@ -22,6 +22,7 @@ yaw_search:
   step_deg: 4.0
   points: 400
   truncate_m: 1.0
+  trigger_score_m2: 0.15      # measured at a good prediction (bench seq 05): median 0.055, max 0.136
   accept_ratio: 0.7
 deskew: true                  # featureAssociation.cpp adjustDistortion (IMU there, constant velocity here)
 

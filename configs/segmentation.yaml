@@ -24,8 +24,8 @@ class_weight_cap_bev: 1000.0
 # CPU budget: 2 cores shared with the whole team (training measured 1.5-3 s per iteration under that
 # load), about 25 min per net; the paper ran 400,000 iterations on a GPU. The lr halving schedule is the
 # paper's scaled to this budget (halve after 37.5 %, then every 12.5 %).
-fv_iterations: 3000
-bev_iterations: 3000
+fv_iterations: 2000
+bev_iterations: 2000
 fv_crop_width: 256           # random 64 x 256 crops (46 deg) for training; inference runs on the full width
 bev_crop: 160                # random 160 x 160 crops (32 m) for training; inference runs on the full grid
 val_fraction: 0.1            # validation = the last 10 % of each training sequence's frames

@@ -323,6 +323,11 @@ class Localizer:
         """Turn an accepted match into a factor (the first one starts the graph); True if added."""
         ok = self._add_map_match(match)
         self.lost = 0 if ok else self.lost + 1
+        h = self.cfg.graph.height
+        if h.use and self.localized:
+            z, d = self.relocalizer.map.height_at(self.graph.predicted_pose()[:2, 3], h.neighbours)
+            if d <= h.max_distance_m:
+                self.graph.add_height(z, h.sigma_m + h.sigma_per_m * d)
         return ok
 
     def _add_map_match(self, match: Match | None) -> bool:

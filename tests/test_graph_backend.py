@@ -143,3 +143,13 @@ def test_odometry_noise_survives_bad_covariance():
     g.add_gps(np.array([np.nan, 0, 0]), np.eye(3))
     T = g.update()
     np.testing.assert_allclose(T[:3, 3], [1.0, 0, 0], atol=1e-6)
+
+
+def test_height_prior_fixes_z_only():
+    g = GraphBackend(default_config().graph, "b")
+    g.start(make_pose(t=[3.0, 4.0, 0.0]), np.array([0.01, 0.01, 0.01, 0.05, 0.05, 10.0]))
+    g.add_height(1.7, 0.05)
+    T = g.update()
+    assert T[2, 3] == pytest.approx(1.7, abs=0.01)
+    np.testing.assert_allclose(T[:2, 3], [3.0, 4.0], atol=1e-3)
+    assert g.diag.factors["height"] == 1

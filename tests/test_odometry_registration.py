@@ -134,3 +134,24 @@ def test_keyframes_compose_deltas_and_covariances(cfg):
     sel.update(OdometryResult(np.eye(4), cov))
     turn = exp_se3(np.array([0.0, 0.0, kcfg.min_rotation_rad + 0.01, 0.0, 0.0, 0.0]))
     assert sel.update(OdometryResult(turn, cov)) is not None
+
+
+@pytest.mark.parametrize("search", [True, False])
+def test_sudden_turn_is_found_by_the_yaw_search(cfg, search):
+    # constant velocity predicts straight on; the vehicle turned 20 deg between two sweeps
+    cfg = cfg.replace("odometry", yaw_search={"enabled": search})
+    ex, odo = FeatureExtractor(cfg), Odometry(cfg)
+    straight = exp_se3(np.array([0, 0, 0, 0.3, 0, 0]))
+    steps = [straight] * 3 + [exp_se3(np.array([0, 0, np.radians(20), 0.3, 0, 0]))]
+    pose = make_pose(t=[-15, 0, 1.73])
+    scene = parking_lot(seed=1)
+    res = None
+    for i in range(len(steps) + 1):
+        res = odo.register(ex(render(scene, cfg.sensor, pose, seed=i, stamp=0.1 * i, index=i)))
+        if i < len(steps):
+            pose = pose @ steps[i]
+    err = log_se3(invert(steps[-1]) @ res.delta)
+    if search:
+        assert np.degrees(np.linalg.norm(err[:3])) < 0.1 and np.linalg.norm(err[3:]) < 0.02, err
+    else:  # without it the registration does not reach the turn
+        assert np.degrees(np.linalg.norm(err[:3])) > 1.0, err

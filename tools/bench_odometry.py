@@ -6,8 +6,9 @@
 For each method: KITTI-style relative translation error (% of the segment length) and rotation error
 (deg/m) over the KITTI segment lengths 100..800 m that the sequence allows (shorter sequences use
 eight lengths from 1/10 to 8/10 of the path), ATE (RMSE of positions after an SE(3) Umeyama
-alignment, m), frames per second (compute only, reading the files excluded), and the ratios
-ours / KISS-ICP. Works on the simulator's output and on any KITTI odometry folder.
+alignment, m), frames per second (wall clock, compute only, reading the files excluded), CPU ms per
+frame (process time; KISS-ICP's summed over its threads), and the ratios ours / KISS-ICP.
+Works on the simulator's output and on any KITTI odometry folder.
 """
 
 from __future__ import annotations
@@ -96,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
     ap.add_argument("--config", type=Path, default=None, help="user config overriding configs/")
     ap.add_argument("--no-kiss", action="store_true", help="run ours only")
+    ap.add_argument("--kiss-no-deskew", action="store_true", help="KISS-ICP without its deskew")
+    ap.add_argument("--no-ours", action="store_true", help="run KISS-ICP only")
     ap.add_argument("--trajectories", type=Path, default=None, help="save est/gt poses (.npz) here")
     args = ap.parse_args(argv)
 
@@ -115,10 +118,13 @@ def main(argv: list[str] | None = None) -> int:
         from kiss_icp.kiss_icp import KissICP
 
         kiss_cfg = kiss_load_config(None)
+        if args.kiss_no_deskew:
+            kiss_cfg.data.deskew = False
         kiss = KissICP(kiss_cfg)
 
     ours, theirs, gts = [], [], []
     t_ours = t_extract = t_kiss = 0.0
+    cpu_ours = cpu_kiss = 0.0  # process CPU time: less sensitive than wall time to a shared machine
     period = cfg.sensor.period_s
     for i in tqdm(range(n), unit=" frames", desc=f"seq {args.sequence}"):
         frame = ds[i]
@@ -126,23 +132,30 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {ds.path}: frame {i} has no ground-truth pose", file=sys.stderr)
             return 2
         gts.append(frame.gt_pose)
-        t0 = time.perf_counter()
-        f = odom.deskew(frame)
-        t1 = time.perf_counter()
-        feats = extractor(f)
-        t2 = time.perf_counter()
-        odom.register(feats)
-        t3 = time.perf_counter()
-        t_ours += t3 - t0
-        t_extract += t2 - t1
-        ours.append(odom.pose.copy())
+        if args.no_ours:
+            ours.append(np.eye(4))
+        c0 = time.process_time()
+        if not args.no_ours:
+            t0 = time.perf_counter()
+            f = odom.deskew(frame)
+            t1 = time.perf_counter()
+            feats = extractor(f)
+            t2 = time.perf_counter()
+            odom.register(feats)
+            t3 = time.perf_counter()
+            cpu_ours += time.process_time() - c0
+            t_ours += t3 - t0
+            t_extract += t2 - t1
+            ours.append(odom.pose.copy())
         if kiss is not None:
             xyz = frame.xyz.astype(np.float64)
             ts = (frame.times.astype(np.float64) / period if frame.times is not None
                   else np.zeros(0))
+            c0 = time.process_time()
             t0 = time.perf_counter()
             kiss.register_frame(xyz, ts)
             t_kiss += time.perf_counter() - t0
+            cpu_kiss += time.process_time() - c0
             theirs.append(kiss.last_pose.copy())
 
     gt = np.stack(gts)
@@ -153,19 +166,21 @@ def main(argv: list[str] | None = None) -> int:
            "path_length_m": float(path_distances(gt)[-1]),
            "ours": metrics(np.stack(ours), gt, t_ours, lengths)}
     out["ours"]["extraction_ms"] = 1000.0 * t_extract / max(n, 1)
+    out["ours"]["cpu_ms_per_frame"] = 1000.0 * cpu_ours / max(n, 1)
     if kiss is not None:
         out["kiss_icp"] = metrics(np.stack(theirs), gt, t_kiss, lengths)
+        out["kiss_icp"]["cpu_ms_per_frame"] = 1000.0 * cpu_kiss / max(n, 1)  # summed over its threads
         out["ratio_ours_over_kiss"] = {k: out["ours"][k] / out["kiss_icp"][k]
                                        for k in ("rte_percent", "rre_deg_per_m", "ate_m", "fps")
                                        if out["kiss_icp"][k] not in (0.0,)}
     print(f"sequence {args.sequence}: {n} frames, {out['path_length_m']:.1f} m, segments "
           f"{', '.join(f'{x:.0f}' for x in lengths)} m")
-    print(f"{'method':<10} {'RTE %':>8} {'RRE deg/m':>10} {'ATE m':>8} {'fps':>7}")
+    print(f"{'method':<10} {'RTE %':>8} {'RRE deg/m':>10} {'ATE m':>8} {'fps':>7} {'cpu ms/f':>9}")
     for name in ("ours", "kiss_icp"):
         if name in out:
             m = out[name]
             print(f"{name:<10} {m['rte_percent']:>8.3f} {m['rre_deg_per_m']:>10.5f} {m['ate_m']:>8.3f} "
-                  f"{m['fps']:>7.1f}")
+                  f"{m['fps']:>7.1f} {m['cpu_ms_per_frame']:>9.1f}")
     if "ratio_ours_over_kiss" in out:
         r = out["ratio_ours_over_kiss"]
         print("ours/kiss  " + "  ".join(f"{k}={v:.2f}" for k, v in r.items()))

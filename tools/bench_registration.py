@@ -35,6 +35,20 @@ def perturbation(rng: np.random.Generator, trans_m: float, yaw_deg: float) -> np
     return make_pose(R, t / np.linalg.norm(t) * trans_m)
 
 
+def deskew_with_truth(frame, next_frame, period: float) -> np.ndarray:
+    """The frame's points moved to the sensor frame at its stamp with the DGPS motion to the next frame
+    (constant velocity over the sweep): the benchmark compares registration, not deskewing."""
+    from scipy.spatial.transform import Rotation
+
+    xyz = frame.xyz.astype(np.float64)
+    if frame.times is None or next_frame is None:
+        return xyz
+    d = invert(frame.gt_pose) @ next_frame.gt_pose
+    w = Rotation.from_matrix(d[:3, :3]).as_rotvec()
+    s = (frame.times.astype(np.float64) / period)[:, None]
+    return Rotation.from_rotvec(s * w).apply(xyz) + s * d[:3, 3]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("data", type=Path)
@@ -44,6 +58,7 @@ def main() -> None:
     ap.add_argument("--filter", default="oracle")
     ap.add_argument("--offset-m", type=float, default=0.5)
     ap.add_argument("--yaw-deg", type=float, default=3.0)
+    ap.add_argument("--no-deskew", action="store_true", help="match the raw (skewed) sweeps")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
 
@@ -57,18 +72,20 @@ def main() -> None:
     step = max(1, len(ds) // args.frames)
     rng = np.random.default_rng(0)
     jobs = []
-    for i in range(0, len(ds), step)[: args.frames]:
+    for i in range(0, len(ds) - 1, step)[: args.frames]:
         f = ds[i]
         if prior.distance_to_map(f.gt_pose[:2, 3])[0] > cfg.localization.overlap_m:
             continue
-        src = crop_range(match_source(fe.extractor(fe.movable_filter(f).static), cfg),
-                         cfg.localization.fitness.source_range_m)
+        static = fe.movable_filter(f).static
+        if not args.no_deskew:
+            static.points[:, :3] = deskew_with_truth(static, ds[i + 1], cfg.sensor.period_s)
+        src = crop_range(match_source(fe.extractor(static), cfg), cfg.localization.fitness.source_range_m)
         jobs.append((f.gt_pose, src, f.gt_pose @ perturbation(rng, args.offset_m, args.yaw_deg)))
     results = {}
     for backend, method in VARIANTS:
         vcfg = cfg.replace("localization", icp={"backend": backend, "method": method})
         p = vcfg.localization.icp
-        errs, rots, ms, fits, prep = [], [], [], [], []
+        errs, errs_xy, rots, ms, fits, prep = [], [], [], [], [], []
         for gt, src, init in jobs:
             t0 = time.perf_counter()
             target = prior.submap(gt[:2, 3], vcfg.localization.reloc.submap_radius_m, p).target
@@ -76,6 +93,7 @@ def main() -> None:
             r = register(src, target, init, vcfg.localization.fitness.max_range_m)
             e = invert(gt) @ r.T
             errs.append(float(np.linalg.norm(e[:3, 3])))
+            errs_xy.append(float(np.linalg.norm(r.T[:2, 3] - gt[:2, 3])))
             rots.append(float(np.degrees(np.arccos(np.clip((np.trace(e[:3, :3]) - 1) / 2, -1, 1)))))
             ms.append(r.time_ms)
             fits.append(r.fitness)
@@ -84,11 +102,13 @@ def main() -> None:
                          "ms_median": float(np.median(ms)), "target_build_ms_mean": float(np.mean(prep)),
                          "trans_err_m_mean": float(np.mean(errs)),
                          "trans_err_m_p90": float(np.percentile(errs, 90)),
+                         "xy_err_m_mean": float(np.mean(errs_xy)),
                          "rot_err_deg_mean": float(np.mean(rots)), "fitness_mean": float(np.mean(fits)),
                          "accepted": int(np.sum(np.array(fits) < cfg.paper.localization.reloc_fitness_max))}
         r = results[name]
         print(f"{name:22s} {r['ms_mean']:7.1f} ms/match (target {r['target_build_ms_mean']:6.1f} ms)  "
-              f"err {r['trans_err_m_mean']:.3f} m (p90 {r['trans_err_m_p90']:.3f}) "
+              f"err {r['trans_err_m_mean']:.3f} m (p90 {r['trans_err_m_p90']:.3f}, "
+              f"x/y {r['xy_err_m_mean']:.3f}) "
               f"{r['rot_err_deg_mean']:.3f} deg"
               f"  fitness {r['fitness_mean']:.3f}  accepted {r['accepted']}/{len(jobs)}")
     if args.json:

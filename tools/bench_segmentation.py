@@ -87,8 +87,11 @@ def bench_latency(args, cfg) -> dict:
     frames = load_frames(args, cfg)
     stages: dict[str, list[float]] = {}
     filt(frames[0])  # warm-up
+    cpu = []
     for f in frames:
+        c0 = time.process_time()
         res = filt(f)
+        cpu.append((time.process_time() - c0) * 1e3)
         for k, v in res.timings_ms.items():
             stages.setdefault(k, []).append(v)
     out = {"weights": "untrained (random init)" if untrained else str(wdir), "threads": args.threads,
@@ -98,6 +101,9 @@ def bench_latency(args, cfg) -> dict:
            "bev_shape": [pred.bev_grid.height, pred.bev_grid.width]}
     out.update({f"ms_{k}": float(np.mean(v)) for k, v in stages.items()})
     out["ms_total_p90"] = float(np.percentile(stages["total"], 90))
+    # CPU time of the process per frame (all threads): on a shared machine the wall time above is
+    # inflated by other jobs; cpu_ms / threads is what the filter costs on idle cores (if it scales).
+    out["cpu_ms_per_frame"] = float(np.mean(cpu))
     return out
 
 

@@ -5,7 +5,8 @@
 ``scans_per_s``: frames of one day-3 sequence (the most crowded) cast and written per second, after
 the one-time set-up (world, plans, scene). ``full_set_s``: wall time of ``simulate`` for all seven
 sequences (measured with ``--full``, else estimated from the set-up times and ``scans_per_s``).
-The machine may be shared: the figures say what this run saw.
+The machine may be shared: the figures say what this run saw (``load_avg_1min``); ``cpu_ms_per_scan``
+(process CPU time over all threads) is less sensitive to other users than the wall-clock figures.
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         writer = SequenceWriter(scratch / "timed", p.name)
         n_points = []
         t_frame = 0.0
+        c0 = time.process_time()
         t0 = time.perf_counter()
         for i in range(frames):
             a = time.perf_counter()
@@ -68,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             n_points.append(len(scan.points))
         writer.close([], (sc.origin.lat0, sc.origin.lon0, sc.origin.alt0))
         loop = time.perf_counter() - t0
+        cpu = time.process_time() - c0
         scans_per_s = frames / loop
         total_frames = sum(q.frames for q in plans)
         estimate = t_world + t_plan + len(plans) * t_scene + total_frames / scans_per_s
@@ -75,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             "scans_per_s": round(scans_per_s, 2),
             "frame_ms_per_scan": round(1000 * t_frame / frames, 2),
             "ms_per_scan": round(1000 * loop / frames, 2),
+            "cpu_ms_per_scan": round(1000 * cpu / frames, 2),  # all threads of this process
             "frames_timed": frames,
             "sequence": p.name,
             "points_per_scan_mean": int(np.mean(n_points)),

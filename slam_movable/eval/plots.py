@@ -44,10 +44,10 @@ def plot_trajectory_map(path: Path | str, map_xyz: np.ndarray, trajectories: dic
         pts = pts[np.random.default_rng(0).choice(len(pts), max_points, replace=False)]
     if len(pts):
         ax.scatter(pts[:, 0], pts[:, 1], s=0.2, c="0.6", lw=0, label="map")
-    for name, tr in trajectories.items():
-        if len(tr):
+    for k, (name, tr) in enumerate(trajectories.items()):
+        if len(tr):  # the first (ground truth) wide and pale, so that the estimates stay visible on it
             p = tr.positions
-            ax.plot(p[:, 0], p[:, 1], lw=1.2, label=name)
+            ax.plot(p[:, 0], p[:, 1], lw=4.0 if k == 0 else 1.2, alpha=0.45 if k == 0 else 1.0, label=name)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")

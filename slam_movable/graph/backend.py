@@ -45,7 +45,8 @@ class Diagnostics:
     """Counters and timings of the back-end; ``update_ms`` has one entry per iSAM2 update (keyframe)."""
 
     factors: dict[str, int] = field(default_factory=lambda: {"prior": 0, "odometry": 0, "gps": 0,
-                                                              "map_match": 0, "map_prior": 0})
+                                                              "map_match": 0, "map_prior": 0,
+                                                              "height": 0})
     gps_skipped: dict[str, int] = field(default_factory=dict)
     match_rejected: dict[str, int] = field(default_factory=dict)
     update_ms: list[float] = field(default_factory=list)
@@ -202,6 +203,14 @@ class GraphBackend:
         if m2 > g.mahalanobis_gate:
             return Decision(False, "jump", m2)
         return Decision(True, "accepted", m2)
+
+    def add_height(self, z: float, sigma: float) -> None:
+        """Height prior on the newest keyframe: z (m, world) with 1-sigma ``sigma``; x and y are left free
+        (a GPSFactor at the predicted x/y with 1 km sigmas there)."""
+        pose = self.predicted_pose()
+        noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e3, 1e3, sigma]))
+        self._graph.add(gtsam.GPSFactor(self.key(self.n - 1), gtsam.Point3(pose[0, 3], pose[1, 3], z), noise))
+        self.diag.factors["height"] += 1
 
     def match_noise(self, fitness: float) -> np.ndarray:
         """Sigmas (6,) of a map match of PCL fitness ``fitness`` (m^2)."""

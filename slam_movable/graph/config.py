@@ -61,9 +61,21 @@ class PriorParams(Strict):
     first_sigmas: tuple[float, float, float, float, float, float]
 
 
+class HeightParams(Strict):
+    """Height prior from the map: the sensor rides at its mount height over the same ground, so near a
+    map keyframe (x/y) its z is the map keyframes' z. Map matches on non-ground features barely see z."""
+
+    use: bool
+    sigma_m: float  # 1-sigma (m) at a map keyframe
+    sigma_per_m: float  # ... plus this per metre of x/y distance to it
+    max_distance_m: float  # no prior farther than this from every map keyframe
+    neighbours: int  # inverse-distance mean over this many nearest map keyframes
+
+
 class GraphConfig(Strict):
     isam2: Isam2Params
     odometry: OdometryNoise
     gps: GpsParams
     map_match: MapMatchParams
     prior: PriorParams
+    height: HeightParams

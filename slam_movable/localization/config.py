@@ -39,6 +39,8 @@ class RelocParams(Strict):
     lost_after: int
     #: ... and the full initial-pose sweep around the GPS fix every this many keyframes while lost
     reinit_every: int
+    refine_above: float  # fitness (m^2) above which the match is retried from other headings
+    refine_yaw_deg: tuple[float, ...]  # heading offsets (deg) of those retries, about the sensor
 
 
 class FitnessParams(Strict):

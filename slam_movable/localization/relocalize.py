@@ -112,12 +112,20 @@ class Relocalizer:
 
     def match(self, source: np.ndarray, T_pred: np.ndarray) -> Match:
         """Continuous re-localization: ICP from the predicted pose T_c, T_reloc = T_ICP * T_c, accepted
-        below ``reloc_fitness_max``."""
+        below ``reloc_fitness_max``. A fit worse than ``reloc.refine_above`` is retried from headings
+        ``reloc.refine_yaw_deg`` about the prediction and the best fitness kept."""
         src = crop_range(source, self.cfg.fitness.source_range_m)
-        sm = self._target(T_pred[:3, 3], self.cfg.reloc.submap_radius_m)
+        rc = self.cfg.reloc
+        sm = self._target(T_pred[:3, 3], rc.submap_radius_m)
         res = register(src, sm.target, T_pred, self.cfg.fitness.max_range_m)
-        return self._finish(res.T, res.fitness, res.overlap, self.paper.reloc_fitness_max, 0.0, res.time_ms,
-                            "reloc")
+        ms = res.time_ms
+        if res.fitness > rc.refine_above:  # a doubtful fit: the heading may be off (a sharp turn)
+            for deg in rc.refine_yaw_deg:
+                alt = register(src, sm.target, T_pred @ rot_z(deg), self.cfg.fitness.max_range_m)
+                ms += alt.time_ms
+                if alt.fitness < res.fitness and alt.overlap >= self.cfg.fitness.min_overlap:
+                    res = alt
+        return self._finish(res.T, res.fitness, res.overlap, self.paper.reloc_fitness_max, 0.0, ms, "reloc")
 
 
 class GpsDeadReckoning:

@@ -68,6 +68,15 @@ class PriorMap:
         """x/y distance (m) from each point (N, 2) to the nearest map keyframe."""
         return self._kf_tree.query(np.asarray(xy, dtype=np.float64).reshape(-1, 2)[:, :2])[0]
 
+    def height_at(self, xy: np.ndarray, k: int = 3) -> tuple[float, float]:
+        """(z, distance): inverse-distance mean z (m) of the ``k`` map keyframes nearest to ``xy`` and the
+        x/y distance (m) to the nearest one."""
+        k = min(k, len(self.keyframes))
+        d, i = self._kf_tree.query(np.asarray(xy, dtype=np.float64)[:2], k=k)
+        d, i = np.atleast_1d(d), np.atleast_1d(i)
+        w = 1.0 / np.maximum(d, 0.1)
+        return float((self.positions[i, 2] * w).sum() / w.sum()), float(d[0])
+
     def submap(self, center_xy: np.ndarray, radius: float, params: IcpParams) -> Submap:
         c = np.asarray(center_xy, dtype=np.float64)[:2]
         idx = [] if self._cloud_tree is None else self._cloud_tree.query_ball_point(c, radius)

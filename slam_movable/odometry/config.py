@@ -45,6 +45,7 @@ class YawSearchConfig(Strict):
     step_deg: float  # ... in these steps
     points: int  # non-ground source points scored
     truncate_m: float  # nearest-neighbour distances truncated here
+    trigger_score_m2: float  # search only when the prediction scores worse than this
     accept_ratio: float  # an offset replaces the prediction when its score is below this x the prediction's
 
 

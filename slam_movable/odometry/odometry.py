@@ -92,8 +92,9 @@ class _Target:
     surfaces: np.ndarray
 
     def __post_init__(self) -> None:
-        self.edge_tree = cKDTree(self.edges) if len(self.edges) >= 5 else None
-        self.surf_tree = cKDTree(self.surfaces) if len(self.surfaces) >= 5 else None
+        # sliding-midpoint trees build ~2x faster than balanced ones and query as fast on scans
+        self.edge_tree = cKDTree(self.edges, balanced_tree=False) if len(self.edges) >= 5 else None
+        self.surf_tree = cKDTree(self.surfaces, balanced_tree=False) if len(self.surfaces) >= 5 else None
 
 
 @dataclass
@@ -159,11 +160,13 @@ class Odometry:
                 omc = a2 * (0.5 - a2 / 24.0)
             else:
                 sn, omc = np.sin(ang), 1.0 - np.cos(ang)
+            # Rodrigues: R p = p + sin(a) k x p + (1 - cos(a)) (k (k.p) - p), column by column (no BLAS:
+            # its threads spin on a shared machine)
             x, y, z = p[:, 0], p[:, 1], p[:, 2]
-            kxp = np.stack([k[1] * z - k[2] * y, k[2] * x - k[0] * z, k[0] * y - k[1] * x], axis=1)
             kdp = x * k[0] + y * k[1] + z * k[2]
-            # Rodrigues: R p = p + sin(a) k x p + (1 - cos(a)) k x (k x p), k x (k x p) = k (k.p) - p
-            out += sn[:, None] * kxp + omc[:, None] * (kdp[:, None] * k[None, :] - p)
+            out[:, 0] += sn * (k[1] * z - k[2] * y) + omc * (k[0] * kdp - x)
+            out[:, 1] += sn * (k[2] * x - k[0] * z) + omc * (k[1] * kdp - y)
+            out[:, 2] += sn * (k[0] * y - k[1] * x) + omc * (k[2] * kdp - z)
         # the motion assumed over one inter-frame step: register() needs it (see _mid_sweep)
         self._deskew_xi = xi
         pts = frame.points.copy()
@@ -336,7 +339,8 @@ class Odometry:
         15-35 deg between two sweeps): points 20 m out then land metres from their match, beyond the
         correspondence radius. Score each yaw offset in +-``range_deg`` by the truncated mean squared
         nearest-neighbour distance of up to ``points`` non-ground source points; take the best when it
-        beats the prediction's score by ``accept_ratio``."""
+        beats the prediction's score by ``accept_ratio``. Searched only when the prediction scores
+        above ``trigger_score_m2``."""
         ys = self.cfg.yaw_search
         tree = target.surf_tree
         if tree is None or len(src) < 10:
@@ -353,6 +357,8 @@ class Odometry:
             d, _ = tree.query(q, k=1, distance_upper_bound=trunc, workers=self.workers)
             scores[k] = np.mean(np.minimum(d, trunc) ** 2)
             cands.append(T)
+            if k == 0 and scores[0] <= ys.trigger_score_m2:
+                return T0  # the prediction fits: no search
         best = int(np.argmin(scores))
         if best != 0 and scores[best] < ys.accept_ratio * scores[0]:
             return cands[best]
@@ -382,7 +388,7 @@ class Odometry:
             q = p @ R.T + t
             r = np.einsum("ij,ij->i", n, q - c)
             m = n @ R  # R^T n, row-wise
-            J = np.hstack([np.cross(p, m), m])
+            J = np.hstack([_cross(p, m), m])
             # annealed kernel: wide while the prediction may be far off, kernel_m once close
             k2 = max(rc.kernel_m, rc.max_correspondence_m * 0.5 ** (it + 1) if anneal else 0.0) ** 2
             w = (k2 / (k2 + r * r)) ** 2  # Geman-McClure
@@ -483,33 +489,42 @@ def _pca(nb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     neighbourhoods ``nb`` (M, k, 3)."""
     mean = nb.mean(axis=1)
     d = nb - mean[:, None, :]
-    cov = np.einsum("nki,nkj->nij", d, d) / nb.shape[1]
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    cov = ((x * x).mean(1), (y * y).mean(1), (z * z).mean(1), (x * y).mean(1), (x * z).mean(1),
+           (y * z).mean(1))
     lam, v_small, v_large = sym3_eig(cov)
     return mean, lam, v_small, v_large
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+def _null_vector(a: tuple[np.ndarray, ...], lam: np.ndarray) -> np.ndarray:
+    """Unit vector spanning the null space of ``A - lam I`` (A given by its six entries a00, a11, a22,
+    a01, a02, a12): the largest cross product of two of its rows."""
+    a00, a11, a22, a01, a02, a12 = a
+    r0 = (a00 - lam, a01, a02)
+    r1 = (a01, a11 - lam, a12)
+    r2 = (a02, a12, a22 - lam)
+    best, best_n = None, None
+    for u, v in ((r0, r1), (r0, r2), (r1, r2)):
+        c = np.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]], 1)
+        n = np.einsum("ij,ij->i", c, c)
+        if best is None:
+            best, best_n = c, n
+        else:
+            take = n > best_n
+            best = np.where(take[:, None], c, best)
+            best_n = np.where(take, n, best_n)
+    norm = np.sqrt(best_n)[:, None]
+    return np.where(norm > 1e-30, best / np.maximum(norm, 1e-30), np.array([0.0, 0.0, 1.0]))
 
 
-def _null_vector(A: np.ndarray, lam: np.ndarray) -> np.ndarray:
-    """Unit vector spanning the null space of ``A - lam I`` (M, 3, 3): the largest cross product of
-    two of its rows."""
-    B = A - lam[:, None, None] * np.eye(3)
-    c = np.stack([_cross(B[:, 0], B[:, 1]), _cross(B[:, 0], B[:, 2]), _cross(B[:, 1], B[:, 2])], axis=1)
-    norms = np.einsum("nkj,nkj->nk", c, c)
-    best = c[np.arange(len(c)), norms.argmax(axis=1)]
-    n = np.linalg.norm(best, axis=1, keepdims=True)
-    return np.where(n > 1e-30, best / np.maximum(n, 1e-30), np.array([0.0, 0.0, 1.0]))
-
-
-def sym3_eig(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closed-form eigen-decomposition of symmetric 3x3 matrices (M, 3, 3) (trigonometric method,
-    ~10x faster than a LAPACK call per matrix): eigenvalues ascending (M, 3), the eigenvectors of the
-    smallest and the largest. Vectors are arbitrary where those eigenvalues repeat."""
-    a00, a11, a22 = A[:, 0, 0], A[:, 1, 1], A[:, 2, 2]
-    a01, a02, a12 = A[:, 0, 1], A[:, 0, 2], A[:, 1, 2]
+def sym3_eig(A: np.ndarray | tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed-form eigen-decomposition of symmetric 3x3 matrices (M, 3, 3), or their six entries
+    (a00, a11, a22, a01, a02, a12) (trigonometric method, ~10x faster than a LAPACK call per matrix):
+    eigenvalues ascending (M, 3), the eigenvectors of the smallest and of the largest. Vectors are
+    arbitrary where those eigenvalues repeat."""
+    if isinstance(A, np.ndarray):
+        A = (A[:, 0, 0], A[:, 1, 1], A[:, 2, 2], A[:, 0, 1], A[:, 0, 2], A[:, 1, 2])
+    a00, a11, a22, a01, a02, a12 = A
     q = (a00 + a11 + a22) / 3.0
     p1 = a01 * a01 + a02 * a02 + a12 * a12
     p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
@@ -524,6 +539,11 @@ def sym3_eig(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     mid = 3.0 * q - big - small
     lam = np.stack([small, mid, big], axis=1)
     return lam, _null_vector(A, small), _null_vector(A, big)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
 
 
 def _perpendiculars(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -96,7 +96,8 @@ def euclidean_clusters(xyz: np.ndarray, tolerance: float) -> np.ndarray:
     inverse = inverse.reshape(-1)
     uniq = np.stack([uflat // (span[1] * span[2]), (uflat // span[2]) % span[1], uflat % span[2]], axis=1)
     centres = (uniq + 0.5) * voxel
-    pairs = cKDTree(centres).query_pairs(tolerance * 1.0001, output_type="ndarray")
+    tree = cKDTree(centres, balanced_tree=False, compact_nodes=False)
+    pairs = tree.query_pairs(tolerance * 1.0001, output_type="ndarray")
     m = len(uniq)
     graph = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
     _, comp = connected_components(graph, directed=False)
@@ -129,7 +130,8 @@ def select_movable(xyz: np.ndarray, score: np.ndarray, candidate: np.ndarray, *,
     hi = acc_xyz.max(axis=0) + radius
     near = np.flatnonzero(np.all((xyz >= lo) & (xyz <= hi), axis=1) & ~removed)
     if len(near):
-        dist, _ = cKDTree(acc_xyz).query(xyz[near], k=1, distance_upper_bound=radius)
+        tree = cKDTree(acc_xyz, balanced_tree=False, compact_nodes=False)
+        dist, _ = tree.query(xyz[near], k=1, distance_upper_bound=radius)
         removed[near[np.isfinite(dist)]] = True
     return removed
 

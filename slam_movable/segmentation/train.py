@@ -164,7 +164,8 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
     # Rewrite the best weights with the complete history.
     if out.is_file():
         best_ck = torch.load(out, map_location="cpu", weights_only=True)
-        best_ck["meta"].update({"history": history, "train_time_s": meta["train_time_s"]})
+        best_ck["meta"].update({"history": history, "train_time_s": meta["train_time_s"],
+                                "iterations": iterations})
         torch.save(best_ck, out)
         meta = best_ck["meta"]
     out.with_name(out.stem + ".json").write_text(json.dumps(meta, indent=1, default=float))

@@ -1,0 +1,62 @@
+"""The shipped weights load, and on a simulated world they never saw (seed 77: neither the benchmark
+nor a training world) the learned filter removes most movable points and keeps buildings and poles.
+A regression guard well below the benchmark target (fused IoU >= 0.90)."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from slam_movable import labels as sk
+from slam_movable.config import default_config
+from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter
+from slam_movable.segmentation.simdata import sim_frames
+
+UNSEEN_SEED = 77
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    torch.set_num_threads(2)
+    c = default_config()
+    assert UNSEEN_SEED not in c.segmentation.train_seeds and c.sim.seed != UNSEEN_SEED
+    return c
+
+
+def test_shipped_weights_and_card(cfg):
+    seg = cfg.segmentation
+    files = [WEIGHTS_DIR / seg.fv_weights, WEIGHTS_DIR / seg.bev_weights]
+    assert sum(f.stat().st_size for f in files) <= 10 * 1024 * 1024
+    card = json.loads((WEIGHTS_DIR / seg.card).read_text())
+    assert cfg.sim.seed not in card["data"]["seeds"]
+    for view in ("fv", "bev"):
+        assert card[view]["iterations"] > 0 and 0.0 < card[view]["best_val_iou"] <= 1.0
+    filt = MovableFilter.from_config(cfg, "learned")
+    assert filt.predictor.fv_grid.width == cfg.sensor.columns
+
+
+def test_learned_filter_on_an_unseen_world(cfg):
+    filt = MovableFilter.from_config(cfg, "learned")
+    c = np.zeros(3, np.int64)
+    kept_static = {sk.BUILDING: [0, 0], sk.POLE: [0, 0]}
+    car_removed = [0, 0]
+    for f in sim_frames(cfg, [(UNSEEN_SEED, "04", 60), (UNSEEN_SEED, "02", 100)]):
+        res = filt(f)
+        gt = f.movable_mask()
+        sem = sk.semantic(f.labels)
+        rem = res.removed
+        c += [(rem & gt).sum(), (rem & ~gt).sum(), (~rem & gt).sum()]
+        for cls in kept_static:
+            kept_static[cls][0] += int((~rem & (sem == cls)).sum())
+            kept_static[cls][1] += int((sem == cls).sum())
+        car_removed[0] += int((rem & (sem == sk.CAR)).sum())
+        car_removed[1] += int((sem == sk.CAR).sum())
+        assert len(res.static) == len(f) - rem.sum()
+        p = res.p_fv[np.isfinite(res.p_fv)]
+        assert len(p) > 0.9 * len(f) and p.min() >= 0.0 and p.max() <= 1.0
+    tp, fp, fn = c
+    assert tp / (tp + fp + fn) > 0.6
+    assert car_removed[0] > 0.8 * car_removed[1]
+    for kept, total in kept_static.values():
+        assert total > 100 and kept > 0.85 * total
