@@ -33,6 +33,6 @@ prior:
 height:                         # map-height prior (ours): z of nearby map keyframes (mount height on the same road)
   use: true
   sigma_m: 0.05
-  sigma_per_m: 0.02
-  max_distance_m: 5.0
+  sigma_per_m: 0.01              # z of map keyframes 5-15 m away is 6-7 cm off on the benchmark lot
+  max_distance_m: 15.0
   neighbours: 3

@@ -113,10 +113,11 @@ class MapBuildResult:
 
 
 def build_map(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, session: str,
-              show_progress: bool = True) -> MapBuildResult:
+              show_progress: bool = True, front_end: FrontEnd | None = None) -> MapBuildResult:
     """Add ``dataset`` to ``store`` as session ``session`` (one transaction). Keyframe poses: DGPS
     ground truth when the data has it (the paper's GT-Map), else our odometry + GPS graph."""
-    fe, clock, t0 = FrontEnd.build(cfg, filter_mode), StageClock(), time.perf_counter()
+    fe = front_end or FrontEnd.build(cfg, filter_mode)
+    clock, t0 = StageClock(), time.perf_counter()
     source = cfg.mapping.pose_source
     if source == "auto":
         source = "dgps" if len(dataset) and dataset[0].gt_pose is not None else "graph"

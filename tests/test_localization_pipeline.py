@@ -15,7 +15,7 @@ from slam_movable.io import open_dataset
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore
 from slam_movable.pipeline import build_map, localize, map_clouds
-from slam_movable.types import FeatureSet, Frame
+from slam_movable.types import FeatureSet, Frame, GpsFix
 
 FRAMES = 30
 
@@ -104,6 +104,35 @@ def test_localize_with_an_emptied_scan(data, map_db, caplog):
     first = next(i for i, r in enumerate(res.records) if r.accepted)
     assert first <= 3
     assert err[first:].mean() < 0.3
+
+
+class GpsJump(EmptiedScan):
+    """The sequence with its GPS fixes from frame ``index`` on 50 m east of the truth."""
+
+    def __getitem__(self, i: int) -> Frame:
+        f = self.ds[i]
+        if i >= self.index and f.gps is not None and self.origin is not None:
+            enu = self.origin.to_enu(f.gps.lat, f.gps.lon, f.gps.alt) + np.array([50.0, 0.0, 0.0])
+            lat, lon, alt = self.origin.to_geodetic(enu)
+            f.gps = GpsFix(f.gps.stamp, float(lat), float(lon), float(alt), f.gps.covariance)
+        return f
+
+
+def test_gps_jump_of_50_m_does_not_move_the_localized_pose(data, map_db):
+    cfg = default_config()
+    with MapStore(map_db) as store:
+        prior = PriorMap(store, voxel_m=cfg.localization.map_voxel_m)
+    ds = open_dataset(data, sequence="01")
+    clean = localize(ds, prior, cfg, "oracle", show_progress=False)
+    jumped = localize(GpsJump(ds, 5), prior, cfg, "oracle", show_progress=False)
+
+    def mae(res):
+        return float(np.linalg.norm(res.online.positions - res.groundtruth.positions, axis=1).mean())
+
+    assert mae(clean) < 0.3
+    assert mae(jumped) <= 1.10 * mae(clean)
+    assert jumped.diagnostics["factors"]["gps"] == clean.diagnostics["factors"]["gps"] == 0
+    assert sum(jumped.diagnostics["gps_skipped"].values()) >= 1
 
 
 def test_cli_run_folder_matches_evo(data, map_db, tmp_path):

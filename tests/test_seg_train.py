@@ -17,7 +17,8 @@ from slam_movable.segmentation.train import lr_at, train_view
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     torch.set_num_threads(2)
-    cfg = default_config().replace("segmentation", fv_crop_width=256, bev_crop=64, checkpoint_every=4)
+    cfg = default_config().replace("segmentation", fv_crop_width=256, bev_crop=64, checkpoint_every=4,
+                                   fv_channels=[8, 12, 16], bev_channels=[4, 6, 8, 8, 8])
     e = cfg.sensor.elevations_deg
     items = ((toy_parking_frame(e, 2000, 1.73, seed=s, index=s), {"seed": s}, "val" if s == 3 else "train")
              for s in range(4))
@@ -60,7 +61,8 @@ def test_few_steps_lower_the_loss(tiny, tmp_path, view):
     with torch.no_grad():
         before = float(multires_loss(fresh(xt), yt, 10.0))
     out = tmp_path / f"{view}.pt"
-    meta = train_view(cfg, view, cache, out, iterations=25, progress=False, log=lambda s: None)
+    meta = train_view(cfg, view, cache, out, iterations=25, progress=False, log=lambda s: None,
+                      val_every=12)
     assert out.is_file() and (tmp_path / f"{view}.pt.ckpt").is_file()
     assert json.loads((tmp_path / f"{view}.json").read_text())["iterations"] == 25
     ck = torch.load(tmp_path / f"{view}.pt.ckpt", weights_only=False)
@@ -77,9 +79,10 @@ def test_few_steps_lower_the_loss(tiny, tmp_path, view):
 def test_resume_continues(tiny, tmp_path):
     cfg, cache = tiny
     out = tmp_path / "bev.pt"
-    train_view(cfg, "bev", cache, out, iterations=4, progress=False, log=lambda s: None)
+    train_view(cfg, "bev", cache, out, iterations=4, progress=False, log=lambda s: None, val_every=4)
     logs = []
-    meta = train_view(cfg, "bev", cache, out, iterations=6, resume=True, progress=False, log=logs.append)
+    meta = train_view(cfg, "bev", cache, out, iterations=6, resume=True, progress=False, log=logs.append,
+                      val_every=3)
     assert any("resumed" in s and "iteration 4" in s for s in logs)
     assert torch.load(tmp_path / "bev.pt.ckpt", weights_only=False)["iteration"] == 6
     assert [h["iteration"] for h in meta["history"]][-1] == 6

@@ -4,7 +4,8 @@
     .venv/bin/python tools/bench_features.py --data /work/data/bench_small --sequence 03 --json out.json
     .venv/bin/python tools/bench_features.py --synthetic 20          # ray-cast scans, no data needed
 
-Prints per-stage milliseconds (mean / median / p90) per scan, points per scan and feature counts;
+Prints per-stage wall milliseconds (mean / median / p90) per scan, the total in process CPU time (less
+sensitive to a shared machine), points per scan and feature counts;
 ``--json`` writes them. Frames are read before the clock starts. The target is <= 20 ms per 120k-point
 scan on 2 cores; say in any report whether the machine was shared.
 """
@@ -68,7 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     times = {k: [] for k in STAGES}
     counts = {k: [] for k in ("points", "edges", "sharp", "surfaces", "flat", "ground")}
     ex(frames[0])  # warm-up (imports, caches)
+    cpu = []
     for frame in tqdm(frames, unit=" frames", desc="extracting"):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         img = ex.range_image(frame)
         t1 = time.perf_counter()
@@ -78,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         t3 = time.perf_counter()
         feats = ex.features_from(img, ground, kept, frame.stamp)
         t4 = time.perf_counter()
+        cpu.append(1000.0 * (time.process_time() - c0))
         for k, dt in zip(STAGES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0), strict=True):
             times[k].append(1000.0 * dt)
         counts["points"].append(len(frame))
@@ -90,13 +94,15 @@ def main(argv: list[str] | None = None) -> int:
            "sequence": None if args.synthetic else args.sequence,
            "ms": {k: {"mean": float(np.mean(v)), "median": float(np.median(v)),
                       "p90": float(np.percentile(v, 90))} for k, v in times.items()},
-           "per_scan": {k: float(np.mean(v)) for k, v in counts.items()}}
+           "per_scan": {k: float(np.mean(v)) for k, v in counts.items()},
+           "cpu_ms_total": {"mean": float(np.mean(cpu)), "median": float(np.median(cpu))}}
     print(f"{len(frames)} scans, {out['per_scan']['points']:.0f} points each")
     print(f"{'stage':<14} {'mean ms':>8} {'median':>8} {'p90':>8}")
     for k in STAGES:
         m = out["ms"][k]
         print(f"{k:<14} {m['mean']:>8.2f} {m['median']:>8.2f} {m['p90']:>8.2f}")
     per = out["per_scan"]
+    print(f"{'total (cpu)':<14} {out['cpu_ms_total']['mean']:>8.2f} {out['cpu_ms_total']['median']:>8.2f}")
     print("features per scan: " + ", ".join(f"{k} {v:.0f}" for k, v in per.items() if k != "points"))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

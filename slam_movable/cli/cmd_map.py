@@ -53,13 +53,20 @@ def build_map_cmd(
     try:
         from slam_movable.io import open_dataset
         from slam_movable.mapping.store import MapStore
-        from slam_movable.pipeline import build_map
+        from slam_movable.pipeline import FrontEnd, build_map
 
         cfg = load_config(config)
         ds = open_dataset(data, sequence=sequence)
+        fe = FrontEnd.build(cfg, filter_mode)  # a missing learned filter fails before the map is touched
         name = session or f"seq{sequence or Path(data).name}"
-        with MapStore(map_path, create=True, zlib_level=cfg.mapping.zlib_level) as store:
-            res = build_map(ds, store, cfg, filter_mode, name, show_progress=not quiet)
+        created = not map_path.exists()
+        try:
+            with MapStore(map_path, create=True, zlib_level=cfg.mapping.zlib_level) as store:
+                res = build_map(ds, store, cfg, filter_mode, name, show_progress=not quiet, front_end=fe)
+        except BaseException:
+            if created and map_path.exists():
+                map_path.unlink()  # nothing of ours was in it
+            raise
     except SlamMovableError as exc:
         _fail(exc)
     typer.echo(f"{map_path}: session '{res.session}' (letter {res.letter}) with {res.keyframes} keyframes "

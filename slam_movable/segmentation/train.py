@@ -73,9 +73,10 @@ def evaluate_view(net: torch.nn.Module, data: CachedSet, indices: np.ndarray, de
 def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *,
                iterations: int | None = None, resume: bool = False, device: str | None = None,
                progress: bool = True, log: Callable[[str], None] = print,
-               val_frames: int = 60) -> dict[str, Any]:
+               val_frames: int = 60, val_every: int | None = None) -> dict[str, Any]:
     """Train the ``view`` ("fv" / "bev") net on a cache (see :mod:`.data`); write the best weights to
-    ``out`` and return the training metadata (also stored in the weights file)."""
+    ``out`` and return the training metadata (also stored in the weights file). Validation runs every
+    ``val_every`` iterations (default: once per epoch) on at most ``val_frames`` validation frames."""
     if view not in ("fv", "bev"):
         raise ConfigError(f"unknown view '{view}' (choose fv or bev)")
     seg = cfg.segmentation
@@ -110,7 +111,7 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
         rng.bit_generator.state = ck["rng"]
         torch.set_rng_state(ck["torch_rng"])
         log(f"resumed {view} from {ckpt_path} at iteration {start}")
-    epoch_its = max(1, math.ceil(len(data.train_idx) / tr.batch_size))
+    epoch_its = val_every or max(1, math.ceil(len(data.train_idx) / tr.batch_size))
     val_idx = data.val_idx
     if len(val_idx) > val_frames:
         val_idx = val_idx[np.linspace(0, len(val_idx) - 1, val_frames).astype(int)]
