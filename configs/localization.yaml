@@ -13,7 +13,7 @@ initial:
   coarse_iterations: 30
   coarse_downsample_m: 1.0
   max_gps_age_s: 1.0
-  every_n_keyframes: 1
+  every_n_keyframes: 5          # the 8-rotation sweep costs ~16 ICPs: try it every 5th frame until it succeeds
 reloc:
   submap_radius_m: 70.0          # >= fitness.source_range_m + 10 m: matched scan points have map around
   submap_rebuild_m: 5.0

@@ -5,17 +5,18 @@
 
 scan_to_scan: true
 
-# ours: a 15-35 deg pivot within one sweep smears the scan that the constant-velocity deskew does not
-# fix; when the motion found differs from the assumed one by more than this, the features are deskewed
-# again with the difference (sweep time per azimuth, learnt from the first scan) and re-registered.
+# ours: when the motion found differs from the one the deskew assumed (constant velocity) by more than
+# this, the features are deskewed again with the difference (sweep time per azimuth, learnt from the
+# first scan) and re-registered. Inactive on smooth drives (the yaw rate changes < 1 deg per frame).
 redeskew:
   rotation_deg: 1.0
   translation_m: 0.1
   iterations: 2
 
-# ours (LeGO-LOAM has an IMU for this): the simulated vehicle pivots at lane ends, 15-35 deg of yaw
-# between two sweeps at 2 m/s; constant velocity is then metres off at 20 m. Before registering, yaw
-# offsets around the prediction are scored against the previous scan (cheap: 1-NN of 400 points).
+# ours (LeGO-LOAM has an IMU for this): a sudden turn (a first version of the simulated benchmark
+# pivoted 15-35 deg between two sweeps at lane ends) leaves constant velocity metres off at 20 m. When
+# the prediction fits the previous scan badly, yaw offsets around it are scored against that scan
+# (1-NN of 400 points each) and a clearly better one replaces it.
 yaw_search:
   enabled: true
   range_deg: 40.0
@@ -24,6 +25,7 @@ yaw_search:
   truncate_m: 1.0
   trigger_score_m2: 0.15      # measured at a good prediction (bench seq 05): median 0.055, max 0.136
   accept_ratio: 0.7
+
 deskew: true                  # featureAssociation.cpp adjustDistortion (IMU there, constant velocity here)
 
 registration:
@@ -32,7 +34,7 @@ registration:
   stop_translation_m: 0.001   # ... and deltaT < 0.1 cm
   max_correspondence_m: 2.0   # utility.h: nearestFeatureSearchSqDist = 25 (5 m); tighter with a prediction
   max_jump_m: 1.5             # ours: a vehicle does not change its velocity by 15 m/s in 0.1 s
-  max_jump_rad: 0.8           # ours: above the 40 deg yaw search (a pivot turns up to 36 deg per sweep)
+  max_jump_rad: 0.8           # ours: above the 40 deg yaw search
   max_source_surfaces: 3000   # ours: LeGO-LOAM uses every less-flat point (its C++ affords it)
   knn: 5                      # mapOptimization.cpp: 5 nearest map points per feature
   line_max_ratio: 0.33        # mapOptimization.cpp cornerOptimization: matD1[0] > 3 * matD1[1]

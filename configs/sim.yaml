@@ -30,11 +30,11 @@ world:
   outside_houses: 6
 days:                      # paper Sec. IV-A: early morning nearly empty, slightly crowded, very crowded
   - {day: 1, date: "2019-03-12", occupancy: 0.10, churn: 0.0, moving_cars: 1, pedestrians: 2,
-     standing_people: 1, cyclists: 0, bicycles: 1, bins: 4, trolleys: 3, signs: 2, foliage_scale: 0.85}
+     standing_people: 1, cyclists: 0, bicycles: 1, bins: 4, trolleys: 3, signs: 2, foliage_scale: 0.97}
   - {day: 2, date: "2019-03-14", occupancy: 0.40, churn: 0.10, moving_cars: 2, pedestrians: 6,
      standing_people: 3, cyclists: 1, bicycles: 3, bins: 6, trolleys: 8, signs: 3, foliage_scale: 1.0}
   - {day: 3, date: "2019-03-16", occupancy: 0.85, churn: 0.15, moving_cars: 3, pedestrians: 10,
-     standing_people: 5, cyclists: 2, bicycles: 5, bins: 5, trolleys: 14, signs: 4, foliage_scale: 1.15}
+     standing_people: 5, cyclists: 2, bicycles: 5, bins: 5, trolleys: 14, signs: 4, foliage_scale: 1.04}
 sequences:                 # paper Sec. IV-A: seq 1 day 1, 2-3 day 2, 4-7 day 3; 10 Hz
   - {name: "01", day: 1, frames: 450, hour: 7.2, region: west, start: inside}
   - {name: "02", day: 2, frames: 350, hour: 10.5, region: all, start: inside}

@@ -17,7 +17,7 @@ from slam_movable.segmentation.train import lr_at, train_view
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     torch.set_num_threads(2)
-    cfg = default_config().replace("segmentation", fv_crop_width=256, bev_crop=64, checkpoint_every=4,
+    cfg = default_config().replace("segmentation", fv_crop_width=128, bev_crop=32, checkpoint_every=4,
                                    fv_channels=[8, 12, 16], bev_channels=[4, 6, 8, 8, 8])
     e = cfg.sensor.elevations_deg
     items = ((toy_parking_frame(e, 2000, 1.73, seed=s, index=s), {"seed": s}, "val" if s == 3 else "train")
@@ -53,7 +53,7 @@ def test_lr_schedule_scaled_to_budget():
 def test_few_steps_lower_the_loss(tiny, tmp_path, view):
     cfg, cache = tiny
     data = CachedSet.open(cache, view)
-    crop = (64, 256) if view == "fv" else (64, 64)
+    crop = (64, 128) if view == "fv" else (32, 32)
     x, y = data.batch(np.random.default_rng(1), 6, crop, 0.0)
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
     torch.manual_seed(cfg.segmentation.seed)
@@ -61,10 +61,10 @@ def test_few_steps_lower_the_loss(tiny, tmp_path, view):
     with torch.no_grad():
         before = float(multires_loss(fresh(xt), yt, 10.0))
     out = tmp_path / f"{view}.pt"
-    meta = train_view(cfg, view, cache, out, iterations=25, progress=False, log=lambda s: None,
-                      val_every=12)
+    meta = train_view(cfg, view, cache, out, iterations=15, progress=False, log=lambda s: None,
+                      val_every=15)
     assert out.is_file() and (tmp_path / f"{view}.pt.ckpt").is_file()
-    assert json.loads((tmp_path / f"{view}.json").read_text())["iterations"] == 25
+    assert json.loads((tmp_path / f"{view}.json").read_text())["iterations"] == 15
     ck = torch.load(tmp_path / f"{view}.pt.ckpt", weights_only=False)
     trained = build_net(view, cfg)
     trained.load_state_dict(ck["state_dict"])

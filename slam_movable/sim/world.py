@@ -799,11 +799,11 @@ def _aframe(x: float, y: float, z: float, yaw: float) -> Mesh:
 
 
 def day_mesh(world: World, day, seed: int) -> Mesh:
-    """What changes by day in the static world: foliage volume, bins, trolleys, A-frame signs, a
-    stack of pallets by the entrance."""
+    """What changes by day in the static world: foliage volume (each crown and bush keeps its shape,
+    scaled by ``day.foliage_scale``), bins, trolleys and A-frame signs at other places."""
     rng = rng_for(seed, 2, day.day)
     parts = []
-    for t in world.trees:
+    for k, t in enumerate(world.trees):
         z = float(world.height(t.x, t.y))
         r = t.crown_r * day.foliage_scale
         hz = t.crown_h * day.foliage_scale
@@ -813,13 +813,13 @@ def day_mesh(world: World, day, seed: int) -> Mesh:
                 (r, r, hz / 2),
                 sk.VEGETATION,
                 LEAVES,
-                rng=rng,
+                rng=rng_for(seed, 10, k),
                 bumpiness=0.18,
                 rings=6,
                 segments=10,
             )
         )
-    for bx, by, br, bh in world.bushes:
+    for k, (bx, by, br, bh) in enumerate(world.bushes):
         z = float(world.height(bx, by))
         s = day.foliage_scale
         parts.append(
@@ -828,7 +828,7 @@ def day_mesh(world: World, day, seed: int) -> Mesh:
                 (br * s, br * s * 0.8, bh * s / 2),
                 sk.VEGETATION,
                 LEAVES,
-                rng=rng,
+                rng=rng_for(seed, 11, k),
                 bumpiness=0.2,
                 rings=5,
                 segments=8,
