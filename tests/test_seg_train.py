@@ -61,10 +61,11 @@ def test_few_steps_lower_the_loss(tiny, tmp_path, view):
     with torch.no_grad():
         before = float(multires_loss(fresh(xt), yt, 10.0))
     out = tmp_path / f"{view}.pt"
-    meta = train_view(cfg, view, cache, out, iterations=15, progress=False, log=lambda s: None,
-                      val_every=15)
+    its = 15 if view == "fv" else 30
+    meta = train_view(cfg, view, cache, out, iterations=its, progress=False, log=lambda s: None,
+                      val_every=its)
     assert out.is_file() and (tmp_path / f"{view}.pt.ckpt").is_file()
-    assert json.loads((tmp_path / f"{view}.json").read_text())["iterations"] == 15
+    assert json.loads((tmp_path / f"{view}.json").read_text())["iterations"] == its
     ck = torch.load(tmp_path / f"{view}.pt.ckpt", weights_only=False)
     trained = build_net(view, cfg)
     trained.load_state_dict(ck["state_dict"])

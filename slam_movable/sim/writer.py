@@ -94,7 +94,7 @@ class SequenceWriter:
             for T in poses:
                 fh.write(" ".join(f"{v:.9e}" for v in T[:3].ravel()) + "\n")
         with open(self.dir / "times.txt", "w") as fh:
-            fh.writelines(f"{s:.6e}\n" for s in self.stamps)
+            fh.writelines(f"{s:.6f}\n" for s in self.stamps)
         with open(self.dir / "gps.txt", "w") as fh:
             fh.writelines(line + "\n" for line in gps_lines)
         with open(self.dir / "boxes.txt", "w") as fh:
