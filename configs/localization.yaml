@@ -24,9 +24,11 @@ reloc:
   refine_yaw_deg: [-6.0, -4.0, -2.0, 2.0, 4.0, 6.0]
 fitness:
   # LeGO-LOAM calls getFitnessScore() with PCL's default max_range (all points). A submap does not
-  # cover every scan point, so points with no map point within 3 m are left out; at 1 m the score of a
-  # wrong place stays below 0.3 (tests/test_localization_relocalize.py), at 3 m it does not.
-  max_range_m: 3.0
+  # cover every scan point, so points with no map point within 2 m are left out. At 1 m a scan of a
+  # wrong place still scores < 0.3 (tests/test_localization_relocalize.py: 0.07), at 2 m 0.45; at 3 m
+  # unfiltered scans never pass the initial 0.4 on the simulated lot (day-to-day parked cars), at 2 m
+  # they do (MAE 0.21 m vs 0.09 m filtered, seq 03 in the map of seq 01; docs/backend.md).
+  max_range_m: 2.0
   min_overlap: 0.3
   source_range_m: 60.0
 source: map_points

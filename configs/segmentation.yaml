@@ -35,14 +35,20 @@ train_per_sequence: 40       # ... at most 40 per sequence: 4 worlds x 7 sequenc
 checkpoint_every: 250
 seed: 7
 device: auto                 # cuda when present, else cpu
-num_threads: 2
+# torch threads for the nets: 1. On the shared 2-core machine 2 threads made inference 3-6x SLOWER
+# (OpenMP threads spin-waiting for each other when another job holds a core: FV 257 vs 45 ms, BEV 99 vs
+# 29 ms, measured 21:15 UTC at load ~5); the rest of the pipeline runs in the same process anyway.
+num_threads: 1
 
 # Fusion.
 # A point joins clustering when its fused score 0.2 p_bev + 0.1 p_fv reaches this (max 0.3; 0.15 = both
 # views at 0.5). Chosen on the training worlds' validation frames (`tools/bench_segmentation.py fusion`):
-# 0.15 -> IoU 0.57, 0.20 -> 0.74, 0.25 -> 0.84 (first weights); it demands that both views agree.
+# shipped weights, 40 validation frames: 0.15 -> IoU 0.68, 0.20 -> 0.81, 0.22 -> 0.85, 0.25 -> 0.88,
+# 0.27 -> 0.87 (precision rises, recall falls); 0.25 demands that both views agree.
 candidate_score: 0.25
-cluster_tolerance_m: 0.5     # Euclidean clustering: neighbours closer than 0.5 m join a cluster
+# Euclidean clustering: candidates closer than 0.8 m join a cluster (0.5 m: IoU 0.877 vs 0.880 at 0.8 m;
+# sparse roof lines seen at grazing angles lie > 0.5 m apart and fell below the 50-point minimum).
+cluster_tolerance_m: 0.8
 
 # Shipped weights (slam_movable/segmentation/weights/).
 fv_weights: fv.pt

@@ -181,7 +181,12 @@ def stage_ship(cfg, work: Path) -> dict:
         card["heldout_benchmark"]["per_sequence"] = {
             n: {k: r[k] for k in ("fused_iou", "precision", "recall", "fv_iou", "bev_iou", "ms_per_frame",
                                   "frames")} for n, r in h["sequences"].items()}
+    card["fusion"] = {"candidate_score": seg.candidate_score, "cluster_tolerance_m": seg.cluster_tolerance_m,
+                      **cfg.paper.fusion.model_dump()}
     card["command"] = "python tools/train_shipped.py"
+    notes = work / "NOTES.txt"
+    if notes.is_file():
+        card["notes"] = notes.read_text().strip().splitlines()
     (WEIGHTS_DIR / seg.card).write_text(json.dumps(card, indent=1, default=float))
     print(f"shipped {WEIGHTS_DIR}")
     return card
