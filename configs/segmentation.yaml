@@ -13,7 +13,9 @@ bev_z_scale_m: 2.0           # heights stored as (z + sensor mount height) / 2.0
 fv_range_scale_m: 50.0       # FV range channel = range / 50 m
 ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of points off the table = foreign sensor
 
-# Nets: small widths (speed budget 50 ms per frame on 2 CPU cores for both nets + fusion).
+# Nets: small widths for the CPU. The first pair (FV 16/24/32, BEV 8/12/16/24/32) reached validation
+# fused IoU 0.84, these 0.88, at about 2x the inference cost (docs/segmentation.md: latency).
+# Shipped fusion-plus-nets: 137 ms per crowded scan on 1 thread of the shared machine (target 50 ms).
 fv_channels: [24, 32, 48]
 bev_channels: [12, 16, 24, 32, 48]
 
@@ -21,9 +23,9 @@ bev_channels: [12, 16, 24, 32, 48]
 class_weight: measured       # omega = inverse class ratio on the training set (paper: 25 FV, 1000 BEV)
 class_weight_cap_fv: 25.0    # ... capped at the paper's values
 class_weight_cap_bev: 1000.0
-# CPU budget: 2 cores shared with the whole team (training measured 1.5-3 s per iteration under that
-# load), about 25 min per net; the paper ran 400,000 iterations on a GPU. The lr halving schedule is the
-# paper's scaled to this budget (halve after 37.5 %, then every 12.5 %).
+# CPU budget: 2 cores shared with the whole team (0.4-2 iterations/s per net under that load), about
+# 40 min per net with both nets training at once; the paper ran 400,000 iterations on a GPU. The lr
+# halving schedule is the paper's scaled to this budget (halve after 37.5 %, then every 12.5 %).
 fv_iterations: 2000
 bev_iterations: 2000
 fv_crop_width: 256           # random 64 x 256 crops (46 deg) for training; inference runs on the full width
@@ -37,7 +39,7 @@ seed: 7
 device: auto                 # cuda when present, else cpu
 # torch threads for the nets: 1. On the shared 2-core machine 2 threads made inference 3-6x SLOWER
 # (OpenMP threads spin-waiting for each other when another job holds a core: FV 257 vs 45 ms, BEV 99 vs
-# 29 ms, measured 21:15 UTC at load ~5); the rest of the pipeline runs in the same process anyway.
+# 29 ms at 21:15 UTC, load ~5; whole filter 137 vs 566 ms at 21:17); the pipeline shares the process.
 num_threads: 1
 
 # Fusion.

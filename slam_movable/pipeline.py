@@ -255,10 +255,12 @@ class LocalizationResult:
 class Localizer:
     """State of one localization run: before the initial pose, GPS dead reckoning and a buffer of
     keyframes; from it on, the iSAM2 graph holding them (every frame is a keyframe: the paper
-    re-localizes every frame)."""
+    re-localizes every frame). ``reloc=False`` is the paper's "LeGO-LOAM" baseline: the initial pose as
+    usual, then odometry only (no map matches, GPS or height factors after it)."""
 
-    def __init__(self, cfg: Config, prior_map: PriorMap):
+    def __init__(self, cfg: Config, prior_map: PriorMap, reloc: bool = True):
         self.cfg = cfg
+        self.reloc = reloc
         used = set(prior_map.letters.values())
         self.graph = GraphBackend(cfg.graph, next(c for c in LETTERS if c not in used))
         self.relocalizer = Relocalizer(cfg, prior_map)
@@ -286,7 +288,7 @@ class Localizer:
             return
         self.last_gps = (stamp, fix[0], T_odo.copy())
         self.dead.add_fix(T_odo, fix[0])
-        if self.localized:
+        if self.localized and self.reloc:
             self.graph.add_gps(*fix)
 
     def gps_guess(self, stamp: float) -> np.ndarray | None:
@@ -300,7 +302,7 @@ class Localizer:
         the wide coarse pass from the prediction, and the initial-pose sweep every few keyframes."""
         rc = self.cfg.localization.reloc
         if self.localized:
-            if (self.n_keys - 1) % rc.every_n_keyframes:
+            if not self.reloc or (self.n_keys - 1) % rc.every_n_keyframes:
                 return None
             pred = self.graph.predicted_pose()
             m = self.relocalizer.match(source, pred)
@@ -325,7 +327,7 @@ class Localizer:
         ok = self._add_map_match(match)
         self.lost = 0 if ok else self.lost + 1
         h = self.cfg.graph.height
-        if h.use and self.localized:
+        if h.use and self.localized and self.reloc:
             z, d = self.relocalizer.map.height_at(self.graph.predicted_pose()[:2, 3], h.neighbours)
             if d <= h.max_distance_m:
                 self.graph.add_height(z, h.sigma_m + h.sigma_per_m * d)
@@ -361,10 +363,11 @@ class Localizer:
 
 
 def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: str,
-             show_progress: bool = True) -> LocalizationResult:
-    """Localize ``dataset`` in ``prior_map``; the loop of the paper's Sec. III-B."""
+             show_progress: bool = True, reloc: bool = True) -> LocalizationResult:
+    """Localize ``dataset`` in ``prior_map``; the loop of the paper's Sec. III-B. ``reloc=False``: no
+    continuous re-localization after the initial pose (odometry only, the paper's LeGO-LOAM baseline)."""
     fe, clock, t0 = FrontEnd.build(cfg, filter_mode), StageClock(), time.perf_counter()
-    loc = Localizer(cfg, prior_map)
+    loc = Localizer(cfg, prior_map, reloc=reloc)
     records: list[FrameRecord] = []
     matches: list[dict] = []
     for frame in progress(dataset, show_progress, "localize"):

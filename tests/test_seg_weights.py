@@ -60,3 +60,16 @@ def test_learned_filter_on_an_unseen_world(cfg):
     assert car_removed[0] > 0.8 * car_removed[1]
     for kept, total in kept_static.values():
         assert total > 100 and kept > 0.85 * total
+
+
+def test_foreign_sensor_gets_a_clear_error(cfg):
+    from slam_movable.errors import DataError
+    from slam_movable.types import Frame
+
+    # A 32-beam scan without rings, reaching +15 deg: not the HDL-64E the nets were trained for.
+    el = np.radians(np.repeat(np.linspace(15.0, -25.0, 32), 100))
+    az = np.radians(np.tile(np.linspace(-180, 180, 100, endpoint=False), 32))
+    xyz = 10.0 * np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    frame = Frame(5, 0.5, np.column_stack([xyz, np.full(len(xyz), 0.3)]), source="vlp32.pcd")
+    with pytest.raises(DataError, match=r"vlp32.pcd #5"):
+        MovableFilter.from_config(cfg, "learned")(frame)

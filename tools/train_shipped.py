@@ -1,6 +1,6 @@
 """Reproduce the shipped segmentation weights in one command:
 
-    .venv/bin/python tools/train_shipped.py [--work /work/data/segtrain] [--bench DIR] [--stage all]
+    .venv/bin/python tools/train_shipped.py [--work NEW_DIR] [--bench DIR] [--stage all]
 
 Stages (``--stage`` runs one, ``all`` runs them in order, skipping what is already done):
 
@@ -37,11 +37,21 @@ STAGES = ("data", "fv", "bev", "eval", "ship")
 
 
 def stage_data(cfg, work: Path) -> Path:
+    from slam_movable.segmentation.projection import BevGrid, FrontViewGrid
+
     cache = work / "cache"
+    seg = cfg.segmentation
     if (cache / "index.json").is_file():
+        index = json.loads((cache / "index.json").read_text())
+        same = (index.get("fv_grid") == FrontViewGrid.from_config(cfg).to_dict()
+                and index.get("bev_grid") == BevGrid.from_config(cfg).to_dict()
+                and index.get("seeds") == list(seg.train_seeds) and index.get("stride") == seg.train_stride
+                and index.get("per_sequence") == seg.train_per_sequence)
+        if not same:
+            raise SystemExit(f"{cache}: built with other grids / seeds / sampling than the config; remove it "
+                             f"or pick another --work folder")
         print(f"cache exists: {cache}")
         return cache
-    seg = cfg.segmentation
     items = plan_sim_frames(cfg, seg.train_seeds, seg.train_stride, seg.train_per_sequence)
     # Split per (seed, sequence): the last val_fraction of each sequence's frames is validation.
     split = []
@@ -72,14 +82,21 @@ def stage_data(cfg, work: Path) -> Path:
 
 
 def stage_train(cfg, work: Path, view: str) -> dict:
+    import torch
+
     from slam_movable.segmentation.train import train_view
 
     out = work / f"{view}.pt"
     meta_file = work / f"{view}.json"
-    if meta_file.is_file() and json.loads(meta_file.read_text()).get("iterations") == getattr(
-            cfg.segmentation, f"{view}_iterations") and not (work / f"{view}.pt.ckpt").is_file():
-        print(f"{view} already trained: {out}")
-        return json.loads(meta_file.read_text())
+    seg = cfg.segmentation
+    if meta_file.is_file() and out.is_file() and not (work / f"{view}.pt.ckpt").is_file():
+        ck = torch.load(out, map_location="cpu", weights_only=True)
+        if (ck["meta"].get("iterations") == getattr(seg, f"{view}_iterations")
+                and list(ck["arch"]["channels"]) == list(getattr(seg, f"{view}_channels"))):
+            print(f"{view} already trained: {out}")
+            return json.loads(meta_file.read_text())
+        raise SystemExit(f"{out}: trained with another budget or width than the config; remove it or pick "
+                         f"another --work folder")
     with open(work / f"train_{view}.log", "a") as log:
         def say(msg: str) -> None:
             print(msg, flush=True)
@@ -194,7 +211,7 @@ def stage_ship(cfg, work: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", type=Path, default=Path("/work/data/segtrain"))
+    ap.add_argument("--work", type=Path, default=Path("/work/data/segtrain2"))
     ap.add_argument("--bench", type=Path, default=None)
     ap.add_argument("--eval-stride", type=int, default=5)
     ap.add_argument("--stage", choices=[*STAGES, "all", "train"], default="all")

@@ -130,6 +130,8 @@ def localize_cmd(
     sessions: str | None = typer.Option(None, "--sessions", help="Comma-separated map sessions (all)."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    no_reloc: bool = typer.Option(False, "--no-reloc", help="Initial pose only, then odometry alone (the "
+                                  "paper's LeGO-LOAM baseline)."),
 ) -> None:
     """Localize a sequence in a map: initial pose (GPS + 45 deg rotation sweep + ICP, fitness < 0.4),
     then continuous re-localization (fitness < 0.3) as factors of one iSAM2 graph."""
@@ -146,10 +148,10 @@ def localize_cmd(
         with MapStore(map_path) as store:
             prior = PriorMap(store, sessions.split(",") if sessions else None,
                              voxel_m=cfg.localization.map_voxel_m)
-        res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet)
+        res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet, reloc=not no_reloc)
         m = write_run(out, res, cfg, prior, {"run": f"{data.name} seq {sequence} in {map_path.name}",
                                              "filter": filter_mode, "map": str(map_path),
-                                             "sequence": sequence})
+                                             "sequence": sequence, "reloc": not no_reloc})
     except SlamMovableError as exc:
         _fail(exc)
 

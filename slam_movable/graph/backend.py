@@ -252,6 +252,23 @@ class GraphBackend:
         self._had_match = True
         return Decision(True, d.reason, d.mahalanobis2, float(sig[3]))
 
+    def add_map_session(self, values: dict[int, np.ndarray], factors: gtsam.NonlinearFactorGraph) -> None:
+        """Map extension: map keyframes as FREE variables (``values``: gtsam key -> T_world_sensor) with
+        the ``factors`` that tie them (their stored priors, odometry, GPS, earlier map matches).
+        :meth:`add_map_match` then adds no tight prior for these keys, so the joint optimisation moves
+        them. They enter iSAM2 with the first :meth:`update`."""
+        for k, T in values.items():
+            if k not in self._map_keys:
+                self._values.insert(k, gtsam.Pose3(np.asarray(T, dtype=np.float64)))
+                self._map_keys.add(k)
+        self._graph.push_back(factors)
+        self.diag.factors["map_session"] = self.diag.factors.get("map_session", 0) + int(factors.size())
+
+    def map_estimates(self) -> dict[int, np.ndarray]:
+        """gtsam key -> T_world_sensor of every map keyframe in the graph (after the last update)."""
+        est = self.isam.calculateEstimate()
+        return {k: est.atPose3(k).matrix() for k in self._map_keys if est.exists(k)}
+
     def _match_gate(self, T_match: np.ndarray, sig: np.ndarray) -> Decision:
         m = self.cfg.map_match
         pred = self.predicted_pose()

@@ -153,6 +153,24 @@ class SessionWriter:
              _blob(noise)))
 
 
+    def update_pose(self, session_id: int, idx: int, pose: np.ndarray) -> None:
+        """Replace the pose (T_world_sensor) of keyframe ``idx`` of an EARLIER session ``session_id`` in
+        this writer's transaction (map extension re-optimises the map); the R*Tree follows."""
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise MapStoreError(f"{self._store.path}: keyframe {idx} of session {session_id}: invalid pose")
+        con = self._store._con
+        row = con.execute("SELECT id FROM keyframes WHERE session_id=? AND idx=?",
+                          (session_id, idx)).fetchone()
+        if row is None:
+            raise MapStoreError(f"{self._store.path}: no keyframe {idx} in session {session_id}")
+        con.execute("UPDATE keyframes SET pose=?, x=?, y=?, z=? WHERE id=?",
+                    (_blob(pose), *map(float, pose[:3, 3]), row[0]))
+        x, y = float(pose[0, 3]), float(pose[1, 3])
+        con.execute("UPDATE keyframe_xy SET min_x=?, max_x=?, min_y=?, max_y=? WHERE id=?",
+                    (x, x, y, y, row[0]))
+
+
 class MapStore:
     """Open (``create=True``: or create) a map file. Use as a context manager or call :meth:`close`."""
 

@@ -1,0 +1,390 @@
+"""The paper's experiments regenerated on a data set with DGPS ground truth (the simulated benchmark):
+Table I (re-localization in dynamic environments, Sec. IV-B) and the multi-day map extension (Sec. IV-C).
+
+Table I: for each GT-Map (built from one sequence, DGPS keyframe poses) every other sequence of the
+paper's list is localized with each method:
+
+* ``odometry`` -- "LeGO-LOAM": unfiltered map and scans; the initial pose (GPS + the 45 deg ICP sweep),
+  then odometry only (no continuous re-localization, no GPS factors);
+* ``full`` -- "Reloc. Full": unfiltered map and scans, initial pose + continuous re-localization;
+* ``filtered`` -- "Ours (Reloc. Filtered)": the learned filter on the map and on the scans;
+* ``oracle`` -- "Oracle filter (upper bound)": the ground-truth labels remove the movable points.
+
+Layout of the output folder ``DIR``: ``maps/map<NN>_<filter>.db`` (each map built once, cached),
+``runs/map<NN>/seq<MM>/<method>/`` (the run folder of ``slam-movable localize``), ``table1.md``,
+``table1.json``, ``table1.csv``, ``table1_mae.png``. A re-run skips runs whose ``metrics.json`` exists
+(with the same frame limit). MAE is the online MAE (m, vs DGPS, no alignment; what the system knew at
+each frame).
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import json
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from slam_movable.config import Config
+from slam_movable.errors import ConfigError, DataError
+
+log = logging.getLogger("slam_movable.eval.experiments")
+
+#: the paper's pairs (Sec. IV-B): GT-Map 1 from sequence 1 localizes 2..7, GT-Map 2 from sequence 3
+#: localizes 1 and 4..7
+PAPER_PAIRS: dict[str, list[str]] = {"01": ["02", "03", "04", "05", "06", "07"],
+                                     "03": ["01", "04", "05", "06", "07"]}
+
+
+@dataclass(frozen=True)
+class Method:
+    key: str
+    label: str
+    filter_mode: str  # movable filter on the map and on the scans: none | learned | oracle
+    reloc: bool  # continuous re-localization after the initial pose
+
+
+METHODS: dict[str, Method] = {
+    "odometry": Method("odometry", "LeGO-LOAM (odometry only)", "none", False),
+    "full": Method("full", "Reloc. Full", "none", True),
+    "filtered": Method("filtered", "Ours (Reloc. Filtered)", "learned", True),
+    "oracle": Method("oracle", "Oracle filter (upper bound)", "oracle", True),
+}
+
+
+class FirstFrames:
+    """The first ``n`` frames of a dataset (a Dataset itself)."""
+
+    def __init__(self, ds, n: int | None):
+        self.ds = ds
+        self.n = len(ds) if n is None else min(int(n), len(ds))
+        self.kind, self.path, self.origin = ds.kind, ds.path, ds.origin
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int):
+        if not -self.n <= i < self.n:
+            raise IndexError(i)
+        return self.ds[i % self.n]
+
+    def __iter__(self):
+        return (self.ds[i] for i in range(self.n))
+
+    def info(self):
+        return self.ds.info()
+
+
+def parse_list(text: str | None, known: list[str] | None = None, what: str = "value") -> list[str] | None:
+    """"01,03" -> ["01", "03"] (None stays None); names not in ``known`` are a ConfigError."""
+    if text is None:
+        return None
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if known is not None:
+        bad = [t for t in items if t not in known]
+        if bad:
+            raise ConfigError(f"unknown {what} {', '.join(bad)} (known: {', '.join(known)})")
+    return items
+
+
+def improvement(reference: float | None, ours: float | None) -> float | None:
+    """MAE improvement (%) of ``ours`` over ``reference``: 100 (ref - ours) / ref."""
+    if reference is None or ours is None or not reference > 0:
+        return None
+    return 100.0 * (reference - ours) / reference
+
+
+def _map_path(out: Path, map_seq: str, filter_mode: str, map_frames: int | None) -> Path:
+    tag = "" if map_frames is None else f"_f{map_frames}"
+    return out / "maps" / f"map{map_seq}_{filter_mode}{tag}.db"
+
+
+def ensure_map(data: Path, map_seq: str, filter_mode: str, out: Path, cfg: Config,
+               map_frames: int | None = None) -> Path:
+    """The GT-Map of ``map_seq`` with ``filter_mode``, built once (written to a temporary file and
+    renamed, so that an interrupted build never leaves a half map in the cache)."""
+    from slam_movable.io import open_dataset
+    from slam_movable.mapping.store import MapStore
+    from slam_movable.pipeline import build_map
+
+    path = _map_path(out, map_seq, filter_mode, map_frames)
+    if path.exists():
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".db.part")
+    for p in (tmp, Path(f"{tmp}-journal")):
+        p.unlink(missing_ok=True)
+    ds = FirstFrames(open_dataset(data, sequence=map_seq), map_frames)
+    with MapStore(tmp, create=True, zlib_level=cfg.mapping.zlib_level) as store:
+        build_map(ds, store, cfg, filter_mode, f"seq{map_seq}", show_progress=False)
+    os.replace(tmp, path)
+    return path
+
+
+def run_one(data: Path, map_path: Path, seq: str, method: Method, run_dir: Path, cfg: Config,
+            frames: int | None) -> dict:
+    """Localize ``seq`` in ``map_path`` with ``method``; writes the run folder, returns its metrics."""
+    from slam_movable.cli.cmd_map import write_run
+    from slam_movable.io import open_dataset
+    from slam_movable.mapping.prior_map import PriorMap
+    from slam_movable.mapping.store import MapStore
+    from slam_movable.pipeline import localize
+
+    ds = FirstFrames(open_dataset(data, sequence=seq), frames)
+    with MapStore(map_path) as store:
+        prior = PriorMap(store, voxel_m=cfg.localization.map_voxel_m)
+    res = localize(ds, prior, cfg, method.filter_mode, show_progress=False, reloc=method.reloc)
+    return write_run(run_dir, res, cfg, prior, {
+        "run": f"seq {seq} in map {map_path.name}, {method.label}", "filter": method.filter_mode,
+        "map": str(map_path), "sequence": seq, "method": method.key, "reloc": method.reloc,
+        "frames_limit": frames})
+
+
+def _cached(metrics_path: Path, frames: int | None) -> dict | None:
+    if not metrics_path.exists():
+        return None
+    try:
+        m = json.loads(metrics_path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return m if m.get("frames_limit", "absent") == frames else None
+
+
+def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
+           sequences: list[str] | None = None, methods: list[str] | None = None, frames: int | None = None,
+           map_frames: int | None = None, command: str = "", progress: bool = True) -> dict:
+    """Run (or resume) Table I and write ``table1.{md,json,csv}`` and ``table1_mae.png`` under ``out``.
+
+    ``maps``: GT-Map sequences (default the paper's 01 and 03); ``sequences``: restrict the localized
+    sequences (default the paper's list per map); ``frames``: localize only the first N frames of each
+    sequence; ``map_frames``: build the maps from the first N frames (default all). Returns the table
+    as a dict (what ``table1.json`` holds)."""
+    from slam_movable.io import open_dataset
+
+    maps = maps or list(PAPER_PAIRS)
+    methods = methods or list(METHODS)
+    for m in maps:
+        if m not in PAPER_PAIRS:
+            raise ConfigError(f"--maps: the paper's GT-Maps are {', '.join(PAPER_PAIRS)}, not '{m}'")
+    for k in methods:
+        if k not in METHODS:
+            raise ConfigError(f"--methods: unknown method '{k}' (known: {', '.join(METHODS)})")
+    data = Path(data)
+    if not data.exists():
+        raise DataError(f"{data}: no such data set")
+    pairs = [(m, s) for m in maps for s in PAPER_PAIRS[m] if sequences is None or s in sequences]
+    for m, s in pairs:  # fail before hours of work, not after
+        open_dataset(data, sequence=m)
+        open_dataset(data, sequence=s)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(m, s, METHODS[k]) for m, s in pairs for k in methods]
+    results: dict[tuple[str, str, str], dict] = {}
+    bar = tqdm(jobs, desc="table1", unit=" run", disable=not progress, dynamic_ncols=True)
+    for map_seq, seq, method in bar:
+        run_dir = out / "runs" / f"map{map_seq}" / f"seq{seq}" / method.key
+        bar.set_postfix_str(f"map {map_seq} seq {seq} {method.key}")
+        m = _cached(run_dir / "metrics.json", frames)
+        if m is None:
+            map_path = ensure_map(data, map_seq, method.filter_mode, out, cfg, map_frames)
+            m = run_one(data, map_path, seq, method, run_dir, cfg, frames)
+            bar.write(f"map {map_seq} seq {seq} {method.key:9s}: 1st_r {m['first_reloc']}, #_r {m['n_reloc']}, "
+                      f"MAE {_fmt(m['mae_online'])} m, {m['fps']:.1f} fps")
+        results[(map_seq, seq, method.key)] = m
+    bar.close()
+    table = build_table(pairs, methods, results)
+    table.update(command=command, date_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+                 data=str(data), frames=frames, map_frames=map_frames,
+                 methods={k: METHODS[k].label for k in methods})
+    write_table(out, table)
+    return table
+
+
+def _row(m: dict | None) -> dict:
+    if m is None:
+        return {}
+    return {"first_reloc": m.get("first_reloc"), "n_reloc": m.get("n_reloc"), "mae": m.get("mae_online"),
+            "mae_final": m.get("mae_final"), "frames": m.get("frames"), "n_overlap": m.get("n_overlap"),
+            "fps": m.get("fps")}
+
+
+def build_table(pairs: list[tuple[str, str]], methods: list[str], results: dict) -> dict:
+    """Rows (one per GT-Map and sequence, each method's 1st_r, #_r, MAE, and the improvements) plus a
+    mean row per map: mean MAE per method, and the mean of the per-sequence improvements."""
+    rows = []
+    for map_seq, seq in pairs:
+        r = {"map": map_seq, "sequence": seq}
+        for k in methods:
+            r[k] = _row(results.get((map_seq, seq, k)))
+        filt = r.get("filtered", {}).get("mae")
+        r["improvement_vs_full_pct"] = improvement(r.get("full", {}).get("mae"), filt)
+        r["improvement_vs_odometry_pct"] = improvement(r.get("odometry", {}).get("mae"), filt)
+        rows.append(r)
+    means = []
+    for map_seq in dict.fromkeys(m for m, _ in pairs):
+        mine = [r for r in rows if r["map"] == map_seq]
+        mean = {"map": map_seq, "sequences": [r["sequence"] for r in mine]}
+        for k in methods:
+            v = [r[k]["mae"] for r in mine if r[k].get("mae") is not None]
+            mean[k] = {"mae": float(np.mean(v)) if v else None}
+        for key in ("improvement_vs_full_pct", "improvement_vs_odometry_pct"):
+            v = [r[key] for r in mine if r[key] is not None]
+            mean[key] = float(np.mean(v)) if v else None
+        means.append(mean)
+    return {"rows": rows, "means": means, "method_keys": methods}
+
+
+def _fmt(v, spec: str = ".3f") -> str:
+    return "–" if v is None else format(v, spec)
+
+
+def _pct(v) -> str:
+    return "–" if v is None else f"{v:.2f} %"
+
+
+def markdown(table: dict) -> str:
+    methods = table["method_keys"]
+    cols = {"odometry": ("1st_r", "MAE (m)"), "full": ("#_r", "1st_r", "MAE (m)"),
+            "filtered": ("#_r", "1st_r", "MAE (m)"), "oracle": ("#_r", "1st_r", "MAE (m)")}
+    head = ["GT-Map", "Curr. Seq"]
+    for k in methods:
+        head += [f"{METHODS[k].label}: {c}" for c in cols[k]]
+    imp = "filtered" in methods
+    if imp and "full" in methods:
+        head.append("MAE impr. to Reloc. Full")
+    if imp and "odometry" in methods:
+        head.append("MAE impr. to LeGO-LOAM")
+
+    def cells(r: dict, k: str) -> list[str]:
+        c = r.get(k, {})
+        vals = {"#_r": _fmt(c.get("n_reloc"), "d"), "1st_r": _fmt(c.get("first_reloc"), "d"),
+                "MAE (m)": _fmt(c.get("mae"))}
+        return [vals[x] for x in cols[k]]
+
+    lines = [f"# Table I (regenerated): re-localization in dynamic environments", "",
+             f"Command: `{table.get('command', '')}`", "", f"Date: {table.get('date_utc', '')}", "",
+             f"Data: `{table.get('data', '')}`; frames per localized sequence: "
+             f"{table.get('frames') or 'all'}; map frames: {table.get('map_frames') or 'all'}. "
+             "MAE = online mean absolute position error (m) vs DGPS, no alignment; 1st_r = frame index "
+             "of the initial pose; #_r = frames with an accepted map match; improvement = "
+             "100 (MAE_ref - MAE_filtered) / MAE_ref.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in table["rows"]:
+        row = [f"GT-Map {r['map']}", r["sequence"]]
+        for k in methods:
+            row += cells(r, k)
+        if imp and "full" in methods:
+            row.append(_pct(r["improvement_vs_full_pct"]))
+        if imp and "odometry" in methods:
+            row.append(_pct(r["improvement_vs_odometry_pct"]))
+        lines.append("| " + " | ".join(row) + " |")
+    for mean in table["means"]:
+        row = [f"GT-Map {mean['map']}", "**mean**"]
+        for k in methods:
+            row += ["" for _ in cols[k][:-1]] + [_fmt(mean[k]["mae"])]
+        if imp and "full" in methods:
+            row.append(_pct(mean["improvement_vs_full_pct"]))
+        if imp and "odometry" in methods:
+            row.append(_pct(mean["improvement_vs_odometry_pct"]))
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "Mean rows: mean MAE over the map's sequences; improvements = mean of the per-sequence "
+              "improvements. The oracle rows use the ground-truth labels as the filter: an upper bound "
+              "for the learned filter, not a method of the paper.", ""]
+    return "\n".join(lines)
+
+
+def write_table(out: Path, table: dict) -> None:
+    (out / "table1.md").write_text(markdown(table))
+    (out / "table1.json").write_text(json.dumps(table, indent=2))
+    methods = table["method_keys"]
+    fields = ["map", "sequence"]
+    for k in methods:
+        fields += [f"{k}_first_reloc", f"{k}_n_reloc", f"{k}_mae", f"{k}_mae_final", f"{k}_frames"]
+    fields += ["improvement_vs_full_pct", "improvement_vs_odometry_pct"]
+    with (out / "table1.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        for r in table["rows"]:
+            flat = {"map": r["map"], "sequence": r["sequence"],
+                    "improvement_vs_full_pct": r["improvement_vs_full_pct"],
+                    "improvement_vs_odometry_pct": r["improvement_vs_odometry_pct"]}
+            for k in methods:
+                c = r.get(k, {})
+                flat.update({f"{k}_first_reloc": c.get("first_reloc"), f"{k}_n_reloc": c.get("n_reloc"),
+                             f"{k}_mae": c.get("mae"), f"{k}_mae_final": c.get("mae_final"),
+                             f"{k}_frames": c.get("frames")})
+            w.writerow(flat)
+    plot_table(out / "table1_mae.png", table)
+
+
+def plot_table(path: Path, table: dict) -> None:
+    """Grouped bars: online MAE (m) per (GT-Map, sequence), one bar per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows, methods = table["rows"], table["method_keys"]
+    x = np.arange(len(rows))
+    w = 0.8 / max(len(methods), 1)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(rows) + 2), 4), dpi=110)
+    for i, k in enumerate(methods):
+        v = [r.get(k, {}).get("mae") for r in rows]
+        ax.bar(x + (i - (len(methods) - 1) / 2) * w, [np.nan if a is None else a for a in v], w,
+               label=METHODS[k].label, hatch="//" if k == "oracle" else None)
+    ax.set_xticks(x, [f"map {r['map']}\nseq {r['sequence']}" for r in rows], fontsize=8)
+    ax.set_ylabel("MAE online [m]")
+    ax.set_title("Table I: re-localization MAE per sequence and method")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# ======================================================================================== map extension
+EXTENSION_METHODS = {"none": "Reloc. Full (unfiltered)", "learned": "Ours (Reloc. Filtered)",
+                     "oracle": "Oracle filter (upper bound)"}
+
+
+def map_extension(data: Path, out: Path, cfg: Config, sequences: list[str], frames: int | None = None,
+                  filters: list[str] | None = None, command: str = "", progress: bool = True) -> dict:
+    """The paper's multi-day map extension (Sec. IV-C) for each filter: ``extend_map`` over
+    ``sequences``, one map file per filter under ``out``; writes ``map_extension.{md,json}``."""
+    from slam_movable.mapping.extend import extend_map
+
+    out.mkdir(parents=True, exist_ok=True)
+    filters = filters or list(EXTENSION_METHODS)
+    results = {}
+    for f in tqdm(filters, desc="map-extension", unit=" filter", disable=not progress):
+        run_out = out / f
+        summary = run_out / "extension.json"
+        if summary.exists():
+            results[f] = json.loads(summary.read_text())
+            continue
+        store = out / f"extended_{f}.db"
+        for p in (store, Path(f"{store}-journal")):
+            p.unlink(missing_ok=True)
+        res = extend_map(Path(data), sequences, store, cfg, f, frames=frames, out=run_out, progress=False)
+        run_out.mkdir(parents=True, exist_ok=True)
+        results[f] = {"fitness": res.fitness, "sessions": [vars(s) for s in res.sessions],
+                      "store": str(res.store_path)}
+        summary.write_text(json.dumps(results[f], indent=2, default=str))
+    full, filt = results.get("none", {}).get("fitness"), results.get("learned", {}).get("fitness")
+    table = {"command": command, "date_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+             "sequences": sequences, "frames": frames, "results": results,
+             "improvement_pct": improvement(full, filt)}
+    lines = ["# Multi-day map extension (regenerated)", "", f"Command: `{command}`", "",
+             f"Date: {table['date_utc']}", "", f"Sequences {', '.join(sequences)}; frames per sequence: "
+             f"{frames or 'all'}. Fitness = mean squared distance (m^2) of the composed trajectories to "
+             "the ground truth after ICP alignment (paper: 0.26 unfiltered, 0.13 filtered).", "",
+             "| method | fitness (m^2) |", "|---|---|"]
+    lines += [f"| {EXTENSION_METHODS[f]} | {_fmt(results[f]['fitness'], '.4f')} |" for f in filters]
+    lines += ["", f"Improvement filtered vs unfiltered: {_pct(table['improvement_pct'])}", ""]
+    (out / "map_extension.md").write_text("\n".join(lines))
+    (out / "map_extension.json").write_text(json.dumps(table, indent=2, default=str))
+    return table
