@@ -27,7 +27,7 @@ import numpy as np
 from slam_movable.config import default_config
 from slam_movable.sim import simulate
 from slam_movable.sim.scenario import plan
-from slam_movable.sim.simulate import SequenceSim
+from slam_movable.sim.sequence import SequenceSim
 from slam_movable.sim.world import build_world
 from slam_movable.sim.writer import SequenceWriter
 

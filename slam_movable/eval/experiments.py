@@ -192,8 +192,8 @@ def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
         if m is None:
             map_path = ensure_map(data, map_seq, method.filter_mode, out, cfg, map_frames)
             m = run_one(data, map_path, seq, method, run_dir, cfg, frames)
-            bar.write(f"map {map_seq} seq {seq} {method.key:9s}: 1st_r {m['first_reloc']}, #_r {m['n_reloc']}, "
-                      f"MAE {_fmt(m['mae_online'])} m, {m['fps']:.1f} fps")
+            bar.write(f"map {map_seq} seq {seq} {method.key:9s}: 1st_r {m['first_reloc']}, "
+                      f"#_r {m['n_reloc']}, MAE {_fmt(m['mae_online'])} m, {m['fps']:.1f} fps")
         results[(map_seq, seq, method.key)] = m
     bar.close()
     table = build_table(pairs, methods, results)
@@ -265,7 +265,7 @@ def markdown(table: dict) -> str:
                 "MAE (m)": _fmt(c.get("mae"))}
         return [vals[x] for x in cols[k]]
 
-    lines = [f"# Table I (regenerated): re-localization in dynamic environments", "",
+    lines = ["# Table I (regenerated): re-localization in dynamic environments", "",
              f"Command: `{table.get('command', '')}`", "", f"Date: {table.get('date_utc', '')}", "",
              f"Data: `{table.get('data', '')}`; frames per localized sequence: "
              f"{table.get('frames') or 'all'}; map frames: {table.get('map_frames') or 'all'}. "

@@ -1,20 +1,46 @@
-"""Multi-day map extension (paper Sec. IV-C): map the first sequence, then localize every next one in
-the map so far and append it as a new session, the earlier sessions re-optimised jointly.
+"""Multi-day map extension (paper Sec. IV-C): map the first sequence, then localize every next one in the
+map so far and append it to the map as a new session.
 
-Implementation in progress; the signature is the contract for ``eval/experiments.py``.
+While a sequence is being added, ONE iSAM2 graph holds every keyframe of the map: the first session
+anchored by its stored factors (DGPS priors of a GT-Map, or a prior on its first keyframe + its
+odometry), every later session FREE (its odometry chain, its GPS fixes and the map matches it was added
+with), so the map matches of the new day refine the whole map; the earlier sessions' poses are rewritten
+with the new one, in one transaction. The new session's keyframe poses are our estimate (odometry + GPS +
+map matches); DGPS is stored beside them as ground truth for evaluation only.
+
+Poses are T_world_sensor in the map's ENU world frame (metres). Map-match factors are stored with gtsam
+keys (``gtsam.symbol(letter, idx)``) in ``key1`` (map keyframe) and ``key2`` (new keyframe); odometry and
+prior factors with keyframe indices within their session, as ``build-map`` writes them.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import itertools
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import gtsam
+import numpy as np
+from scipy.spatial import cKDTree
+
 from slam_movable.config import Config
+from slam_movable.errors import DataError, MapStoreError
+from slam_movable.io.base import Dataset
+from slam_movable.mapping.prior_map import PriorMap
+from slam_movable.mapping.store import MapStore, SessionInfo
+from slam_movable.types import Trajectory, invert
+
+log = logging.getLogger("slam_movable.extend")
 
 
+# ======================================================================================== results
 @dataclass
 class SessionMetrics:
-    """One session of an extension: ``mae`` (m, vs DGPS, no alignment) of its keyframe poses."""
+    """One session of the extended map. ``mae``: mean x/y/z distance (m) of its stored keyframe poses to
+    DGPS, no alignment (None without DGPS); for a localized session also the localization figures."""
 
     sequence: str
     session: str
@@ -22,15 +48,20 @@ class SessionMetrics:
     keyframes: int
     frames: int
     mae: float | None
+    mode: str  # "mapped" (first session), "existing" (already in the map) or "extended"
     n_reloc: int = 0
     first_reloc: int | None = None
+    mae_online: float | None = None
+    mae_final: float | None = None
     seconds: float = 0.0
+    graph: dict = field(default_factory=dict)  # back-end diagnostics of an added day
 
 
 @dataclass
 class ExtensionResult:
-    """``fitness``: map-extension fitness (m^2): mean squared distance between the composed per-day
-    trajectories and the ground truth after ICP alignment (paper: 0.26 unfiltered, 0.13 filtered)."""
+    """``fitness``: map-extension fitness (m^2), the paper's metric: the composed keyframe trajectories of
+    every session aligned to their ground truth by ICP, then the mean squared distance that remains
+    (paper: 0.26 unfiltered, 0.13 filtered). None without ground truth."""
 
     fitness: float | None
     sessions: list[SessionMetrics]
@@ -39,8 +70,420 @@ class ExtensionResult:
     metrics: dict = field(default_factory=dict)
 
 
+# ======================================================================================== data
+class FrameCap:
+    """The first ``n`` frames of a dataset (a section of a sequence, as in the paper)."""
+
+    def __init__(self, dataset: Dataset, n: int):
+        self._ds, self._n = dataset, min(int(n), len(dataset))
+        self.kind, self.path, self.origin = dataset.kind, dataset.path, dataset.origin
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i: int):
+        if not -self._n <= i < self._n:
+            raise IndexError(i)
+        return self._ds[i % self._n]
+
+    def __iter__(self):
+        for i in range(self._n):
+            yield self._ds[i]
+
+    def info(self):
+        return self._ds.info()
+
+
+def open_sequence(root: Path, sequence: str, frames: int | None) -> Dataset:
+    from slam_movable.io import open_dataset
+
+    ds = open_dataset(root, sequence=sequence)
+    if frames is not None:
+        if frames < 2:
+            raise DataError(f"{root}: --frames {frames}: need at least 2 frames per sequence")
+        ds = FrameCap(ds, frames)
+    if len(ds) == 0:
+        raise DataError(f"{root}: sequence {sequence} holds no frame")
+    return ds
+
+
+# ======================================================================================== map graph
+def _pose3(a: np.ndarray) -> gtsam.Pose3:
+    return gtsam.Pose3(np.asarray(a, dtype=np.float64).reshape(4, 4))
+
+
+def map_session_factors(store: MapStore, cfg: Config, anchored: SessionInfo | None
+                        ) -> tuple[dict[int, np.ndarray], gtsam.NonlinearFactorGraph, dict[str, int]]:
+    """Every keyframe of ``store`` as (gtsam key -> stored pose) and the factors that tie them: the
+    ``anchored`` session by its stored priors (or, without any, a prior on its first keyframe), every
+    session by its stored odometry, every later session also by its GPS fixes (every
+    ``graph.gps.min_spacing_m``, robust) and its stored map matches (robust). Returns also the counts."""
+    from slam_movable.graph.backend import GraphBackend, _robust
+
+    g = cfg.graph
+    helper = GraphBackend(g, "x")  # for its noise models only
+    values: dict[int, np.ndarray] = {}
+    graph = gtsam.NonlinearFactorGraph()
+    counts = {"prior": 0, "odometry": 0, "gps": 0, "map_match": 0}
+    for s in store.sessions():
+        kfs = store.keyframes(s.id)
+        for k in kfs:
+            values[gtsam.symbol(s.letter, k.idx)] = k.pose
+        is_anchor = anchored is not None and s.id == anchored.id
+        facs = store.factors(s.id)
+        priors = [f for f in facs if f.type == "prior"]
+        if is_anchor:
+            for f in priors:
+                graph.add(gtsam.PriorFactorPose3(gtsam.symbol(s.letter, f.key1), _pose3(f.measurement),
+                                                 gtsam.noiseModel.Diagonal.Sigmas(f.noise)))
+                counts["prior"] += 1
+            if not priors and kfs:
+                graph.add(gtsam.PriorFactorPose3(gtsam.symbol(s.letter, kfs[0].idx), _pose3(kfs[0].pose),
+                                                 gtsam.noiseModel.Diagonal.Sigmas(np.asarray(g.prior.map_sigmas))))
+                counts["prior"] += 1
+        have_odo = set()
+        for f in facs:
+            if f.type == "odometry" and f.key2 is not None:
+                noise, _ = helper.odometry_noise(f.noise.reshape(6, 6))
+                graph.add(gtsam.BetweenFactorPose3(gtsam.symbol(s.letter, f.key1),
+                                                   gtsam.symbol(s.letter, f.key2), _pose3(f.measurement),
+                                                   noise))
+                have_odo.add(f.key2)
+                counts["odometry"] += 1
+            elif f.type == "map_match" and f.key2 is not None and not is_anchor:
+                noise = _robust(g.map_match.robust, g.map_match.robust_k,
+                                gtsam.noiseModel.Diagonal.Sigmas(f.noise))
+                graph.add(gtsam.BetweenFactorPose3(f.key1, f.key2, _pose3(f.measurement), noise))
+                counts["map_match"] += 1
+        if not is_anchor and not priors:
+            # a session without odometry factors (a GT-Map that is not the anchor): chain its stored poses
+            fallback = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(g.odometry.fallback_sigmas))
+            for a, b in itertools.pairwise(kfs):
+                if b.idx not in have_odo:
+                    graph.add(gtsam.BetweenFactorPose3(gtsam.symbol(s.letter, a.idx),
+                                                       gtsam.symbol(s.letter, b.idx),
+                                                       _pose3(invert(a.pose) @ b.pose), fallback))
+                    counts["odometry"] += 1
+            last = None
+            for k in kfs:
+                if k.gps is None or not np.all(np.isfinite(k.gps)):
+                    continue
+                if last is not None and np.hypot(*(k.gps[:2] - last)) < g.gps.min_spacing_m:
+                    continue
+                cov = k.gps[3:].reshape(3, 3).copy()
+                cov[2, 2] = max(cov[2, 2], g.gps.min_vertical_sigma_m ** 2)
+                noise = _robust(g.gps.robust, g.gps.robust_k, gtsam.noiseModel.Gaussian.Covariance(cov))
+                graph.add(gtsam.GPSFactor(gtsam.symbol(s.letter, k.idx), gtsam.Point3(*k.gps[:3]), noise))
+                last = k.gps[:2].copy()
+                counts["gps"] += 1
+        elif not is_anchor and priors:
+            # a second GT-Map session: its own priors hold it (it is ground truth too)
+            for f in priors:
+                graph.add(gtsam.PriorFactorPose3(gtsam.symbol(s.letter, f.key1), _pose3(f.measurement),
+                                                 gtsam.noiseModel.Diagonal.Sigmas(f.noise)))
+                counts["prior"] += 1
+    return values, graph, counts
+
+
+# ======================================================================================== one new day
+@dataclass
+class _Kept:
+    """A frame that becomes a keyframe of the new session."""
+
+    frame_pos: int  # position in the records list
+    index: int
+    stamp: float
+    T_odo: np.ndarray
+    clouds: dict
+    gps: tuple | None
+    dgps: np.ndarray | None
+    cov_since: np.ndarray  # summed odometry covariance since the previous kept frame
+    match: object | None = None  # the accepted Match of this frame, if any
+
+
+def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, session: str,
+                   show_progress: bool = True, front_end=None):
+    """Localize ``dataset`` in every session of ``store`` with the earlier sessions as free variables of
+    the same iSAM2 graph, then write it as session ``session`` (our poses) and rewrite the earlier
+    sessions' poses, all in one transaction. Returns (SessionMetrics-ready dict, LocalizationResult)."""
+    from slam_movable.pipeline import (
+        FrameRecord,
+        FrontEnd,
+        Localizer,
+        StageClock,
+        config_hash,
+        finish_localization,
+        gps_enu,
+        map_clouds,
+        match_row,
+        match_source,
+        progress,
+        skipped_record,
+        warn_empty,
+    )
+
+    infos = store.sessions()
+    if not infos:
+        raise MapStoreError(f"{store.path}: the map holds no session to extend")
+    prior = PriorMap(store, None, voxel_m=cfg.localization.map_voxel_m)
+    fe = front_end or FrontEnd.build(cfg, filter_mode)
+    clock, t0 = StageClock(), time.perf_counter()
+    loc = Localizer(cfg, prior)
+    values, factors, counts = map_session_factors(store, cfg, infos[0])
+    loc.graph.add_map_session(values, factors)
+    records: list[FrameRecord] = []
+    matches: list[dict] = []
+    kept: list[_Kept] = []
+    cov_since = np.zeros((6, 6))
+    last_T: np.ndarray | None = None
+    kd, ka = cfg.mapping.keyframe_distance_m, cfg.mapping.keyframe_angle_rad
+    for frame in progress(dataset, show_progress, f"extend {session}"):
+        with clock("filter"):
+            static = fe.movable_filter(frame).static
+        if len(static) == 0:
+            warn_empty(frame)
+            records.append(skipped_record(frame, records, loc))
+            continue
+        with clock("features"):
+            features = fe.extractor(fe.odometry.deskew(static))
+        with clock("odometry"):
+            step = fe.odometry.register(features)
+        fix = gps_enu(frame, dataset)
+        with clock("graph"):
+            loc.add_odometry(step, fe.odometry.pose)
+            loc.add_gps(frame.stamp, fix, fe.odometry.pose)
+        with clock("matching"):
+            match = loc.match(match_source(features, cfg), frame.stamp)
+        with clock("graph"):
+            accepted = loc.add_map_match(match)
+            loc.update()
+        online, key, offset = loc.pose(fe.odometry.pose)
+        records.append(FrameRecord(frame.index, frame.stamp, online, key, offset, frame.gt_pose, accepted))
+        if match is not None:
+            matches.append(match_row(frame.index, match, accepted))
+        cov_since = cov_since + (step.covariance if np.all(np.isfinite(step.covariance)) else 0.0)
+        T = fe.odometry.pose.copy()
+        if last_T is not None:  # keyframe rule of build-map, on our odometry (1 m / 0.2 rad)
+            d = invert(last_T) @ T
+            angle = float(np.arccos(np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+            if np.linalg.norm(d[:3, 3]) < kd and angle < ka:
+                continue
+        kept.append(_Kept(len(records) - 1, frame.index, frame.stamp, T, map_clouds(features, static, cfg),
+                          fix, frame.gt_pose, cov_since, match if accepted else None))
+        cov_since, last_T = np.zeros((6, 6)), T
+    res = finish_localization(records, matches, loc, prior, clock, time.perf_counter() - t0)
+    if not kept:
+        raise DataError(f"{getattr(dataset, 'path', '')}: no usable frame to add as session '{session}'")
+    # our final (smoothed) estimate of the kept frames; the earlier sessions as re-optimised
+    poses = [res.final.poses[k.frame_pos] for k in kept]
+    map_est = loc.graph.map_estimates() if loc.localized else {}
+    with store.session_writer(session, day=None, sensor=cfg.sensor.name, config_hash=config_hash(cfg),
+                              pose_source="extension", source=str(getattr(dataset, "path", ""))) as w:
+        if w.letter != loc.graph.letter:
+            raise MapStoreError(f"{store.path}: session letter {w.letter} differs from the graph's "
+                                f"{loc.graph.letter}: the map's letters are not in order")
+        for j, (k, pose) in enumerate(zip(kept, poses, strict=True)):
+            gps_blob = None if k.gps is None else np.concatenate([k.gps[0], k.gps[1].ravel()])
+            i = w.add_keyframe(k.index, k.stamp, pose, k.clouds, dgps=k.dgps, gps=gps_blob)
+            if j:
+                w.add_factor("odometry", i - 1, i, (invert(kept[j - 1].T_odo) @ k.T_odo).ravel(),
+                             k.cov_since.ravel())
+            m = k.match
+            if m is not None:
+                sig = loc.graph.match_noise(m.fitness)
+                w.add_factor("map_match", gtsam.symbol(m.map_letter, m.map_idx), gtsam.symbol(w.letter, i),
+                             (invert(m.map_pose) @ m.T).ravel(), sig)
+        moved = []
+        for s in infos:
+            for kf in store.keyframes(s.id):
+                T = map_est.get(gtsam.symbol(s.letter, kf.idx))
+                if T is not None:
+                    moved.append(float(np.linalg.norm(T[:3, 3] - kf.pose[:3, 3])))
+                    w.update_pose(s.id, kf.idx, T)
+        letter = w.letter
+    info = {"letter": letter, "keyframes": len(kept), "frames": len(records),
+            "map_factors": counts, "map_keyframes_moved_mean_m": float(np.mean(moved)) if moved else 0.0,
+            "map_keyframes_moved_max_m": float(np.max(moved)) if moved else 0.0}
+    return info, res
+
+
+# ======================================================================================== fitness
+def kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """4x4 rigid T minimising sum |T src_i - dst_i|^2 (rows correspond)."""
+    cs, cd = src.mean(0), dst.mean(0)
+    U, _, Vt = np.linalg.svd((src - cs).T @ (dst - cd))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, cd - R @ cs
+    return T
+
+
+def extension_fitness(est: np.ndarray, gt: np.ndarray, iterations: int = 30) -> tuple[float, np.ndarray]:
+    """The paper's map-extension fitness (m^2): ``est`` (N, 3) composed estimated positions aligned to the
+    ground-truth positions ``gt`` (M, 3) by point-to-point ICP (started from identity: the map is
+    georeferenced), then the mean squared nearest-neighbour distance (PCL's getFitnessScore, all
+    points). Returns (fitness, T_gt_est)."""
+    est, gt = np.asarray(est, dtype=np.float64), np.asarray(gt, dtype=np.float64)
+    if len(est) < 3 or len(gt) < 3:
+        return float("nan"), np.eye(4)
+    tree = cKDTree(gt)
+    T = np.eye(4)
+    prev = np.inf
+    for _ in range(iterations):
+        moved = est @ T[:3, :3].T + T[:3, 3]
+        d, j = tree.query(moved)
+        T = kabsch(est, gt[j])
+        err = float(np.mean(d ** 2))
+        if abs(prev - err) < 1e-10:
+            break
+        prev = err
+    d, _ = tree.query(est @ T[:3, :3].T + T[:3, 3])
+    return float(np.mean(d ** 2)), T
+
+
+def session_trajectories(store: MapStore) -> dict[str, tuple[Trajectory, Trajectory | None]]:
+    """session name -> (stored keyframe trajectory, DGPS keyframe trajectory or None)."""
+    out = {}
+    for s in store.sessions():
+        kfs = store.keyframes(s.id)
+        est = Trajectory.from_list([k.stamp for k in kfs], [k.pose for k in kfs])
+        gt = None
+        if kfs and all(k.dgps is not None for k in kfs):
+            gt = Trajectory.from_list([k.stamp for k in kfs], [k.dgps for k in kfs])
+        out[s.name] = (est, gt)
+    return out
+
+
+def map_fitness(store: MapStore) -> dict:
+    """Map-extension fitness of every session of ``store`` composed (m^2) and per-session MAE (m)."""
+    trajs = session_trajectories(store)
+    est = [e.positions for e, g in trajs.values() if g is not None and len(e)]
+    gt = [g.positions for e, g in trajs.values() if g is not None and len(e)]
+    per = {name: (float(np.linalg.norm(e.positions - g.positions, axis=1).mean()) if g is not None and len(e)
+                  else None) for name, (e, g) in trajs.items()}
+    if not est or len(gt) != len(trajs):
+        return {"fitness": None, "fitness_corresponding": None, "mae_per_session": per}
+    E, G = np.vstack(est), np.vstack(gt)
+    fit, T = extension_fitness(E, G)
+    Tc = kabsch(E, G)  # the same with known correspondences (rows match by keyframe)
+    corr = float(np.mean(np.sum((E @ Tc[:3, :3].T + Tc[:3, 3] - G) ** 2, axis=1)))
+    raw = float(np.mean(np.sum((E - G) ** 2, axis=1)))
+    return {"fitness": fit, "fitness_corresponding": corr, "mse_unaligned": raw,
+            "alignment_T_gt_est": T.tolist(), "mae_per_session": per, "keyframes": len(E)}
+
+
+# ======================================================================================== the command
 def extend_map(dataset_root: Path, sequences: list[str], store_path: Path, cfg: Config, filter_mode: str,
                frames: int | None = None, out: Path | None = None, progress: bool = True) -> ExtensionResult:
-    """Map ``sequences[0]`` (or use the sessions already in ``store_path``), then extend the map with each
-    next sequence; returns the map-extension fitness and per-session metrics."""
-    raise RuntimeError("extend_map: implementation in progress")
+    """Map ``sequences[0]`` (skipped when the map already holds a session of that sequence; an existing
+    map file is extended as it is), then add each next sequence as a new session localized in, and
+    jointly optimised with, the map so far. ``frames`` caps the frames of each sequence (a section, as
+    in the paper). With ``out``, writes metrics.json, per-session TUM trajectories (stored keyframes,
+    ``<session>.tum``, with ``<session>_gt.tum``), the localization trajectories of each added day and
+    ``map_extension.png`` (composed trajectories vs ground truth, the paper's Fig. 5)."""
+    from slam_movable.pipeline import FrontEnd, build_map
+
+    if not sequences:
+        raise DataError("extend-map: no sequence given")
+    dataset_root, store_path = Path(dataset_root), Path(store_path)
+    datasets = [open_sequence(dataset_root, s, frames) for s in sequences]  # fail before touching the map
+    fe_factory = lambda: FrontEnd.build(cfg, filter_mode)  # noqa: E731  a fresh odometry per day
+    fe = fe_factory()  # a missing learned filter fails before the map is touched
+    created = not store_path.exists()
+    sessions: list[SessionMetrics] = []
+    runs: dict[str, object] = {}
+    t_all = time.perf_counter()
+    try:
+        with MapStore(store_path, create=True, zlib_level=cfg.mapping.zlib_level) as store:
+            for n, (seq, ds) in enumerate(zip(sequences, datasets, strict=True)):
+                name = f"seq{seq}"
+                existing = {s.name for s in store.sessions()}
+                if name in existing:
+                    s = store.session(name)
+                    log.warning("%s: session '%s' already in the map; used as it is", store_path, name)
+                    sessions.append(SessionMetrics(seq, name, s.letter, s.keyframes, 0, None, "existing"))
+                    continue
+                t0 = time.perf_counter()
+                if n == 0 and not existing:
+                    r = build_map(ds, store, cfg, filter_mode, name, show_progress=progress, front_end=fe)
+                    sessions.append(SessionMetrics(seq, name, r.letter, r.keyframes, r.frames, None, "mapped",
+                                                   seconds=time.perf_counter() - t0))
+                    continue
+                info, res = extend_session(ds, store, cfg, filter_mode, name, show_progress=progress,
+                                           front_end=fe if n == 0 else fe_factory())
+                from slam_movable.eval.metrics import localization_metrics
+
+                acc = np.array([r.accepted for r in res.records], dtype=bool)
+                lm = localization_metrics(res.online, res.final, res.groundtruth, acc, res.overlap)
+                runs[name] = res
+                sessions.append(SessionMetrics(seq, name, info["letter"], info["keyframes"], info["frames"],
+                                               None, "extended", lm["n_reloc"], lm["first_reloc"],
+                                               lm.get("mae_online"), lm.get("mae_final"),
+                                               time.perf_counter() - t0, {**res.diagnostics, **info}))
+                if progress:
+                    log.info("%s: %s", name, info)
+            fit = map_fitness(store)
+            for s in sessions:
+                s.mae = fit["mae_per_session"].get(s.session)
+            trajs = session_trajectories(store) if out is not None else {}
+    except BaseException:
+        if created and store_path.exists():
+            store_path.unlink()
+        raise
+    metrics = {"fitness": fit["fitness"], "fitness_corresponding": fit.get("fitness_corresponding"),
+               "mse_unaligned": fit.get("mse_unaligned"), "alignment_T_gt_est": fit.get("alignment_T_gt_est"),
+               "filter": filter_mode, "sequences": sequences, "frames_cap": frames, "map": str(store_path),
+               "dataset": str(dataset_root), "seconds": time.perf_counter() - t_all,
+               "sessions": [asdict(s) for s in sessions]}
+    result = ExtensionResult(fit["fitness"], sessions, store_path, filter_mode, metrics)
+    if out is not None:
+        write_extension_run(Path(out), result, trajs, runs)
+    return result
+
+
+def write_extension_run(out: Path, result: ExtensionResult, trajs: dict, runs: dict) -> None:
+    """metrics.json, ``<session>.tum`` / ``<session>_gt.tum`` (stored keyframes), ``<session>_online.tum``
+    / ``_final.tum`` (every frame of an added day) and ``map_extension.png``."""
+    from slam_movable.io.writers import write_tum
+
+    out.mkdir(parents=True, exist_ok=True)
+    for name, (est, gt) in trajs.items():
+        write_tum(out / f"{name}.tum", est)
+        if gt is not None:
+            write_tum(out / f"{name}_gt.tum", gt)
+    for name, res in runs.items():
+        write_tum(out / f"{name}_online.tum", res.online)
+        write_tum(out / f"{name}_final.tum", res.final)
+    (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2, default=float))
+    plot_extension(out / "map_extension.png", trajs, result)
+
+
+def plot_extension(path: Path, trajs: dict, result: ExtensionResult) -> None:
+    """Top view of the composed per-day trajectories over their ground truth (the paper's Fig. 5)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    for k, (name, (est, gt)) in enumerate(trajs.items()):
+        c = f"C{k % 10}"
+        if gt is not None and len(gt):
+            ax.plot(gt.positions[:, 0], gt.positions[:, 1], color=c, lw=5, alpha=0.25)
+        if len(est):
+            mae = next((s.mae for s in result.sessions if s.session == name), None)
+            lab = f"{name}" + (f" (MAE {mae:.3f} m)" if mae is not None else "")
+            ax.plot(est.positions[:, 0], est.positions[:, 1], color=c, lw=1.2, label=lab)
+    ax.plot([], [], color="0.5", lw=5, alpha=0.25, label="ground truth (DGPS)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    f = result.fitness
+    ax.set_title(f"Map extension, filter {result.filter_mode}: fitness "
+                 + ("n/a" if f is None else f"{f:.4f} m^2"))
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,7 +1,7 @@
 """Training frames straight from the simulator: every ``stride``-th sweep of each sequence of the world
 of ``seed``, cast in memory (no scan files), so that a training set covers whole routes of many worlds
 instead of their first seconds. Uses the simulator's per-frame API (``SequenceSim.frame``, random
-access, the same casting ``slam_movable.sim.simulate`` writes to disk)."""
+access, the same casting ``slam_movable.sim.simulate()`` writes to disk)."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def plan_sim_frames(cfg: Config, seeds: Sequence[int], stride: int, per_sequence
 def sim_frames(cfg: Config, items: Sequence[tuple[int, str, int]]) -> Iterator[Frame]:
     """Cast the planned frames (grouped by seed and sequence, in the given order)."""
     from slam_movable.sim.scenario import plan
-    from slam_movable.sim.simulate import SequenceSim
+    from slam_movable.sim.sequence import SequenceSim
     from slam_movable.sim.world import build_world
 
     cur_seed, world, plans, sims = None, None, {}, {}

@@ -32,7 +32,7 @@ def simulate(
     ``frames`` caps the frames per sequence; ``bag`` also writes a ROS2 bag per sequence under
     ``out/bags/NN``; ``preview`` writes PNGs under ``out/preview``. Returns ``out``.
     """
-    from slam_movable.sim.simulate import run_simulation
+    from slam_movable.sim.sequence import run_simulation
 
     return run_simulation(
         Path(out),
