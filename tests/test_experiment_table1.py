@@ -71,7 +71,8 @@ def test_rerun_resumes_without_redoing_runs(result, data, cfg):
     out, table = result
     metrics = out / "runs" / "map01" / "seq02" / "full" / "metrics.json"
     before = metrics.stat().st_mtime_ns
-    again = table1(data, out, cfg, maps=["01"], sequences=["02"], methods=["odometry", "full"], progress=False)
+    again = table1(data, out, cfg, maps=["01"], sequences=["02"], methods=["odometry", "full"],
+                   progress=False)
     assert metrics.stat().st_mtime_ns == before
     assert again["rows"] == table["rows"]
 
@@ -97,7 +98,7 @@ def test_cli_rejects_a_map_the_paper_does_not_have(data, tmp_path):
 
     _load_commands()
     r = CliRunner().invoke(app, ["experiment", "table1", str(data), "--out", str(tmp_path), "--maps", "02"])
-    assert r.exit_code == 2 and "GT-Maps" in r.output
+    assert r.exit_code == 2 and "unknown map 02" in r.output
     r = CliRunner().invoke(app, ["experiment", "table1", str(data), "--out", str(tmp_path), "--methods",
                                  "full,magic"])
     assert r.exit_code == 2 and "unknown method magic" in r.output

@@ -9,8 +9,9 @@ with the new one, in one transaction. The new session's keyframe poses are our e
 map matches); DGPS is stored beside them as ground truth for evaluation only.
 
 Poses are T_world_sensor in the map's ENU world frame (metres). Map-match factors are stored with gtsam
-keys (``gtsam.symbol(letter, idx)``) in ``key1`` (map keyframe) and ``key2`` (new keyframe); odometry and
-prior factors with keyframe indices within their session, as ``build-map`` writes them.
+keys (``gtsam.symbol(letter, idx)``) in ``key1`` (map keyframe) and ``key2`` (new keyframe), measurement =
+16 float64 T_map_new (row-major) + the match's PCL fitness (m^2), noise = 6 sigmas (rad, rad, rad, m, m, m);
+odometry and prior factors with keyframe indices within their session, as ``build-map`` writes them.
 """
 
 from __future__ import annotations
@@ -153,7 +154,7 @@ def map_session_factors(store: MapStore, cfg: Config, anchored: SessionInfo | No
             elif f.type == "map_match" and f.key2 is not None and not is_anchor:
                 noise = _robust(g.map_match.robust, g.map_match.robust_k,
                                 gtsam.noiseModel.Diagonal.Sigmas(f.noise))
-                graph.add(gtsam.BetweenFactorPose3(f.key1, f.key2, _pose3(f.measurement), noise))
+                graph.add(gtsam.BetweenFactorPose3(f.key1, f.key2, _pose3(f.measurement[:16]), noise))
                 counts["map_match"] += 1
         if not is_anchor and not priors:
             # a session without odometry factors (a GT-Map that is not the anchor): chain its stored poses
@@ -292,7 +293,7 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
             if m is not None:
                 sig = loc.graph.match_noise(m.fitness)
                 w.add_factor("map_match", gtsam.symbol(m.map_letter, m.map_idx), gtsam.symbol(w.letter, i),
-                             (invert(m.map_pose) @ m.T).ravel(), sig)
+                             np.append((invert(m.map_pose) @ m.T).ravel(), m.fitness), sig)
         moved = []
         for s in infos:
             for kf in store.keyframes(s.id):

@@ -1,0 +1,131 @@
+"""Multi-day map commands: ``extend-map`` (paper Sec. IV-C), ``merge-maps``, ``export`` and ``graph-info``.
+See docs/multiday.md."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import typer
+
+from slam_movable.cli.app import app
+from slam_movable.config import load_config
+from slam_movable.errors import SlamMovableError
+
+FILTERS = ("learned", "oracle", "none")
+
+
+def _fail(exc: SlamMovableError) -> None:
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(2)
+
+
+def _f(v: float | None, spec: str = ".3f") -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+@app.command("extend-map")
+def extend_map_cmd(
+    data: Path = typer.Argument(..., help="Dataset root holding the sequences (KITTI layout / simulator)."),
+    sequences: str = typer.Option(..., "--sequences", "-s", help="Comma-separated, e.g. 01,03,07: the "
+                                  "first is mapped (unless the map has it), each next added as a new day."),
+    map_path: Path = typer.Option(..., "--map", "-m", help="Map file (SQLite); created if missing."),
+    filter_mode: str = typer.Option("learned", "--filter", help="Movable filter: learned, oracle or none."),
+    frames: int | None = typer.Option(None, "--frames", "-n", help="First N frames of each sequence."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Run folder: metrics.json, TUM files, PNG."),
+    config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Multi-day map extension: localize each next sequence in the map so far, with the map's sessions
+    free in the same iSAM2 graph (the first anchored), and append it with our optimised poses. Prints
+    the map-extension fitness (composed trajectories ICP-aligned to DGPS, m^2) and per-session MAE."""
+    if filter_mode not in FILTERS:
+        raise typer.BadParameter(f"--filter must be one of {', '.join(FILTERS)}, not '{filter_mode}'")
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
+    seqs = [s.strip() for s in sequences.split(",") if s.strip()]
+    try:
+        from slam_movable.mapping.extend import extend_map
+
+        res = extend_map(data, seqs, map_path, load_config(config), filter_mode, frames, out,
+                         progress=not quiet)
+    except SlamMovableError as exc:
+        _fail(exc)
+    for s in res.sessions:
+        extra = "" if s.mode != "extended" else (f", n_reloc {s.n_reloc}/{s.frames}, first_reloc "
+                                                 f"{s.first_reloc}, localization MAE online "
+                                                 f"{_f(s.mae_online)} final {_f(s.mae_final)} m")
+        typer.echo(f"  {s.letter} {s.session} ({s.mode}): {s.keyframes} keyframes, MAE {_f(s.mae)} m{extra}")
+    typer.echo(f"{map_path}: map-extension fitness {_f(res.fitness, '.4f')} m^2 (filter {filter_mode}, "
+               f"{len(res.sessions)} sessions)" + (f"; run folder {out}" if out else ""))
+
+
+@app.command("merge-maps")
+def merge_maps_cmd(
+    a: Path = typer.Argument(..., help="First map file (its sessions come first)."),
+    b: Path = typer.Argument(..., help="Second map file (its sessions are re-lettered after A's)."),
+    out: Path = typer.Option(..., "--out", "-o", help="New map file to write."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it exists."),
+) -> None:
+    """Merge two map files session by session into a new one (one transaction per session; the new file
+    appears only when complete)."""
+    try:
+        from slam_movable.mapping.merge import merge_maps
+
+        r = merge_maps(a, b, out, overwrite=overwrite)
+    except SlamMovableError as exc:
+        _fail(exc)
+    for old, new in r.renamed.items():
+        typer.echo(f"  session {old} renamed to '{new}' (name taken)")
+    letters = ", ".join(f"{k}={v}" for k, v in r.letters.items())
+    typer.echo(f"{out}: {r.sessions} sessions ({letters}), {r.keyframes} keyframes, {r.factors} factors")
+
+
+@app.command("export")
+def export_cmd(
+    map_path: Path = typer.Argument(..., help="Map file."),
+    out: Path = typer.Option(..., "--out", "-o", help="Folder to write."),
+    session: str | None = typer.Option(None, "--session", help="Comma-separated sessions (default all)."),
+    fmt: str = typer.Option("tum", "--format", help="Trajectory format: tum or kitti."),
+    cloud: Path | None = typer.Option(None, "--cloud", help="Also write the map cloud (PLY), e.g. map.ply."),
+    voxel: float = typer.Option(0.2, "--voxel", help="Voxel size (m) of the exported cloud; 0 = none."),
+    kinds: str = typer.Option("edge,surface", "--kinds", help="Cloud kinds: edge, surface, static."),
+) -> None:
+    """Export the optimised keyframe trajectory of each session (TUM or KITTI, ENU T_world_sensor) and
+    the map cloud."""
+    try:
+        from slam_movable.mapping.export import export_map
+        from slam_movable.mapping.store import MapStore
+
+        with MapStore(map_path) as store:
+            r = export_map(store, out, session.split(",") if session else None, fmt, cloud,
+                           tuple(k.strip() for k in kinds.split(",") if k.strip()), voxel)
+    except SlamMovableError as exc:
+        _fail(exc)
+    typer.echo(f"{out}: {len(r.files)} files, {r.keyframes} keyframes"
+               + (f", cloud {r.cloud_points} points" if cloud else ""))
+
+
+@app.command("graph-info")
+def graph_info_cmd(
+    map_path: Path = typer.Argument(..., help="Map file."),
+    g2o: Path | None = typer.Option(None, "--g2o", help="Write the pose graph as g2o to this path."),
+    as_json: Path | None = typer.Option(None, "--json", help="Write the diagnostics as JSON."),
+    config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+) -> None:
+    """Sessions, keyframes, factors by type, map-match fitness statistics and extent of a map file."""
+    try:
+        from slam_movable.graph.diagnostics import format_info, graph_info, write_g2o
+        from slam_movable.mapping.store import MapStore
+
+        with MapStore(map_path) as store:
+            info = graph_info(store)
+            n = write_g2o(store, load_config(config), g2o) if g2o is not None else None
+    except SlamMovableError as exc:
+        _fail(exc)
+    typer.echo(format_info(info))
+    if as_json is not None:
+        as_json.parent.mkdir(parents=True, exist_ok=True)
+        as_json.write_text(json.dumps(info, indent=2))
+    if n is not None:
+        typer.echo(f"{g2o}: {n} edges ({info['keyframes']} vertices; ids in {g2o}.keys.csv)")

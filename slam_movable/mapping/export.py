@@ -1,0 +1,86 @@
+"""Exporting a map file: the optimised (stored) keyframe trajectory of each session as TUM or KITTI
+poses (T_world_sensor, ENU metres; ``<session>_dgps.*`` beside it when the keyframes hold DGPS), and the
+map cloud (every keyframe's clouds moved to the world frame, voxelled) as PLY with a ``session`` field."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from slam_movable.errors import ConfigError
+from slam_movable.io.writers import write_kitti_poses, write_ply, write_tum
+from slam_movable.mapping.store import CLOUD_KINDS, MapStore
+from slam_movable.registration.icp import voxel_downsample
+from slam_movable.types import Trajectory, transform_points
+
+FORMATS = ("tum", "kitti")
+
+
+@dataclass
+class ExportResult:
+    files: list[Path] = field(default_factory=list)
+    keyframes: int = 0
+    cloud_points: int = 0
+
+
+def map_cloud(store: MapStore, sessions: list[str] | None = None,
+              kinds: tuple[str, ...] = ("edge", "surface"),
+              voxel_m: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) world-frame map cloud (m) of ``sessions`` (None: all), voxelled per session, and (N,)
+    session index (order of ``store.sessions()``)."""
+    for k in kinds:
+        if k not in CLOUD_KINDS:
+            raise ConfigError(f"cloud kind '{k}' unknown (kinds: {', '.join(CLOUD_KINDS)})")
+    pts, ids = [], []
+    for n, s in enumerate(store.sessions()):
+        if sessions is not None and s.name not in sessions:
+            continue
+        kfs = store.keyframes(s.id)
+        clouds = store.clouds([k.id for k in kfs], kinds)
+        chunks = [transform_points(k.pose, np.vstack(list(clouds[k.id].values())).astype(np.float64))
+                  for k in kfs if any(len(c) for c in clouds[k.id].values())]
+        if chunks:
+            c = voxel_downsample(np.vstack(chunks), voxel_m) if voxel_m > 0 else np.vstack(chunks)
+            pts.append(c)
+            ids.append(np.full(len(c), n, dtype=np.int32))
+    if not pts:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int32)
+    return np.vstack(pts), np.concatenate(ids)
+
+
+def export_map(store: MapStore, out: Path, sessions: list[str] | None = None, fmt: str = "tum",
+               cloud: Path | None = None, kinds: tuple[str, ...] = ("edge", "surface"),
+               voxel_m: float = 0.2) -> ExportResult:
+    """Write ``out/<session>.<tum|txt>`` per session (and ``<session>_dgps``), plus ``cloud`` (PLY) if
+    given (a relative ``cloud`` lands in ``out``)."""
+    if fmt not in FORMATS:
+        raise ConfigError(f"--format must be one of {', '.join(FORMATS)}, not '{fmt}'")
+    infos = store.sessions() if sessions is None else [store.session(n) for n in sessions]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = ExportResult()
+    for s in infos:
+        kfs = store.keyframes(s.id)
+        stamps = [k.stamp for k in kfs]
+        trajs = {s.name: Trajectory.from_list(stamps, [k.pose for k in kfs])}
+        if kfs and all(k.dgps is not None for k in kfs):
+            trajs[f"{s.name}_dgps"] = Trajectory.from_list(stamps, [k.dgps for k in kfs])
+        for name, tr in trajs.items():
+            if fmt == "tum":
+                path = out / f"{name}.tum"
+                write_tum(path, tr)
+            else:
+                path = out / f"{name}.txt"
+                write_kitti_poses(path, tr)
+                np.savetxt(out / f"{name}_times.txt", tr.stamps, fmt="%.9f")
+            res.files.append(path)
+        res.keyframes += len(kfs)
+    if cloud is not None:
+        cloud = Path(cloud) if Path(cloud).is_absolute() else out / cloud
+        xyz, sid = map_cloud(store, [s.name for s in infos], kinds, voxel_m)
+        write_ply(cloud, xyz.astype(np.float32), {"session": sid})
+        res.files.append(cloud)
+        res.cloud_points = len(xyz)
+    return res
