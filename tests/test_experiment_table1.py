@@ -75,6 +75,12 @@ def test_rerun_resumes_without_redoing_runs(result, data, cfg):
                    progress=False)
     assert metrics.stat().st_mtime_ns == before
     assert again["rows"] == table["rows"]
+    # --report-only runs nothing: the learned runs are listed as missing, no learned map is built
+    partial = table1(data, out, cfg, maps=["01"], sequences=["02"], methods=["full", "filtered"],
+                     progress=False, report_only=True)
+    assert partial["missing"] == [["01", "02", "filtered"]]
+    assert not (out / "maps" / "map01_learned.db").exists()
+    assert "Not run (yet): map 01 seq 02 filtered" in (out / "table1.md").read_text()
 
 
 def test_improvements_and_markdown_columns():
@@ -102,3 +108,15 @@ def test_cli_rejects_a_map_the_paper_does_not_have(data, tmp_path):
     r = CliRunner().invoke(app, ["experiment", "table1", str(data), "--out", str(tmp_path), "--methods",
                                  "full,magic"])
     assert r.exit_code == 2 and "unknown method magic" in r.output
+
+
+def test_map_extension_writes_the_fitness_comparison(data, cfg, tmp_path):
+    from slam_movable.eval.experiments import map_extension
+
+    t = map_extension(data, tmp_path, cfg, ["01", "02"], frames=15, filters=["none"], progress=False)
+    fit = t["results"]["none"]["fitness"]
+    assert fit is not None and 0.0 <= fit < 1.0  # DGPS map + localized day: trajectories fit closely
+    assert [s["sequence"] for s in t["results"]["none"]["sessions"]] == ["01", "02"]
+    assert t["improvement_pct"] is None  # no filtered run to compare with
+    md = (tmp_path / "map_extension.md").read_text()
+    assert "| Reloc. Full (unfiltered) |" in md and (tmp_path / "none" / "extension.json").exists()

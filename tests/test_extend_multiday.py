@@ -73,6 +73,9 @@ def test_extension_run_folder(extended):
     m = json.loads((run / "metrics.json").read_text())
     assert m["fitness"] == pytest.approx(res.fitness)
     assert [s["session"] for s in m["sessions"]] == ["seq03", "seq01"]
+    # the whole map was in the graph of day 2: the GT-Map's keyframes held by their stored priors
+    assert m["joint"] and m["sessions"][1]["graph"]["map_factors"]["prior"] == res.sessions[0].keyframes
+    assert (run / "seq01_relocalization.csv").read_text().startswith("frame,accepted,fitness")
     assert (run / "map_extension.png").stat().st_size > 0
     assert len(read_tum(run / "seq01.tum")) == res.sessions[1].keyframes
     assert len(read_tum(run / "seq01_online.tum")) == FRAMES

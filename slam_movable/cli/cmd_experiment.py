@@ -32,6 +32,7 @@ def table1_cmd(
     frames: int | None = typer.Option(None, "--frames", min=1, help="Localize the first N frames only."),
     map_frames: int | None = typer.Option(None, "--map-frames", min=1, help="Build maps from N frames."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    report_only: bool = typer.Option(False, "--report-only", help="Run nothing: tabulate the runs in OUT."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Table I of the paper: 1st_r, #_r and MAE per GT-Map, sequence and method, and the MAE improvement
@@ -41,7 +42,8 @@ def table1_cmd(
     try:
         table = table1(data, out, load_config(config), maps=parse_list(maps, list(PAPER_PAIRS), "map"),
                        sequences=parse_list(sequences), methods=parse_list(methods, list(METHODS), "method"),
-                       frames=frames, map_frames=map_frames, command=_command(), progress=not quiet)
+                       frames=frames, map_frames=map_frames, command=_command(), progress=not quiet,
+                       report_only=report_only)
     except SlamMovableError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None

@@ -35,6 +35,8 @@ def extend_map_cmd(
     frames: int | None = typer.Option(None, "--frames", "-n", help="First N frames of each sequence."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Run folder: metrics.json, TUM files, PNG."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    tight_map: bool = typer.Option(False, "--tight-map", help="Ablation: hold the map by tight priors (as "
+                                   "localize does) instead of optimising it jointly; it is not rewritten."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Multi-day map extension: localize each next sequence in the map so far, with the map's sessions
@@ -48,7 +50,7 @@ def extend_map_cmd(
         from slam_movable.mapping.extend import extend_map
 
         res = extend_map(data, seqs, map_path, load_config(config), filter_mode, frames, out,
-                         progress=not quiet)
+                         progress=not quiet, joint=not tight_map)
     except SlamMovableError as exc:
         _fail(exc)
     for s in res.sessions:

@@ -157,13 +157,16 @@ def _cached(metrics_path: Path, frames: int | None) -> dict | None:
 
 def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
            sequences: list[str] | None = None, methods: list[str] | None = None, frames: int | None = None,
-           map_frames: int | None = None, command: str = "", progress: bool = True) -> dict:
-    """Run (or resume) Table I and write ``table1.{md,json,csv}`` and ``table1_mae.png`` under ``out``.
+           map_frames: int | None = None, command: str = "", progress: bool = True,
+           report_only: bool = False) -> dict:
+    """Run (or resume) Table I and write ``table1.{md,json,csv}`` and ``table1_mae.png`` under ``out``
+    (rewritten after every run, so that an interrupted run leaves the table so far).
 
     ``maps``: GT-Map sequences (default the paper's 01 and 03); ``sequences``: restrict the localized
     sequences (default the paper's list per map); ``frames``: localize only the first N frames of each
-    sequence; ``map_frames``: build the maps from the first N frames (default all). Returns the table
-    as a dict (what ``table1.json`` holds)."""
+    sequence; ``map_frames``: build the maps from the first N frames (default all); ``report_only``: run
+    nothing, tabulate the runs already in ``out`` (missing ones left empty). Returns the table as a dict
+    (what ``table1.json`` holds)."""
     from slam_movable.io import open_dataset
 
     maps = maps or list(PAPER_PAIRS)
@@ -184,31 +187,41 @@ def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(m, s, METHODS[k]) for m, s in pairs for k in methods]
     results: dict[tuple[str, str, str], dict] = {}
+
+    def tabulate() -> dict:
+        table = build_table(pairs, methods, results)
+        table.update(command=command, date_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+                     data=str(data), frames=frames, map_frames=map_frames,
+                     methods={k: METHODS[k].label for k in methods},
+                     missing=[list(j) for j in ((m, s, k.key) for m, s, k in jobs) if j not in results])
+        write_table(out, table)
+        return table
+
     bar = tqdm(jobs, desc="table1", unit=" run", disable=not progress, dynamic_ncols=True)
     for map_seq, seq, method in bar:
         run_dir = out / "runs" / f"map{map_seq}" / f"seq{seq}" / method.key
         bar.set_postfix_str(f"map {map_seq} seq {seq} {method.key}")
         m = _cached(run_dir / "metrics.json", frames)
-        if m is None:
+        if m is None and not report_only:
             map_path = ensure_map(data, map_seq, method.filter_mode, out, cfg, map_frames)
             m = run_one(data, map_path, seq, method, run_dir, cfg, frames)
             bar.write(f"map {map_seq} seq {seq} {method.key:9s}: 1st_r {m['first_reloc']}, "
                       f"#_r {m['n_reloc']}, MAE {_fmt(m['mae_online'])} m, {m['fps']:.1f} fps")
-        results[(map_seq, seq, method.key)] = m
+            results[(map_seq, seq, method.key)] = m
+            tabulate()
+        elif m is not None:
+            results[(map_seq, seq, method.key)] = m
     bar.close()
-    table = build_table(pairs, methods, results)
-    table.update(command=command, date_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-                 data=str(data), frames=frames, map_frames=map_frames,
-                 methods={k: METHODS[k].label for k in methods})
-    write_table(out, table)
-    return table
+    return tabulate()
 
 
 def _row(m: dict | None) -> dict:
     if m is None:
         return {}
     return {"first_reloc": m.get("first_reloc"), "n_reloc": m.get("n_reloc"), "mae": m.get("mae_online"),
-            "mae_final": m.get("mae_final"), "frames": m.get("frames"), "n_overlap": m.get("n_overlap"),
+            "mae_final": m.get("mae_final"),
+            "mae_after_first_reloc": m.get("mae_online_after_first_reloc"), "frames": m.get("frames"),
+            "n_overlap": m.get("n_overlap"),
             "fps": m.get("fps")}
 
 
@@ -291,6 +304,8 @@ def markdown(table: dict) -> str:
         if imp and "odometry" in methods:
             row.append(_pct(mean["improvement_vs_odometry_pct"]))
         lines.append("| " + " | ".join(row) + " |")
+    if table.get("missing"):
+        lines += ["", "Not run (yet): " + ", ".join(f"map {m} seq {s} {k}" for m, s, k in table["missing"])]
     lines += ["", "Mean rows: mean MAE over the map's sequences; improvements = mean of the per-sequence "
               "improvements. The oracle rows use the ground-truth labels as the filter: an upper bound "
               "for the learned filter, not a method of the paper.", ""]
@@ -303,7 +318,8 @@ def write_table(out: Path, table: dict) -> None:
     methods = table["method_keys"]
     fields = ["map", "sequence"]
     for k in methods:
-        fields += [f"{k}_first_reloc", f"{k}_n_reloc", f"{k}_mae", f"{k}_mae_final", f"{k}_frames"]
+        fields += [f"{k}_first_reloc", f"{k}_n_reloc", f"{k}_mae", f"{k}_mae_final",
+                   f"{k}_mae_after_first_reloc", f"{k}_frames"]
     fields += ["improvement_vs_full_pct", "improvement_vs_odometry_pct"]
     with (out / "table1.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=fields)
@@ -316,6 +332,7 @@ def write_table(out: Path, table: dict) -> None:
                 c = r.get(k, {})
                 flat.update({f"{k}_first_reloc": c.get("first_reloc"), f"{k}_n_reloc": c.get("n_reloc"),
                              f"{k}_mae": c.get("mae"), f"{k}_mae_final": c.get("mae_final"),
+                             f"{k}_mae_after_first_reloc": c.get("mae_after_first_reloc"),
                              f"{k}_frames": c.get("frames")})
             w.writerow(flat)
     plot_table(out / "table1_mae.png", table)
@@ -382,8 +399,10 @@ def map_extension(data: Path, out: Path, cfg: Config, sequences: list[str], fram
              f"Date: {table['date_utc']}", "", f"Sequences {', '.join(sequences)}; frames per sequence: "
              f"{frames or 'all'}. Fitness = mean squared distance (m^2) of the composed trajectories to "
              "the ground truth after ICP alignment (paper: 0.26 unfiltered, 0.13 filtered).", "",
-             "| method | fitness (m^2) |", "|---|---|"]
-    lines += [f"| {EXTENSION_METHODS[f]} | {_fmt(results[f]['fitness'], '.4f')} |" for f in filters]
+             "| method | fitness (m^2) | keyframe MAE per session (m) |", "|---|---|---|"]
+    for f in filters:
+        per = ", ".join(f"{s['sequence']}: {_fmt(s.get('mae'))}" for s in results[f]["sessions"])
+        lines.append(f"| {EXTENSION_METHODS[f]} | {_fmt(results[f]['fitness'], '.4f')} | {per} |")
     lines += ["", f"Improvement filtered vs unfiltered: {_pct(table['improvement_pct'])}", ""]
     (out / "map_extension.md").write_text("\n".join(lines))
     (out / "map_extension.json").write_text(json.dumps(table, indent=2, default=str))

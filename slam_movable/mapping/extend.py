@@ -16,6 +16,7 @@ odometry and prior factors with keyframe indices within their session, as ``buil
 
 from __future__ import annotations
 
+import csv
 import itertools
 import json
 import logging
@@ -115,9 +116,10 @@ def _pose3(a: np.ndarray) -> gtsam.Pose3:
 
 def map_session_factors(store: MapStore, cfg: Config, anchored: SessionInfo | None
                         ) -> tuple[dict[int, np.ndarray], gtsam.NonlinearFactorGraph, dict[str, int]]:
-    """Every keyframe of ``store`` as (gtsam key -> stored pose) and the factors that tie them: the
-    ``anchored`` session by its stored priors (or, without any, a prior on its first keyframe), every
-    session by its stored odometry, every later session also by its GPS fixes (every
+    """Every keyframe of ``store`` as (gtsam key -> stored pose) and the factors that tie them. A session
+    with stored priors (a DGPS GT-Map) is held by them; the ``anchored`` session without priors gets one
+    on its first keyframe; every session keeps its stored odometry (or, without any, its stored poses
+    chained with the fallback odometry noise); every session without priors also its GPS fixes (every
     ``graph.gps.min_spacing_m``, robust) and its stored map matches (robust). Returns also the counts."""
     from slam_movable.graph.backend import GraphBackend, _robust
 
@@ -126,22 +128,26 @@ def map_session_factors(store: MapStore, cfg: Config, anchored: SessionInfo | No
     values: dict[int, np.ndarray] = {}
     graph = gtsam.NonlinearFactorGraph()
     counts = {"prior": 0, "odometry": 0, "gps": 0, "map_match": 0}
-    for s in store.sessions():
-        kfs = store.keyframes(s.id)
-        for k in kfs:
+    infos = store.sessions()
+    kf_of = {s.id: store.keyframes(s.id) for s in infos}
+    for s in infos:
+        for k in kf_of[s.id]:
             values[gtsam.symbol(s.letter, k.idx)] = k.pose
-        is_anchor = anchored is not None and s.id == anchored.id
+    fallback = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(g.odometry.fallback_sigmas))
+    for s in infos:
+        kfs = kf_of[s.id]
         facs = store.factors(s.id)
         priors = [f for f in facs if f.type == "prior"]
-        if is_anchor:
-            for f in priors:
-                graph.add(gtsam.PriorFactorPose3(gtsam.symbol(s.letter, f.key1), _pose3(f.measurement),
-                                                 gtsam.noiseModel.Diagonal.Sigmas(f.noise)))
-                counts["prior"] += 1
-            if not priors and kfs:
-                graph.add(gtsam.PriorFactorPose3(gtsam.symbol(s.letter, kfs[0].idx), _pose3(kfs[0].pose),
-                                                 gtsam.noiseModel.Diagonal.Sigmas(np.asarray(g.prior.map_sigmas))))
-                counts["prior"] += 1
+        for f in priors:
+            graph.add(gtsam.PriorFactorPose3(gtsam.symbol(s.letter, f.key1), _pose3(f.measurement),
+                                             gtsam.noiseModel.Diagonal.Sigmas(f.noise)))
+            counts["prior"] += 1
+        if priors:
+            continue  # ground truth: its priors hold it
+        if anchored is not None and s.id == anchored.id and kfs:
+            graph.add(gtsam.PriorFactorPose3(gtsam.symbol(s.letter, kfs[0].idx), _pose3(kfs[0].pose),
+                                             gtsam.noiseModel.Diagonal.Sigmas(np.asarray(g.prior.map_sigmas))))
+            counts["prior"] += 1
         have_odo = set()
         for f in facs:
             if f.type == "odometry" and f.key2 is not None:
@@ -151,38 +157,29 @@ def map_session_factors(store: MapStore, cfg: Config, anchored: SessionInfo | No
                                                    noise))
                 have_odo.add(f.key2)
                 counts["odometry"] += 1
-            elif f.type == "map_match" and f.key2 is not None and not is_anchor:
+            elif f.type == "map_match" and f.key2 is not None and f.key1 in values and f.key2 in values:
                 noise = _robust(g.map_match.robust, g.map_match.robust_k,
                                 gtsam.noiseModel.Diagonal.Sigmas(f.noise))
                 graph.add(gtsam.BetweenFactorPose3(f.key1, f.key2, _pose3(f.measurement[:16]), noise))
                 counts["map_match"] += 1
-        if not is_anchor and not priors:
-            # a session without odometry factors (a GT-Map that is not the anchor): chain its stored poses
-            fallback = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(g.odometry.fallback_sigmas))
-            for a, b in itertools.pairwise(kfs):
-                if b.idx not in have_odo:
-                    graph.add(gtsam.BetweenFactorPose3(gtsam.symbol(s.letter, a.idx),
-                                                       gtsam.symbol(s.letter, b.idx),
-                                                       _pose3(invert(a.pose) @ b.pose), fallback))
-                    counts["odometry"] += 1
-            last = None
-            for k in kfs:
-                if k.gps is None or not np.all(np.isfinite(k.gps)):
-                    continue
-                if last is not None and np.hypot(*(k.gps[:2] - last)) < g.gps.min_spacing_m:
-                    continue
-                cov = k.gps[3:].reshape(3, 3).copy()
-                cov[2, 2] = max(cov[2, 2], g.gps.min_vertical_sigma_m ** 2)
-                noise = _robust(g.gps.robust, g.gps.robust_k, gtsam.noiseModel.Gaussian.Covariance(cov))
-                graph.add(gtsam.GPSFactor(gtsam.symbol(s.letter, k.idx), gtsam.Point3(*k.gps[:3]), noise))
-                last = k.gps[:2].copy()
-                counts["gps"] += 1
-        elif not is_anchor and priors:
-            # a second GT-Map session: its own priors hold it (it is ground truth too)
-            for f in priors:
-                graph.add(gtsam.PriorFactorPose3(gtsam.symbol(s.letter, f.key1), _pose3(f.measurement),
-                                                 gtsam.noiseModel.Diagonal.Sigmas(f.noise)))
-                counts["prior"] += 1
+        for a, b in itertools.pairwise(kfs):
+            if b.idx not in have_odo:
+                graph.add(gtsam.BetweenFactorPose3(gtsam.symbol(s.letter, a.idx),
+                                                   gtsam.symbol(s.letter, b.idx),
+                                                   _pose3(invert(a.pose) @ b.pose), fallback))
+                counts["odometry"] += 1
+        last = None
+        for k in kfs:
+            if k.gps is None or not np.all(np.isfinite(k.gps)):
+                continue
+            if last is not None and np.hypot(*(k.gps[:2] - last)) < g.gps.min_spacing_m:
+                continue
+            cov = k.gps[3:].reshape(3, 3).copy()
+            cov[2, 2] = max(cov[2, 2], g.gps.min_vertical_sigma_m ** 2)
+            noise = _robust(g.gps.robust, g.gps.robust_k, gtsam.noiseModel.Gaussian.Covariance(cov))
+            graph.add(gtsam.GPSFactor(gtsam.symbol(s.letter, k.idx), gtsam.Point3(*k.gps[:3]), noise))
+            last = k.gps[:2].copy()
+            counts["gps"] += 1
     return values, graph, counts
 
 
@@ -203,10 +200,11 @@ class _Kept:
 
 
 def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, session: str,
-                   show_progress: bool = True, front_end=None):
+                   show_progress: bool = True, front_end=None, joint: bool = True):
     """Localize ``dataset`` in every session of ``store`` with the earlier sessions as free variables of
     the same iSAM2 graph, then write it as session ``session`` (our poses) and rewrite the earlier
-    sessions' poses, all in one transaction. Returns (SessionMetrics-ready dict, LocalizationResult)."""
+    sessions' poses, all in one transaction. ``joint=False`` (ablation): the map is held by tight priors
+    as in ``localize`` and not rewritten. Returns (info dict, LocalizationResult)."""
     from slam_movable.pipeline import (
         FrameRecord,
         FrontEnd,
@@ -230,8 +228,10 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
     fe = front_end or FrontEnd.build(cfg, filter_mode)
     clock, t0 = StageClock(), time.perf_counter()
     loc = Localizer(cfg, prior)
-    values, factors, counts = map_session_factors(store, cfg, infos[0])
-    loc.graph.add_map_session(values, factors)
+    counts: dict[str, int] = {}
+    if joint:
+        values, factors, counts = map_session_factors(store, cfg, infos[0])
+        loc.graph.add_map_session(values, factors)
     records: list[FrameRecord] = []
     matches: list[dict] = []
     kept: list[_Kept] = []
@@ -277,7 +277,7 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
         raise DataError(f"{getattr(dataset, 'path', '')}: no usable frame to add as session '{session}'")
     # our final (smoothed) estimate of the kept frames; the earlier sessions as re-optimised
     poses = [res.final.poses[k.frame_pos] for k in kept]
-    map_est = loc.graph.map_estimates() if loc.localized else {}
+    map_est = loc.graph.map_estimates() if loc.localized and joint else {}
     with store.session_writer(session, day=None, sensor=cfg.sensor.name, config_hash=config_hash(cfg),
                               pose_source="extension", source=str(getattr(dataset, "path", ""))) as w:
         if w.letter != loc.graph.letter:
@@ -370,19 +370,28 @@ def map_fitness(store: MapStore) -> dict:
     Tc = kabsch(E, G)  # the same with known correspondences (rows match by keyframe)
     corr = float(np.mean(np.sum((E @ Tc[:3, :3].T + Tc[:3, 3] - G) ** 2, axis=1)))
     raw = float(np.mean(np.sum((E - G) ** 2, axis=1)))
+    # the same over the sessions whose poses are estimated (a GT-Map session scores 0 by construction)
+    infos = {s.name: s for s in store.sessions()}
+    own = [(e.positions, g.positions) for n, (e, g) in trajs.items()
+           if g is not None and len(e) and infos[n].pose_source != "dgps"]
+    fit_own = extension_fitness(np.vstack([o[0] for o in own]), np.vstack([o[1] for o in own]))[0] \
+        if own else None
     return {"fitness": fit, "fitness_corresponding": corr, "mse_unaligned": raw,
-            "alignment_T_gt_est": T.tolist(), "mae_per_session": per, "keyframes": len(E)}
+            "fitness_estimated_sessions": fit_own, "alignment_T_gt_est": T.tolist(), "mae_per_session": per,
+            "keyframes": len(E)}
 
 
 # ======================================================================================== the command
 def extend_map(dataset_root: Path, sequences: list[str], store_path: Path, cfg: Config, filter_mode: str,
-               frames: int | None = None, out: Path | None = None, progress: bool = True) -> ExtensionResult:
+               frames: int | None = None, out: Path | None = None, progress: bool = True,
+               joint: bool = True) -> ExtensionResult:
     """Map ``sequences[0]`` (skipped when the map already holds a session of that sequence; an existing
     map file is extended as it is), then add each next sequence as a new session localized in, and
     jointly optimised with, the map so far. ``frames`` caps the frames of each sequence (a section, as
     in the paper). With ``out``, writes metrics.json, per-session TUM trajectories (stored keyframes,
     ``<session>.tum``, with ``<session>_gt.tum``), the localization trajectories of each added day and
-    ``map_extension.png`` (composed trajectories vs ground truth, the paper's Fig. 5)."""
+    ``map_extension.png`` (composed trajectories vs ground truth, the paper's Fig. 5). ``joint=False`` is
+    the ablation where earlier sessions are held by tight priors (``localize``) and never rewritten."""
     from slam_movable.pipeline import FrontEnd, build_map
 
     if not sequences:
@@ -412,7 +421,7 @@ def extend_map(dataset_root: Path, sequences: list[str], store_path: Path, cfg: 
                                                    seconds=time.perf_counter() - t0))
                     continue
                 info, res = extend_session(ds, store, cfg, filter_mode, name, show_progress=progress,
-                                           front_end=fe if n == 0 else fe_factory())
+                                           front_end=fe if n == 0 else fe_factory(), joint=joint)
                 from slam_movable.eval.metrics import localization_metrics
 
                 acc = np.array([r.accepted for r in res.records], dtype=bool)
@@ -430,11 +439,17 @@ def extend_map(dataset_root: Path, sequences: list[str], store_path: Path, cfg: 
             trajs = session_trajectories(store) if out is not None else {}
     except BaseException:
         if created and store_path.exists():
-            store_path.unlink()
+            with MapStore(store_path) as store:
+                empty = not store.sessions()
+            if empty:  # nothing of ours made it in; completed sessions are kept
+                store_path.unlink()
         raise
     metrics = {"fitness": fit["fitness"], "fitness_corresponding": fit.get("fitness_corresponding"),
-               "mse_unaligned": fit.get("mse_unaligned"), "alignment_T_gt_est": fit.get("alignment_T_gt_est"),
-               "filter": filter_mode, "sequences": sequences, "frames_cap": frames, "map": str(store_path),
+               "mse_unaligned": fit.get("mse_unaligned"),
+               "fitness_estimated_sessions": fit.get("fitness_estimated_sessions"),
+               "alignment_T_gt_est": fit.get("alignment_T_gt_est"),
+               "filter": filter_mode, "joint": joint, "sequences": sequences, "frames_cap": frames,
+               "map": str(store_path),
                "dataset": str(dataset_root), "seconds": time.perf_counter() - t_all,
                "sessions": [asdict(s) for s in sessions]}
     result = ExtensionResult(fit["fitness"], sessions, store_path, filter_mode, metrics)
@@ -456,6 +471,13 @@ def write_extension_run(out: Path, result: ExtensionResult, trajs: dict, runs: d
     for name, res in runs.items():
         write_tum(out / f"{name}_online.tum", res.online)
         write_tum(out / f"{name}_final.tum", res.final)
+        if res.groundtruth is not None:
+            write_tum(out / f"{name}_frames_gt.tum", res.groundtruth)
+        with (out / f"{name}_relocalization.csv").open("w", newline="") as fh:
+            cols = ["frame", "accepted", "fitness", "map_keyframe", "kind", "fitness_ok", "overlap", "icp_ms"]
+            w = csv.DictWriter(fh, fieldnames=cols)
+            w.writeheader()
+            w.writerows(res.matches)
     (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2, default=float))
     plot_extension(out / "map_extension.png", trajs, result)
 
