@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from slam_movable.cli.cmd_map import write_run
 from slam_movable.config import load_config
+from slam_movable.eval.run_folder import write_run
 from slam_movable.io import open_dataset
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore

@@ -46,7 +46,7 @@ def demo(
 ) -> None:
     """Simulate two days of the parking lot, build a map on day 1, re-localize day 2 with and without
     the learned movable filter, and print the paper's metrics (1st_r, #_r, MAE)."""
-    from slam_movable.cli.cmd_map import write_run
+    from slam_movable.eval.run_folder import write_run
     from slam_movable.io import open_dataset
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore

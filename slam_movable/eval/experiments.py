@@ -129,7 +129,7 @@ def ensure_map(data: Path, map_seq: str, filter_mode: str, out: Path, cfg: Confi
 def run_one(data: Path, map_path: Path, seq: str, method: Method, run_dir: Path, cfg: Config,
             frames: int | None) -> dict:
     """Localize ``seq`` in ``map_path`` with ``method``; writes the run folder, returns its metrics."""
-    from slam_movable.cli.cmd_map import write_run
+    from slam_movable.eval.run_folder import write_run
     from slam_movable.io import open_dataset
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore
