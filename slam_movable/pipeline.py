@@ -370,7 +370,31 @@ def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: st
     loc = Localizer(cfg, prior_map, reloc=reloc)
     records: list[FrameRecord] = []
     matches: list[dict] = []
-    for frame in progress(dataset, show_progress, "localize"):
+    for _ in localization_steps(dataset, fe, loc, clock, records, matches, show_progress, "localize"):
+        pass
+    return finish_localization(records, matches, loc, prior_map, clock, time.perf_counter() - t0)
+
+
+@dataclass
+class LocalizedFrame:
+    """One processed frame of the localization loop, for callers that keep more than the records."""
+
+    frame: Frame
+    static: Frame
+    features: FeatureSet
+    step: OdometryResult
+    gps: tuple[np.ndarray, np.ndarray] | None
+    match: Match | None
+    accepted: bool
+
+
+def localization_steps(dataset: Dataset, fe: FrontEnd, loc: Localizer, clock: StageClock,
+                       records: list[FrameRecord], matches: list[dict], show_progress: bool,
+                       label: str) -> Iterator[LocalizedFrame]:
+    """The per-frame loop of the paper's localization (filter, features, odometry, GPS, map match,
+    graph update). Appends one :class:`FrameRecord` per frame to ``records`` and one row per match
+    attempt to ``matches``; yields every frame that was not emptied by the filter."""
+    for frame in progress(dataset, show_progress, label):
         with clock("filter"):
             static = fe.movable_filter(frame).static
         if len(static) == 0:
@@ -381,11 +405,12 @@ def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: st
             features = fe.extractor(fe.odometry.deskew(static))
         with clock("odometry"):
             step = fe.odometry.register(features)
+        fix = gps_enu(frame, dataset)
         with clock("graph"):
             loc.add_odometry(step, fe.odometry.pose)
-            loc.add_gps(frame.stamp, gps_enu(frame, dataset), fe.odometry.pose)
+            loc.add_gps(frame.stamp, fix, fe.odometry.pose)
         with clock("matching"):
-            match = loc.match(match_source(features, cfg), frame.stamp)
+            match = loc.match(match_source(features, loc.cfg), frame.stamp)
         with clock("graph"):
             accepted = loc.add_map_match(match)
             loc.update()
@@ -393,7 +418,7 @@ def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: st
         records.append(FrameRecord(frame.index, frame.stamp, online, key, offset, frame.gt_pose, accepted))
         if match is not None:
             matches.append(match_row(frame.index, match, accepted))
-    return finish_localization(records, matches, loc, prior_map, clock, time.perf_counter() - t0)
+        yield LocalizedFrame(frame, static, features, step, fix, match, accepted)
 
 
 def match_source(features: FeatureSet, cfg: Config) -> np.ndarray:

@@ -212,13 +212,8 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
         StageClock,
         config_hash,
         finish_localization,
-        gps_enu,
+        localization_steps,
         map_clouds,
-        match_row,
-        match_source,
-        progress,
-        skipped_record,
-        warn_empty,
     )
 
     infos = store.sessions()
@@ -238,30 +233,9 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
     cov_since = np.zeros((6, 6))
     last_T: np.ndarray | None = None
     kd, ka = cfg.mapping.keyframe_distance_m, cfg.mapping.keyframe_angle_rad
-    for frame in progress(dataset, show_progress, f"extend {session}"):
-        with clock("filter"):
-            static = fe.movable_filter(frame).static
-        if len(static) == 0:
-            warn_empty(frame)
-            records.append(skipped_record(frame, records, loc))
-            continue
-        with clock("features"):
-            features = fe.extractor(fe.odometry.deskew(static))
-        with clock("odometry"):
-            step = fe.odometry.register(features)
-        fix = gps_enu(frame, dataset)
-        with clock("graph"):
-            loc.add_odometry(step, fe.odometry.pose)
-            loc.add_gps(frame.stamp, fix, fe.odometry.pose)
-        with clock("matching"):
-            match = loc.match(match_source(features, cfg), frame.stamp)
-        with clock("graph"):
-            accepted = loc.add_map_match(match)
-            loc.update()
-        online, key, offset = loc.pose(fe.odometry.pose)
-        records.append(FrameRecord(frame.index, frame.stamp, online, key, offset, frame.gt_pose, accepted))
-        if match is not None:
-            matches.append(match_row(frame.index, match, accepted))
+    for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress,
+                                 f"extend {session}"):
+        frame, step, match, accepted = lf.frame, lf.step, lf.match, lf.accepted
         cov_since = cov_since + (step.covariance if np.all(np.isfinite(step.covariance)) else 0.0)
         T = fe.odometry.pose.copy()
         if last_T is not None:  # keyframe rule of build-map, on our odometry (1 m / 0.2 rad)
@@ -269,8 +243,9 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
             angle = float(np.arccos(np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
             if np.linalg.norm(d[:3, 3]) < kd and angle < ka:
                 continue
-        kept.append(_Kept(len(records) - 1, frame.index, frame.stamp, T, map_clouds(features, static, cfg),
-                          fix, frame.gt_pose, cov_since, match if accepted else None))
+        clouds = map_clouds(lf.features, lf.static, cfg)
+        kept.append(_Kept(len(records) - 1, frame.index, frame.stamp, T, clouds, lf.gps, frame.gt_pose,
+                          cov_since, match if accepted else None))
         cov_since, last_T = np.zeros((6, 6)), T
     res = finish_localization(records, matches, loc, prior, clock, time.perf_counter() - t0)
     if not kept:
