@@ -141,3 +141,13 @@ def load_text_table(path: Path, ncols: int | Sequence[int], what: str) -> np.nda
     if not rows:
         return np.zeros((0, widths[0]))
     return np.asarray(rows, dtype=np.float64)
+
+
+def frame_index(index: int, n: int, where: object) -> int:
+    """``index`` checked against ``n`` frames (negative counts from the end, as for lists); an
+    IndexError names ``where`` (the dataset's path) and the valid range."""
+    if index < 0:
+        index += n
+    if not 0 <= index < n:
+        raise IndexError(f"{where}: frame {index} out of range (0..{n - 1})")
+    return index

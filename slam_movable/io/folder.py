@@ -15,7 +15,14 @@ import numpy as np
 
 from slam_movable.errors import DataError
 from slam_movable.io.base import DatasetInfo
-from slam_movable.io.common import DEFAULT_PERIOD_S, check_stamps, finite_mask, load_text_table, read_bin_scan
+from slam_movable.io.common import (
+    DEFAULT_PERIOD_S,
+    check_stamps,
+    finite_mask,
+    frame_index,
+    load_text_table,
+    read_bin_scan,
+)
 from slam_movable.io.writers import read_pcd, read_ply
 from slam_movable.types import Frame
 
@@ -98,11 +105,7 @@ class ScanFolder:
             yield self[i]
 
     def __getitem__(self, index: int) -> Frame:
-        n = len(self)
-        if index < 0:
-            index += n
-        if not 0 <= index < n:
-            raise IndexError(f"{self.path}: frame {index} out of range (0..{n - 1})")
+        index = frame_index(index, len(self), self.path)
         path = self.files[index]
         source = f"{path} (frame {index})"
         points, times, rings = read_scan_file(path)

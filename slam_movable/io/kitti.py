@@ -33,6 +33,7 @@ from slam_movable.io.common import (
     assign_gps,
     check_stamps,
     finite_mask,
+    frame_index,
     frame_period,
     load_text_table,
     read_array,
@@ -262,11 +263,7 @@ class KittiOdometry:
             yield self[i]
 
     def __getitem__(self, index: int) -> Frame:
-        n = len(self)
-        if index < 0:
-            index += n
-        if not 0 <= index < n:
-            raise IndexError(f"{self.seq_dir}: frame {index} out of range (0..{n - 1})")
+        index = frame_index(index, len(self), self.seq_dir)
         scan_file = self._scans[index]
         name = self._names[index]
         points = read_bin_scan(scan_file)
@@ -450,11 +447,7 @@ class _KittiSequenceBase:
             yield self[i]
 
     def __getitem__(self, index: int) -> Frame:
-        n = len(self)
-        if index < 0:
-            index += n
-        if not 0 <= index < n:
-            raise IndexError(f"{self.path}: frame {index} out of range (0..{n - 1})")
+        index = frame_index(index, len(self), self.path)
         scan = self._scans[index]
         source = f"{scan} (frame {index})"
         points = read_bin_scan(scan)

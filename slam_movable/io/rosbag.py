@@ -30,7 +30,7 @@ import numpy as np
 from slam_movable.errors import DataError
 from slam_movable.geodesy import LocalENU
 from slam_movable.io.base import DatasetInfo
-from slam_movable.io.common import assign_gps, check_stamps, finite_mask, frame_period
+from slam_movable.io.common import assign_gps, check_stamps, finite_mask, frame_index, frame_period
 from slam_movable.types import Frame, GpsFix
 
 log = logging.getLogger("slam_movable.io")
@@ -310,11 +310,7 @@ class RosbagDataset:
         raise DataError(f"{self._source(index)}: message vanished from the bag since it was indexed")
 
     def __getitem__(self, index: int) -> Frame:
-        n = len(self)
-        if index < 0:
-            index += n
-        if not 0 <= index < n:
-            raise IndexError(f"{self._bag_path}: frame {index} out of range (0..{n - 1})")
+        index = frame_index(index, len(self), self._bag_path)
         return self._frame(index, self._message(index))
 
     def _ensure_layout(self, index: int, msg) -> CloudLayout:
