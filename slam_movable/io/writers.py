@@ -151,6 +151,11 @@ def write_ply(path: Path | str, points: np.ndarray, fields: dict[str, np.ndarray
     for name in rec.dtype.names:
         header.append(f"property {_PLY_NAMES[rec.dtype[name].str[1:]]} {name}")
     header.append("end_header")
+    _write_cloud(path, header, rec, binary)
+
+
+def _write_cloud(path: Path, header: list[str], rec: np.ndarray, binary: bool) -> None:
+    """Write a PLY/PCD text header, then the records as binary or ASCII rows."""
     with path.open("wb") as fh:
         fh.write(("\n".join(header) + "\n").encode("ascii"))
         if binary:
@@ -226,12 +231,7 @@ def write_pcd(path: Path | str, points: np.ndarray, fields: dict[str, np.ndarray
               "SIZE " + " ".join(sizes), "TYPE " + " ".join(types), "COUNT " + " ".join("1" for _ in names),
               f"WIDTH {len(rec)}", "HEIGHT 1", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {len(rec)}",
               "DATA binary" if binary else "DATA ascii"]
-    with path.open("wb") as fh:
-        fh.write(("\n".join(header) + "\n").encode("ascii"))
-        if binary:
-            fh.write(rec.tobytes())
-        else:
-            _write_ascii(fh, rec)
+    _write_cloud(path, header, rec, binary)
 
 
 def read_pcd(path: Path | str) -> dict[str, np.ndarray]:

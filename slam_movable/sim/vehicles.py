@@ -195,17 +195,24 @@ def person(rng: np.random.Generator) -> ObjectModel:
     return ObjectModel("person", sk.PERSON, concat(parts))
 
 
+def _bike_frame(label: int, refl: float, r: float) -> list:
+    """Wheels, top tube, seat tube and handlebar of a bicycle (wheel radius ``r`` m), all ``label``."""
+    return [
+        cylinder((0.52, 0, r), r, 0.04, label, TYRE, sides=12, axis="y"),
+        cylinder((-0.52, 0, r), r, 0.04, label, TYRE, sides=12, axis="y"),
+        box((0.0, 0, 0.62), (1.0, 0.05, 0.05), label, refl),
+        box((0.25, 0, 0.5), (0.05, 0.05, 0.35), label, refl),
+        box((0.48, 0, 0.95), (0.05, 0.55, 0.04), label, refl),  # handlebar
+    ]
+
+
 def cyclist(rng: np.random.Generator) -> ObjectModel:
     """Bicycle with rider (all labelled bicyclist, as SemanticKITTI does for ridden bikes)."""
     s = rng.uniform(0.92, 1.08)
     r = 0.34
     frame_refl = rng.uniform(0.2, 0.8)
     parts = [
-        cylinder((0.52, 0, r), r, 0.04, sk.BICYCLIST, TYRE, sides=12, axis="y"),
-        cylinder((-0.52, 0, r), r, 0.04, sk.BICYCLIST, TYRE, sides=12, axis="y"),
-        box((0.0, 0, 0.62), (1.0, 0.05, 0.05), sk.BICYCLIST, frame_refl),
-        box((0.25, 0, 0.5), (0.05, 0.05, 0.35), sk.BICYCLIST, frame_refl),
-        box((0.48, 0, 0.95), (0.05, 0.55, 0.04), sk.BICYCLIST, frame_refl),  # handlebar
+        *_bike_frame(sk.BICYCLIST, frame_refl, r),
         box((-0.15, 0, 0.9 * s), (0.22, 0.14, 0.42 * s), sk.BICYCLIST, rng.uniform(0.1, 0.6)),  # legs
         box((0.05, 0, 1.3 * s), (0.45 * s, 0.4 * s, 0.22 * s), sk.BICYCLIST, rng.uniform(0.1, 0.8)),
         ellipsoid((0.3 * s, 0, 1.55 * s), (0.11, 0.1, 0.13), sk.BICYCLIST, 0.45, rings=4, segments=6),
@@ -218,12 +225,8 @@ def bicycle(rng: np.random.Generator) -> ObjectModel:
     r = 0.34
     refl = rng.uniform(0.2, 0.8)
     parts = [
-        cylinder((0.52, 0, r), r, 0.04, sk.BICYCLE, TYRE, sides=12, axis="y"),
-        cylinder((-0.52, 0, r), r, 0.04, sk.BICYCLE, TYRE, sides=12, axis="y"),
-        box((0.0, 0, 0.62), (1.0, 0.05, 0.05), sk.BICYCLE, refl),
-        box((0.25, 0, 0.5), (0.05, 0.05, 0.35), sk.BICYCLE, refl),
+        *_bike_frame(sk.BICYCLE, refl, r),
         box((-0.2, 0, 0.85), (0.22, 0.1, 0.05), sk.BICYCLE, 0.1),  # saddle
-        box((0.48, 0, 0.95), (0.05, 0.55, 0.04), sk.BICYCLE, refl),
     ]
     return ObjectModel("bicycle", sk.BICYCLE, concat(parts))
 
