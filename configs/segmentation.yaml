@@ -9,6 +9,7 @@ bev_mode: full
 # at 0.2 m cells reaches 3D IoU 0.950 on them (0.1 m: 0.967, 0.25 m: 0.946); net 8 ms vs 37 ms at 0.1 m.
 full_bev_range_m: 40.0
 full_bev_cell_m: 0.2
+bev_inference_range_m: 40.0  # the net is fully convolutional: inference may span another extent
 bev_z_scale_m: 2.0           # heights stored as (z + sensor mount height) / 2.0: ground ~0, car roof ~0.8
 fv_range_scale_m: 50.0       # FV range channel = range / 50 m
 ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of points off the table = foreign sensor
@@ -28,6 +29,11 @@ class_weight_cap_bev: 1000.0
 # halving schedule is the paper's scaled to this budget (halve after 37.5 %, then every 12.5 %).
 fv_iterations: 2000
 bev_iterations: 2000
+# Second phase: a warm restart from the phase-1 weights (fresh Adam, the same halving schedule scaled to
+# this budget, starting at finetune_learning_rate). Phase 1's validation IoU was still rising at 2000.
+fv_finetune_iterations: 3000
+bev_finetune_iterations: 3000
+finetune_learning_rate: 5.0e-4
 fv_crop_width: 256           # random 64 x 256 crops (46 deg) for training; inference runs on the full width
 bev_crop: 160                # random 160 x 160 crops (32 m) for training; inference runs on the full grid
 val_fraction: 0.1            # validation = the last 10 % of each training sequence's frames
@@ -41,6 +47,9 @@ device: auto                 # cuda when present, else cpu
 # (OpenMP threads spin-waiting for each other when another job holds a core: FV 257 vs 45 ms, BEV 99 vs
 # 29 ms at 21:15 UTC, load ~5; whole filter 137 vs 566 ms at 21:17); the pipeline shares the process.
 num_threads: 1
+# Inference: the BEV branch (projection, net, read-back) runs in a worker thread beside the front-view
+# branch, one torch thread each: on 2 cores the views cost about the slower branch, not the sum.
+parallel_views: true
 
 # Fusion.
 # A point joins clustering when its fused score 0.2 p_bev + 0.1 p_fv reaches this (max 0.3; 0.15 = both

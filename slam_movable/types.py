@@ -170,6 +170,19 @@ class OdometryResult:
 # Poses
 # --------------------------------------------------------------------------------------------
 
+def finite_rows(a: np.ndarray) -> np.ndarray:
+    """bool (N,): rows of an (N, K) array whose every entry is finite. Column by column, because
+    ``np.isfinite(a).all(axis=1)`` on a narrow array is about 20x slower (numpy reduces short rows
+    one by one)."""
+    a = np.asarray(a)
+    if a.ndim != 2:
+        raise ValueError(f"finite_rows: expected an (N, K) array, got shape {a.shape}")
+    ok = np.ones(len(a), dtype=bool)
+    for k in range(a.shape[1]):
+        ok &= np.isfinite(a[:, k])
+    return ok
+
+
 def make_pose(R: np.ndarray | None = None, t: Sequence[float] | np.ndarray | None = None) -> np.ndarray:
     T = np.eye(4)
     if R is not None:

@@ -3,11 +3,18 @@ probability vs 0.13, 10 cm removal) on a cast scene with a car, a wall and a pol
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from slam_movable import labels as sk
 from slam_movable.config import default_config
 from slam_movable.errors import ConfigError, DataError
-from slam_movable.segmentation.filter import MovableFilter, euclidean_clusters, fuse_scores, select_movable
+from slam_movable.segmentation.filter import (
+    MovableFilter,
+    euclidean_clusters,
+    fuse_scores,
+    select_movable,
+    within_radius,
+)
 from slam_movable.segmentation.toy import ToyBox, ToyCylinder, toy_frame
 
 
@@ -88,3 +95,21 @@ def test_fuse_scores_single_view_and_clusters():
     xyz = np.array([[0, 0, 0], [0.3, 0, 0], [0.6, 0, 0], [5, 5, 5], [5.2, 5, 5]], float)
     lab = euclidean_clusters(xyz, 0.5)
     assert lab[0] == lab[1] == lab[2] and lab[3] == lab[4] and lab[0] != lab[3]
+
+
+def test_within_radius_matches_brute_force():
+    rng = np.random.default_rng(5)
+    # Dense clumps (objects) plus scattered points, with some exactly on the seeds' box border.
+    pts = np.concatenate([rng.normal((5.0, 2.0, 0.0), 0.3, (3000, 3)), rng.uniform(-20, 20, (5000, 3)),
+                          rng.normal((-8.0, 7.0, 1.0), 0.05, (800, 3))]).astype(np.float32)
+    seeds = np.zeros(len(pts), dtype=bool)
+    seeds[:1500] = True
+    seeds[-400:] = True
+    for radius in (0.1, 0.25):
+        dist, _ = cKDTree(pts[seeds]).query(pts, k=1)
+        expect = dist <= radius
+        got = within_radius(pts, seeds, radius)
+        assert got[seeds].all()
+        assert (got == expect).all(), f"radius {radius}: {np.sum(got != expect)} points differ"
+        assert 0 < (got & ~seeds).sum() < (~seeds).sum()  # grows the seeds, but not to everything
+    assert not within_radius(pts, np.zeros(len(pts), dtype=bool), 0.1).any()

@@ -73,3 +73,22 @@ def test_foreign_sensor_gets_a_clear_error(cfg):
     frame = Frame(5, 0.5, np.column_stack([xyz, np.full(len(xyz), 0.3)]), source="vlp32.pcd")
     with pytest.raises(DataError, match=r"vlp32.pcd #5"):
         MovableFilter.from_config(cfg, "learned")(frame)
+
+
+def test_parallel_views_match_serial_and_bev_extent(cfg):
+    """The concurrent BEV branch gives the same probabilities as running the views one after the
+    other; a smaller BEV inference extent leaves the far points to the front view alone."""
+    frame = next(iter(sim_frames(cfg, [(UNSEEN_SEED, "03", 40)])))
+    par = MovableFilter.from_config(cfg.replace("segmentation", parallel_views=True), "learned")
+    ser = MovableFilter.from_config(cfg.replace("segmentation", parallel_views=False), "learned")
+    assert par.predictor._pool is not None and ser.predictor._pool is None
+    a, b = par(frame), ser(frame)
+    np.testing.assert_allclose(a.p_fv, b.p_fv, atol=1e-5, equal_nan=True)
+    np.testing.assert_allclose(a.p_bev, b.p_bev, atol=1e-5, equal_nan=True)
+    assert (a.removed == b.removed).all()
+    assert {"fv_net", "bev_net", "views", "fusion", "total"} <= set(a.timings_ms)
+    small = MovableFilter.from_config(cfg.replace("segmentation", bev_inference_range_m=20.0), "learned")
+    assert small.predictor.bev_grid.height == round(40.0 / small.predictor.bev_grid.cell_m)
+    c = small(frame)
+    far = np.max(np.abs(frame.xyz[:, :2]), axis=1) >= 20.0
+    assert far.any() and np.isnan(c.p_bev[far]).all() and np.isfinite(c.p_bev[~far]).mean() > 0.99

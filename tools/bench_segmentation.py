@@ -5,7 +5,8 @@
     .venv/bin/python tools/bench_segmentation.py fusion --val-of /work/data/segtrain/cache --weights DIR
 
 ``latency``: per-stage milliseconds of the learned filter (projection, FV net, BEV net, fusion) on
-real scans (``--data``) or cast toy scenes, with ``--threads`` torch threads (default: config, 2).
+real scans (``--data``) or cast toy scenes; the two views run concurrently as in the config
+(``parallel_views``), or one after the other with ``--serial`` on ``--threads`` torch threads.
 With no shipped/given weights it times freshly initialised nets of the configured size (the cost of a
 forward pass does not depend on the weights; the fusion time then does, so say which).
 ``grid``: the full-mode BEV extent / cell-size sweep behind ``configs/segmentation.yaml``: for each
@@ -13,8 +14,9 @@ forward pass does not depend on the weights; the fusion time then does, so say w
 BEV net could reach at that cell size (every point of a cell holding a movable point is called
 movable), and the BEV net's forward time.
 ``fusion``: the fusion choices of ``configs/segmentation.yaml`` (candidate score, cluster
-tolerance) swept on the *validation* frames of a training cache (``--val-of``; re-cast from the
-simulator), never on the benchmark world: 3D IoU, precision and recall for each setting.
+tolerance, BEV inference extent ``--bev-ranges``) swept on the *validation* frames of a training
+cache (``--val-of``; re-cast from the simulator), never on the benchmark world: 3D IoU, precision
+and recall for each setting.
 """
 
 from __future__ import annotations
@@ -81,8 +83,10 @@ def bench_latency(args, cfg) -> dict:
             save_checkpoint(tmp / getattr(cfg.segmentation, f"{view}_weights"), view, build_net(view, cfg),
                             grid, {"untrained": True})
         wdir = tmp
+    cfg = cfg.replace("segmentation", parallel_views=not args.serial)
     filt = MovableFilter.from_config(cfg, "learned", wdir)
-    torch.set_num_threads(args.threads)
+    if args.serial:  # parallel mode runs each view on one torch thread
+        torch.set_num_threads(args.threads)
     pred: DualViewPredictor = filt.predictor
     frames = load_frames(args, cfg)
     stages: dict[str, list[float]] = {}
@@ -94,7 +98,9 @@ def bench_latency(args, cfg) -> dict:
         cpu.append((time.process_time() - c0) * 1e3)
         for k, v in res.timings_ms.items():
             stages.setdefault(k, []).append(v)
-    out = {"weights": "untrained (random init)" if untrained else str(wdir), "threads": args.threads,
+    out = {"weights": "untrained (random init)" if untrained else str(wdir),
+           "views": "serial" if args.serial else "parallel (one torch thread per view)",
+           "threads": args.threads if args.serial else 2,
            "frames": len(frames), "points_mean": float(np.mean([len(f) for f in frames])),
            "fv_params": parameter_count(pred.fv_net), "bev_params": parameter_count(pred.bev_net),
            "fv_shape": [pred.fv_grid.height, pred.fv_grid.width],
@@ -149,30 +155,37 @@ def bench_fusion(args, cfg) -> dict:
     val = [val[i] for i in np.linspace(0, len(val) - 1, min(args.frames, len(val))).astype(int)]
     wdir = Path(args.weights) if args.weights else WEIGHTS_DIR
     seg = cfg.segmentation
-    pred = DualViewPredictor.load(cfg, wdir / seg.fv_weights, wdir / seg.bev_weights)
+    fv_file = args.fv or wdir / seg.fv_weights
+    bev_file = args.bev or wdir / seg.bev_weights
+    ranges = args.bev_ranges or [seg.bev_inference_range_m]
+    preds = {r: DualViewPredictor.load(cfg.replace("segmentation", bev_inference_range_m=r), fv_file,
+                                       bev_file) for r in ranges}
     fus = cfg.paper.fusion
-    cache = []
+    caches: dict[float, list] = {r: [] for r in ranges}
     for f in sim_frames(cfg, val):
-        p = pred.predict(f)
-        cache.append((f.xyz.copy(), ground_truth(f), p.p_fv, p.p_bev))
+        gt = ground_truth(f)
+        for r, pred in preds.items():
+            p = pred.predict(f)
+            caches[r].append((f.xyz.copy(), gt, p.p_fv, p.p_bev))
     rows = []
-    for cp in args.candidates:
-        for tol in args.tolerances:
-            c = np.zeros(3, np.int64)
-            for xyz, gt, pf, pb in cache:
-                score = fuse_scores(pf, pb, fus.fv_weight, fus.bev_weight)
-                cand = score >= cp
-                rem = select_movable(xyz, score, cand, tolerance=tol, min_points=fus.cluster_min_points,
-                                     threshold=fus.cluster_threshold, radius=fus.removal_radius_m)
-                c += [(rem & gt).sum(), (rem & ~gt).sum(), (~rem & gt).sum()]
-            tp, fp, fn = (int(v) for v in c)
-            rows.append({"candidate_score": cp, "cluster_tolerance_m": tol,
-                         "iou": tp / max(tp + fp + fn, 1), "precision": tp / max(tp + fp, 1),
-                         "recall": tp / max(tp + fn, 1)})
-            r = rows[-1]
-            print(f"cand {cp:.2f} tol {tol:.2f}: IoU {r['iou']:.4f} P {r['precision']:.4f} "
-                  f"R {r['recall']:.4f}", flush=True)
-    return {"frames": len(cache), "split": "validation of the training worlds", "rows": rows}
+    for (bev_range, cache), cp, tol in ((rc, cp, tol) for rc in caches.items() for cp in args.candidates
+                                        for tol in args.tolerances):
+        c = np.zeros(3, np.int64)
+        for xyz, gt, pf, pb in cache:
+            score = fuse_scores(pf, pb, fus.fv_weight, fus.bev_weight)
+            cand = score >= cp
+            rem = select_movable(xyz, score, cand, tolerance=tol, min_points=fus.cluster_min_points,
+                                 threshold=fus.cluster_threshold, radius=fus.removal_radius_m)
+            c += [(rem & gt).sum(), (rem & ~gt).sum(), (~rem & gt).sum()]
+        tp, fp, fn = (int(v) for v in c)
+        rows.append({"bev_range_m": bev_range, "candidate_score": cp, "cluster_tolerance_m": tol,
+                     "iou": tp / max(tp + fp + fn, 1), "precision": tp / max(tp + fp, 1),
+                     "recall": tp / max(tp + fn, 1)})
+        r = rows[-1]
+        print(f"BEV R {bev_range:4.1f} cand {cp:.2f} tol {tol:.2f}: IoU {r['iou']:.4f} "
+              f"P {r['precision']:.4f} R {r['recall']:.4f}", flush=True)
+    return {"frames": len(val), "split": "validation of the training worlds", "fv": str(fv_file),
+            "bev": str(bev_file), "rows": rows}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -186,9 +199,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--seed", type=int, default=None, help="cast frames of this (non-benchmark) sim world")
     ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--fv", type=Path, default=None, help="fusion: front-view weights file (else --weights)")
+    ap.add_argument("--bev", type=Path, default=None, help="fusion: BEV weights file (else --weights)")
+    ap.add_argument("--bev-ranges", type=float, nargs="+", default=None,
+                    help="fusion: full-mode BEV inference extents R to compare (default: the config's)")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--ranges", type=float, nargs="+", default=[24.0, 32.0, 40.0, 48.0])
     ap.add_argument("--cells", type=float, nargs="+", default=[0.1, 0.15, 0.2, 0.25])
+    ap.add_argument("--serial", action="store_true",
+                    help="latency: run the views one after the other on --threads torch threads")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     cfg = default_config()

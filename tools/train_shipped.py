@@ -10,6 +10,10 @@ Stages (``--stage`` runs one, ``all`` runs them in order, skipping what is alrea
    ``WORK/cache`` (validation = the last ``val_fraction`` of each sequence).
 2. ``fv`` / ``bev``: train each net (``slam_movable.segmentation.train``), weights in ``WORK/fv.pt`` /
    ``WORK/bev.pt`` (resumable from ``*.ckpt``), logs in ``WORK/train_*.log``.
+   ``fv_ft`` / ``bev_ft``: the second phase, a warm restart from those weights for
+   ``cfg.segmentation.{fv,bev}_finetune_iterations`` at ``finetune_learning_rate`` -> ``WORK/fv_ft.pt``
+   / ``WORK/bev_ft.pt`` (skipped when the budget is 0). The two views are independent: run them as
+   two processes (``--stage fv`` and ``--stage bev``, then ``--stage fv_ft`` / ``--stage bev_ft``).
 3. ``eval``: held-out evaluation of the learned filter on the benchmark world (``--bench``, default
    ``/work/data/bench`` if ready, else ``/work/data/bench_small``), every ``--eval-stride``-th frame of
    every sequence -> ``WORK/heldout.json``.
@@ -33,7 +37,14 @@ from slam_movable.segmentation.data import cache_frames
 from slam_movable.segmentation.filter import WEIGHTS_DIR
 from slam_movable.segmentation.simdata import plan_sim_frames, sim_frames
 
-STAGES = ("data", "fv", "bev", "eval", "ship")
+STAGES = ("data", "fv", "bev", "fv_ft", "bev_ft", "eval", "ship")
+
+
+def final_weights(cfg, work: Path, view: str) -> Path:
+    """The weights that ship: phase 2's when it has a budget, else phase 1's."""
+    if getattr(cfg.segmentation, f"{view}_finetune_iterations") > 0:
+        return work / f"{view}_ft.pt"
+    return work / f"{view}.pt"
 
 
 def stage_data(cfg, work: Path) -> Path:
@@ -81,30 +92,41 @@ def stage_data(cfg, work: Path) -> Path:
     return cache
 
 
-def stage_train(cfg, work: Path, view: str) -> dict:
+def stage_train(cfg, work: Path, view: str, phase2: bool = False) -> dict | None:
     import torch
 
     from slam_movable.segmentation.train import train_view
 
-    out = work / f"{view}.pt"
-    meta_file = work / f"{view}.json"
     seg = cfg.segmentation
-    if meta_file.is_file() and out.is_file() and not (work / f"{view}.pt.ckpt").is_file():
+    name = f"{view}_ft" if phase2 else view
+    budget = getattr(seg, f"{view}_finetune_iterations" if phase2 else f"{view}_iterations")
+    if budget <= 0:
+        print(f"{name}: no budget in the config, skipped")
+        return None
+    out = work / f"{name}.pt"
+    meta_file = work / f"{name}.json"
+    if meta_file.is_file() and out.is_file() and not (work / f"{name}.pt.ckpt").is_file():
         ck = torch.load(out, map_location="cpu", weights_only=True)
-        if (ck["meta"].get("iterations") == getattr(seg, f"{view}_iterations")
+        if (ck["meta"].get("iterations") == budget
                 and list(ck["arch"]["channels"]) == list(getattr(seg, f"{view}_channels"))):
-            print(f"{view} already trained: {out}")
+            print(f"{name} already trained: {out}")
             return json.loads(meta_file.read_text())
         raise SystemExit(f"{out}: trained with another budget or width than the config; remove it or pick "
                          f"another --work folder")
-    with open(work / f"train_{view}.log", "a") as log:
+    init = None
+    if phase2:
+        init = work / f"{view}.pt"
+        if not init.is_file() or (work / f"{view}.pt.ckpt").is_file():
+            raise SystemExit(f"{init}: phase 1 of {view} is not finished; run --stage {view} first")
+    with open(work / f"train_{name}.log", "a") as log:
         def say(msg: str) -> None:
             print(msg, flush=True)
             log.write(msg + "\n")
             log.flush()
 
-        meta = train_view(cfg, view, work / "cache", out, resume=True, log=say)
-    (work / f"{view}.pt.ckpt").unlink(missing_ok=True)
+        meta = train_view(cfg, view, work / "cache", out, iterations=budget, resume=True, log=say, init=init,
+                          lr0=seg.finetune_learning_rate if phase2 else None)
+    (work / f"{name}.pt.ckpt").unlink(missing_ok=True)
     return meta
 
 
@@ -122,7 +144,8 @@ def stage_eval(cfg, work: Path, bench: Path, stride: int) -> dict:
     manifest = json.loads((bench / "manifest.json").read_text())
     if manifest.get("seed") in cfg.segmentation.train_seeds:
         raise SystemExit(f"{bench}: world seed {manifest.get('seed')} was used for training")
-    filt = MovableFilter.from_config(cfg, "learned", work)
+    filt = MovableFilter.from_config(cfg, "learned", weights=(final_weights(cfg, work, "fv"),
+                                                              final_weights(cfg, work, "bev")))
     per_seq = {}
     for name in kitti_sequences(bench):
         ds = KittiOdometry(bench, name)
@@ -175,16 +198,22 @@ def stage_ship(cfg, work: Path) -> dict:
                     "val_frames": sum(f["split"] == "val" for f in index["frames"]),
                     "class_counts_train": index["counts"]}
     for view in ("fv", "bev"):
-        src = work / f"{view}.pt"
+        src = final_weights(cfg, work, view)
         ck = torch.load(src, map_location="cpu", weights_only=True)
         meta = ck["meta"]
+        phase1 = meta.get("init")
         dst = WEIGHTS_DIR / getattr(seg, f"{view}_weights")
         # Ship only what inference needs.
         torch.save({k: ck[k] for k in ("view", "arch", "grid", "state_dict")} | {"meta": {
             k: meta[k] for k in ("view", "iterations", "best_iteration", "best_val_iou", "class_weight",
                                  "train_time_s", "seed", "device") if k in meta}}, dst)
         card[view] = {k: meta.get(k) for k in ("iterations", "best_iteration", "best_val_iou", "class_weight",
-                                               "train_time_s", "batch_size", "device", "seed")}
+                                               "train_time_s", "batch_size", "device", "seed", "lr0")}
+        if phase1:
+            card[view]["phase1"] = {k: phase1.get(k) for k in ("iterations", "best_iteration", "best_val_iou",
+                                                               "train_time_s")}
+            card[view]["phase1"]["val_history"] = [{"iteration": h["iteration"], "val_iou": h["val_iou"]}
+                                                   for h in phase1.get("history", [])]
         card[view]["grid"] = ck["grid"]
         card[view]["arch"] = ck["arch"]
         card[view]["parameters"] = int(sum(v.numel() for v in ck["state_dict"].values()))
@@ -219,13 +248,15 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     cfg = load_config(args.config)
     args.work.mkdir(parents=True, exist_ok=True)
-    stages = {"all": STAGES, "train": ("data", "fv", "bev")}.get(args.stage, (args.stage,))
+    stages = {"all": STAGES, "train": ("data", "fv", "bev", "fv_ft", "bev_ft")}.get(args.stage, (args.stage,))
     for st in stages:
         print(f"=== stage {st} ({time.strftime('%H:%M:%S')})", flush=True)
         if st == "data":
             stage_data(cfg, args.work)
         elif st in ("fv", "bev"):
             stage_train(cfg, args.work, st)
+        elif st in ("fv_ft", "bev_ft"):
+            stage_train(cfg, args.work, st[:-3], phase2=True)
         elif st == "eval":
             stage_eval(cfg, args.work, args.bench or default_bench(), args.eval_stride)
         elif st == "ship":

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from slam_movable.errors import DataError
-from slam_movable.types import GpsFix
+from slam_movable.types import GpsFix, finite_rows
 
 log = logging.getLogger("slam_movable.io")
 
@@ -59,7 +59,7 @@ def finite_mask(points: np.ndarray, source: str, warn: bool = True) -> np.ndarra
 
     When some are not, one warning names ``source`` and counts them (they are dropped, not an error).
     """
-    ok = np.isfinite(points).all(axis=1)
+    ok = finite_rows(points)
     if ok.all():
         return None
     if warn:

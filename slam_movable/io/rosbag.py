@@ -31,7 +31,7 @@ from slam_movable.errors import DataError
 from slam_movable.geodesy import LocalENU
 from slam_movable.io.base import DatasetInfo
 from slam_movable.io.common import assign_gps, check_stamps, finite_mask, frame_index, frame_period
-from slam_movable.types import Frame, GpsFix
+from slam_movable.types import Frame, GpsFix, finite_rows
 
 log = logging.getLogger("slam_movable.io")
 
@@ -119,7 +119,7 @@ def _layout(rec: np.ndarray, source: str) -> CloudLayout:
     if ring is not None and len(rec):
         r = rec["ring"].astype(np.int64)
         xyz = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64)
-        ok = np.isfinite(xyz).all(axis=1)
+        ok = finite_rows(xyz)
         elev = np.arctan2(xyz[ok, 2], np.hypot(xyz[ok, 0], xyz[ok, 1]))
         r_ok = r[ok]
         if len(r_ok) and r_ok.min() != r_ok.max():

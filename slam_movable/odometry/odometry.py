@@ -33,7 +33,7 @@ from slam_movable.config import Config, default_config
 from slam_movable.features.extractor import voxel_centroids
 from slam_movable.features.range_image import columns_from_azimuth
 from slam_movable.odometry.config import OdometryConfig
-from slam_movable.types import FeatureSet, Frame, OdometryResult, invert, transform_points
+from slam_movable.types import FeatureSet, Frame, OdometryResult, finite_rows, invert, transform_points
 
 
 # ------------------------------------------------------------------------------------ SE(3) helpers
@@ -175,7 +175,7 @@ class Odometry:
                      frame.labels, frame.boxes, frame.source)
 
     def _learn_time_of_column(self, frame: Frame) -> None:
-        ok = np.isfinite(frame.times) & np.all(np.isfinite(frame.xyz), axis=1)
+        ok = np.isfinite(frame.times) & finite_rows(frame.xyz)
         if not ok.any():
             return
         col = columns_from_azimuth(frame.xyz[ok], self._columns)
@@ -475,7 +475,7 @@ def _finite(xyz: np.ndarray | None) -> np.ndarray:
     if xyz is None:
         return np.zeros((0, 3))
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
-    return xyz[np.all(np.isfinite(xyz), axis=1)]
+    return xyz[finite_rows(xyz)]
 
 
 def _stride(xyz: np.ndarray, n_max: int) -> np.ndarray:

@@ -15,6 +15,7 @@ import numpy as np
 import small_gicp
 
 from slam_movable.registration.fitness import Fitness, fitness_score
+from slam_movable.types import finite_rows
 
 if TYPE_CHECKING:  # the ICP settings live in configs/localization.yaml
     from slam_movable.localization.config import IcpParams
@@ -38,7 +39,7 @@ def voxel_downsample(xyz: np.ndarray, voxel_m: float) -> np.ndarray:
     """Centroid per ``voxel_m`` cube (small_gicp, single thread: deterministic); (M, 3) float64 with
     non-finite points dropped. ``voxel_m <= 0`` keeps every finite point."""
     xyz = np.asarray(xyz, dtype=np.float64)[:, :3]
-    xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
+    xyz = xyz[finite_rows(xyz)]
     if voxel_m <= 0 or len(xyz) == 0:
         return xyz
     return np.asarray(small_gicp.voxelgrid_sampling(xyz, voxel_m, 1).points())[:, :3].copy()

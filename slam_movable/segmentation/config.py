@@ -14,6 +14,7 @@ class SegmentationConfig(Strict):
     bev_mode: Literal["full", "paper"]
     full_bev_range_m: float  # full mode BEV: square [-R, R] x [-R, R] around the sensor, metres
     full_bev_cell_m: float  # full mode BEV cell size, metres
+    bev_inference_range_m: float  # full mode BEV extent at inference ([-R, R]^2; 0 = as trained)
     bev_z_scale_m: float  # heights stored as (z + cfg.sensor.mount_height_m) / scale
     fv_range_scale_m: float  # front-view range channel = range / scale
     ring_fallback_max_outside: float  # max share of points outside the laser table when rings are absent
@@ -26,6 +27,9 @@ class SegmentationConfig(Strict):
     class_weight_cap_bev: float
     fv_iterations: int
     bev_iterations: int
+    fv_finetune_iterations: int  # second phase (warm restart from phase 1), 0 = none
+    bev_finetune_iterations: int
+    finetune_learning_rate: float  # the second phase's starting learning rate
     fv_crop_width: int  # training crops along the FV width (the net is fully convolutional)
     bev_crop: int  # square training crop of the BEV grid, cells
     val_fraction: float
@@ -36,6 +40,7 @@ class SegmentationConfig(Strict):
     seed: int
     device: Literal["auto", "cpu", "cuda"]
     num_threads: int  # torch threads for training and inference
+    parallel_views: bool  # inference: the two views' branches run concurrently, one torch thread each
     # --- fusion
     candidate_score: float  # a point joins clustering when its fused score w_bev p_bev + w_fv p_fv >= this
     cluster_tolerance_m: float  # Euclidean clustering distance, metres

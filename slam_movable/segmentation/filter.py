@@ -34,7 +34,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from slam_movable.errors import ConfigError, DataError
-from slam_movable.types import Frame
+from slam_movable.types import Frame, finite_rows
 
 if TYPE_CHECKING:
     from slam_movable.config import Config
@@ -88,10 +88,12 @@ def euclidean_clusters(xyz: np.ndarray, tolerance: float) -> np.ndarray:
     if n == 0:
         return np.zeros(0, dtype=np.int64)
     voxel = tolerance / 2.0
-    keys = np.floor(np.asarray(xyz, dtype=np.float64) / voxel).astype(np.int64)
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
-    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    keys = []
+    for k in range(3):  # column-wise: reducing an (N, 3) array along axis 0 is several times slower
+        q = np.floor(np.ascontiguousarray(xyz[:, k], dtype=np.float64) / voxel).astype(np.int64)
+        keys.append(q - q.min())
+    span = [int(q.max()) + 1 for q in keys]
+    flat = (keys[0] * span[1] + keys[1]) * span[2] + keys[2]
     uflat, inverse = np.unique(flat, return_inverse=True)
     inverse = inverse.reshape(-1)
     uniq = np.stack([uflat // (span[1] * span[2]), (uflat // span[2]) % span[1], uflat % span[2]], axis=1)
@@ -122,18 +124,61 @@ def select_movable(xyz: np.ndarray, score: np.ndarray, candidate: np.ndarray, *,
     good = (counts >= min_points) & (means >= threshold)
     if not good.any():
         return removed
-    accepted = cand_idx[good[labels]]
-    removed[accepted] = True
-    # Grow by the removal radius, querying only points inside the accepted clusters' boxes.
-    acc_xyz = xyz[accepted]
-    lo = acc_xyz.min(axis=0) - radius
-    hi = acc_xyz.max(axis=0) + radius
-    near = np.flatnonzero(np.all((xyz >= lo) & (xyz <= hi), axis=1) & ~removed)
-    if len(near):
-        tree = cKDTree(acc_xyz, balanced_tree=False, compact_nodes=False)
-        dist, _ = tree.query(xyz[near], k=1, distance_upper_bound=radius)
-        removed[near[np.isfinite(dist)]] = True
-    return removed
+    accepted = np.zeros(len(xyz), dtype=bool)
+    accepted[cand_idx[good[labels]]] = True
+    return within_radius(xyz, accepted, radius)
+
+
+def _dilate3(grid: np.ndarray) -> np.ndarray:
+    """3 x 3 binary dilation of a 2D bool grid (nine shifted ORs)."""
+    out = grid.copy()
+    out[1:] |= grid[:-1]
+    out[:-1] |= grid[1:]
+    tmp = out.copy()
+    out[:, 1:] |= tmp[:, :-1]
+    out[:, :-1] |= tmp[:, 1:]
+    return out
+
+
+def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float) -> np.ndarray:
+    """bool (N,): the ``seeds`` points and every point of ``xyz`` within ``radius`` (exact Euclidean
+    distance) of one of them.
+
+    Points and seeds are binned into square xy cells a little wider than ``radius`` over the seeds'
+    bounding box: a point can be within ``radius`` of a seed only when their cells touch (3 x 3), so
+    the exact KD-tree test runs on those few points against the seeds in cells next to them. (Column
+    arrays throughout: numpy reduces an (N, 3) array along axis 0 several times slower.)
+    """
+    out = np.asarray(seeds, dtype=bool).copy()
+    if not out.any() or radius <= 0:
+        return out
+    cols = [np.ascontiguousarray(xyz[:, k]) for k in range(3)]
+    lo, hi = [], []
+    inside = np.ones(len(out), dtype=bool)
+    for c in cols:
+        sc = c[out]
+        lo.append(float(sc.min()) - radius)
+        hi.append(float(sc.max()) + radius)
+        inside &= (c >= lo[-1]) & (c <= hi[-1])
+    box = np.flatnonzero(inside)
+    inv_cell = 1.0 / (radius * 1.001)  # > radius: rounding can never put two such points 2 cells apart
+    cx = ((cols[0][box] - lo[0]) * inv_cell).astype(np.int32)  # >= 0, so truncation = floor
+    cy = ((cols[1][box] - lo[1]) * inv_cell).astype(np.int32)
+    shape = (int(cx.max()) + 1, int(cy.max()) + 1)
+    is_seed = out[box]
+    occupied = np.zeros(shape, dtype=bool)
+    occupied[cx[is_seed], cy[is_seed]] = True
+    near_seed = _dilate3(occupied)[cx, cy] & ~is_seed
+    if not near_seed.any():
+        return out
+    near = box[near_seed]
+    near_cells = np.zeros(shape, dtype=bool)
+    near_cells[cx[near_seed], cy[near_seed]] = True
+    useful = box[is_seed & _dilate3(near_cells)[cx, cy]]
+    tree = cKDTree(xyz[useful], balanced_tree=False, compact_nodes=False)
+    dist, _ = tree.query(xyz[near], k=1, distance_upper_bound=radius)
+    out[near[np.isfinite(dist)]] = True
+    return out
 
 
 class MovableFilter:
@@ -150,9 +195,11 @@ class MovableFilter:
 
     @classmethod
     def from_config(cls, cfg: Config | None = None, mode: str = "learned",
-                    weights_dir: Path | str | None = None) -> MovableFilter:
+                    weights_dir: Path | str | None = None, *,
+                    weights: tuple[Path | str, Path | str] | None = None) -> MovableFilter:
         """A filter in ``mode``; learned mode loads ``fv.pt`` and ``bev.pt`` (names from
-        ``cfg.segmentation``) from ``weights_dir`` (default: the weights shipped in the package)."""
+        ``cfg.segmentation``) from ``weights_dir`` (default: the weights shipped in the package), or
+        the two files ``weights = (fv_file, bev_file)``."""
         if cfg is None:
             from slam_movable.config import default_config
 
@@ -164,6 +211,8 @@ class MovableFilter:
             wdir = Path(weights_dir) if weights_dir is not None else WEIGHTS_DIR
             fv_path = wdir / cfg.segmentation.fv_weights
             bev_path = wdir / cfg.segmentation.bev_weights
+            if weights is not None:
+                fv_path, bev_path = (Path(w) for w in weights)
             for path in (fv_path, bev_path):
                 if not path.is_file():
                     raise ConfigError(
@@ -198,9 +247,12 @@ class MovableFilter:
         t1 = time.perf_counter()
         score = fuse_scores(pred.p_fv, pred.p_bev, fus.fv_weight, fus.bev_weight)
         candidate = score >= seg.candidate_score
-        finite = np.all(np.isfinite(frame.xyz), axis=1)
+        finite = finite_rows(frame.xyz)
         candidate &= finite
-        xyz = np.where(finite[:, None], frame.xyz, 0.0).astype(np.float32)
+        if finite.all():
+            xyz = np.ascontiguousarray(frame.xyz, dtype=np.float32)
+        else:
+            xyz = np.where(finite[:, None], frame.xyz, 0.0).astype(np.float32)
         removed = select_movable(xyz, score, candidate, tolerance=seg.cluster_tolerance_m,
                                  min_points=fus.cluster_min_points, threshold=fus.cluster_threshold,
                                  radius=fus.removal_radius_m)

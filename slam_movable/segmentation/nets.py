@@ -19,7 +19,7 @@ At inference, batch norms are folded into the convolutions and the nets run chan
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -265,25 +265,49 @@ def movable_probability(logits: torch.Tensor) -> torch.Tensor:
 
 
 class DualViewPredictor:
-    """Both nets with their projections: ``predict(frame)`` gives per-point probabilities."""
+    """Both nets with their projections: ``predict(frame)`` gives per-point probabilities.
+
+    With ``parallel=True`` the bird's-eye-view branch (projection, net, read-back) runs in a worker
+    thread while the calling thread runs the front-view branch: torch and most numpy kernels release
+    the GIL, so on two cores the views cost about the slower one, not their sum. Each branch then
+    uses one torch thread (intra-op threads of two concurrent nets would only fight for the cores).
+    """
 
     def __init__(self, fv_net: nn.Module, fv_grid: FrontViewGrid, bev_net: nn.Module, bev_grid: BevGrid,
-                 device: torch.device | None = None, meta: dict[str, Any] | None = None):
+                 device: torch.device | None = None, meta: dict[str, Any] | None = None,
+                 parallel: bool = False):
         self.device = device or torch.device("cpu")
         self.fv_net = fold_batchnorm(fv_net.eval()).to(self.device).to(memory_format=torch.channels_last)
         self.bev_net = fold_batchnorm(bev_net.eval()).to(self.device).to(memory_format=torch.channels_last)
         self.fv_grid = fv_grid
         self.bev_grid = bev_grid
         self.meta = meta or {}
+        self.parallel = parallel
+        self._pool = None
+        if parallel:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bev-view")
 
     @classmethod
     def load(cls, cfg: Config, fv_path: Path | str, bev_path: Path | str) -> DualViewPredictor:
         fv_net, fv_grid, fv_meta = load_net(fv_path, "fv")
         bev_net, bev_grid, bev_meta = load_net(bev_path, "bev")
-        device = pick_device(cfg.segmentation.device)
-        if device.type == "cpu" and cfg.segmentation.num_threads > 0:
-            torch.set_num_threads(cfg.segmentation.num_threads)
-        return cls(fv_net, fv_grid, bev_net, bev_grid, device, {"fv": fv_meta, "bev": bev_meta})
+        seg = cfg.segmentation
+        device = pick_device(seg.device)
+        parallel = seg.parallel_views and device.type == "cpu"
+        if device.type == "cpu":
+            if parallel:
+                torch.set_num_threads(1)
+            elif seg.num_threads > 0:
+                torch.set_num_threads(seg.num_threads)
+        # The BEV net is fully convolutional (trained on crops): at inference a full-mode grid may span
+        # another extent than the training cast, at the same cell size.
+        run_grid = bev_grid
+        r = seg.bev_inference_range_m
+        if r and bev_grid.x_min < 0:  # full mode: square around the sensor
+            run_grid = replace(bev_grid, x_min=-r, x_max=r, y_min=-r, y_max=r)
+        return cls(fv_net, fv_grid, bev_net, run_grid, device, {"fv": fv_meta, "bev": bev_meta}, parallel)
 
     def _run(self, net: nn.Module, image: np.ndarray) -> np.ndarray:
         x = torch.from_numpy(image).unsqueeze(0).to(self.device).contiguous(memory_format=torch.channels_last)
@@ -291,17 +315,26 @@ class DualViewPredictor:
             prob = movable_probability(net(x, all_scales=False)[0])
         return prob[0].float().cpu().numpy()
 
+    def _branch(self, view: str, frame: Frame) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+        grid, net = (self.fv_grid, self.fv_net) if view == "fv" else (self.bev_grid, self.bev_net)
+        t0 = time.perf_counter()
+        proj = grid.project(frame)
+        t1 = time.perf_counter()
+        prob_map = self._run(net, proj.image)
+        t2 = time.perf_counter()
+        per_point = proj.gather(prob_map)
+        t3 = time.perf_counter()
+        return per_point, prob_map, {f"{view}_projection": (t1 - t0) * 1e3, f"{view}_net": (t2 - t1) * 1e3,
+                                     f"{view}_gather": (t3 - t2) * 1e3}
+
     def predict(self, frame: Frame) -> Prediction:
         t0 = time.perf_counter()
-        fvp = self.fv_grid.project(frame)
-        bevp = self.bev_grid.project(frame)
-        t1 = time.perf_counter()
-        fv_map = self._run(self.fv_net, fvp.image)
-        t2 = time.perf_counter()
-        bev_map = self._run(self.bev_net, bevp.image)
-        t3 = time.perf_counter()
-        p_fv = fvp.gather(fv_map)
-        p_bev = bevp.gather(bev_map)
-        timings = {"projection": (t1 - t0) * 1e3, "fv_net": (t2 - t1) * 1e3, "bev_net": (t3 - t2) * 1e3,
-                   "gather": (time.perf_counter() - t3) * 1e3}
+        if self._pool is not None:
+            bev_job = self._pool.submit(self._branch, "bev", frame)
+            p_fv, fv_map, t_fv = self._branch("fv", frame)
+            p_bev, bev_map, t_bev = bev_job.result()
+        else:
+            p_fv, fv_map, t_fv = self._branch("fv", frame)
+            p_bev, bev_map, t_bev = self._branch("bev", frame)
+        timings = {**t_fv, **t_bev, "views": (time.perf_counter() - t0) * 1e3}
         return Prediction(p_fv, p_bev, fv_map, bev_map, timings)

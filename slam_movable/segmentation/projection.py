@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from slam_movable.errors import DataError
-from slam_movable.types import Frame
+from slam_movable.types import Frame, finite_rows
 
 if TYPE_CHECKING:
     from slam_movable.config import Config
@@ -126,7 +126,7 @@ class FrontViewGrid:
         """Front-view image (2, H, W) and per-point flat pixel index."""
         pts = frame.points
         xyz = pts[:, :3]
-        finite = np.all(np.isfinite(pts), axis=1)
+        finite = finite_rows(pts)
         if frame.rings is not None:
             rings = np.asarray(frame.rings).astype(np.int64)
             if len(rings) and rings[finite].max(initial=0) >= self.height:
@@ -194,36 +194,38 @@ class BevGrid:
         return cls(**{k: float(v) for k, v in d.items()})
 
     def cells(self, xyz: np.ndarray) -> np.ndarray:
-        """Flat cell index (N,) of points (N, 3) in the sensor frame, -1 outside the grid."""
-        with np.errstate(invalid="ignore"):
-            rows = np.floor((self.x_max - xyz[:, 0]) / self.cell_m).astype(np.int64)
-            cols = np.floor((self.y_max - xyz[:, 1]) / self.cell_m).astype(np.int64)
-        ok = np.all(np.isfinite(xyz), axis=1) & (rows >= 0) & (rows < self.height) & (cols >= 0) & (
-            cols < self.width)
-        return np.where(ok, rows * self.width + cols, -1).astype(np.int64)
+        """Flat cell index (N,) of points (N, 3) in the sensor frame, -1 outside the grid (or not
+        finite: NaN fails every comparison)."""
+        inv = 1.0 / self.cell_m
+        fr = (self.x_max - xyz[:, 0]) * inv
+        fc = (self.y_max - xyz[:, 1]) * inv
+        ok = (fr >= 0) & (fr < self.height) & (fc >= 0) & (fc < self.width) & np.isfinite(xyz[:, 2])
+        index = np.full(len(xyz), -1, dtype=np.int64)
+        index[ok] = fr[ok].astype(np.int64) * self.width + fc[ok].astype(np.int64)  # >= 0: trunc = floor
+        return index
 
     def project(self, frame: Frame) -> Projection:
         """BEV image (6, H', W') and per-point flat cell index."""
         pts = frame.points
-        ok_refl = np.isfinite(pts[:, 3])
         index = self.cells(pts[:, :3])
-        index[~ok_refl] = -1
+        index[~np.isfinite(pts[:, 3])] = -1
         n_cells = self.height * self.width
         ok = index >= 0
         idx = index[ok]
-        z = (pts[ok, 2] + self.z_offset_m) / self.z_scale_m
-        refl = pts[ok, 3]
+        z = ((pts[ok, 2] + self.z_offset_m) * (1.0 / self.z_scale_m)).astype(np.float32)
         count = np.bincount(idx, minlength=n_cells).astype(np.float32)
         occupied = count > 0
         safe = np.maximum(count, 1.0)
-        mean_refl = np.bincount(idx, weights=refl, minlength=n_cells) / safe
-        mean_z = np.bincount(idx, weights=z, minlength=n_cells) / safe
-        zmin = np.full(n_cells, np.inf, dtype=np.float32)
-        zmax = np.full(n_cells, -np.inf, dtype=np.float32)
-        np.minimum.at(zmin, idx, z.astype(np.float32))
-        np.maximum.at(zmax, idx, z.astype(np.float32))
+        image = np.empty((BEV_CHANNELS, n_cells), dtype=np.float32)
+        image[0] = occupied
+        image[1] = np.log1p(count) * (1.0 / np.log(64.0))
+        image[2] = np.bincount(idx, weights=pts[ok, 3], minlength=n_cells) / safe
+        image[3] = np.bincount(idx, weights=z, minlength=n_cells) / safe
+        zmin, zmax = image[4], image[5]
+        zmin.fill(np.inf)
+        zmax.fill(-np.inf)
+        np.minimum.at(zmin, idx, z)
+        np.maximum.at(zmax, idx, z)
         zmin[~occupied] = 0.0
         zmax[~occupied] = 0.0
-        image = np.stack([occupied.astype(np.float32), np.log1p(count) / np.log(64.0), mean_refl, mean_z,
-                          zmin, zmax]).astype(np.float32)
         return Projection(image.reshape(BEV_CHANNELS, self.height, self.width), index)

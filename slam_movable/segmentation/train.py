@@ -32,14 +32,15 @@ if TYPE_CHECKING:
     from slam_movable.config import Config
 
 
-def lr_at(iteration: int, cfg: Config, iterations: int) -> float:
-    """Learning rate at ``iteration`` with the paper's halving schedule scaled to ``iterations``."""
+def lr_at(iteration: int, cfg: Config, iterations: int, lr0: float | None = None) -> float:
+    """Learning rate at ``iteration`` with the paper's halving schedule scaled to ``iterations``,
+    starting from ``lr0`` (default: the paper's 1e-3)."""
     tr = cfg.paper.training
     scale = iterations / tr.iterations
     after = max(1, round(tr.lr_halve_after * scale))
     every = max(1, round(tr.lr_halve_every * scale))
     halvings = 0 if iteration < after else (iteration - after) // every + 1
-    return tr.learning_rate * 0.5 ** halvings
+    return (tr.learning_rate if lr0 is None else lr0) * 0.5 ** halvings
 
 
 def iou_counts(prob: np.ndarray, target: np.ndarray, threshold: float = 0.5) -> np.ndarray:
@@ -73,10 +74,15 @@ def evaluate_view(net: torch.nn.Module, data: CachedSet, indices: np.ndarray, de
 def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *,
                iterations: int | None = None, resume: bool = False, device: str | None = None,
                progress: bool = True, log: Callable[[str], None] = print,
-               val_frames: int = 60, val_every: int | None = None) -> dict[str, Any]:
+               val_frames: int = 60, val_every: int | None = None, init: Path | str | None = None,
+               lr0: float | None = None) -> dict[str, Any]:
     """Train the ``view`` ("fv" / "bev") net on a cache (see :mod:`.data`); write the best weights to
     ``out`` and return the training metadata (also stored in the weights file). Validation runs every
-    ``val_every`` iterations (default: once per epoch) on at most ``val_frames`` validation frames."""
+    ``val_every`` iterations (default: once per epoch) on at most ``val_frames`` validation frames.
+
+    ``init`` warm-starts from a weights file of the same architecture (a second training phase: fresh
+    Adam, the halving schedule restarted at ``lr0`` and scaled to ``iterations``); its training
+    history is kept in the metadata under ``init``."""
     if view not in ("fv", "bev"):
         raise ConfigError(f"unknown view '{view}' (choose fv or bev)")
     seg = cfg.segmentation
@@ -93,6 +99,18 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
     if dev.type == "cpu" and seg.num_threads > 0:
         torch.set_num_threads(seg.num_threads)
     net = build_net(view, cfg).to(dev)
+    init_meta: dict[str, Any] | None = None
+    if init is not None:
+        from slam_movable.segmentation.nets import load_checkpoint
+
+        ck0 = load_checkpoint(init)
+        if ck0.get("view") != view or ck0.get("arch") != net.arch:
+            raise ConfigError(f"{init}: holds a {ck0.get('view')} net with arch {ck0.get('arch')}, expected "
+                              f"{view} with {net.arch} (the configured widths)")
+        net.load_state_dict(ck0["state_dict"])
+        m0 = ck0.get("meta", {})
+        init_meta = {"path": str(init), **{k: m0.get(k) for k in (
+            "iterations", "best_iteration", "best_val_iou", "train_time_s", "history") if k in m0}}
     if view == "fv":
         paper_w, cap = cfg.paper.front_view.class_weight, seg.class_weight_cap_fv
         crop = (data.targets.shape[1], seg.fv_crop_width)
@@ -118,7 +136,10 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
     meta: dict[str, Any] = {"view": view, "iterations": iterations, "batch_size": tr.batch_size,
                             "class_weight": omega, "train_frames": len(data.train_idx),
                             "val_frames": len(data.val_idx), "cache": str(cache_dir),
-                            "device": dev.type, "seed": seg.seed}
+                            "device": dev.type, "seed": seg.seed,
+                            "lr0": tr.learning_rate if lr0 is None else lr0}
+    if init_meta is not None:
+        meta["init"] = init_meta
     t0 = time.perf_counter()
     net.train()
     running = None
@@ -133,7 +154,7 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
     bar = tqdm(range(start, iterations), desc=f"train {view}", disable=not progress, initial=start,
                total=iterations)
     for it in bar:
-        lr = lr_at(it, cfg, iterations)
+        lr = lr_at(it, cfg, iterations, lr0)
         for g in opt.param_groups:
             g["lr"] = lr
         x, y = data.batch(rng, tr.batch_size, crop, tr.flip_probability)
