@@ -9,7 +9,7 @@ bev_mode: full
 # at 0.2 m cells reaches 3D IoU 0.950 on them (0.1 m: 0.967, 0.25 m: 0.946); net 8 ms vs 37 ms at 0.1 m.
 full_bev_range_m: 40.0
 full_bev_cell_m: 0.2
-bev_inference_range_m: 40.0  # the net is fully convolutional: inference may span another extent
+bev_inference_range_m: 32.0  # inference extent (fully convolutional net): docs/segmentation.md, BEV grid
 bev_z_scale_m: 2.0           # heights stored as (z + sensor mount height) / 2.0: ground ~0, car roof ~0.8
 fv_range_scale_m: 50.0       # FV range channel = range / 50 m
 ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of points off the table = foreign sensor
@@ -31,8 +31,8 @@ fv_iterations: 2000
 bev_iterations: 2000
 # Second phase: a warm restart from the phase-1 weights (fresh Adam, the same halving schedule scaled to
 # this budget, starting at finetune_learning_rate). Phase 1's validation IoU was still rising at 2000.
-fv_finetune_iterations: 3000
-bev_finetune_iterations: 3000
+fv_finetune_iterations: 10000
+bev_finetune_iterations: 10000
 finetune_learning_rate: 5.0e-4
 fv_crop_width: 256           # random 64 x 256 crops (46 deg) for training; inference runs on the full width
 bev_crop: 160                # random 160 x 160 crops (32 m) for training; inference runs on the full grid
@@ -50,6 +50,9 @@ num_threads: 1
 # Inference: the BEV branch (projection, net, read-back) runs in a worker thread beside the front-view
 # branch, one torch thread each: on 2 cores the views cost about the slower branch, not the sum.
 parallel_views: true
+# The map-building and localization loops read and filter the next frame in a worker thread while the
+# current one goes through features, odometry, matching and the graph (0 = one after the other).
+prefetch_frames: 1
 
 # Fusion.
 # A point joins clustering when its fused score 0.2 p_bev + 0.1 p_fv reaches this (max 0.3; 0.15 = both

@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -94,6 +94,50 @@ def progress(dataset: Dataset, show: bool, what: str):
     return tqdm(dataset, total=len(dataset), unit=" frames", desc=what, disable=not show, dynamic_ncols=True)
 
 
+def filtered_frames(dataset: Dataset, movable_filter, clock: StageClock, show: bool, what: str,
+                    prefetch: int = 0) -> Iterator[tuple[Frame, Frame]]:
+    """``(frame, static)`` for every frame of ``dataset`` in order: ``static`` is what the movable
+    filter keeps.
+
+    With ``prefetch > 0`` the reading and filtering of the next ``prefetch`` frames run in a worker
+    thread while the caller processes the current one (the filter's torch and numpy kernels release
+    the GIL), so on two cores the loop costs about max(filter, rest) per frame instead of the sum.
+    ``clock`` then gets the filter's own time under "filter" and the time the loop waited for it
+    under "filter_wait". A reader or filter error is raised here, for the frame it names.
+    """
+    if prefetch <= 0:
+        for frame in progress(dataset, show, what):
+            with clock("filter"):
+                static = movable_filter(frame).static
+            yield frame, static
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    def job(i: int) -> tuple[Frame, Frame, float]:
+        t0 = time.perf_counter()
+        frame = dataset[i]
+        return frame, movable_filter(frame).static, (time.perf_counter() - t0) * 1e3
+
+    n = len(dataset)
+    bar = tqdm(total=n, unit=" frames", desc=what, disable=not show, dynamic_ncols=True)
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="filter")
+    pending = deque(pool.submit(job, i) for i in range(min(prefetch, n)))
+    try:
+        for i in range(n):
+            with clock("filter_wait"):
+                frame, static, ms = pending.popleft().result()
+            clock.ms["filter"] += ms
+            if i + prefetch < n:
+                pending.append(pool.submit(job, i + prefetch))
+            bar.update(1)
+            yield frame, static
+    finally:
+        for fut in pending:
+            fut.cancel()
+        pool.shutdown(wait=True)
+        bar.close()
+
+
 def warn_empty(frame: Frame) -> None:
     log.warning("%s frame %d: no points left after the movable filter; frame skipped",
                 frame.source or "dataset", frame.index)
@@ -123,10 +167,9 @@ def build_map(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, 
         source = "dgps" if len(dataset) and dataset[0].gt_pose is not None else "graph"
     builder = GraphPoses(cfg) if source == "graph" else None
     keyframes, skipped, frames, last = [], [], 0, None
-    for frame in progress(dataset, show_progress, f"build-map {session}"):
+    for frame, static in filtered_frames(dataset, fe.movable_filter, clock, show_progress,
+                                         f"build-map {session}", cfg.segmentation.prefetch_frames):
         frames += 1
-        with clock("filter"):
-            static = fe.movable_filter(frame).static
         if len(static) == 0:
             warn_empty(frame)
             skipped.append(frame.index)
@@ -394,9 +437,8 @@ def localization_steps(dataset: Dataset, fe: FrontEnd, loc: Localizer, clock: St
     """The per-frame loop of the paper's localization (filter, features, odometry, GPS, map match,
     graph update). Appends one :class:`FrameRecord` per frame to ``records`` and one row per match
     attempt to ``matches``; yields every frame that was not emptied by the filter."""
-    for frame in progress(dataset, show_progress, label):
-        with clock("filter"):
-            static = fe.movable_filter(frame).static
+    for frame, static in filtered_frames(dataset, fe.movable_filter, clock, show_progress, label,
+                                         loc.cfg.segmentation.prefetch_frames):
         if len(static) == 0:
             warn_empty(frame)
             records.append(skipped_record(frame, records, loc))

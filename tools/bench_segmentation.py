@@ -168,12 +168,20 @@ def bench_fusion(args, cfg) -> dict:
             p = pred.predict(f)
             caches[r].append((f.xyz.copy(), gt, p.p_fv, p.p_bev))
     rows = []
-    for (bev_range, cache), cp, tol in ((rc, cp, tol) for rc in caches.items() for cp in args.candidates
+    # "paper": the paper's rule read literally -- candidates are the points either view calls movable
+    # (p >= 0.5), and the cluster's mean fused score against 0.13 decides; a number: our per-point
+    # candidate score (with it >= 0.13 the cluster test only enforces the 50-point minimum).
+    cands = (["paper"] if args.paper_rule else []) + list(args.candidates)
+    for (bev_range, cache), cp, tol in ((rc, cp, tol) for rc in caches.items() for cp in cands
                                         for tol in args.tolerances):
         c = np.zeros(3, np.int64)
         for xyz, gt, pf, pb in cache:
             score = fuse_scores(pf, pb, fus.fv_weight, fus.bev_weight)
-            cand = score >= cp
+            if cp == "paper":
+                with np.errstate(invalid="ignore"):
+                    cand = (pf >= 0.5) | (pb >= 0.5)
+            else:
+                cand = score >= cp
             rem = select_movable(xyz, score, cand, tolerance=tol, min_points=fus.cluster_min_points,
                                  threshold=fus.cluster_threshold, radius=fus.removal_radius_m)
             c += [(rem & gt).sum(), (rem & ~gt).sum(), (~rem & gt).sum()]
@@ -182,7 +190,7 @@ def bench_fusion(args, cfg) -> dict:
                      "iou": tp / max(tp + fp + fn, 1), "precision": tp / max(tp + fp, 1),
                      "recall": tp / max(tp + fn, 1)})
         r = rows[-1]
-        print(f"BEV R {bev_range:4.1f} cand {cp:.2f} tol {tol:.2f}: IoU {r['iou']:.4f} "
+        print(f"BEV R {bev_range:4.1f} cand {cp} tol {tol:.2f}: IoU {r['iou']:.4f} "
               f"P {r['precision']:.4f} R {r['recall']:.4f}", flush=True)
     return {"frames": len(val), "split": "validation of the training worlds", "fv": str(fv_file),
             "bev": str(bev_file), "rows": rows}
@@ -193,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("what", choices=["latency", "grid", "fusion"])
     ap.add_argument("--val-of", type=Path, default=Path("/work/data/segtrain/cache"))
     ap.add_argument("--candidates", type=float, nargs="+", default=[0.1, 0.15, 0.2, 0.22, 0.25])
+    ap.add_argument("--paper-rule", action="store_true",
+                    help="fusion: also the paper's rule (candidates: either view p >= 0.5)")
     ap.add_argument("--tolerances", type=float, nargs="+", default=[0.3, 0.5, 0.8])
     ap.add_argument("--data", type=Path, default=None)
     ap.add_argument("--sequence", default=None)

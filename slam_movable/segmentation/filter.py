@@ -129,15 +129,29 @@ def select_movable(xyz: np.ndarray, score: np.ndarray, candidate: np.ndarray, *,
     return within_radius(xyz, accepted, radius)
 
 
-def _dilate3(grid: np.ndarray) -> np.ndarray:
-    """3 x 3 binary dilation of a 2D bool grid (nine shifted ORs)."""
+def _spread3(grid: np.ndarray, op: np.ufunc) -> np.ndarray:
+    """3 x 3 neighbourhood reduction of a 2D grid with ``op`` (np.maximum: max filter / dilation of a
+    bool grid, np.minimum: min filter), from shifted slices."""
     out = grid.copy()
-    out[1:] |= grid[:-1]
-    out[:-1] |= grid[1:]
+    op(out[1:], grid[:-1], out=out[1:])
+    op(out[:-1], grid[1:], out=out[:-1])
     tmp = out.copy()
-    out[:, 1:] |= tmp[:, :-1]
-    out[:, :-1] |= tmp[:, 1:]
+    op(out[:, 1:], tmp[:, :-1], out=out[:, 1:])
+    op(out[:, :-1], tmp[:, 1:], out=out[:, :-1])
     return out
+
+
+def _z_bounds(shape: tuple[int, int], cx: np.ndarray, cy: np.ndarray, z: np.ndarray,
+              radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per xy cell, the z interval (widened by ``radius``) that the points in it and its 8 neighbours
+    span: a point farther in z from all of them cannot be within ``radius`` of any."""
+    flat = cx.astype(np.int64) * shape[1] + cy
+    zmin = np.full(shape[0] * shape[1], np.inf, dtype=np.float32)
+    zmax = np.full(shape[0] * shape[1], -np.inf, dtype=np.float32)
+    np.minimum.at(zmin, flat, z)
+    np.maximum.at(zmax, flat, z)
+    return (_spread3(zmin.reshape(shape), np.minimum) - radius,
+            _spread3(zmax.reshape(shape), np.maximum) + radius)
 
 
 def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float) -> np.ndarray:
@@ -145,8 +159,9 @@ def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float) -> np.ndarr
     distance) of one of them.
 
     Points and seeds are binned into square xy cells a little wider than ``radius`` over the seeds'
-    bounding box: a point can be within ``radius`` of a seed only when their cells touch (3 x 3), so
-    the exact KD-tree test runs on those few points against the seeds in cells next to them. (Column
+    bounding box. A point can be within ``radius`` of a seed only when their cells touch (3 x 3) and
+    its height lies within ``radius`` of the heights the seeds span there, so the exact KD-tree test
+    runs on those few points, against only the seeds that pass the same test towards them. (Column
     arrays throughout: numpy reduces an (N, 3) array along axis 0 several times slower.)
     """
     out = np.asarray(seeds, dtype=bool).copy()
@@ -164,18 +179,18 @@ def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float) -> np.ndarr
     inv_cell = 1.0 / (radius * 1.001)  # > radius: rounding can never put two such points 2 cells apart
     cx = ((cols[0][box] - lo[0]) * inv_cell).astype(np.int32)  # >= 0, so truncation = floor
     cy = ((cols[1][box] - lo[1]) * inv_cell).astype(np.int32)
+    z = cols[2][box]
     shape = (int(cx.max()) + 1, int(cy.max()) + 1)
     is_seed = out[box]
-    occupied = np.zeros(shape, dtype=bool)
-    occupied[cx[is_seed], cy[is_seed]] = True
-    near_seed = _dilate3(occupied)[cx, cy] & ~is_seed
+    s_lo, s_hi = _z_bounds(shape, cx[is_seed], cy[is_seed], z[is_seed], radius)
+    near_seed = ~is_seed
+    near_seed &= (z >= s_lo[cx, cy]) & (z <= s_hi[cx, cy])  # empty neighbourhood: inf > z > -inf fails
     if not near_seed.any():
         return out
     near = box[near_seed]
-    near_cells = np.zeros(shape, dtype=bool)
-    near_cells[cx[near_seed], cy[near_seed]] = True
-    useful = box[is_seed & _dilate3(near_cells)[cx, cy]]
-    tree = cKDTree(xyz[useful], balanced_tree=False, compact_nodes=False)
+    n_lo, n_hi = _z_bounds(shape, cx[near_seed], cy[near_seed], z[near_seed], radius)
+    useful = is_seed & (z >= n_lo[cx, cy]) & (z <= n_hi[cx, cy])
+    tree = cKDTree(xyz[box[useful]], balanced_tree=False, compact_nodes=False)
     dist, _ = tree.query(xyz[near], k=1, distance_upper_bound=radius)
     out[near[np.isfinite(dist)]] = True
     return out

@@ -1,0 +1,61 @@
+"""The loops' frame source: reading and filtering ahead in a worker thread gives the same frames, in
+order, as doing it inline, and a bad frame's error still reaches the caller with its name."""
+
+import numpy as np
+import pytest
+
+from slam_movable import labels as sk
+from slam_movable.config import default_config
+from slam_movable.errors import DataError
+from slam_movable.pipeline import StageClock, filtered_frames
+from slam_movable.segmentation.filter import MovableFilter
+from slam_movable.types import Frame
+
+
+class ListDataset:
+    """Frames built in memory; frame ``bad`` raises like a corrupt file."""
+
+    def __init__(self, n: int, bad: int | None = None):
+        rng = np.random.default_rng(3)
+        self.frames = []
+        for i in range(n):
+            pts = np.column_stack([rng.uniform(-20, 20, (500, 3)), rng.uniform(0, 1, 500)])
+            lab = np.where(rng.uniform(size=500) < 0.3, sk.CAR, sk.BUILDING).astype(np.uint32)
+            self.frames.append(Frame(i, 0.1 * i, pts, labels=lab, source=f"scan_{i:03d}.bin"))
+        self.bad = bad
+        self.reads: list[int] = []
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int) -> Frame:
+        self.reads.append(i)
+        if i == self.bad:
+            raise DataError(f"scan_{i:03d}.bin: truncated file")
+        return self.frames[i]
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+
+@pytest.mark.parametrize("prefetch", [1, 3])
+def test_prefetch_gives_the_inline_frames_in_order(prefetch):
+    filt = MovableFilter.from_config(default_config(), "oracle")
+    ds = ListDataset(7)
+    inline = [(f.index, len(s)) for f, s in filtered_frames(ds, filt, StageClock(), False, "t", 0)]
+    clock = StageClock()
+    ahead = [(f.index, len(s)) for f, s in filtered_frames(ds, filt, clock, False, "t", prefetch)]
+    assert ahead == inline and [i for i, _ in ahead] == list(range(7))
+    assert all(n < 500 for _, n in ahead)  # the oracle removed the cars
+    assert clock.ms["filter"] > 0 and "filter_wait" in clock.ms
+
+
+def test_prefetch_raises_the_bad_frame_and_stops_reading():
+    filt = MovableFilter.from_config(default_config(), "none")
+    ds = ListDataset(9, bad=4)
+    seen = []
+    with pytest.raises(DataError, match="scan_004.bin"):
+        for f, _ in filtered_frames(ds, filt, StageClock(), False, "t", 2):
+            seen.append(f.index)
+    assert seen == [0, 1, 2, 3]
+    assert max(ds.reads) <= 4 + 2  # nothing read far past the failure
