@@ -87,3 +87,27 @@ def test_resume_continues(tiny, tmp_path):
     assert any("resumed" in s and "iteration 4" in s for s in logs)
     assert torch.load(tmp_path / "bev.pt.ckpt", weights_only=False)["iteration"] == 6
     assert [h["iteration"] for h in meta["history"]][-1] == 6
+
+
+def test_warm_start_phase_two(tiny, tmp_path):
+    """A second phase starts from the first phase's weights (not a fresh init), restarts the schedule
+    at its own learning rate, keeps the first phase's history, and refuses another architecture."""
+    cfg, cache = tiny
+    first = tmp_path / "bev.pt"
+    train_view(cfg, "bev", cache, first, iterations=6, progress=False, log=lambda s: None, val_every=6)
+    w1 = torch.load(first, weights_only=True)["state_dict"]
+    second = tmp_path / "bev_ft.pt"
+    meta = train_view(cfg, "bev", cache, second, iterations=4, progress=False, log=lambda s: None,
+                      val_every=4, init=first, lr0=2e-4)
+    assert meta["init"]["path"] == str(first) and meta["init"]["iterations"] == 6
+    assert meta["lr0"] == pytest.approx(2e-4) and meta["history"][-1]["lr"] <= 2e-4
+    # Adam's first steps move each weight by about lr: phase two stays near phase one.
+    w2 = torch.load(second, weights_only=True)["state_dict"]
+    k = "stem.0.weight"
+    torch.manual_seed(cfg.segmentation.seed)
+    fresh = build_net("bev", cfg).state_dict()[k]
+    assert float((w2[k] - w1[k]).abs().max()) < 0.2 * float((w2[k] - fresh).abs().max())
+    wide = cfg.replace("segmentation", bev_channels=[4, 6, 8, 8, 12])
+    with pytest.raises(Exception, match="expected bev"):
+        train_view(wide, "bev", cache, tmp_path / "x.pt", iterations=2, progress=False, log=lambda s: None,
+                   init=first)

@@ -49,6 +49,10 @@ def train_cmd(
     out: Path = typer.Option(..., "--out", help="Weights file (.pt) to write; OUT.ckpt = resume state."),
     iterations: int | None = typer.Option(None, "--iterations", help="Iteration budget (default: config)."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT.ckpt."),
+    init: Path | None = typer.Option(None, "--init", help="Warm start (a second phase) from these weights "
+                                     "of the same architecture: fresh Adam, the schedule restarted."),
+    lr: float | None = typer.Option(None, "--lr", help="Starting learning rate (default: the paper's 1e-3; "
+                                    "with --init: the config's finetune_learning_rate)."),
     cache: Path | None = typer.Option(None, "--cache", help="Folder for the projected training cache."),
     stride: int = typer.Option(1, "--stride", help="Use every k-th frame."),
     device: str | None = typer.Option(None, "--device", help="cpu, cuda or auto (default: config)."),
@@ -61,8 +65,10 @@ def train_cmd(
     if view not in ("fv", "bev"):
         raise DataError(f"--view must be fv or bev, not '{view}'")
     cache_dir = ensure_cache(data, cfg, cache, stride)
+    if lr is None and init is not None:
+        lr = cfg.segmentation.finetune_learning_rate
     meta = train_view(cfg, view, cache_dir, out, iterations=iterations, resume=resume, device=device,
-                      log=typer.echo)
+                      log=typer.echo, init=init, lr0=lr)
     typer.echo(f"wrote {out}: best validation IoU {meta.get('best_val_iou', float('nan')):.4f} at iteration "
                f"{meta.get('best_iteration')} ({meta.get('train_time_s', 0.0) / 60:.1f} min)")
 
