@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import queue
+import threading
 import time
-from collections import defaultdict, deque
+from collections import defaultdict
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -99,8 +101,8 @@ def filtered_frames(dataset: Dataset, movable_filter, clock: StageClock, show: b
     """``(frame, static)`` for every frame of ``dataset`` in order: ``static`` is what the movable
     filter keeps.
 
-    With ``prefetch > 0`` the reading and filtering of the next ``prefetch`` frames run in a worker
-    thread while the caller processes the current one (the filter's torch and numpy kernels release
+    With ``prefetch > 0`` a worker thread reads and filters up to ``prefetch`` frames ahead (a
+    bounded queue) while the caller processes the current one (the filter's torch and numpy kernels release
     the GIL), so on two cores the loop costs about max(filter, rest) per frame instead of the sum.
     ``clock`` then gets the filter's own time under "filter" and the time the loop waited for it
     under "filter_wait". A reader or filter error is raised here, for the frame it names.
@@ -111,30 +113,53 @@ def filtered_frames(dataset: Dataset, movable_filter, clock: StageClock, show: b
                 static = movable_filter(frame).static
             yield frame, static
         return
-    from concurrent.futures import ThreadPoolExecutor
+    done = object()
+    results: queue.Queue = queue.Queue(maxsize=prefetch)
+    stop = threading.Event()
 
-    def job(i: int) -> tuple[Frame, Frame, float]:
-        t0 = time.perf_counter()
-        frame = dataset[i]
-        return frame, movable_filter(frame).static, (time.perf_counter() - t0) * 1e3
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                results.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
 
-    n = len(dataset)
-    bar = tqdm(total=n, unit=" frames", desc=what, disable=not show, dynamic_ncols=True)
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="filter")
-    pending = deque(pool.submit(job, i) for i in range(min(prefetch, n)))
+    def produce() -> None:  # the worker: iterate the dataset (any iterable) and filter, in order
+        try:
+            frames = iter(dataset)
+            while not stop.is_set():
+                t0 = time.perf_counter()
+                frame = next(frames, done)
+                if frame is done:
+                    break
+                static = movable_filter(frame).static
+                if not put((frame, static, (time.perf_counter() - t0) * 1e3)):
+                    return
+        except BaseException as exc:  # handed to the caller, raised there
+            put(exc)
+            return
+        put(done)
+
+    worker = threading.Thread(target=produce, name="filter", daemon=True)
+    bar = tqdm(total=len(dataset), unit=" frames", desc=what, disable=not show, dynamic_ncols=True)
+    worker.start()
     try:
-        for i in range(n):
+        while True:
             with clock("filter_wait"):
-                frame, static, ms = pending.popleft().result()
+                item = results.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            frame, static, ms = item
             clock.ms["filter"] += ms
-            if i + prefetch < n:
-                pending.append(pool.submit(job, i + prefetch))
             bar.update(1)
             yield frame, static
     finally:
-        for fut in pending:
-            fut.cancel()
-        pool.shutdown(wait=True)
+        stop.set()
+        worker.join()
         bar.close()
 
 

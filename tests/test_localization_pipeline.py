@@ -151,7 +151,9 @@ def test_cli_run_folder_matches_evo(data, map_db, tmp_path):
     for key in ("first_reloc", "n_reloc", "mae_online", "mae_final", "frames", "fps", "stage_ms_per_frame",
                 "isam2_update_ms"):
         assert key in m
-    assert set(m["stage_ms_per_frame"]) == {"filter", "features", "odometry", "matching", "graph"}
+    # the default config filters one frame ahead: the loop's wait for the filter is reported too
+    assert set(m["stage_ms_per_frame"]) == {"filter", "features", "odometry", "matching", "graph",
+                                            "filter_wait"}
     gt = file_interface.read_tum_trajectory_file(str(out / "groundtruth.tum"))
     for name, mae in (("trajectory_online.tum", m["mae_online"]), ("trajectory_final.tum", m["mae_final"])):
         est = file_interface.read_tum_trajectory_file(str(out / name))

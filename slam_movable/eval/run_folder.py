@@ -38,8 +38,11 @@ def write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
         "fps": len(res.records) / res.seconds if res.seconds > 0 else None,
         "seconds": res.seconds,
         "skipped_frames": [r.index for r in res.records if r.skipped],
+        # With prefetch_frames > 0 the filter runs beside the other stages: "filter" is its own time,
+        # "filter_wait" what the loop waited for it.
         "stage_ms_per_frame": {k: ms.get(k, 0.0) / n for k in ("filter", "features", "odometry", "matching",
-                                                                "graph")},
+                                                                "graph", *(["filter_wait"] if "filter_wait"
+                                                                           in ms else []))},
         "stage_fps": {k: (n / (ms[k] / 1e3) if ms.get(k, 0) > 0 else None) for k in ms},
         "isam2_update_ms": res.update_ms,
         "isam2_update_ms_mean": float(np.mean(res.update_ms)) if res.update_ms else None,
