@@ -9,7 +9,9 @@ bev_mode: full
 # at 0.2 m cells reaches 3D IoU 0.950 on them (0.1 m: 0.967, 0.25 m: 0.946); net 8 ms vs 37 ms at 0.1 m.
 full_bev_range_m: 40.0
 full_bev_cell_m: 0.2
-bev_inference_range_m: 32.0  # inference extent (fully convolutional net): docs/segmentation.md, BEV grid
+# BEV inference extent (the net is fully convolutional): 32 m costs 0.002 validation IoU against 40 m
+# (0.928 vs 0.930, the sweep under candidate_score) for 64 % of the cells; points beyond: FV score alone.
+bev_inference_range_m: 32.0
 bev_z_scale_m: 2.0           # heights stored as (z + sensor mount height) / 2.0: ground ~0, car roof ~0.8
 fv_range_scale_m: 50.0       # FV range channel = range / 50 m
 ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of points off the table = foreign sensor
@@ -50,18 +52,22 @@ num_threads: 1
 # Inference: the BEV branch (projection, net, read-back) runs in a worker thread beside the front-view
 # branch, one torch thread each: on 2 cores the views cost about the slower branch, not the sum.
 parallel_views: true
+# The nets' precision at inference. auto = bfloat16 where the processor has it natively (AVX512-BF16 /
+# AMX / CUDA), else float32. See docs/segmentation.md "Latency" for its speed and its IoU.
+inference_dtype: auto
 # The map-building and localization loops read and filter the next frame in a worker thread while the
 # current one goes through features, odometry, matching and the graph (0 = one after the other).
 prefetch_frames: 1
 
 # Fusion.
-# A point joins clustering when its fused score 0.2 p_bev + 0.1 p_fv reaches this (max 0.3; 0.15 = both
-# views at 0.5). Chosen on the training worlds' validation frames (`tools/bench_segmentation.py fusion`):
-# shipped weights, 40 validation frames: 0.15 -> IoU 0.68, 0.20 -> 0.81, 0.22 -> 0.85, 0.25 -> 0.88,
-# 0.27 -> 0.87 (precision rises, recall falls); 0.25 demands that both views agree.
-candidate_score: 0.25
-# Euclidean clustering: candidates closer than 0.8 m join a cluster (0.5 m: IoU 0.877 vs 0.880 at 0.8 m;
-# sparse roof lines seen at grazing angles lie > 0.5 m apart and fell below the 50-point minimum).
+# A point joins clustering when its fused score 0.2 p_bev + 0.1 p_fv reaches this (max 0.3; 0.27 = both
+# views at 0.9). Chosen on the training worlds' validation frames (`tools/bench_segmentation.py fusion
+# --paper-rule`, shipped weights, 40 frames, tolerance 0.8, BEV 32 m): 0.22 -> IoU 0.913, 0.25 -> 0.925,
+# 0.27 -> 0.928, 0.29 -> 0.912 (precision rises, recall falls); the paper's rule read literally (either
+# view >= 0.5, cluster mean >= 0.13) -> 0.826. With 0.27 > 0.13 the cluster test is the 50-point minimum.
+candidate_score: 0.27
+# Euclidean clustering: candidates closer than 0.8 m join a cluster (same sweep: 0.5 m -> 0.923 vs 0.928;
+# sparse roof lines seen at grazing angles lie > 0.5 m apart and fall below the 50-point minimum).
 cluster_tolerance_m: 0.8
 
 # Shipped weights (slam_movable/segmentation/weights/).

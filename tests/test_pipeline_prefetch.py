@@ -54,7 +54,7 @@ def test_prefetch_raises_the_bad_frame_and_stops_reading():
     filt = MovableFilter.from_config(default_config(), "none")
     ds = ListDataset(9, bad=4)
     seen = []
-    with pytest.raises(DataError, match="scan_004.bin"):
+    with pytest.raises(DataError, match=r"scan_004\.bin"):
         for f, _ in filtered_frames(ds, filt, StageClock(), False, "t", 2):
             seen.append(f.index)
     assert seen == [0, 1, 2, 3]

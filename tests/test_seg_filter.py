@@ -105,10 +105,10 @@ def test_within_radius_matches_brute_force():
     seeds = np.zeros(len(pts), dtype=bool)
     seeds[:1500] = True
     seeds[-400:] = True
-    for radius in (0.1, 0.25):
+    for radius, factor in ((0.1, 1.5), (0.25, 1.001), (0.1, 3.0)):
         dist, _ = cKDTree(pts[seeds]).query(pts, k=1)
         expect = dist <= radius
-        got = within_radius(pts, seeds, radius)
+        got = within_radius(pts, seeds, radius, factor)
         assert got[seeds].all()
         assert (got == expect).all(), f"radius {radius}: {np.sum(got != expect)} points differ"
         assert 0 < (got & ~seeds).sum() < (~seeds).sum()  # grows the seeds, but not to everything

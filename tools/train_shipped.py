@@ -229,13 +229,49 @@ def stage_ship(cfg, work: Path) -> dict:
                                   "frames")} for n, r in h["sequences"].items()}
     card["fusion"] = {"candidate_score": seg.candidate_score, "cluster_tolerance_m": seg.cluster_tolerance_m,
                       **cfg.paper.fusion.model_dump()}
+    card["inference"] = {"bev_inference_range_m": seg.bev_inference_range_m,
+                         "parallel_views": seg.parallel_views, "num_threads": seg.num_threads,
+                         "inference_dtype": seg.inference_dtype}
+    fusion_val = work / "fusion_val.json"
+    if fusion_val.is_file():  # the validation sweep behind the fusion settings
+        fv = json.loads(fusion_val.read_text())
+        card["fusion"]["validation_sweep"] = {"frames": fv.get("frames"), "rows": fv.get("rows")}
     card["command"] = "python tools/train_shipped.py"
     notes = work / "NOTES.txt"
     if notes.is_file():
         card["notes"] = notes.read_text().strip().splitlines()
     (WEIGHTS_DIR / seg.card).write_text(json.dumps(card, indent=1, default=float))
     print(f"shipped {WEIGHTS_DIR}")
+    plot_curves(card, work / "training_curves.png")
     return card
+
+
+def plot_curves(card: dict, path: Path) -> None:
+    """Validation IoU against iteration for both views, phase 2 drawn after phase 1."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for view, colour in (("fv", "tab:blue"), ("bev", "tab:orange")):
+        c = card[view]
+        p1 = c.get("phase1", {}).get("val_history", [])
+        off = c.get("phase1", {}).get("iterations", 0) if p1 else 0
+        if p1:
+            ax.plot([h["iteration"] for h in p1], [h["val_iou"] for h in p1], color=colour, alpha=0.5,
+                    label=f"{view} phase 1")
+        h2 = c.get("val_history", [])
+        ax.plot([off + h["iteration"] for h in h2], [h["val_iou"] for h in h2], color=colour,
+                label=f"{view}{' phase 2' if p1 else ''} (best {c['best_val_iou']:.3f})")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("validation IoU (movable pixels / cells)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    print(f"wrote {path}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -42,6 +42,7 @@ class SegmentationConfig(Strict):
     num_threads: int  # torch threads for training and inference
     prefetch_frames: int  # the map / localization loops read and filter this many frames ahead (0: inline)
     parallel_views: bool  # inference: the two views' branches run concurrently, one torch thread each
+    inference_dtype: Literal["auto", "float32", "bfloat16"]  # the nets' precision at inference
     # --- fusion
     candidate_score: float  # a point joins clustering when its fused score w_bev p_bev + w_fv p_fv >= this
     cluster_tolerance_m: float  # Euclidean clustering distance, metres

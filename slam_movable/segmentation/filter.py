@@ -141,28 +141,30 @@ def _spread3(grid: np.ndarray, op: np.ufunc) -> np.ndarray:
     return out
 
 
-def _z_bounds(shape: tuple[int, int], cx: np.ndarray, cy: np.ndarray, z: np.ndarray,
+def _z_bounds(shape: tuple[int, int], flat: np.ndarray, z: np.ndarray,
               radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per xy cell, the z interval (widened by ``radius``) that the points in it and its 8 neighbours
-    span: a point farther in z from all of them cannot be within ``radius`` of any."""
-    flat = cx.astype(np.int64) * shape[1] + cy
+    """Per xy cell (flat index), the z interval (widened by ``radius``) that the points in it and its 8
+    neighbours span, as two flat arrays: a point farther in z from all of them cannot be within
+    ``radius`` of any."""
     zmin = np.full(shape[0] * shape[1], np.inf, dtype=np.float32)
     zmax = np.full(shape[0] * shape[1], -np.inf, dtype=np.float32)
     np.minimum.at(zmin, flat, z)
     np.maximum.at(zmax, flat, z)
-    return (_spread3(zmin.reshape(shape), np.minimum) - radius,
-            _spread3(zmax.reshape(shape), np.maximum) + radius)
+    return (_spread3(zmin.reshape(shape), np.minimum).ravel() - radius,
+            _spread3(zmax.reshape(shape), np.maximum).ravel() + radius)
 
 
-def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float) -> np.ndarray:
+def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float,
+                  cell_factor: float = 1.5) -> np.ndarray:
     """bool (N,): the ``seeds`` points and every point of ``xyz`` within ``radius`` (exact Euclidean
     distance) of one of them.
 
-    Points and seeds are binned into square xy cells a little wider than ``radius`` over the seeds'
-    bounding box. A point can be within ``radius`` of a seed only when their cells touch (3 x 3) and
-    its height lies within ``radius`` of the heights the seeds span there, so the exact KD-tree test
-    runs on those few points, against only the seeds that pass the same test towards them. (Column
-    arrays throughout: numpy reduces an (N, 3) array along axis 0 several times slower.)
+    Points and seeds are binned into square xy cells of ``cell_factor * radius`` (> radius; 1.5 was
+    the fastest on crowded scans) over the seeds' bounding box. A point can be within ``radius`` of a
+    seed only when their cells touch (3 x 3) and its height lies within ``radius`` of the heights the
+    seeds span there, so the exact KD-tree test runs on those few points, against only the seeds that
+    pass the same test towards them. (Column arrays throughout: numpy reduces an (N, 3) array along
+    axis 0 several times slower.)
     """
     out = np.asarray(seeds, dtype=bool).copy()
     if not out.any() or radius <= 0:
@@ -175,22 +177,29 @@ def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float) -> np.ndarr
         lo.append(float(sc.min()) - radius)
         hi.append(float(sc.max()) + radius)
         inside &= (c >= lo[-1]) & (c <= hi[-1])
-    box = np.flatnonzero(inside)
-    inv_cell = 1.0 / (radius * 1.001)  # > radius: rounding can never put two such points 2 cells apart
-    cx = ((cols[0][box] - lo[0]) * inv_cell).astype(np.int32)  # >= 0, so truncation = floor
-    cy = ((cols[1][box] - lo[1]) * inv_cell).astype(np.int32)
-    z = cols[2][box]
-    shape = (int(cx.max()) + 1, int(cy.max()) + 1)
-    is_seed = out[box]
-    s_lo, s_hi = _z_bounds(shape, cx[is_seed], cy[is_seed], z[is_seed], radius)
-    near_seed = ~is_seed
-    near_seed &= (z >= s_lo[cx, cy]) & (z <= s_hi[cx, cy])  # empty neighbourhood: inf > z > -inf fails
-    if not near_seed.any():
+    inv_cell = 1.0 / (radius * cell_factor)  # > radius: rounding never puts two such points 2 cells apart
+    seed_idx = np.flatnonzero(out)
+    other_idx = np.flatnonzero(inside & ~out)
+    if len(other_idx) == 0:
         return out
-    near = box[near_seed]
-    n_lo, n_hi = _z_bounds(shape, cx[near_seed], cy[near_seed], z[near_seed], radius)
-    useful = is_seed & (z >= n_lo[cx, cy]) & (z <= n_hi[cx, cy])
-    tree = cKDTree(xyz[box[useful]], balanced_tree=False, compact_nodes=False)
+
+    def cells(idx: np.ndarray) -> np.ndarray:
+        cx = ((cols[0][idx] - lo[0]) * inv_cell).astype(np.int64)  # >= 0, so truncation = floor
+        cy = ((cols[1][idx] - lo[1]) * inv_cell).astype(np.int64)
+        return cx * shape[1] + cy
+
+    shape = (int((hi[0] - lo[0]) * inv_cell) + 1, int((hi[1] - lo[1]) * inv_cell) + 1)
+    s_flat, o_flat = cells(seed_idx), cells(other_idx)
+    s_z, o_z = cols[2][seed_idx], cols[2][other_idx]
+    s_lo, s_hi = _z_bounds(shape, s_flat, s_z, radius)
+    # empty neighbourhood: inf > z > -inf fails
+    near_mask = (o_z >= s_lo.take(o_flat)) & (o_z <= s_hi.take(o_flat))
+    if not near_mask.any():
+        return out
+    near = other_idx[near_mask]
+    n_lo, n_hi = _z_bounds(shape, o_flat[near_mask], o_z[near_mask], radius)
+    useful = seed_idx[(s_z >= n_lo.take(s_flat)) & (s_z <= n_hi.take(s_flat))]
+    tree = cKDTree(xyz[useful], balanced_tree=False, compact_nodes=False)
     dist, _ = tree.query(xyz[near], k=1, distance_upper_bound=radius)
     out[near[np.isfinite(dist)]] = True
     return out

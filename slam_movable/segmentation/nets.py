@@ -264,6 +264,22 @@ def movable_probability(logits: torch.Tensor) -> torch.Tensor:
     return torch.sigmoid(logits[:, 1] - logits[:, 0])
 
 
+def inference_dtype(setting: str, device: torch.device) -> torch.dtype:
+    """The nets' inference precision: ``bfloat16`` / ``float32``, or ``auto`` = bfloat16 where the
+    processor computes it natively (CUDA; x86 with AVX512-BF16 or AMX), else float32 (emulated bf16
+    is slower than float32)."""
+    if setting == "float32":
+        return torch.float32
+    if setting == "bfloat16":
+        return torch.bfloat16
+    if device.type == "cuda":
+        return torch.bfloat16
+    cpu = torch.cpu
+    native = any(getattr(cpu, name, lambda: False)() for name in ("_is_avx512_bf16_supported",
+                                                                     "_is_amx_tile_supported"))
+    return torch.bfloat16 if native else torch.float32
+
+
 class DualViewPredictor:
     """Both nets with their projections: ``predict(frame)`` gives per-point probabilities.
 
@@ -275,10 +291,12 @@ class DualViewPredictor:
 
     def __init__(self, fv_net: nn.Module, fv_grid: FrontViewGrid, bev_net: nn.Module, bev_grid: BevGrid,
                  device: torch.device | None = None, meta: dict[str, Any] | None = None,
-                 parallel: bool = False):
+                 parallel: bool = False, dtype: torch.dtype = torch.float32):
         self.device = device or torch.device("cpu")
-        self.fv_net = fold_batchnorm(fv_net.eval()).to(self.device).to(memory_format=torch.channels_last)
-        self.bev_net = fold_batchnorm(bev_net.eval()).to(self.device).to(memory_format=torch.channels_last)
+        self.dtype = dtype
+        cl = torch.channels_last
+        self.fv_net = fold_batchnorm(fv_net.eval()).to(self.device, dtype).to(memory_format=cl)
+        self.bev_net = fold_batchnorm(bev_net.eval()).to(self.device, dtype).to(memory_format=cl)
         self.fv_grid = fv_grid
         self.bev_grid = bev_grid
         self.meta = meta or {}
@@ -307,10 +325,13 @@ class DualViewPredictor:
         r = seg.bev_inference_range_m
         if r and bev_grid.x_min < 0:  # full mode: square around the sensor
             run_grid = replace(bev_grid, x_min=-r, x_max=r, y_min=-r, y_max=r)
-        return cls(fv_net, fv_grid, bev_net, run_grid, device, {"fv": fv_meta, "bev": bev_meta}, parallel)
+        dtype = inference_dtype(seg.inference_dtype, device)
+        return cls(fv_net, fv_grid, bev_net, run_grid, device, {"fv": fv_meta, "bev": bev_meta}, parallel,
+                   dtype)
 
     def _run(self, net: nn.Module, image: np.ndarray) -> np.ndarray:
-        x = torch.from_numpy(image).unsqueeze(0).to(self.device).contiguous(memory_format=torch.channels_last)
+        x = torch.from_numpy(image).unsqueeze(0).to(self.device, self.dtype).contiguous(
+            memory_format=torch.channels_last)
         with torch.inference_mode():
             prob = movable_probability(net(x, all_scales=False)[0])
         return prob[0].float().cpu().numpy()
