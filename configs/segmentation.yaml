@@ -16,9 +16,9 @@ bev_z_scale_m: 2.0           # heights stored as (z + sensor mount height) / 2.0
 fv_range_scale_m: 50.0       # FV range channel = range / 50 m
 ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of points off the table = foreign sensor
 
-# Nets: small widths for the CPU. The first pair (FV 16/24/32, BEV 8/12/16/24/32) reached validation
-# fused IoU 0.84, these 0.88, at about 2x the inference cost (docs/segmentation.md: latency).
-# Shipped fusion-plus-nets: 137 ms per crowded scan on 1 thread of the shared machine (target 50 ms).
+# Nets: small widths for the CPU. After 2000 iterations the first pair (FV 16/24/32, BEV 8/12/16/24/32)
+# reached validation fused IoU 0.84, these 0.88, at about 2x the inference cost; after the second phase
+# these reach 0.928. Shipped filter: 30-37 ms per crowded scan on 2 cores (docs/segmentation.md).
 fv_channels: [24, 32, 48]
 bev_channels: [12, 16, 24, 32, 48]
 
@@ -45,9 +45,9 @@ train_per_sequence: 40       # ... at most 40 per sequence: 4 worlds x 7 sequenc
 checkpoint_every: 250
 seed: 7
 device: auto                 # cuda when present, else cpu
-# torch threads for the nets: 1. On the shared 2-core machine 2 threads made inference 3-6x SLOWER
-# (OpenMP threads spin-waiting for each other when another job holds a core: FV 257 vs 45 ms, BEV 99 vs
-# 29 ms at 21:15 UTC, load ~5; whole filter 137 vs 566 ms at 21:17); the pipeline shares the process.
+# torch threads for training and for serial inference (parallel_views: false): 1. On the shared 2-core
+# machine 2 threads made inference 3-6x SLOWER (OpenMP threads spin-waiting for each other when another
+# job holds a core: whole filter 137 vs 566 ms at 21:17 UTC, load ~5). parallel_views uses 1 per view.
 num_threads: 1
 # Inference: the BEV branch (projection, net, read-back) runs in a worker thread beside the front-view
 # branch, one torch thread each: on 2 cores the views cost about the slower branch, not the sum.

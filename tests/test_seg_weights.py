@@ -92,3 +92,20 @@ def test_parallel_views_match_serial_and_bev_extent(cfg):
     c = small(frame)
     far = np.max(np.abs(frame.xyz[:, :2]), axis=1) >= 20.0
     assert far.any() and np.isnan(c.p_bev[far]).all() and np.isfinite(c.p_bev[~far]).mean() > 0.99
+
+
+def test_bfloat16_inference_agrees_with_float32(cfg):
+    """bfloat16 nets (the default where the CPU has it) give the float32 probabilities to a few
+    hundredths and nearly the same removed points."""
+    import torch as _torch
+
+    frame = next(iter(sim_frames(cfg, [(UNSEEN_SEED, "05", 30)])))
+    f32 = MovableFilter.from_config(cfg.replace("segmentation", inference_dtype="float32"), "learned")
+    b16 = MovableFilter.from_config(cfg.replace("segmentation", inference_dtype="bfloat16"), "learned")
+    assert f32.predictor.dtype == _torch.float32 and b16.predictor.dtype == _torch.bfloat16
+    a, b = f32(frame), b16(frame)
+    for pa, pb in ((a.p_fv, b.p_fv), (a.p_bev, b.p_bev)):
+        ok = np.isfinite(pa)
+        assert (np.isfinite(pb) == ok).all()
+        assert np.percentile(np.abs(pa[ok] - pb[ok]), 99) < 0.05
+    assert (a.removed == b.removed).mean() > 0.995

@@ -13,7 +13,8 @@ any size are padded to a multiple of 32 and the outputs cropped back.
 Both use He (Kaiming) initialisation. Channel widths are ours (``cfg.segmentation.fv_channels`` /
 ``bev_channels``), kept small for the CPU budget; parameter counts are in ``docs/segmentation.md``.
 At inference, batch norms are folded into the convolutions and the nets run channels-last under
-``torch.inference_mode``.
+``torch.inference_mode``, in bfloat16 where the processor has it natively (``inference_dtype``), the
+two views side by side (``parallel_views``).
 """
 
 from __future__ import annotations
