@@ -102,8 +102,8 @@ def filtered_frames(dataset: Dataset, movable_filter, clock: StageClock, show: b
     filter keeps.
 
     With ``prefetch > 0`` a worker thread reads and filters up to ``prefetch`` frames ahead (a
-    bounded queue) while the caller processes the current one (the filter's torch and numpy kernels release
-    the GIL), so on two cores the loop costs about max(filter, rest) per frame instead of the sum.
+    bounded queue) while the caller processes the current one (the filter's torch and numpy kernels
+    release the GIL), so on two cores the loop costs about max(filter, rest) per frame, not the sum.
     ``clock`` then gets the filter's own time under "filter" and the time the loop waited for it
     under "filter_wait". A reader or filter error is raised here, for the frame it names.
     """
