@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import sys
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,23 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 from slam_movable.errors import ConfigError
 
 _REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
-CONFIG_DIR = Path(os.environ.get("SLAM_MOVABLE_CONFIG_DIR", _REPO_CONFIGS))
+# Where a wheel install puts the same files (pyproject.toml: [tool.setuptools.data-files]).
+_INSTALLED_CONFIGS = Path(sys.prefix) / "share" / "slam-movable" / "configs"
+
+
+def find_config_dir(env: str | None = None, repo: Path = _REPO_CONFIGS,
+                    installed: Path = _INSTALLED_CONFIGS) -> Path:
+    """The default config folder: ``$SLAM_MOVABLE_CONFIG_DIR`` when set, else ``configs/`` next to the
+    package (a checkout or an editable install), else the copy a wheel installed under
+    ``<prefix>/share/slam-movable/configs``."""
+    if env:
+        return Path(env)
+    if repo.is_dir() or not installed.is_dir():
+        return repo
+    return installed
+
+
+CONFIG_DIR = find_config_dir(os.environ.get("SLAM_MOVABLE_CONFIG_DIR"))
 
 
 class Strict(BaseModel):

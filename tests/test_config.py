@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from slam_movable.config import CONFIG_DIR, default_config, load_config
+from slam_movable.config import CONFIG_DIR, default_config, find_config_dir, load_config
 from slam_movable.errors import ConfigError
 
 
@@ -89,3 +89,30 @@ def test_dump_config_cli_prints_every_section(capsys: pytest.CaptureFixture, tmp
     assert main(["dump-config", "--config", str(user)]) == 2
     err = capsys.readouterr().err
     assert "typo.yaml" in err and "rate_hzz" in err and "Traceback" not in err
+
+
+def test_config_folder_of_a_checkout_an_env_var_and_a_wheel_install(tmp_path: Path) -> None:
+    repo = tmp_path / "repo" / "configs"
+    installed = tmp_path / "prefix" / "share" / "slam-movable" / "configs"
+    installed.mkdir(parents=True)
+    # a wheel install: no checkout next to the package, the copy under <prefix>/share
+    assert find_config_dir(None, repo, installed) == installed
+    repo.mkdir(parents=True)
+    assert find_config_dir(None, repo, installed) == repo  # a checkout wins
+    assert find_config_dir(str(tmp_path / "mine"), repo, installed) == tmp_path / "mine"
+    shutil.rmtree(installed)
+    shutil.rmtree(repo)
+    assert find_config_dir(None, repo, installed) == repo  # neither: load_config names the missing folder
+
+
+def test_wheel_carries_every_config_file() -> None:
+    """pyproject.toml's data-files entry puts every configs/*.yaml where find_config_dir looks."""
+    import glob
+    import tomllib
+
+    root = Path(__file__).resolve().parent.parent
+    meta = tomllib.loads((root / "pyproject.toml").read_text())
+    data = meta["tool"]["setuptools"]["data-files"]
+    patterns = data["share/slam-movable/configs"]
+    shipped = {Path(f).name for pat in patterns for f in glob.glob(str(root / pat))}
+    assert shipped == {p.name for p in (root / "configs").glob("*.yaml")} and len(shipped) >= 9
