@@ -10,24 +10,19 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from slam_movable.config import default_config
 from slam_movable.eval.experiments import build_table, improvement, markdown, table1
 
 FRAMES = 25
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    from slam_movable.sim import simulate
-
-    out = tmp_path_factory.mktemp("sim")
-    simulate(out, sequences=["01", "02"], frames=FRAMES, progress=False)
-    return out
+def data(simulated):
+    return simulated(["01", "02"], FRAMES)
 
 
 @pytest.fixture(scope="module")
-def cfg():
-    return default_config().replace("mapping", keyframe_distance_m=0.3)  # the car starts slowly
+def cfg(slow_start_cfg):
+    return slow_start_cfg
 
 
 @pytest.fixture(scope="module")

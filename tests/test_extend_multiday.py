@@ -23,23 +23,16 @@ from slam_movable.types import make_pose
 FRAMES = 20
 
 
-def cfg():
-    return default_config().replace("mapping", keyframe_distance_m=0.3)  # the car starts slowly
+@pytest.fixture(scope="module")
+def data(simulated):
+    return simulated(["01", "03"], FRAMES)
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    from slam_movable.sim import simulate
-
-    out = tmp_path_factory.mktemp("sim")
-    simulate(out, sequences=["01", "03"], frames=FRAMES, progress=False)
-    return out
-
-
-@pytest.fixture(scope="module")
-def extended(data, tmp_path_factory):
+def extended(data, tmp_path_factory, slow_start_cfg):
     base = tmp_path_factory.mktemp("ext")
-    res = extend_map(data, ["03", "01"], base / "map.db", cfg(), "oracle", out=base / "run", progress=False)
+    res = extend_map(data, ["03", "01"], base / "map.db", slow_start_cfg, "oracle", out=base / "run",
+                     progress=False)
     return base, res
 
 
@@ -81,7 +74,7 @@ def test_extension_run_folder(extended):
     assert len(read_tum(run / "seq01_online.tum")) == FRAMES
 
 
-def test_failed_extension_leaves_map_unchanged(data, tmp_path, extended):
+def test_failed_extension_leaves_map_unchanged(data, tmp_path, extended, slow_start_cfg):
     base, _ = extended
     path = tmp_path / "map.db"
     path.write_bytes((base / "map.db").read_bytes())
@@ -101,7 +94,7 @@ def test_failed_extension_leaves_map_unchanged(data, tmp_path, extended):
                 yield self.ds[i]
 
     with MapStore(path) as store, pytest.raises(DataError, match="frame 5"):
-        extend_session(Broken(open_dataset(data, sequence="01")), store, cfg(), "oracle", "day3",
+        extend_session(Broken(open_dataset(data, sequence="01")), store, slow_start_cfg, "oracle", "day3",
                        show_progress=False)
     assert path.read_bytes() == before
 

@@ -21,18 +21,14 @@ FRAMES = 30
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    from slam_movable.sim import simulate
-
-    out = tmp_path_factory.mktemp("sim")
-    simulate(out, sequences=["01", "03"], frames=FRAMES, progress=False)
-    return out
+def data(simulated):
+    return simulated(["01", "03"], FRAMES)
 
 
 @pytest.fixture(scope="module")
-def map_db(data, tmp_path_factory):
+def map_db(data, tmp_path_factory, slow_start_cfg):
     path = tmp_path_factory.mktemp("map") / "map.db"
-    cfg = default_config().replace("mapping", keyframe_distance_m=0.3)  # the car starts slowly
+    cfg = slow_start_cfg
     with MapStore(path, create=True) as store:
         res = build_map(open_dataset(data, sequence="03"), store, cfg, "oracle", "seq03", show_progress=False)
         assert res.pose_source == "dgps" and res.keyframes >= 2 and res.letter == "a"

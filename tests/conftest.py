@@ -1,0 +1,36 @@
+"""Shared fixtures: small simulated data sets written once per session."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from slam_movable.config import Config, default_config
+
+
+@pytest.fixture(scope="session")
+def simulated(tmp_path_factory) -> Callable[[list[str], int], Path]:
+    """``simulated(sequences, frames)``: the benchmark world's first ``frames`` frames of
+    ``sequences``, simulated into a temporary folder (once per distinct request)."""
+    from slam_movable.sim import simulate
+
+    made: dict[tuple[tuple[str, ...], int], Path] = {}
+
+    def make(sequences: list[str], frames: int) -> Path:
+        key = (tuple(sequences), frames)
+        if key not in made:
+            out = tmp_path_factory.mktemp("sim")
+            simulate(out, sequences=list(sequences), frames=frames, progress=False)
+            made[key] = out
+        return made[key]
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def slow_start_cfg() -> Config:
+    """The default config with keyframes every 0.3 m: the simulated car starts slowly, and short test
+    runs need several keyframes."""
+    return default_config().replace("mapping", keyframe_distance_m=0.3)
