@@ -1,8 +1,10 @@
 """Configuration: YAML files in ``configs/``, one per stage, validated on load.
 
 Every file ``configs/<section>.yaml`` is validated by the pydantic model registered for
-``<section>`` in :data:`SECTIONS`; an unknown or mistyped key is a :class:`ConfigError` that names the
-key and the file. A user file given with ``--config`` overrides any subset of sections and keys::
+``<section>`` in :data:`SECTIONS`, then against the physical ranges of
+:mod:`slam_movable.config_rules`; an unknown, mistyped or out-of-range key is a :class:`ConfigError`
+that names the key and the file. A user file given with ``--config`` overrides any subset of
+sections and keys::
 
     sim:
       frames: 200
@@ -19,6 +21,7 @@ from __future__ import annotations
 import importlib
 import os
 import sys
+from collections.abc import Callable
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -27,6 +30,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from slam_movable.config_rules import check_ranges
 from slam_movable.errors import ConfigError
 
 _REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
@@ -190,9 +194,12 @@ def _merge(base: dict[str, Any], over: dict[str, Any], path: Path, prefix: str =
     return out
 
 
-def _validate(section: str, data: dict[str, Any], path: Path) -> BaseModel:
+def _validate(section: str, data: dict[str, Any], path: Path,
+              where: Callable[[str], Path] | None = None) -> BaseModel:
+    """The section's model (schema), then its physical ranges (:mod:`slam_movable.config_rules`);
+    ``where(dotted key)`` is the file that set a key (default: ``path``)."""
     try:
-        return _model(section).model_validate(data)
+        model = _model(section).model_validate(data)
     except ValidationError as exc:
         problems = []
         for err in exc.errors():
@@ -200,6 +207,25 @@ def _validate(section: str, data: dict[str, Any], path: Path) -> BaseModel:
             what = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
             problems.append(f"'{section}.{key}': {what}")
         raise ConfigError(f"{path}: " + "; ".join(problems)) from None
+    check_ranges(section, model.model_dump(), where or (lambda _key: path))
+    return model
+
+
+def _dotted(values: dict[str, Any], prefix: str) -> set[str]:
+    out = set()
+    for k, v in values.items():
+        out.add(f"{prefix}{k}")
+        if isinstance(v, dict):
+            out |= _dotted(v, f"{prefix}{k}.")
+    return out
+
+
+def _origin(default: Path, user: Path | None, user_keys: set[str]) -> Callable[[str], Path]:
+    """The file that set a dotted key: the user file when it names the key (or a list item of it)."""
+    def where(key: str) -> Path:
+        base = key.split("[")[0]
+        return user if user is not None and base in user_keys else default
+    return where
 
 
 class Config:
@@ -239,11 +265,13 @@ def load_config(user_file: Path | str | None = None, config_dir: Path | str | No
         raise ConfigError(f"{cdir}: config folder not found (set SLAM_MOVABLE_CONFIG_DIR)")
     raw: dict[str, dict[str, Any]] = {}
     sources: dict[str, Path] = {}
+    defaults: dict[str, Path] = {}
     for path in sorted(cdir.glob("*.yaml")):
         if path.stem not in SECTIONS:
             raise ConfigError(f"{path}: unknown config section '{path.stem}' (known: {', '.join(SECTIONS)})")
         raw[path.stem] = _read_yaml(path)
-        sources[path.stem] = path
+        sources[path.stem] = defaults[path.stem] = path
+    upath, user_keys = None, set()
     if user_file is not None:
         upath = Path(user_file)
         for section, values in _read_yaml(upath).items():
@@ -253,7 +281,15 @@ def load_config(user_file: Path | str | None = None, config_dir: Path | str | No
                 raise ConfigError(f"{upath}: section '{section}' must be a mapping")
             raw[section] = _merge(raw[section], values, upath, f"{section}.")
             sources[section] = upath
-    sections = {name: _validate(name, data, sources[name]) for name, data in raw.items()}
+            user_keys |= _dotted(values, f"{section}.")
+    sections, errors = {}, []
+    for name, data in raw.items():  # every section checked, every problem reported at once
+        try:
+            sections[name] = _validate(name, data, sources[name], _origin(defaults[name], upath, user_keys))
+        except ConfigError as exc:
+            errors.append(str(exc))
+    if errors:
+        raise ConfigError("; ".join(errors))
     return Config(sections, sources)
 
 

@@ -17,3 +17,8 @@ class DataError(SlamMovableError):
 
 class MapStoreError(SlamMovableError):
     """A map file is of another schema version, corrupt, or cannot be written."""
+
+
+class OutputError(SlamMovableError):
+    """An output path cannot be written: a file where a folder is wanted (or the reverse), an existing
+    output without ``--overwrite``, a folder that cannot be written."""

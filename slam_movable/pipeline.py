@@ -164,8 +164,9 @@ def filtered_frames(dataset: Dataset, movable_filter, clock: StageClock, show: b
 
 
 def warn_empty(frame: Frame) -> None:
-    log.warning("%s frame %d: no points left after the movable filter; frame skipped",
-                frame.source or "dataset", frame.index)
+    src = frame.source or "dataset"  # readers name the frame in the source already: "FILE (frame 7)"
+    where = src if f"frame {frame.index}" in src else f"{src} frame {frame.index}"
+    log.warning("%s: no points left after the movable filter; frame skipped", where)
 
 
 # ======================================================================================== mapping

@@ -161,5 +161,5 @@ def test_cli_run_folder_matches_evo(data, map_db, tmp_path):
     assert (out / "error.png").stat().st_size > 0 and (out / "trajectory_map.png").stat().st_size > 0
     # a missing map is one clear message, exit status 2
     r = CliRunner().invoke(app, ["localize", str(data), "--sequence", "03", "--map", str(tmp_path / "no.db"),
-                                 "--out", str(out), "--filter", "oracle", "--quiet"])
+                                 "--out", str(tmp_path / "run2"), "--filter", "oracle", "--quiet"])
     assert r.exit_code == 2 and "map file not found" in r.output

@@ -16,6 +16,7 @@ import typer
 
 from slam_movable.cli.app import app
 from slam_movable.config import load_config
+from slam_movable.jsonio import write_json
 
 DEMO_SEQUENCES = ("01", "03")
 METHODS = (("learned", "Reloc. Filtered (learned filter)"), ("none", "Reloc. Full (no filter)"))
@@ -35,7 +36,7 @@ def _simulate_once(data: Path, frames: int, cfg) -> None:
     simulate(data, cfg=cfg, sequences=list(DEMO_SEQUENCES), frames=frames)
     m = json.loads(manifest.read_text())
     m["frames_cap"] = frames
-    manifest.write_text(json.dumps(m, indent=2))
+    write_json(manifest, m)
 
 
 @app.command("demo")
@@ -50,8 +51,10 @@ def demo(
     from slam_movable.io import open_dataset
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore
+    from slam_movable.outputs import check_folder
     from slam_movable.pipeline import FrontEnd, build_map, localize
 
+    check_folder(out, "--out", reuse=True)  # a workspace: the simulated data is reused
     t0 = time.perf_counter()
     cfg = load_config(config)
     data = out / "data"

@@ -38,8 +38,10 @@ def table1_cmd(
     """Table I of the paper: 1st_r, #_r and MAE per GT-Map, sequence and method, and the MAE improvement
     of the filtered re-localization; writes table1.md/.json/.csv, table1_mae.png and every run folder."""
     from slam_movable.eval.experiments import METHODS, PAPER_PAIRS, parse_list, table1
+    from slam_movable.outputs import check_folder
 
     try:
+        check_folder(out, "--out", reuse=True)  # a workspace: maps cached, runs resumed
         table = table1(data, out, load_config(config), maps=parse_list(maps, list(PAPER_PAIRS), "map"),
                        sequences=parse_list(sequences), methods=parse_list(methods, list(METHODS), "method"),
                        frames=frames, map_frames=map_frames, command=_command(), progress=not quiet,
@@ -62,8 +64,10 @@ def map_extension_cmd(
 ) -> None:
     """The multi-day map extension: trajectory fitness (m^2) unfiltered vs filtered (and oracle)."""
     from slam_movable.eval.experiments import EXTENSION_METHODS, map_extension, parse_list
+    from slam_movable.outputs import check_folder
 
     try:
+        check_folder(out, "--out", reuse=True)  # a workspace: finished filters are kept
         table = map_extension(data, out, load_config(config), parse_list(sequences), frames=frames,
                               filters=parse_list(filters, list(EXTENSION_METHODS), "filter"),
                               command=_command(), progress=not quiet)

@@ -3,7 +3,6 @@ See docs/multiday.md."""
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
@@ -38,6 +37,8 @@ def extend_map_cmd(
     tight_map: bool = typer.Option(False, "--tight-map", help="Ablation: hold the map by tight priors (as "
                                    "localize does) instead of optimising it jointly; it is not rewritten."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it is a folder that is not "
+                                   "empty, and a --map file that is not a map (a map is always extended)."),
 ) -> None:
     """Multi-day map extension: localize each next sequence in the map so far, with the map's sessions
     free in the same iSAM2 graph (the first anchored), and append it with our optimised poses. Prints
@@ -47,9 +48,18 @@ def extend_map_cmd(
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
     seqs = [s.strip() for s in sequences.split(",") if s.strip()]
     try:
-        from slam_movable.mapping.extend import extend_map
+        from slam_movable.mapping.extend import extend_map, nothing_to_extend
+        from slam_movable.outputs import check_folder, check_map
 
-        res = extend_map(data, seqs, map_path, load_config(config), filter_mode, frames, out,
+        # every output checked before the map is touched
+        replace = check_map(map_path, "--map", overwrite)
+        if out is not None:
+            check_folder(out, "--out", overwrite)
+        cfg = load_config(config)
+        nothing_to_extend(seqs, map_path, fresh=replace)
+        if replace:
+            map_path.unlink()  # not a map (checked above), replaced as --overwrite asks
+        res = extend_map(data, seqs, map_path, cfg, filter_mode, frames, out,
                          progress=not quiet, joint=not tight_map)
     except SlamMovableError as exc:
         _fail(exc)
@@ -70,10 +80,12 @@ def merge_maps_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it exists."),
 ) -> None:
     """Merge two map files session by session into a new one (one transaction per session; the new file
-    appears only when complete)."""
+    appears only when complete). A map is never merged with itself (the same file, or a copy)."""
     try:
         from slam_movable.mapping.merge import merge_maps
+        from slam_movable.outputs import check_file
 
+        check_file(out, "--out", overwrite)
         r = merge_maps(a, b, out, overwrite=overwrite)
     except SlamMovableError as exc:
         _fail(exc)
@@ -92,13 +104,20 @@ def export_cmd(
     cloud: Path | None = typer.Option(None, "--cloud", help="Also write the map cloud (PLY), e.g. map.ply."),
     voxel: float = typer.Option(0.2, "--voxel", help="Voxel size (m) of the exported cloud; 0 = none."),
     kinds: str = typer.Option("edge,surface", "--kinds", help="Cloud kinds: edge, surface, static."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out (a folder that is not empty) "
+                                   "and an absolute --cloud file that exists."),
 ) -> None:
     """Export the optimised keyframe trajectory of each session (TUM or KITTI, ENU T_world_sensor) and
     the map cloud."""
     try:
         from slam_movable.mapping.export import export_map
         from slam_movable.mapping.store import MapStore
+        from slam_movable.outputs import check_file, check_folder
 
+        check_folder(out, "--out", overwrite)
+        if cloud is not None:  # a relative --cloud lands in --out, replaced whole
+            check_file(cloud if cloud.is_absolute() else out / cloud, "--cloud",
+                       overwrite or not cloud.is_absolute())
         with MapStore(map_path) as store:
             r = export_map(store, out, session.split(",") if session else None, fmt, cloud,
                            tuple(k.strip() for k in kinds.split(",") if k.strip()), voxel)
@@ -114,20 +133,28 @@ def graph_info_cmd(
     g2o: Path | None = typer.Option(None, "--g2o", help="Write the pose graph as g2o to this path."),
     as_json: Path | None = typer.Option(None, "--json", help="Write the diagnostics as JSON."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --g2o / --json files that exist."),
 ) -> None:
     """Sessions, keyframes, factors by type, map-match fitness statistics and extent of a map file."""
     try:
         from slam_movable.graph.diagnostics import format_info, graph_info, write_g2o
+        from slam_movable.jsonio import write_json
         from slam_movable.mapping.store import MapStore
+        from slam_movable.outputs import check_file
 
+        if g2o is not None:
+            check_file(g2o, "--g2o", overwrite)
+            check_file(Path(f"{g2o}.keys.csv"), "--g2o", overwrite)
+        if as_json is not None:
+            check_file(as_json, "--json", overwrite)
+        cfg = load_config(config)
         with MapStore(map_path) as store:
             info = graph_info(store)
-            n = write_g2o(store, load_config(config), g2o) if g2o is not None else None
+            n = write_g2o(store, cfg, g2o) if g2o is not None else None
+        if as_json is not None:
+            write_json(as_json, info)
     except SlamMovableError as exc:
         _fail(exc)
     typer.echo(format_info(info))
-    if as_json is not None:
-        as_json.parent.mkdir(parents=True, exist_ok=True)
-        as_json.write_text(json.dumps(info, indent=2))
     if n is not None:
         typer.echo(f"{g2o}: {n} edges ({info['keyframes']} vertices; ids in {g2o}.keys.csv)")

@@ -28,7 +28,8 @@ def format_info(info: DatasetInfo) -> str:
         ("kind", info.kind),
         ("frames", str(info.frames)),
         ("time span", f"{_when(t0)} .. {_when(t1)} s  ({t1 - t0:.3f} s)"),
-        ("points", f"{info.point_range[0]} .. {info.point_range[1]} per scan"),
+        ("points", f"{info.point_range[0]} .. {info.point_range[1]} per scan"
+                   + (f" ({info.counted})" if info.counted else "")),
         ("gps", "yes" if info.has_gps else "no"),
         ("ground truth", "yes" if info.has_ground_truth else "no"),
         ("labels", "yes" if info.has_labels else "no"),
@@ -38,7 +39,10 @@ def format_info(info: DatasetInfo) -> str:
     rows.extend(info.extra.items())
     if info.topics:
         rows.append(("topics", str(len(info.topics))))
-    lines = [f"{key + ':':<14}{value}" for key, value in rows]
+    if info.problems:
+        rows.append(("bad scans", str(len(info.problems))))
+    width = max(14, max(len(key) for key, _ in rows) + 2)
+    lines = [f"{key + ':':<{width}}{value}" for key, value in rows]
     if info.topics:
         width = max(len(t) for t in info.topics)
         lines.extend(f"  {topic:<{width}}  {msgtype}" for topic, msgtype in info.topics.items())
@@ -54,17 +58,51 @@ def info(
                                     "kitti, sim, kitti-raw, kitti-tracking, rosbag, folder."),
     topic: str | None = typer.Option(None, "--topic", "-t", help="PointCloud2 topic of a bag."),
     gps_topic: str | None = typer.Option(None, "--gps-topic", help="NavSatFix topic of a bag."),
+    verify: int = typer.Option(0, "--verify", min=0, help="Also read N evenly spaced frames in full "
+                               "(scan, times, rings, labels) and report those that fail."),
 ) -> None:
-    """Print the kind of dataset, frame count, time span, point-count range, topics and GPS presence."""
+    """Print the kind of dataset, frame count, time span, point-count range, topics and GPS presence.
+    Every scan file's size is checked; a bad scan is listed by path and the exit status is 2."""
     reader = kind or detect_kind(path)
     if reader in ("kitti", "kitti-odometry", "sim") and sequence is None and len(kitti_sequences(path)) > 1:
-        blocks = [format_info(open_dataset(path, kind=kind, sequence=s).info())
-                  for s in kitti_sequences(path)]
+        blocks, problems = [], []
+        for s in kitti_sequences(path):
+            text, bad = _describe(open_dataset(path, kind=kind, sequence=s), verify)
+            blocks.append(text)
+            problems += bad
         typer.echo("\n\n".join(blocks))
+        _report(problems)
         return
     ds = open_dataset(path, kind=kind, sequence=sequence, topic=topic, gps_topic=gps_topic)
     try:
-        typer.echo(format_info(ds.info()))
+        text, problems = _describe(ds, verify)
     finally:
         if isinstance(ds, RosbagDataset):
             ds.close()
+    typer.echo(text)
+    _report(problems)
+
+
+def _describe(ds, verify: int) -> tuple[str, list[str]]:
+    from slam_movable.io.verify import verify_frames
+
+    info = ds.info()
+    problems = list(info.problems)
+    if verify:
+        counts, bad = verify_frames(ds, verify)
+        problems += [p for p in bad if p not in problems]
+        info.extra["verified"] = (f"{len(counts)} of {min(verify, info.frames)} frames read in full"
+                                  + (f", {min(counts)} .. {max(counts)} finite points" if counts else ""))
+    return format_info(info), problems
+
+
+def _report(problems: list[str], shown: int = 20) -> None:
+    if not problems:
+        return
+    for p in problems[:shown]:
+        typer.echo(f"error: {p}", err=True)
+    if len(problems) > shown:
+        typer.echo(f"error: ... and {len(problems) - shown} more", err=True)
+    typer.echo(f"error: {len(problems)} bad scan{'s' if len(problems) > 1 else ''}; the counts above leave "
+               f"{'them' if len(problems) > 1 else 'it'} out", err=True)
+    raise typer.Exit(2)

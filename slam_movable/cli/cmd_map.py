@@ -42,6 +42,8 @@ def build_map_cmd(
     session: str | None = typer.Option(None, "--session", help="Session name (default: seq<NN>)."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a --map file that is not a map "
+                                   "(e.g. 0 bytes); a map file is always extended, never replaced."),
 ) -> None:
     """Build (or extend with one more session) a map: filtered LeGO-LOAM features per keyframe, poses
     from DGPS when the data has it (the paper's GT-Map), ground features dropped."""
@@ -50,12 +52,16 @@ def build_map_cmd(
     try:
         from slam_movable.io import open_dataset
         from slam_movable.mapping.store import MapStore
+        from slam_movable.outputs import check_map
         from slam_movable.pipeline import FrontEnd, build_map
 
+        replace = check_map(map_path, "--map", overwrite)
         cfg = load_config(config)
         ds = open_dataset(data, sequence=sequence)
         fe = FrontEnd.build(cfg, filter_mode)  # a missing learned filter fails before the map is touched
         name = session or f"seq{sequence or Path(data).name}"
+        if replace:
+            map_path.unlink()  # not a map (checked above), replaced as --overwrite asks
         created = not map_path.exists()
         try:
             with MapStore(map_path, create=True, zlib_level=cfg.mapping.zlib_level) as store:
@@ -83,6 +89,8 @@ def localize_cmd(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     no_reloc: bool = typer.Option(False, "--no-reloc", help="Initial pose only, then odometry alone (the "
                                   "paper's LeGO-LOAM baseline)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it is a folder that is "
+                                   "not empty."),
 ) -> None:
     """Localize a sequence in a map: initial pose (GPS + 45 deg rotation sweep + ICP, fitness < 0.4),
     then continuous re-localization (fitness < 0.3) as factors of one iSAM2 graph."""
@@ -93,8 +101,10 @@ def localize_cmd(
         from slam_movable.io import open_dataset
         from slam_movable.mapping.prior_map import PriorMap
         from slam_movable.mapping.store import MapStore
+        from slam_movable.outputs import check_folder
         from slam_movable.pipeline import localize
 
+        check_folder(out, "--out", overwrite)
         cfg = load_config(config)
         ds = open_dataset(data, sequence=sequence)
         with MapStore(map_path) as store:

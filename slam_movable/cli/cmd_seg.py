@@ -57,10 +57,13 @@ def train_cmd(
     stride: int = typer.Option(1, "--stride", help="Use every k-th frame."),
     device: str | None = typer.Option(None, "--device", help="cpu, cuda or auto (default: config)."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it exists (else --resume)."),
 ) -> None:
     """Train the front-view or BEV segmentation net (paper Sec. III-A) on labelled scans."""
+    from slam_movable.outputs import check_file
     from slam_movable.segmentation.train import train_view
 
+    check_file(out, "--out", overwrite or resume)
     cfg = load_config(config)
     if view not in ("fv", "bev"):
         raise DataError(f"--view must be fv or bev, not '{view}'")
@@ -92,6 +95,8 @@ def segment_cmd(
     max_frames: int | None = typer.Option(None, "--frames", help="At most this many scans."),
     stride: int = typer.Option(1, "--stride", help="Every k-th scan."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it is a folder that is "
+                                   "not empty."),
 ) -> None:
     """Write SemanticKITTI-style .label files: movable points get class 10 (car; any movable class
     reads the same through labels.is_movable), static points 0 (unlabeled)."""
@@ -99,22 +104,24 @@ def segment_cmd(
 
     from slam_movable import labels as sk
     from slam_movable.io.detect import open_dataset
+    from slam_movable.outputs import atomic_folder, check_folder
     from slam_movable.segmentation.filter import MovableFilter
 
+    check_folder(out, "--out", overwrite)
     cfg = load_config(config)
     filt = MovableFilter.from_config(cfg, mode, weights)
     ds = open_dataset(data, sequence=sequence)
-    out.mkdir(parents=True, exist_ok=True)
     idx, frames = _frames(ds, max_frames, stride)
     n_removed = n_points = 0
-    for k, frame in zip(idx, tqdm(frames, total=len(idx), desc="segment"), strict=True):
-        res = filt(frame)
-        lab = np.where(res.removed, sk.CAR, sk.UNLABELED).astype(np.uint32)
-        lab.tofile(out / f"{k:06d}.label")
-        n_removed += int(res.removed.sum())
-        n_points += len(frame)
-        if png and k % max(1, png_every) == 0:
-            write_overlay(out / f"{k:06d}.png", frame, res.removed, frame.movable_mask())
+    with atomic_folder(out) as tmp:  # the folder appears when every label file is written
+        for k, frame in zip(idx, tqdm(frames, total=len(idx), desc="segment"), strict=True):
+            res = filt(frame)
+            lab = np.where(res.removed, sk.CAR, sk.UNLABELED).astype(np.uint32)
+            lab.tofile(tmp / f"{k:06d}.label")
+            n_removed += int(res.removed.sum())
+            n_points += len(frame)
+            if png and k % max(1, png_every) == 0:
+                write_overlay(tmp / f"{k:06d}.png", frame, res.removed, frame.movable_mask())
     typer.echo(f"wrote {len(idx)} label files to {out}: {n_removed} of {n_points} points movable "
                f"({mode} filter)")
 
@@ -156,12 +163,17 @@ def eval_seg_cmd(
     max_frames: int | None = typer.Option(None, "--frames", help="At most this many scans."),
     stride: int = typer.Option(1, "--stride", help="Every k-th scan."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace the --json file if it exists."),
 ) -> None:
     """Per-view IoU, fused 3D IoU, precision, recall and latency of the learned filter."""
     from slam_movable.io.detect import open_dataset
+    from slam_movable.jsonio import write_json
+    from slam_movable.outputs import check_file
     from slam_movable.segmentation.evaluate import evaluate_frames
     from slam_movable.segmentation.filter import MovableFilter
 
+    if json_out is not None:
+        check_file(json_out, "--json", overwrite)
     cfg = load_config(config)
     filt = MovableFilter.from_config(cfg, "learned", weights)
     ds = open_dataset(data, sequence=sequence)
@@ -174,6 +186,5 @@ def eval_seg_cmd(
     typer.echo(f"{'frames':>13}: {res['frames']}  "
                f"(movable points {res['movable_points']} of {res['points']})")
     if json_out is not None:
-        json_out.parent.mkdir(parents=True, exist_ok=True)
-        json_out.write_text(json.dumps(res, indent=1, default=float))
+        write_json(json_out, res, indent=1)
         typer.echo(f"wrote {json_out}")

@@ -26,13 +26,17 @@ def simulate_cmd(
     preview: bool = typer.Option(False, "--preview", help="Write preview PNGs under OUT/preview."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it is a folder that is not "
+                                   "empty."),
 ) -> None:
     """Simulate the HDL-64E parking-lot data set: 7 sequences over 3 days, labels, boxes, DGPS, GPS."""
+    from slam_movable.outputs import atomic_folder, check_folder
     from slam_movable.sim import simulate
 
+    check_folder(out, "--out", overwrite)
     cfg = load_config(config)
     seqs = [s.strip() for s in sequences.split(",") if s.strip()] if sequences else None
-    path = simulate(
-        out, cfg=cfg, seed=seed, sequences=seqs, frames=frames, bag=bag, preview=preview, progress=not quiet
-    )
-    typer.echo(f"wrote {path}")
+    with atomic_folder(out) as tmp:  # the data set appears when complete
+        simulate(tmp, cfg=cfg, seed=seed, sequences=seqs, frames=frames, bag=bag, preview=preview,
+                 progress=not quiet)
+    typer.echo(f"wrote {out}")

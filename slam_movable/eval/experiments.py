@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from slam_movable.config import Config
 from slam_movable.errors import ConfigError, DataError
+from slam_movable.jsonio import write_json
 
 log = logging.getLogger("slam_movable.eval.experiments")
 
@@ -314,7 +315,7 @@ def markdown(table: dict) -> str:
 
 def write_table(out: Path, table: dict) -> None:
     (out / "table1.md").write_text(markdown(table))
-    (out / "table1.json").write_text(json.dumps(table, indent=2))
+    write_json(out / "table1.json", table)
     methods = table["method_keys"]
     fields = ["map", "sequence"]
     for k in methods:
@@ -390,7 +391,7 @@ def map_extension(data: Path, out: Path, cfg: Config, sequences: list[str], fram
         run_out.mkdir(parents=True, exist_ok=True)
         results[f] = {"fitness": res.fitness, "sessions": [vars(s) for s in res.sessions],
                       "store": str(res.store_path)}
-        summary.write_text(json.dumps(results[f], indent=2, default=str))
+        write_json(summary, results[f])
     full, filt = results.get("none", {}).get("fitness"), results.get("learned", {}).get("fitness")
     table = {"command": command, "date_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
              "sequences": sequences, "frames": frames, "results": results,
@@ -405,5 +406,5 @@ def map_extension(data: Path, out: Path, cfg: Config, sequences: list[str], fram
         lines.append(f"| {EXTENSION_METHODS[f]} | {_fmt(results[f]['fitness'], '.4f')} | {per} |")
     lines += ["", f"Improvement filtered vs unfiltered: {_pct(table['improvement_pct'])}", ""]
     (out / "map_extension.md").write_text("\n".join(lines))
-    (out / "map_extension.json").write_text(json.dumps(table, indent=2, default=str))
+    write_json(out / "map_extension.json", table)
     return table

@@ -6,21 +6,30 @@ One writer for ``slam-movable localize``, the demo, the experiment runner and th
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
 
 from slam_movable.config import Config
+from slam_movable.jsonio import write_json
+from slam_movable.outputs import atomic_folder
 
 
 def write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
-    """Write the run folder; returns the metrics."""
+    """Write the run folder (complete, under a temporary name, then renamed to ``out``, replacing an
+    existing one); returns the metrics."""
+    from slam_movable.localization.checks import run_warnings
+
+    warnings = run_warnings(res, cfg, str(extra.get("run", "")))
+    with atomic_folder(out) as tmp:
+        return _write_run(tmp, res, cfg, prior_map, {**extra, "warnings": warnings})
+
+
+def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
     from slam_movable.eval.metrics import localization_metrics, position_errors
     from slam_movable.eval.plots import plot_error, plot_trajectory_map
     from slam_movable.io.writers import write_tum
 
-    out.mkdir(parents=True, exist_ok=True)
     write_tum(out / "trajectory_online.tum", res.online)
     write_tum(out / "trajectory_final.tum", res.final)
     if res.groundtruth is not None:
@@ -50,7 +59,7 @@ def write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
         "paper_thresholds": cfg.paper.localization.model_dump(),
         **extra,
     })
-    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    write_json(out / "metrics.json", m)
     stamps = res.online.stamps
     if res.groundtruth is not None and len(stamps):
         errs = {"online": position_errors(res.online, res.groundtruth),

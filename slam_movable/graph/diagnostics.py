@@ -16,6 +16,7 @@ import numpy as np
 from slam_movable.config import Config
 from slam_movable.errors import SlamMovableError
 from slam_movable.mapping.store import MapStore
+from slam_movable.outputs import atomic_file
 
 
 def _stats(v: np.ndarray) -> dict | None:
@@ -116,14 +117,14 @@ def write_g2o(store: MapStore, cfg: Config, path: Path) -> int:
         g.add(gtsam.BetweenFactorPose3(ids[k1], ids[k2], f.measured(), noise))
         n += 1
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        gtsam.writeG2o(g, v, str(path))
-    except (RuntimeError, ValueError) as exc:
-        raise SlamMovableError(f"{path}: gtsam.writeG2o failed ({exc})") from exc
-    with open(str(path) + ".keys.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["g2o_id", "key"])
-        for k, i in ids.items():
-            w.writerow([i, gtsam.Symbol(k).string()])
+    with atomic_file(path) as tmp, atomic_file(Path(f"{path}.keys.csv")) as tmp_keys:
+        try:
+            gtsam.writeG2o(g, v, str(tmp))
+        except (RuntimeError, ValueError) as exc:
+            raise SlamMovableError(f"{path}: gtsam.writeG2o failed ({exc})") from exc
+        with open(tmp_keys, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["g2o_id", "key"])
+            for k, i in ids.items():
+                w.writerow([i, gtsam.Symbol(k).string()])
     return n

@@ -25,6 +25,10 @@ class DatasetInfo:
     topics: dict[str, str] = field(default_factory=dict)  # topic -> message type (bags only)
     sequences: list[str] = field(default_factory=list)
     extra: dict[str, str] = field(default_factory=dict)
+    #: "counted from": how ``point_range`` was found (file sizes of every scan, or scans read)
+    counted: str = ""
+    #: one line per scan that cannot be read (0 bytes, not whole points, ...), naming its file
+    problems: list[str] = field(default_factory=list)
 
 
 @runtime_checkable

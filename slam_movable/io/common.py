@@ -55,17 +55,69 @@ def read_bin_scan(path: Path) -> np.ndarray:
 
 
 def finite_mask(points: np.ndarray, source: str, warn: bool = True) -> np.ndarray | None:
-    """Mask of the points whose every coordinate is finite, or None when all are.
+    """Mask of the points whose x, y and z are finite, or None when all are.
 
     When some are not, one warning names ``source`` and counts them (they are dropped, not an error).
+    A point whose coordinates are finite but whose reflectivity (4th column) is NaN/inf is kept with
+    reflectivity 0, in place, and counted in a warning of its own.
     """
-    ok = finite_rows(points)
+    ok = finite_rows(points[:, :3]) if points.ndim == 2 and points.shape[1] > 3 else finite_rows(points)
+    if points.ndim == 2 and points.shape[1] > 3:
+        bad_refl = ok & ~np.isfinite(points[:, 3])
+        if bad_refl.any():
+            points[bad_refl, 3] = 0.0
+            if warn:
+                log.warning("%s: %d of %d points had a NaN/inf reflectivity (coordinates finite); "
+                            "reflectivity set to 0", source, int(bad_refl.sum()), len(ok))
     if ok.all():
         return None
     if warn:
         log.warning("%s: dropped %d of %d points with NaN/inf coordinates", source, int((~ok).sum()),
                     len(ok))
     return ok
+
+
+_WARNED: set[tuple[str, str]] = set()
+
+
+def warn_once(key: str, what: str, message: str, *args: object) -> None:
+    """``log.warning(message, *args)`` once per (``key``, ``what``): one warning per dataset, not per
+    frame."""
+    if (key, what) in _WARNED:
+        return
+    _WARNED.add((key, what))
+    log.warning(message, *args)
+
+
+def scan_size_problem(path: Path, point_bytes: int = 16) -> str | None:
+    """What is wrong with the size of a raw ``.bin`` scan (0 bytes, or not whole points), or None."""
+    try:
+        size = Path(path).stat().st_size
+    except OSError as exc:
+        return f"{path}: cannot read scan file ({exc.strerror or exc})"
+    if size == 0:
+        return f"{path}: scan file is empty (0 bytes)"
+    if size % point_bytes:
+        return (f"{path}: scan has {size} bytes, not a multiple of {point_bytes} (float32 x, y, z, "
+                f"reflectivity per point); the file is truncated or not a KITTI .bin scan")
+    return None
+
+
+def size_note(n: int, bad: int) -> str:
+    """How ``info`` counted points from file sizes: "file sizes of all 7 scans" / "of 5 of 7 scans"."""
+    return f"file sizes of all {n} scans" if not bad else f"file sizes of the {n - bad} good scans of {n}"
+
+
+def bin_point_counts(files: Sequence[Path]) -> tuple[list[int], list[str]]:
+    """(points per scan from the file sizes of the good scans, one problem line per bad scan)."""
+    counts, problems = [], []
+    for p in files:
+        bad = scan_size_problem(p)
+        if bad is None:
+            counts.append(Path(p).stat().st_size // 16)
+        else:
+            problems.append(bad)
+    return counts, problems
 
 
 def check_stamps(stamps: np.ndarray, source: str, names: Sequence[str] | None = None) -> None:

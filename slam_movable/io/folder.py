@@ -17,11 +17,14 @@ from slam_movable.errors import DataError
 from slam_movable.io.base import DatasetInfo
 from slam_movable.io.common import (
     DEFAULT_PERIOD_S,
+    bin_point_counts,
     check_stamps,
     finite_mask,
     frame_index,
     load_text_table,
     read_bin_scan,
+    size_note,
+    warn_once,
 )
 from slam_movable.io.writers import read_pcd, read_ply
 from slam_movable.types import Frame
@@ -65,6 +68,10 @@ def read_scan_file(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarra
     refl = next((k for k in _REFLECTIVITY if k in fields), None)
     if refl is not None:
         points[:, 3] = _scale(fields[refl])
+    else:  # one warning per folder, not one per frame
+        warn_once(str(path.parent), "reflectivity", "%s: no reflectivity/intensity/remission field "
+                  "(fields: %s); reflectivity set to 0 (this warning is given once per folder)", path,
+                  ", ".join(fields))
     tname = next((k for k in _TIMES if k in fields), None)
     times = None if tname is None else fields[tname].astype(np.float32)
     rings = fields["ring"].astype(np.int16) if "ring" in fields else None
@@ -118,15 +125,22 @@ class ScanFolder:
                      source=source)
 
     def info(self) -> DatasetInfo:
+        problems: list[str] = []
         if self.files[0].suffix == ".bin":
-            counts = [p.stat().st_size // 16 for p in self.files]
-            note = "all scans"
-        else:  # reading headers would mean reading files; inspect a few evenly spaced
+            counts, problems = bin_point_counts(self.files)
+            counted = size_note(len(self), len(problems))
+        else:  # reading headers would mean reading files; read a few evenly spaced
             idx = np.unique(np.linspace(0, len(self) - 1, min(len(self), 10)).astype(int))
-            counts = [len(read_scan_file(self.files[i])[0]) for i in idx]
-            note = f"{len(idx)} scans inspected"
+            counts = []
+            for i in idx:
+                try:
+                    counts.append(len(read_scan_file(self.files[i])[0]))
+                except DataError as exc:
+                    problems.append(str(exc))
+            counted = f"{len(idx)} of {len(self)} scans read"
+        counts = counts or [0]
         return DatasetInfo(kind=self.kind, path=self.path, frames=len(self),
                            time_span=(float(self.stamps[0]), float(self.stamps[-1])),
                            point_range=(int(min(counts)), int(max(counts))), has_gps=False,
                            has_ground_truth=False, has_labels=False,
-                           extra={"format": self.files[0].suffix, "point range over": note})
+                           extra={"format": self.files[0].suffix}, counted=counted, problems=problems)

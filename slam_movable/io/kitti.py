@@ -31,6 +31,7 @@ from slam_movable.io.base import DatasetInfo
 from slam_movable.io.common import (
     DEFAULT_PERIOD_S,
     assign_gps,
+    bin_point_counts,
     check_stamps,
     finite_mask,
     frame_index,
@@ -38,6 +39,7 @@ from slam_movable.io.common import (
     load_text_table,
     read_array,
     read_bin_scan,
+    size_note,
 )
 from slam_movable.io.semantickitti import read_label
 from slam_movable.types import Box3D, Frame, GpsFix, invert
@@ -307,7 +309,8 @@ class KittiOdometry:
         return np.array([p.stat().st_size // 16 for p in self._scans], dtype=np.int64)
 
     def info(self) -> DatasetInfo:
-        counts = self.point_counts()
+        good, problems = bin_point_counts(self._scans)
+        counts = np.array(good or [0], dtype=np.int64)
         extra = {"sequence": self.sequence}
         if self.origin is not None:
             extra["origin"] = f"{self.origin.lat0:.8f} {self.origin.lon0:.8f} {self.origin.alt0:.3f}"
@@ -323,6 +326,7 @@ class KittiOdometry:
             point_range=(int(counts.min()), int(counts.max())),
             has_gps=bool(self.gps_fixes), has_ground_truth=self.poses is not None,
             has_labels=self._labels_dir.is_dir(), sequences=kitti_sequences(self.root), extra=extra,
+            counted=size_note(len(self), len(problems)), problems=problems,
         )
 
 
@@ -459,7 +463,8 @@ class _KittiSequenceBase:
                      boxes=None if self._boxes is None else list(self._boxes[index]), source=source)
 
     def info(self) -> DatasetInfo:
-        counts = [p.stat().st_size // 16 for p in self._scans]
+        counts, problems = bin_point_counts(self._scans)
+        counts = counts or [0]
         extra = {"sequence": self.sequence}
         if self._boxes is not None:
             extra["boxes"] = str(sum(len(b) for b in self._boxes))
@@ -467,7 +472,8 @@ class _KittiSequenceBase:
                            time_span=(float(self.stamps[0]), float(self.stamps[-1])),
                            point_range=(int(min(counts)), int(max(counts))),
                            has_gps=any(g is not None for g in self._gps),
-                           has_ground_truth=self.poses is not None, has_labels=False, extra=extra)
+                           has_ground_truth=self.poses is not None, has_labels=False, extra=extra,
+                           counted=size_note(len(self), len(problems)), problems=problems)
 
 
 def _pick(options: list[Path], sequence: str | None, where: Path, what: str) -> Path:

@@ -12,6 +12,7 @@ import numpy as np
 from slam_movable.errors import ConfigError
 from slam_movable.io.writers import write_kitti_poses, write_ply, write_tum
 from slam_movable.mapping.store import CLOUD_KINDS, MapStore
+from slam_movable.outputs import atomic_file, atomic_folder
 from slam_movable.registration.icp import voxel_downsample
 from slam_movable.types import Trajectory, transform_points
 
@@ -54,12 +55,32 @@ def export_map(store: MapStore, out: Path, sessions: list[str] | None = None, fm
                cloud: Path | None = None, kinds: tuple[str, ...] = ("edge", "surface"),
                voxel_m: float = 0.2) -> ExportResult:
     """Write ``out/<session>.<tum|txt>`` per session (and ``<session>_dgps``), plus ``cloud`` (PLY) if
-    given (a relative ``cloud`` lands in ``out``)."""
+    given (a relative ``cloud`` lands in ``out``). The folder is written under a temporary name and
+    renamed to ``out`` when complete (replacing an existing one); an absolute ``cloud`` likewise."""
     if fmt not in FORMATS:
         raise ConfigError(f"--format must be one of {', '.join(FORMATS)}, not '{fmt}'")
+    for k in kinds:
+        if k not in CLOUD_KINDS:
+            raise ConfigError(f"cloud kind '{k}' unknown (kinds: {', '.join(CLOUD_KINDS)})")
     infos = store.sessions() if sessions is None else [store.session(n) for n in sessions]
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    with atomic_folder(out) as tmp:
+        res = _export(store, tmp, infos, fmt)
+        if cloud is not None:
+            xyz, sid = map_cloud(store, [s.name for s in infos], kinds, voxel_m)
+            if Path(cloud).is_absolute():
+                with atomic_file(cloud) as tmp_cloud:
+                    write_ply(tmp_cloud, xyz.astype(np.float32), {"session": sid})
+                res.files.append(Path(cloud))
+            else:
+                write_ply(tmp / cloud, xyz.astype(np.float32), {"session": sid})
+                res.files.append(out / cloud)
+            res.cloud_points = len(xyz)
+    res.files = [out / p.relative_to(tmp) if p.is_relative_to(tmp) else p for p in res.files]
+    return res
+
+
+def _export(store: MapStore, out: Path, infos: list, fmt: str) -> ExportResult:
     res = ExportResult()
     for s in infos:
         kfs = store.keyframes(s.id)
@@ -77,10 +98,4 @@ def export_map(store: MapStore, out: Path, sessions: list[str] | None = None, fm
                 np.savetxt(out / f"{name}_times.txt", tr.stamps, fmt="%.9f")
             res.files.append(path)
         res.keyframes += len(kfs)
-    if cloud is not None:
-        cloud = Path(cloud) if Path(cloud).is_absolute() else out / cloud
-        xyz, sid = map_cloud(store, [s.name for s in infos], kinds, voxel_m)
-        write_ply(cloud, xyz.astype(np.float32), {"session": sid})
-        res.files.append(cloud)
-        res.cloud_points = len(xyz)
     return res

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import csv
 import itertools
-import json
 import logging
 import time
 from dataclasses import asdict, dataclass, field
@@ -29,10 +28,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from slam_movable.config import Config
-from slam_movable.errors import DataError, MapStoreError
+from slam_movable.errors import DataError, MapStoreError, OutputError, SlamMovableError
 from slam_movable.io.base import Dataset
+from slam_movable.jsonio import write_json
+from slam_movable.localization.checks import run_warnings
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore, SessionInfo
+from slam_movable.outputs import atomic_folder
 from slam_movable.types import Trajectory, invert
 
 log = logging.getLogger("slam_movable.extend")
@@ -342,6 +344,8 @@ def map_fitness(store: MapStore) -> dict:
         return {"fitness": None, "fitness_corresponding": None, "mae_per_session": per}
     E, G = np.vstack(est), np.vstack(gt)
     fit, T = extension_fitness(E, G)
+    if len(E) < 3:  # too few keyframes to align: no fitness (None, never NaN)
+        return {"fitness": None, "fitness_corresponding": None, "mae_per_session": per, "keyframes": len(E)}
     Tc = kabsch(E, G)  # the same with known correspondences (rows match by keyframe)
     corr = float(np.mean(np.sum((E @ Tc[:3, :3].T + Tc[:3, 3] - G) ** 2, axis=1)))
     raw = float(np.mean(np.sum((E - G) ** 2, axis=1)))
@@ -351,12 +355,32 @@ def map_fitness(store: MapStore) -> dict:
            if g is not None and len(e) and infos[n].pose_source != "dgps"]
     fit_own = extension_fitness(np.vstack([o[0] for o in own]), np.vstack([o[1] for o in own]))[0] \
         if own else None
+    fit_own = fit_own if fit_own is not None and np.isfinite(fit_own) else None
     return {"fitness": fit, "fitness_corresponding": corr, "mse_unaligned": raw,
             "fitness_estimated_sessions": fit_own, "alignment_T_gt_est": T.tolist(), "mae_per_session": per,
             "keyframes": len(E)}
 
 
 # ======================================================================================== the command
+def nothing_to_extend(sequences: list[str], store_path: Path, fresh: bool = False) -> None:
+    """DataError, before any work, when ``sequences`` would add no day to a map: a single sequence and
+    no map (or one already holding it). ``fresh``: the map file is to be made anew."""
+    if len(sequences) != 1:
+        return
+    name = f"seq{sequences[0]}"
+    held: list[str] = []
+    if not fresh and Path(store_path).is_file():
+        with MapStore(store_path) as store:
+            held = [s.name for s in store.sessions()]
+    if not held:
+        raise DataError(f"{store_path}: nothing to extend: one sequence ({sequences[0]}) and no map to add "
+                        f"it to; give two or more sequences (the first is mapped, each next extends it) or "
+                        f"map one with build-map")
+    if name in held:
+        raise DataError(f"{store_path}: nothing to extend: the map already holds session '{name}' "
+                        f"(sessions: {', '.join(held)})")
+
+
 def extend_map(dataset_root: Path, sequences: list[str], store_path: Path, cfg: Config, filter_mode: str,
                frames: int | None = None, out: Path | None = None, progress: bool = True,
                joint: bool = True) -> ExtensionResult:
@@ -378,6 +402,7 @@ def extend_map(dataset_root: Path, sequences: list[str], store_path: Path, cfg: 
     created = not store_path.exists()
     sessions: list[SessionMetrics] = []
     runs: dict[str, object] = {}
+    warnings: list[str] = []
     t_all = time.perf_counter()
     try:
         with MapStore(store_path, create=True, zlib_level=cfg.mapping.zlib_level) as store:
@@ -402,6 +427,7 @@ def extend_map(dataset_root: Path, sequences: list[str], store_path: Path, cfg: 
                 acc = np.array([r.accepted for r in res.records], dtype=bool)
                 lm = localization_metrics(res.online, res.final, res.groundtruth, acc, res.overlap)
                 runs[name] = res
+                warnings += run_warnings(res, cfg, name)
                 sessions.append(SessionMetrics(seq, name, info["letter"], info["keyframes"], info["frames"],
                                                None, "extended", lm["n_reloc"], lm["first_reloc"],
                                                lm.get("mae_online"), lm.get("mae_final"),
@@ -426,19 +452,28 @@ def extend_map(dataset_root: Path, sequences: list[str], store_path: Path, cfg: 
                "filter": filter_mode, "joint": joint, "sequences": sequences, "frames_cap": frames,
                "map": str(store_path),
                "dataset": str(dataset_root), "seconds": time.perf_counter() - t_all,
-               "sessions": [asdict(s) for s in sessions]}
+               "sessions": [asdict(s) for s in sessions], "warnings": warnings}
     result = ExtensionResult(fit["fitness"], sessions, store_path, filter_mode, metrics)
     if out is not None:
-        write_extension_run(Path(out), result, trajs, runs)
+        try:
+            write_extension_run(Path(out), result, trajs, runs)
+        except (OSError, SlamMovableError) as exc:  # the map is extended already: say so
+            added = [s.session for s in sessions if s.mode != "existing"]
+            raise OutputError(f"{out}: cannot write the run folder ({exc}); the map {store_path} was "
+                              f"changed all the same: session(s) {', '.join(added) or 'none'} added") from exc
     return result
 
 
 def write_extension_run(out: Path, result: ExtensionResult, trajs: dict, runs: dict) -> None:
     """metrics.json, ``<session>.tum`` / ``<session>_gt.tum`` (stored keyframes), ``<session>_online.tum``
     / ``_final.tum`` (every frame of an added day) and ``map_extension.png``."""
+    with atomic_folder(out) as tmp:  # complete, or not there at all
+        _write_extension_run(tmp, result, trajs, runs)
+
+
+def _write_extension_run(out: Path, result: ExtensionResult, trajs: dict, runs: dict) -> None:
     from slam_movable.io.writers import write_tum
 
-    out.mkdir(parents=True, exist_ok=True)
     for name, (est, gt) in trajs.items():
         write_tum(out / f"{name}.tum", est)
         if gt is not None:
@@ -453,7 +488,7 @@ def write_extension_run(out: Path, result: ExtensionResult, trajs: dict, runs: d
             w = csv.DictWriter(fh, fieldnames=cols)
             w.writeheader()
             w.writerows(res.matches)
-    (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2, default=float))
+    write_json(out / "metrics.json", result.metrics)
     plot_extension(out / "map_extension.png", trajs, result)
 
 

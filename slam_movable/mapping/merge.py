@@ -6,11 +6,13 @@ and the gtsam keys of stored map-match factors are rewritten with the new letter
 already used by A gets the suffix ``@<B's file stem>``. C is written to a temporary file beside it, one
 transaction per session, and renamed into place at the end: C never exists half written. Both inputs
 are opened (and checked: schema version, tables, integrity) before anything is written, so a schema
-mismatch fails with the store's message naming both versions.
+mismatch fails with the store's message naming both versions. A map is never merged with itself: A and
+B may not be one file (path, symlink or hard link), nor hold the same session (same keyframes).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +20,7 @@ from pathlib import Path
 import gtsam
 
 from slam_movable.errors import MapStoreError
-from slam_movable.mapping.store import CLOUD_KINDS, MapStore
+from slam_movable.mapping.store import CLOUD_KINDS, MapStore, SessionInfo
 
 
 @dataclass
@@ -83,13 +85,52 @@ def copy_sessions(src: MapStore, dst: MapStore, suffix: str, renamed: dict[str, 
     return n_kf, n_f
 
 
+def same_file(a: Path, b: Path) -> bool:
+    """True when ``a`` and ``b`` are one file: the same path resolved (symlinks), or hard links."""
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def session_fingerprint(store: MapStore, s: SessionInfo) -> str:
+    """A digest of a session's keyframes (frame, stamp, pose, in order): copies of one map agree."""
+    h = hashlib.sha1()
+    for k in store.keyframes(s.id):
+        h.update(f"{k.frame}:{k.stamp!r}:".encode())
+        h.update(k.pose.tobytes())
+    return h.hexdigest()
+
+
+def check_distinct(a: Path, b: Path, sa: MapStore, sb: MapStore) -> None:
+    """MapStoreError when B repeats A: the same file, or a session of B with the same id, name and
+    keyframes as one of A (a copy of a map, or a map extended from a copy): merging would duplicate it."""
+    if same_file(a, b):
+        raise MapStoreError(f"{b}: is the same file as {a}; merging a map with itself would duplicate every "
+                            f"session")
+    prints = {session_fingerprint(sa, s): s for s in sa.sessions()}
+    for s in sb.sessions():
+        twin = prints.get(session_fingerprint(sb, s))
+        if twin is not None and twin.keyframes == s.keyframes:
+            same_id = " and id" if twin.id == s.id and twin.name == s.name else ""
+            raise MapStoreError(f"{b}: session '{s.name}' has the same keyframes{same_id} as session "
+                                f"'{twin.name}' of {a} ({s.keyframes} keyframes): the maps hold the same "
+                                f"session, merging would duplicate it")
+
+
 def merge_maps(a: Path, b: Path, out: Path, overwrite: bool = False) -> MergeResult:
     """Write the sessions of map ``a`` then those of map ``b`` into the new map file ``out``."""
     a, b, out = Path(a), Path(b), Path(out)
+    if out.is_dir():
+        raise MapStoreError(f"{out}: --out is a folder, not a map file")
     if out.exists() and not overwrite:
         raise MapStoreError(f"{out}: exists; merge-maps writes a new file (remove it or pass --overwrite)")
-    if out.resolve() in (a.resolve(), b.resolve()):
+    if any(same_file(out, p) for p in (a, b) if out.exists()) or out.resolve() in (a.resolve(), b.resolve()):
         raise MapStoreError(f"{out}: the output must differ from the inputs")
+    with MapStore(a) as sa, MapStore(b) as sb:  # checked before the output is created
+        check_distinct(a, b, sa, sb)
     tmp = out.with_name(f".{out.name}.merging-{os.getpid()}")
     if tmp.exists():
         tmp.unlink()

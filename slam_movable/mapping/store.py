@@ -12,7 +12,8 @@ Schema (``SCHEMA_VERSION``)::
 
 A session is written inside ONE transaction (:meth:`MapStore.session_writer`): a crash (even SIGKILL)
 rolls it back on the next open and leaves every earlier session intact. A file of another schema
-version, or one that is not a map, fails with :class:`MapStoreError` before anything is written.
+version, or one that is not a map (a 0-byte file included), fails with :class:`MapStoreError` before
+anything is written.
 """
 
 from __future__ import annotations
@@ -177,11 +178,13 @@ class MapStore:
     def __init__(self, path: str | Path, create: bool = False, zlib_level: int = 1):
         self.path = Path(path)
         self.zlib_level = zlib_level
-        exists = self.path.exists() and self.path.stat().st_size > 0
-        if not exists and not create:
-            raise MapStoreError(f"{self.path}: map file not found")
         if self.path.is_dir():
             raise MapStoreError(f"{self.path}: is a folder, not a map file")
+        exists = self.path.exists()
+        if not exists and not create:
+            raise MapStoreError(f"{self.path}: map file not found")
+        if exists and self.path.stat().st_size == 0:  # never quietly turned into a new map
+            raise MapStoreError(f"{self.path}: empty or not a map file (0 bytes)")
         try:
             self._con = sqlite3.connect(str(self.path), isolation_level=None, timeout=30.0)
         except sqlite3.Error as exc:

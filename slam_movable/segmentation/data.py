@@ -27,6 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from slam_movable.errors import DataError
+from slam_movable.jsonio import write_json
 from slam_movable.segmentation.masks import ground_truth
 from slam_movable.segmentation.projection import BEV_CHANNELS, FV_CHANNELS, BevGrid, FrontViewGrid
 from slam_movable.types import Frame
@@ -111,7 +112,7 @@ def cache_frames(items: Iterable[tuple[Frame, dict, str]], n: int, cfg: Config, 
         arr.flush()
     index = {"frames": frames, "fv_grid": fv_grid.to_dict(), "bev_grid": bev_grid.to_dict(),
              "counts": counts, **(extra or {})}
-    (out / "index.json").write_text(json.dumps(index, indent=1))
+    write_json(out / "index.json", index, indent=1)
     return out
 
 

@@ -12,7 +12,6 @@ the training frames); the weights with the best validation IoU are written to ``
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable
@@ -24,6 +23,7 @@ import torch
 from tqdm import tqdm
 
 from slam_movable.errors import ConfigError
+from slam_movable.jsonio import write_json
 from slam_movable.segmentation.data import CachedSet
 from slam_movable.segmentation.loss import class_weight_from_counts, multires_loss
 from slam_movable.segmentation.nets import build_net, movable_probability, pick_device, save_checkpoint
@@ -190,5 +190,5 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
                                 "iterations": iterations})
         torch.save(best_ck, out)
         meta = best_ck["meta"]
-    out.with_name(out.stem + ".json").write_text(json.dumps(meta, indent=1, default=float))
+    write_json(out.with_name(out.stem + ".json"), meta, indent=1)
     return meta

@@ -8,13 +8,13 @@ Per frame (binary, little-endian, written with numpy ``tofile`` on a background 
 
 from __future__ import annotations
 
-import json
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from slam_movable.errors import DataError
+from slam_movable.jsonio import write_json
 from slam_movable.sim.scenario import BoxArray
 
 CALIB = (
@@ -107,4 +107,4 @@ class SequenceWriter:
 
 
 def write_manifest(root: Path, manifest: dict) -> None:
-    (Path(root) / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")
+    write_json(Path(root) / "manifest.json", manifest)

@@ -1,0 +1,245 @@
+"""Physical ranges of config values: one declarative table, checked after the schema on every load.
+
+:data:`RULES` maps key patterns (``fnmatch`` on the dotted key, list items of mappings without their
+index: ``sim.days.occupancy``) to a :class:`Range`; the first matching pattern wins, so explicit keys
+come before the suffix rules (``*_m`` a size, ``*sigma*`` a standard deviation, ``*probability`` a
+probability, ...). A list of numbers is checked element by element. Integers that no pattern names are
+counts (>= 1). :data:`ORDERED` lists pairs that must not decrease (a minimum and its maximum). A
+value out of range is a :class:`~slam_movable.errors.ConfigError` naming the file and the key.
+
+A float key that no rule names fails the test ``tests/test_config_ranges.py``: a new tunable gets its
+range here when it is added.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from fnmatch import fnmatchcase
+from pathlib import Path
+from typing import Any
+
+from slam_movable.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Range:
+    """``lo <= value <= hi`` (``lo_open`` / ``hi_open``: strict); ``integer``: a whole number;
+    ``pair``: a [min, max] list whose first value is not above the second; ``what`` names the kind of
+    quantity in the error message."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False
+    hi_open: bool = False
+    what: str = ""
+    pair: bool = False
+
+    def problem(self, v: float) -> str | None:
+        if not math.isfinite(v):
+            return "must be a finite number"
+        low = v <= self.lo if self.lo_open else v < self.lo
+        high = v >= self.hi if self.hi_open else v > self.hi
+        if not (low or high):
+            return None
+        if self.hi == math.inf:
+            bound = f"> {self.lo:g}" if self.lo_open else f">= {self.lo:g}"
+        else:
+            bound = (f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}"
+                     f"{')' if self.hi_open else ']'}")
+        return f"must be {bound}" + (f" ({self.what})" if self.what else "")
+
+    def as_pair(self) -> Range:
+        return Range(self.lo, self.hi, self.lo_open, self.hi_open, self.what, pair=True)
+
+
+POSITIVE = Range(0.0, lo_open=True, what="a size, distance, time or rate")
+SIGMA = Range(0.0, lo_open=True, what="a standard deviation")
+NONNEG = Range(0.0, what="0 or more")
+VOXEL = Range(0.0, what="a voxel size; 0 keeps every point")
+UNIT = Range(0.0, 1.0, what="a probability or fraction")
+COUNT = Range(1.0, what="a count")
+COUNT0 = Range(0.0, what="a count, 0 or more")
+SIGNED = Range(what="any finite value")
+SIGNED_ANGLE = Range(-180.0, 180.0, what="an angle in degrees")
+ELEVATION = Range(-90.0, 90.0, what="an elevation angle in degrees")
+
+#: (pattern, range), first match wins. Explicit keys first, then name rules, then suffix rules.
+RULES: tuple[tuple[str, Range], ...] = (
+    # ---- signed or bounded quantities, named one by one
+    ("features.ground.sensor_mount_angle_deg", SIGNED_ANGLE),
+    ("sensor.upper_block_deg", ELEVATION),
+    ("sensor.lower_block_deg", ELEVATION),
+    ("localization.reloc.refine_yaw_deg", SIGNED_ANGLE),
+    ("sim.origin.lat0", Range(-90.0, 90.0, what="a latitude in degrees")),
+    ("sim.origin.lon0", Range(-180.0, 180.0, what="a longitude in degrees")),
+    ("sim.origin.alt0", SIGNED),
+    ("sim.gps.offset_s", SIGNED),  # GPS stamps may lead or lag the frames
+    ("sim.sequences.hour", Range(0.0, 24.0, hi_open=True, what="an hour of the day")),
+    ("paper.training.adam_betas", Range(0.0, 1.0, hi_open=True, what="an Adam beta")),
+    ("mapping.zlib_level", Range(0.0, 9.0, what="a zlib level")),
+    ("paper.fusion.cluster_threshold", UNIT),
+    ("segmentation.candidate_score", UNIT),
+    ("segmentation.ring_fallback_max_outside", UNIT),
+    ("sim.lidar.incidence_floor", UNIT),
+    ("sim.world.slope_max", NONNEG),
+    ("sim.world.size_m", POSITIVE),
+    ("sim.world.roughness_m", NONNEG),  # 0: a flat world
+    ("sim.world.relief_m", NONNEG),
+    ("sim.world.drain_depth_m", NONNEG),
+    ("sim.world.kerb_m", NONNEG),
+    ("paper.fusion.*_weight", NONNEG),
+    ("paper.training.loss_lambda", NONNEG),
+    ("localization.reloc.refine_above", NONNEG),  # a fitness (m^2); 0 refines every match
+    ("graph.height.sigma_per_m", NONNEG),
+    # ---- counts that may be 0
+    ("*seed", COUNT0),
+    ("*seeds", COUNT0),
+    ("segmentation.num_threads", COUNT0),  # 0: torch's default
+    ("segmentation.prefetch_frames", COUNT0),  # 0: no filter thread
+    ("graph.isam2.extra_updates", COUNT0),
+    ("odometry.redeskew.iterations", COUNT0),
+    ("localization.reloc.lost_after", COUNT0),
+    ("sim.world.outside_houses", COUNT0),
+    ("features.ground.ground_rows", COUNT0),  # 0: no ground
+    ("sim.days.occupancy", UNIT),
+    ("sim.days.churn", UNIT),
+    ("sim.days.foliage_scale", POSITIVE),
+    ("sim.days.day", COUNT),
+    ("sim.days.*", COUNT0),  # people, cars, bins ... per day
+    # ---- ranges [min, max]
+    ("sim.route.*_mps", POSITIVE.as_pair()),
+    ("sim.route.stop_s", POSITIVE.as_pair()),
+    ("sim.gps.outage_s", POSITIVE.as_pair()),
+    ("sim.world.building_height_m", POSITIVE.as_pair()),
+    # ---- by name
+    ("*probability", UNIT),
+    ("*dropout", UNIT),
+    ("*_fraction", UNIT),
+    ("*ratio", UNIT),
+    ("*min_overlap", UNIT),
+    ("*voxel_m", VOXEL),
+    ("*noise*", NONNEG),  # simulated noise may be off
+    ("sim.gps.reported_sigma*", SIGMA),  # the covariance the GPS fixes report
+    ("sim.*sigma*", NONNEG),  # a perfect simulated sensor has sigma 0
+    ("*sigma*", SIGMA),
+    ("*_threshold", POSITIVE),
+    ("*fitness_max", POSITIVE),
+    ("*mahalanobis_gate", POSITIVE),
+    ("*robust_k", POSITIVE),
+    ("*class_weight*", POSITIVE),
+    ("*learning_rate", POSITIVE),
+    ("*covariance_scale", POSITIVE),
+    ("*accel", POSITIVE),
+    ("*decel", POSITIVE),
+    # ---- by unit suffix: sizes, distances, angles, times, rates are positive
+    ("*_m", POSITIVE),
+    ("*_m2", POSITIVE),
+    ("*_rad", POSITIVE),
+    ("*_deg", POSITIVE),
+    ("*_s", POSITIVE),
+    ("*_hz", POSITIVE),
+    ("*_mps", POSITIVE),
+)
+
+#: (section, smaller key, larger key): the first must not exceed the second.
+ORDERED: tuple[tuple[str, str, str], ...] = (
+    ("sensor", "min_range_m", "max_range_m"),
+    ("graph", "map_match.min_rot_sigma_rad", "map_match.max_rot_sigma_rad"),
+    ("graph", "map_match.min_trans_sigma_m", "map_match.max_trans_sigma_m"),
+)
+
+
+def rule_for(key: str, value: Any) -> Range | None:
+    """The range of the dotted ``key`` (list indices left out), or None for a float no rule names."""
+    for pattern, rng in RULES:
+        if fnmatchcase(key, pattern):
+            return rng
+    if isinstance(value, int):
+        return COUNT
+    return None
+
+
+def leaves(data: Any, key: str = "", shown: str = "") -> Iterator[tuple[str, str, Any]]:
+    """(pattern key, key as shown to the user, value) of every number or list of numbers in ``data``."""
+    if isinstance(data, dict):
+        for k, v in data.items():
+            yield from leaves(v, f"{key}.{k}" if key else str(k), f"{shown}.{k}" if shown else str(k))
+    elif isinstance(data, list | tuple) and data and all(isinstance(v, dict) for v in data):
+        for i, v in enumerate(data):
+            yield from leaves(v, key, f"{shown}[{i}]")
+    elif isinstance(data, list | tuple):
+        if all(_number(v) for v in data):
+            yield key, shown, list(data)
+    elif _number(data):
+        yield key, shown, data
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _value_problem(rng: Range, value: Any) -> str | None:
+    if isinstance(value, list):
+        for i, v in enumerate(value):
+            p = rng.problem(float(v))
+            if p:
+                return f"item {i} = {v!r} {p}"
+        if rng.pair and len(value) == 2 and value[0] > value[1]:
+            return f"= {value!r}: a [min, max] range whose min exceeds its max"
+        return None
+    p = rng.problem(float(value))
+    return None if p is None else f"= {value!r} {p}"
+
+
+def range_problems(section: str, data: dict[str, Any]) -> list[tuple[str, str]]:
+    """(dotted key, what is wrong) for every value of ``section`` outside its range."""
+    out = []
+    for key, shown, value in leaves(data):
+        rng = rule_for(f"{section}.{key}", value if not isinstance(value, list) else (value[0] if value
+                                                                                      else 0.0))
+        if rng is None:
+            rng = SIGNED
+        p = _value_problem(rng, value)
+        if p:
+            out.append((f"{section}.{shown}", p))
+    for sec, small, large in ORDERED:
+        if sec != section:
+            continue
+        a, b = _get(data, small), _get(data, large)
+        if _number(a) and _number(b) and a > b:
+            out.append((f"{section}.{small}", f"= {a!r} exceeds '{section}.{large}' = {b!r}"))
+    return out
+
+
+def _get(data: dict[str, Any], dotted: str) -> Any:
+    for part in dotted.split("."):
+        if not isinstance(data, dict) or part not in data:
+            return None
+        data = data[part]
+    return data
+
+
+def check_ranges(section: str, data: dict[str, Any], where: Callable[[str], Path]) -> None:
+    """ConfigError naming the file (``where(dotted key)``) and the key of every value out of range."""
+    problems = range_problems(section, data)
+    if not problems:
+        return
+    by_file: dict[Path, list[str]] = {}
+    for key, what in problems:
+        by_file.setdefault(where(key), []).append(f"'{key}' {what}")
+    raise ConfigError("; ".join(f"{path}: " + "; ".join(items) for path, items in by_file.items()))
+
+
+def uncovered_keys(data: dict[str, dict[str, Any]]) -> list[str]:
+    """Float keys of a full config (section -> data) that no rule names (the test keeps this empty)."""
+    out = []
+    for section, values in data.items():
+        for key, shown, value in leaves(values):
+            probe = value[0] if isinstance(value, list) and value else value
+            if isinstance(value, list) and not value:
+                continue
+            if rule_for(f"{section}.{key}", probe) is None:
+                out.append(f"{section}.{shown}")
+    return out
