@@ -106,10 +106,10 @@ def localize_cmd(
 
         check_folder(out, "--out", overwrite)
         cfg = load_config(config)
-        ds = open_dataset(data, sequence=sequence)
         with MapStore(map_path) as store:
             prior = PriorMap(store, sessions.split(",") if sessions else None,
                              voxel_m=cfg.localization.map_voxel_m)
+        ds = open_dataset(data, sequence=sequence)
         res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet, reloc=not no_reloc)
         m = write_run(out, res, cfg, prior, {"run": f"{data.name} seq {sequence} in {map_path.name}",
                                              "filter": filter_mode, "map": str(map_path),
