@@ -440,3 +440,13 @@ def test_map_fitness_of_too_few_keyframes_is_none_not_nan(tmp_path):
     with MapStore(path) as store:
         fit = map_fitness(store)
     assert fit["fitness"] is None and "NaN" not in dumps(fit)
+
+
+def test_info_checks_every_scan_of_a_kitti_sequence(tmp_path, run):
+    seq = tmp_path / "sequences" / "00"
+    _scans(seq / "velodyne")
+    (seq / "velodyne" / "000003.bin").write_bytes(b"\0" * 20)
+    (seq / "times.txt").write_text("0\n0.1\n0.2\n0.3\n")
+    code, text = run("info", tmp_path)
+    refused(code, text, seq / "velodyne" / "000003.bin", "20 bytes", "1 bad scan")
+    assert "kitti-odometry" in text and "(file sizes of the 3 good scans of 4)" in text
