@@ -158,6 +158,8 @@ SECTIONS: dict[str, str] = {
     "graph": "slam_movable.graph.config:GraphConfig",
     "localization": "slam_movable.localization.config:LocalizationConfig",
     "mapping": "slam_movable.mapping.config:MappingConfig",
+    "execution": "slam_movable.eval.config:ExecutionConfig",
+    "viz": "slam_movable.viz.config:VizConfig",
 }
 
 

@@ -17,6 +17,10 @@ experiment = typer.Typer(help="The paper's experiments, one command each.", no_a
 app.add_typer(experiment, name="experiment")
 
 
+WORKERS_HELP = "Runs at a time: 1 = in this process, serially; N > 1 = a local Ray with N CPUs."
+ADDRESS_HELP = "Run on the Ray cluster at this address (e.g. 10.0.0.1:6379 or auto; see docs/experiments.md)."
+
+
 def _command() -> str:
     return "slam-movable " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else ""
 
@@ -33,21 +37,32 @@ def table1_cmd(
     map_frames: int | None = typer.Option(None, "--map-frames", min=1, help="Build maps from N frames."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
     report_only: bool = typer.Option(False, "--report-only", help="Run nothing: tabulate the runs in OUT."),
+    workers: int = typer.Option(1, "--workers", "-j", min=1, help=WORKERS_HELP),
+    ray_address: str | None = typer.Option(None, "--ray-address", help=ADDRESS_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Table I of the paper: 1st_r, #_r and MAE per GT-Map, sequence and method, and the MAE improvement
     of the filtered re-localization; writes table1.md/.json/.csv, table1_mae.png and every run folder."""
+    from slam_movable.eval.executor import make_executor
     from slam_movable.eval.experiments import METHODS, PAPER_PAIRS, parse_list, table1
 
     try:
-        table = table1(data, out, load_config(config), maps=parse_list(maps, list(PAPER_PAIRS), "map"),
-                       sequences=parse_list(sequences), methods=parse_list(methods, list(METHODS), "method"),
-                       frames=frames, map_frames=map_frames, command=_command(), progress=not quiet,
-                       report_only=report_only)
+        cfg = load_config(config)
+        args = dict(maps=parse_list(maps, list(PAPER_PAIRS), "map"), sequences=parse_list(sequences),
+                    methods=parse_list(methods, list(METHODS), "method"))
+        with make_executor(1 if report_only else workers, ray_address, cfg) as executor:
+            table = table1(data, out, cfg, **args, frames=frames, map_frames=map_frames, command=_command(),
+                           progress=not quiet, report_only=report_only, executor=executor)
     except SlamMovableError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    typer.echo(f"{out / 'table1.md'}: {len(table['rows'])} rows")
+    failed = [m for m in table["missing"] if len(m) > 3]
+    ex = table["execution"]
+    typer.echo(f"{out / 'table1.md'}: {len(table['rows'])} rows, {ex['engine']} on {ex['workers']} "
+               f"worker(s), {ex['wall_s']:.0f} s" + (f"; {len(failed)} run(s) FAILED (listed in the table)"
+                                                     if failed else ""))
+    if failed:
+        raise typer.Exit(1)
 
 
 @experiment.command("map-extension")
@@ -58,16 +73,25 @@ def map_extension_cmd(
     frames: int | None = typer.Option(None, "--frames", min=1, help="First N frames of each sequence."),
     filters: str = typer.Option("none,learned,oracle", "--filters", help="none, learned, oracle."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    workers: int = typer.Option(1, "--workers", "-j", min=1, help=WORKERS_HELP + " One task per filter."),
+    ray_address: str | None = typer.Option(None, "--ray-address", help=ADDRESS_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """The multi-day map extension: trajectory fitness (m^2) unfiltered vs filtered (and oracle)."""
+    from slam_movable.eval.executor import make_executor
     from slam_movable.eval.experiments import EXTENSION_METHODS, map_extension, parse_list
 
     try:
-        table = map_extension(data, out, load_config(config), parse_list(sequences), frames=frames,
-                              filters=parse_list(filters, list(EXTENSION_METHODS), "filter"),
-                              command=_command(), progress=not quiet)
+        cfg = load_config(config)
+        chosen = parse_list(filters, list(EXTENSION_METHODS), "filter")
+        with make_executor(workers, ray_address, cfg) as executor:
+            table = map_extension(data, out, cfg, parse_list(sequences), frames=frames, filters=chosen,
+                                  command=_command(), progress=not quiet, executor=executor)
     except SlamMovableError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    typer.echo(f"{out / 'map_extension.md'}: improvement {table['improvement_pct']}")
+    n_failed = len(table["missing"])
+    typer.echo(f"{out / 'map_extension.md'}: improvement {table['improvement_pct']}"
+               + (f"; {n_failed} filter(s) FAILED (listed in the table)" if n_failed else ""))
+    if table["missing"]:
+        raise typer.Exit(1)

@@ -23,7 +23,7 @@ import csv
 import datetime as _dt
 import json
 import logging
-import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from slam_movable.config import Config
 from slam_movable.errors import ConfigError, DataError
+from slam_movable.eval.executor import Executor, Outcome, SerialExecutor, Task, execution_info
 
 log = logging.getLogger("slam_movable.eval.experiments")
 
@@ -100,29 +101,19 @@ def improvement(reference: float | None, ours: float | None) -> float | None:
 
 
 def _map_path(out: Path, map_seq: str, filter_mode: str, map_frames: int | None) -> Path:
-    tag = "" if map_frames is None else f"_f{map_frames}"
-    return out / "maps" / f"map{map_seq}_{filter_mode}{tag}.db"
+    from slam_movable.mapping.batch import map_file
+
+    return map_file(out / "maps", map_seq, filter_mode, map_frames)
 
 
 def ensure_map(data: Path, map_seq: str, filter_mode: str, out: Path, cfg: Config,
                map_frames: int | None = None) -> Path:
     """The GT-Map of ``map_seq`` with ``filter_mode``, built once (written to a temporary file and
     renamed, so that an interrupted build never leaves a half map in the cache)."""
-    from slam_movable.io import open_dataset
-    from slam_movable.mapping.store import MapStore
-    from slam_movable.pipeline import build_map
+    from slam_movable.mapping.batch import build_map_file
 
     path = _map_path(out, map_seq, filter_mode, map_frames)
-    if path.exists():
-        return path
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".db.part")
-    for p in (tmp, Path(f"{tmp}-journal")):
-        p.unlink(missing_ok=True)
-    ds = FirstFrames(open_dataset(data, sequence=map_seq), map_frames)
-    with MapStore(tmp, create=True, zlib_level=cfg.mapping.zlib_level) as store:
-        build_map(ds, store, cfg, filter_mode, f"seq{map_seq}", show_progress=False)
-    os.replace(tmp, path)
+    build_map_file(data, map_seq, filter_mode, path, cfg, map_frames)
     return path
 
 
@@ -145,6 +136,12 @@ def run_one(data: Path, map_path: Path, seq: str, method: Method, run_dir: Path,
         "frames_limit": frames})
 
 
+def localize_job(map_path: Path, data: Path, seq: str, method: Method, run_dir: Path, cfg: Config,
+                 frames: int | None) -> dict:
+    """One Table I run as an executor task (the map path first: it may be a map build's result)."""
+    return run_one(data, Path(map_path), seq, method, run_dir, cfg, frames)
+
+
 def _cached(metrics_path: Path, frames: int | None) -> dict | None:
     if not metrics_path.exists():
         return None
@@ -158,15 +155,17 @@ def _cached(metrics_path: Path, frames: int | None) -> dict | None:
 def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
            sequences: list[str] | None = None, methods: list[str] | None = None, frames: int | None = None,
            map_frames: int | None = None, command: str = "", progress: bool = True,
-           report_only: bool = False) -> dict:
+           report_only: bool = False, executor: Executor | None = None) -> dict:
     """Run (or resume) Table I and write ``table1.{md,json,csv}`` and ``table1_mae.png`` under ``out``
     (rewritten after every run, so that an interrupted run leaves the table so far).
 
     ``maps``: GT-Map sequences (default the paper's 01 and 03); ``sequences``: restrict the localized
     sequences (default the paper's list per map); ``frames``: localize only the first N frames of each
     sequence; ``map_frames``: build the maps from the first N frames (default all); ``report_only``: run
-    nothing, tabulate the runs already in ``out`` (missing ones left empty). Returns the table as a dict
-    (what ``table1.json`` holds)."""
+    nothing, tabulate the runs already in ``out`` (missing ones left empty); ``executor``: where the
+    map builds and runs execute (default serial, in this process; :mod:`slam_movable.eval.executor`).
+    A run that fails is listed in ``missing`` with its error, the others finish. Returns the table as
+    a dict (what ``table1.json`` holds)."""
     from slam_movable.io import open_dataset
 
     maps = maps or list(PAPER_PAIRS)
@@ -187,32 +186,76 @@ def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(m, s, METHODS[k]) for m, s in pairs for k in methods]
     results: dict[tuple[str, str, str], dict] = {}
+    errors: dict[tuple[str, str, str], str] = {}
+    t_start = time.perf_counter()
+    executor = executor or SerialExecutor()
 
     def tabulate() -> dict:
         table = build_table(pairs, methods, results)
+        missing = [[m, s, k.key] + ([errors[(m, s, k.key)]] if (m, s, k.key) in errors else [])
+                   for m, s, k in jobs if (m, s, k.key) not in results]
         table.update(command=command, date_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
                      data=str(data), frames=frames, map_frames=map_frames,
-                     methods={k: METHODS[k].label for k in methods},
-                     missing=[list(j) for j in ((m, s, k.key) for m, s, k in jobs) if j not in results])
+                     methods={k: METHODS[k].label for k in methods}, missing=missing,
+                     execution=execution_info(executor, time.perf_counter() - t_start))
         write_table(out, table)
         return table
 
-    bar = tqdm(jobs, desc="table1", unit=" run", disable=not progress, dynamic_ncols=True)
-    for map_seq, seq, method in bar:
+    tasks: list[Task] = []
+    for map_seq, seq, method in jobs:
         run_dir = out / "runs" / f"map{map_seq}" / f"seq{seq}" / method.key
-        bar.set_postfix_str(f"map {map_seq} seq {seq} {method.key}")
         m = _cached(run_dir / "metrics.json", frames)
-        if m is None and not report_only:
-            map_path = ensure_map(data, map_seq, method.filter_mode, out, cfg, map_frames)
-            m = run_one(data, map_path, seq, method, run_dir, cfg, frames)
-            bar.write(f"map {map_seq} seq {seq} {method.key:9s}: 1st_r {m['first_reloc']}, "
+        if m is not None:
+            results[(map_seq, seq, method.key)] = m
+        elif not report_only:
+            tasks += _run_tasks(tasks, data, out, cfg, map_seq, seq, method, run_dir, frames, map_frames)
+    runs = [t for t in tasks if t.key.startswith("run ")]
+    bar = tqdm(total=len(runs), desc="table1", unit=" run", disable=not progress, dynamic_ncols=True)
+
+    def done(task: Task, o: Outcome) -> None:
+        if not task.key.startswith("run "):
+            if not o.ok:
+                bar.write(f"{task.key}: FAILED: {o.error}")
+            return
+        map_seq, seq, key = task.key.split()[1:]
+        bar.update(1)
+        if o.ok:
+            m = o.value
+            results[(map_seq, seq, key)] = m
+            bar.write(f"map {map_seq} seq {seq} {key:9s}: 1st_r {m['first_reloc']}, "
                       f"#_r {m['n_reloc']}, MAE {_fmt(m['mae_online'])} m, {m['fps']:.1f} fps")
-            results[(map_seq, seq, method.key)] = m
-            tabulate()
-        elif m is not None:
-            results[(map_seq, seq, method.key)] = m
+        else:
+            errors[(map_seq, seq, key)] = o.error
+            bar.write(f"map {map_seq} seq {seq} {key:9s}: FAILED: {o.error}")
+        tabulate()
+
+    executor.run(tasks, done)
     bar.close()
     return tabulate()
+
+
+def _run_tasks(scheduled: list[Task], data: Path, out: Path, cfg: Config, map_seq: str, seq: str,
+               method: Method, run_dir: Path, frames: int | None, map_frames: int | None) -> list[Task]:
+    """The task of one run, preceded by the build of its map unless the map exists or is scheduled."""
+    from slam_movable.mapping.batch import build_map_file
+
+    cpus = cfg.execution.cpus_per_task
+    map_path = _map_path(out, map_seq, method.filter_mode, map_frames)
+    map_key = f"map {map_seq} {method.filter_mode}"
+    run_key = f"run {map_seq} {seq} {method.key}"
+    args = (data, seq, method, run_dir, cfg, frames)
+    if map_path.exists():
+        return [Task(run_key, localize_job, (map_path, *args), cpus.localize)]
+    new = []
+    if not any(t.key == map_key for t in scheduled):
+        build = (data, map_seq, method.filter_mode, map_path, cfg, map_frames)
+        new.append(Task(map_key, build_map_file, build, cpus.build_map))
+    return [*new, Task(run_key, _localize_after_map, args, cpus.localize, after=(map_key,))]
+
+
+def _localize_after_map(built: dict, data: Path, seq: str, method: Method, run_dir: Path, cfg: Config,
+                        frames: int | None) -> dict:
+    return localize_job(Path(built["path"]), data, seq, method, run_dir, cfg, frames)
 
 
 def _row(m: dict | None) -> dict:
@@ -304,8 +347,13 @@ def markdown(table: dict) -> str:
         if imp and "odometry" in methods:
             row.append(_pct(mean["improvement_vs_odometry_pct"]))
         lines.append("| " + " | ".join(row) + " |")
-    if table.get("missing"):
-        lines += ["", "Not run (yet): " + ", ".join(f"map {m} seq {s} {k}" for m, s, k in table["missing"])]
+    not_run = [m for m in table.get("missing", []) if len(m) == 3]
+    failed = [m for m in table.get("missing", []) if len(m) > 3]
+    if not_run:
+        lines += ["", "Not run (yet): " + ", ".join(f"map {m} seq {s} {k}" for m, s, k in not_run)]
+    if failed:
+        lines += ["", "Failed (re-run the command to retry): " + "; ".join(
+            f"map {m} seq {s} {k}: {err}" for m, s, k, err in failed)]
     lines += ["", "Mean rows: mean MAE over the map's sequences; improvements = mean of the per-sequence "
               "improvements. The oracle rows use the ground-truth labels as the filter: an upper bound "
               "for the learned filter, not a method of the paper.", ""]
@@ -368,42 +416,71 @@ EXTENSION_METHODS = {"none": "Reloc. Full (unfiltered)", "learned": "Ours (Reloc
                      "oracle": "Oracle filter (upper bound)"}
 
 
-def map_extension(data: Path, out: Path, cfg: Config, sequences: list[str], frames: int | None = None,
-                  filters: list[str] | None = None, command: str = "", progress: bool = True) -> dict:
-    """The paper's multi-day map extension (Sec. IV-C) for each filter: ``extend_map`` over
-    ``sequences``, one map file per filter under ``out``; writes ``map_extension.{md,json}``."""
+def extension_job(data: Path, sequences: list[str], store: Path, cfg: Config, filter_mode: str,
+                  frames: int | None, run_out: Path) -> dict:
+    """One filter of the map extension as an executor task: a fresh map file, the run folder, and the
+    summary (also written to ``run_out/extension.json``, which marks the filter done for a resume)."""
     from slam_movable.mapping.extend import extend_map
 
+    for p in (store, Path(f"{store}-journal")):
+        p.unlink(missing_ok=True)
+    res = extend_map(Path(data), sequences, store, cfg, filter_mode, frames=frames, out=run_out,
+                     progress=False)
+    run_out.mkdir(parents=True, exist_ok=True)
+    summary = {"fitness": res.fitness, "sessions": [vars(s) for s in res.sessions],
+               "store": str(res.store_path)}
+    (run_out / "extension.json").write_text(json.dumps(summary, indent=2, default=str))
+    return json.loads(json.dumps(summary, default=str))
+
+
+def map_extension(data: Path, out: Path, cfg: Config, sequences: list[str], frames: int | None = None,
+                  filters: list[str] | None = None, command: str = "", progress: bool = True,
+                  executor: Executor | None = None) -> dict:
+    """The paper's multi-day map extension (Sec. IV-C) for each filter: ``extend_map`` over
+    ``sequences``, one map file per filter under ``out``, one task per filter on ``executor`` (default
+    serial); writes ``map_extension.{md,json}``. A filter that fails is listed in ``missing`` with its
+    error, the others finish."""
     out.mkdir(parents=True, exist_ok=True)
     filters = filters or list(EXTENSION_METHODS)
-    results = {}
-    for f in tqdm(filters, desc="map-extension", unit=" filter", disable=not progress):
-        run_out = out / f
-        summary = run_out / "extension.json"
+    executor = executor or SerialExecutor()
+    t_start = time.perf_counter()
+    results: dict[str, dict] = {}
+    tasks = []
+    for f in filters:
+        summary = out / f / "extension.json"
         if summary.exists():
             results[f] = json.loads(summary.read_text())
-            continue
-        store = out / f"extended_{f}.db"
-        for p in (store, Path(f"{store}-journal")):
-            p.unlink(missing_ok=True)
-        res = extend_map(Path(data), sequences, store, cfg, f, frames=frames, out=run_out, progress=False)
-        run_out.mkdir(parents=True, exist_ok=True)
-        results[f] = {"fitness": res.fitness, "sessions": [vars(s) for s in res.sessions],
-                      "store": str(res.store_path)}
-        summary.write_text(json.dumps(results[f], indent=2, default=str))
+        else:
+            args = (Path(data), sequences, out / f"extended_{f}.db", cfg, f, frames, out / f)
+            tasks.append(Task(f, extension_job, args, cfg.execution.cpus_per_task.extend_map))
+    bar = tqdm(total=len(tasks), desc="map-extension", unit=" filter", disable=not progress)
+
+    def done(task: Task, o: Outcome) -> None:
+        bar.update(1)
+        if not o.ok:
+            bar.write(f"map extension, filter {task.key}: FAILED: {o.error}")
+
+    outcomes = executor.run(tasks, done)
+    bar.close()
+    results.update({k: o.value for k, o in outcomes.items() if o.ok})
+    missing = [[k, o.error] for k, o in outcomes.items() if not o.ok]
+    filters_done = [f for f in filters if f in results]
     full, filt = results.get("none", {}).get("fitness"), results.get("learned", {}).get("fitness")
     table = {"command": command, "date_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
              "sequences": sequences, "frames": frames, "results": results,
-             "improvement_pct": improvement(full, filt)}
+             "improvement_pct": improvement(full, filt), "missing": missing,
+             "execution": execution_info(executor, time.perf_counter() - t_start)}
     lines = ["# Multi-day map extension (regenerated)", "", f"Command: `{command}`", "",
              f"Date: {table['date_utc']}", "", f"Sequences {', '.join(sequences)}; frames per sequence: "
              f"{frames or 'all'}. Fitness = mean squared distance (m^2) of the composed trajectories to "
              "the ground truth after ICP alignment (paper: 0.26 unfiltered, 0.13 filtered).", "",
              "| method | fitness (m^2) | keyframe MAE per session (m) |", "|---|---|---|"]
-    for f in filters:
+    for f in filters_done:
         per = ", ".join(f"{s['sequence']}: {_fmt(s.get('mae'))}" for s in results[f]["sessions"])
         lines.append(f"| {EXTENSION_METHODS[f]} | {_fmt(results[f]['fitness'], '.4f')} | {per} |")
     lines += ["", f"Improvement filtered vs unfiltered: {_pct(table['improvement_pct'])}", ""]
+    if missing:
+        lines += ["Failed (re-run the command to retry): " + "; ".join(f"{k}: {e}" for k, e in missing), ""]
     (out / "map_extension.md").write_text("\n".join(lines))
     (out / "map_extension.json").write_text(json.dumps(table, indent=2, default=str))
     return table
