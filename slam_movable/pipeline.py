@@ -29,6 +29,7 @@ from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import LETTERS, MapStore
 from slam_movable.registration.icp import voxel_downsample
 from slam_movable.types import FeatureSet, Frame, OdometryResult, Trajectory, invert
+from slam_movable.viz.recorder import NO_RECORDER, Recorder
 
 log = logging.getLogger("slam_movable.pipeline")
 STAGES = ("filter", "features", "odometry", "matching", "graph")
@@ -431,16 +432,21 @@ class Localizer:
 
 
 def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: str,
-             show_progress: bool = True, reloc: bool = True) -> LocalizationResult:
+             show_progress: bool = True, reloc: bool = True, recorder: Recorder = NO_RECORDER
+             ) -> LocalizationResult:
     """Localize ``dataset`` in ``prior_map``; the loop of the paper's Sec. III-B. ``reloc=False``: no
-    continuous re-localization after the initial pose (odometry only, the paper's LeGO-LOAM baseline)."""
+    continuous re-localization after the initial pose (odometry only, the paper's LeGO-LOAM baseline).
+    ``recorder`` (slam_movable.viz): records every frame (default: nothing)."""
     fe, clock, t0 = FrontEnd.build(cfg, filter_mode), StageClock(), time.perf_counter()
     loc = Localizer(cfg, prior_map, reloc=reloc)
     records: list[FrameRecord] = []
     matches: list[dict] = []
-    for _ in localization_steps(dataset, fe, loc, clock, records, matches, show_progress, "localize"):
-        pass
-    return finish_localization(records, matches, loc, prior_map, clock, time.perf_counter() - t0)
+    recorder.attach(fe, prior_map, dataset)
+    for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress, "localize"):
+        recorder.localized(lf, records[-1], loc, clock)
+    res = finish_localization(records, matches, loc, prior_map, clock, time.perf_counter() - t0)
+    recorder.finished(res)
+    return res
 
 
 @dataclass

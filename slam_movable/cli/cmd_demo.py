@@ -43,19 +43,39 @@ def demo(
     out: Path = typer.Option(Path("runs/demo"), "--out", "-o", help="Folder for data, maps and runs."),
     frames: int = typer.Option(150, "--frames", "-n", min=20, help="Frames per simulated sequence."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    rerun: Path | None = typer.Option(None, "--rerun", help="Write a Rerun recording of both runs "
+                                      "(world/learned, world/none); open it with `rerun FILE.rrd`."),
+    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help="Open the Rerun viewer live (needs a "
+                                     "display)."),
 ) -> None:
     """Simulate two days of the parking lot, build a map on day 1, re-localize day 2 with and without
     the learned movable filter, and print the paper's metrics (1st_r, #_r, MAE)."""
+    from slam_movable.errors import SlamMovableError
+    from slam_movable.viz.recorder import check_rerun_options, recording
+
+    try:
+        check_rerun_options(rerun, rerun_spawn)
+    except SlamMovableError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    t0 = time.perf_counter()
+    cfg = load_config(config)
+    data = out / "data"
+    _simulate_once(data, frames, cfg)
+    with recording(rerun, rerun_spawn, cfg, "demo: seq 03 in the map of seq 01") as rec:
+        rows = _runs(data, out, cfg, rec)
+    _report(rows, frames, time.perf_counter() - t0)
+    if rerun is not None:
+        typer.echo(f"Recording: {rerun} (open it with `rerun {rerun}`)")
+
+
+def _runs(data: Path, out: Path, cfg, rec) -> list:
     from slam_movable.eval.run_folder import write_run
     from slam_movable.io import open_dataset
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore
     from slam_movable.pipeline import FrontEnd, build_map, localize
 
-    t0 = time.perf_counter()
-    cfg = load_config(config)
-    data = out / "data"
-    _simulate_once(data, frames, cfg)
     rows = []
     for mode, label in METHODS:
         map_path = out / f"map01_{mode}.db"
@@ -67,14 +87,18 @@ def demo(
         typer.echo(f"[3/3] localizing day-2 sequence 03 in that map, filter '{mode}'")
         with MapStore(map_path) as store:
             prior = PriorMap(store, None, voxel_m=cfg.localization.map_voxel_m)
-        res = localize(open_dataset(data, sequence="03"), prior, cfg, mode)
+        rec.scope(mode)
+        res = localize(open_dataset(data, sequence="03"), prior, cfg, mode, recorder=rec)
         run = out / f"run03_{mode}"
         m = write_run(run, res, cfg, prior, {"run": f"demo seq 03 in map 01 ({mode})", "filter": mode,
                                              "map": str(map_path), "sequence": "03", "reloc": True})
         rows.append((label, m, run))
+    return rows
 
+
+def _report(rows: list, frames: int, seconds: float) -> None:
     typer.echo(f"\nDemo: map from simulated sequence 01 (day 1), sequence 03 (day 2) re-localized in it, "
-               f"first {frames} frames of each, {time.perf_counter() - t0:.0f} s in all.")
+               f"first {frames} frames of each, {seconds:.0f} s in all.")
     typer.echo(f"{'method':36s} {'1st_r':>6s} {'#_r':>6s} {'MAE online (m)':>15s} {'MAE final (m)':>14s} "
                f"{'fps':>6s}")
     for label, m, _ in rows:

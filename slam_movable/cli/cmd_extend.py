@@ -38,6 +38,10 @@ def extend_map_cmd(
     tight_map: bool = typer.Option(False, "--tight-map", help="Ablation: hold the map by tight priors (as "
                                    "localize does) instead of optimising it jointly; it is not rewritten."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    rerun: Path | None = typer.Option(None, "--rerun", help="Write a Rerun recording of the added days "
+                                      "(each under world/seq<NN>)."),
+    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help="Open the Rerun viewer live (needs a "
+                                     "display)."),
 ) -> None:
     """Multi-day map extension: localize each next sequence in the map so far, with the map's sessions
     free in the same iSAM2 graph (the first anchored), and append it with our optimised poses. Prints
@@ -48,9 +52,13 @@ def extend_map_cmd(
     seqs = [s.strip() for s in sequences.split(",") if s.strip()]
     try:
         from slam_movable.mapping.extend import extend_map
+        from slam_movable.viz.recorder import check_rerun_options, recording
 
-        res = extend_map(data, seqs, map_path, load_config(config), filter_mode, frames, out,
-                         progress=not quiet, joint=not tight_map)
+        check_rerun_options(rerun, rerun_spawn)
+        cfg = load_config(config)
+        with recording(rerun, rerun_spawn, cfg, f"extend-map {','.join(seqs)} into {map_path.name}") as rec:
+            res = extend_map(data, seqs, map_path, cfg, filter_mode, frames, out, progress=not quiet,
+                             joint=not tight_map, recorder=rec)
     except SlamMovableError as exc:
         _fail(exc)
     for s in res.sessions:
@@ -60,6 +68,8 @@ def extend_map_cmd(
         typer.echo(f"  {s.letter} {s.session} ({s.mode}): {s.keyframes} keyframes, MAE {_f(s.mae)} m{extra}")
     typer.echo(f"{map_path}: map-extension fitness {_f(res.fitness, '.4f')} m^2 (filter {filter_mode}, "
                f"{len(res.sessions)} sessions)" + (f"; run folder {out}" if out else ""))
+    if rerun is not None:
+        typer.echo(f"recording: {rerun} (open it with `rerun {rerun}`)")
 
 
 @app.command("merge-maps")

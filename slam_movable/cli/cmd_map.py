@@ -17,6 +17,8 @@ from slam_movable.config import load_config
 from slam_movable.errors import SlamMovableError
 
 FILTERS = ("learned", "oracle", "none")
+RERUN_HELP = "Write a Rerun recording of the run (scans, map, matches, trajectories, GPS, timings)."
+SPAWN_HELP = "Open the Rerun viewer and stream the run to it live (needs a display)."
 
 
 def _fail(exc: SlamMovableError) -> None:
@@ -37,14 +39,31 @@ def _setup_logging() -> None:
 def build_map_cmd(
     data: Path = typer.Argument(..., help="Dataset (KITTI-layout folder, simulator output, bag, ...)."),
     sequence: str | None = typer.Option(None, "--sequence", "-s", help="Sequence, e.g. 01."),
-    map_path: Path = typer.Option(..., "--map", "-m", help="Map file (SQLite); created if missing."),
-    filter_mode: str = typer.Option("learned", "--filter", help="Movable filter: learned, oracle or none."),
+    map_path: Path | None = typer.Option(None, "--map", "-m", help="Map file (SQLite); created if missing."),
+    filter_mode: str = typer.Option("learned", "--filter", help="Movable filter: learned, oracle or none "
+                                    "(batch: a comma-separated list)."),
     session: str | None = typer.Option(None, "--session", help="Session name (default: seq<NN>)."),
+    sequences: str | None = typer.Option(None, "--sequences", help="Batch: comma-separated sequences, one "
+                                         "map each, DIR/map<NN>_<filter>.db (existing maps are kept)."),
+    map_dir: Path | None = typer.Option(None, "--map-dir", help="Batch: folder of the maps."),
+    frames: int | None = typer.Option(None, "--frames", "-n", min=2, help="Batch: first N frames only."),
+    workers: int = typer.Option(1, "--workers", "-j", min=1, help="Batch: maps built at a time (N > 1: a "
+                                "local Ray with N CPUs)."),
+    ray_address: str | None = typer.Option(None, "--ray-address", help="Batch: build on this Ray cluster."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Build (or extend with one more session) a map: filtered LeGO-LOAM features per keyframe, poses
-    from DGPS when the data has it (the paper's GT-Map), ground features dropped."""
+    from DGPS when the data has it (the paper's GT-Map), ground features dropped. Batch form:
+    ``--sequences 01,03 --map-dir DIR`` builds one map per sequence (and filter), in parallel with
+    ``--workers N`` or ``--ray-address``."""
+    if sequences is not None or map_dir is not None:
+        _build_maps_batch(data, sequences, map_dir, filter_mode, frames, workers, ray_address, config, quiet,
+                          conflicts=[n for n, v in (("--sequence", sequence), ("--map", map_path),
+                                                    ("--session", session)) if v is not None])
+        return
+    if map_path is None:
+        raise typer.BadParameter("give --map FILE (one sequence), or --sequences and --map-dir (a batch)")
     _check_filter(filter_mode)
     _setup_logging()
     try:
@@ -71,6 +90,55 @@ def build_map_cmd(
                + (f", {len(res.skipped)} empty scans skipped" if res.skipped else ""))
 
 
+def _build_maps_batch(data: Path, sequences: str | None, map_dir: Path | None, filters: str,
+                      frames: int | None, workers: int, ray_address: str | None, config: Path | None,
+                      quiet: bool, conflicts: list[str]) -> None:
+    """``build-map DATA --sequences 01,03 --map-dir DIR``: one map per sequence and filter, each a task."""
+    if sequences is None or map_dir is None:
+        raise typer.BadParameter("the batch form needs both --sequences and --map-dir")
+    if conflicts:
+        raise typer.BadParameter(f"{', '.join(conflicts)}: for one sequence only; the batch form names its "
+                                 "maps DIR/map<NN>_<filter>.db")
+    chosen = [f.strip() for f in filters.split(",") if f.strip()]
+    for f in chosen:
+        _check_filter(f)
+    seqs = [s.strip() for s in sequences.split(",") if s.strip()]
+    _setup_logging()
+    try:
+        from tqdm import tqdm
+
+        from slam_movable.eval.executor import make_executor
+        from slam_movable.io import open_dataset
+        from slam_movable.mapping.batch import build_maps
+
+        cfg = load_config(config)
+        for s in seqs:  # a wrong name fails now, not after the other maps
+            open_dataset(data, sequence=s)
+        bar = tqdm(total=len(seqs) * len(chosen), desc="build-map", unit=" map", disable=quiet)
+
+        def done(task, o) -> None:
+            bar.update(1)
+            bar.write(f"{task.key}: " + (f"FAILED: {o.error}" if not o.ok else _built(o.value)))
+
+        with make_executor(workers, ray_address, cfg) as executor:
+            outcomes = build_maps(data, seqs, chosen, map_dir, cfg, executor, frames, done)
+        bar.close()
+    except SlamMovableError as exc:
+        _fail(exc)
+    failed = [k for k, o in outcomes.items() if not o.ok]
+    typer.echo(f"{map_dir}: {len(outcomes) - len(failed)} of {len(outcomes)} maps ready"
+               + (f"; FAILED: {', '.join(f'{s} {f}' for s, f in failed)}" if failed else ""))
+    if failed:
+        raise typer.Exit(1)
+
+
+def _built(v: dict) -> str:
+    if not v["built"]:
+        return f"{v['path']} exists, kept"
+    return (f"{v['path']}: {v['keyframes']} keyframes from {v['frames']} frames, poses from "
+            f"{v['pose_source']}, {v['seconds']:.1f} s")
+
+
 @app.command("localize")
 def localize_cmd(
     data: Path = typer.Argument(..., help="Dataset to localize."),
@@ -83,6 +151,8 @@ def localize_cmd(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     no_reloc: bool = typer.Option(False, "--no-reloc", help="Initial pose only, then odometry alone (the "
                                   "paper's LeGO-LOAM baseline)."),
+    rerun: Path | None = typer.Option(None, "--rerun", help=RERUN_HELP),
+    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help=SPAWN_HELP),
 ) -> None:
     """Localize a sequence in a map: initial pose (GPS + 45 deg rotation sweep + ICP, fitness < 0.4),
     then continuous re-localization (fitness < 0.3) as factors of one iSAM2 graph."""
@@ -94,13 +164,18 @@ def localize_cmd(
         from slam_movable.mapping.prior_map import PriorMap
         from slam_movable.mapping.store import MapStore
         from slam_movable.pipeline import localize
+        from slam_movable.viz.recorder import check_rerun_options, recording
 
+        check_rerun_options(rerun, rerun_spawn)
         cfg = load_config(config)
         ds = open_dataset(data, sequence=sequence)
         with MapStore(map_path) as store:
             prior = PriorMap(store, sessions.split(",") if sessions else None,
                              voxel_m=cfg.localization.map_voxel_m)
-        res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet, reloc=not no_reloc)
+        name = f"localize {data.name} seq {sequence} in {map_path.name}"
+        with recording(rerun, rerun_spawn, cfg, name) as rec:
+            res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet, reloc=not no_reloc,
+                           recorder=rec)
         m = write_run(out, res, cfg, prior, {"run": f"{data.name} seq {sequence} in {map_path.name}",
                                              "filter": filter_mode, "map": str(map_path),
                                              "sequence": sequence, "reloc": not no_reloc})
@@ -112,3 +187,5 @@ def localize_cmd(
 
     typer.echo(f"{out}: {m['frames']} frames, first_reloc {m['first_reloc']}, n_reloc {m['n_reloc']}, "
                f"MAE online {f(m['mae_online'])} m, final {f(m['mae_final'])} m, {m['fps']:.1f} fps")
+    if rerun is not None:
+        typer.echo(f"recording: {rerun} (open it with `rerun {rerun}`)")

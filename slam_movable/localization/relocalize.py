@@ -51,6 +51,11 @@ class Relocalizer:
         self.map = prior_map
         self._submap: Submap | None = None
 
+    @property
+    def submap(self) -> Submap | None:
+        """The submap of the latest registration (None before the first)."""
+        return self._submap
+
     def _target(self, xy: np.ndarray, radius: float) -> Submap:
         sm = self._submap
         moved = np.inf if sm is None else float(np.hypot(*(sm.center - xy[:2])))

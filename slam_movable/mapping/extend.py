@@ -34,6 +34,7 @@ from slam_movable.io.base import Dataset
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore, SessionInfo
 from slam_movable.types import Trajectory, invert
+from slam_movable.viz.recorder import NO_RECORDER, Recorder
 
 log = logging.getLogger("slam_movable.extend")
 
@@ -200,7 +201,8 @@ class _Kept:
 
 
 def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, session: str,
-                   show_progress: bool = True, front_end=None, joint: bool = True):
+                   show_progress: bool = True, front_end=None, joint: bool = True,
+                   recorder: Recorder = NO_RECORDER):
     """Localize ``dataset`` in every session of ``store`` with the earlier sessions as free variables of
     the same iSAM2 graph, then write it as session ``session`` (our poses) and rewrite the earlier
     sessions' poses, all in one transaction. ``joint=False`` (ablation): the map is held by tight priors
@@ -233,8 +235,11 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
     cov_since = np.zeros((6, 6))
     last_T: np.ndarray | None = None
     kd, ka = cfg.mapping.keyframe_distance_m, cfg.mapping.keyframe_angle_rad
+    recorder.scope(session)
+    recorder.attach(fe, prior, dataset)
     for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress,
                                  f"extend {session}"):
+        recorder.localized(lf, records[-1], loc, clock)
         frame, step, match, accepted = lf.frame, lf.step, lf.match, lf.accepted
         cov_since = cov_since + (step.covariance if np.all(np.isfinite(step.covariance)) else 0.0)
         T = fe.odometry.pose.copy()
@@ -248,6 +253,7 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
                           cov_since, match if accepted else None))
         cov_since, last_T = np.zeros((6, 6)), T
     res = finish_localization(records, matches, loc, prior, clock, time.perf_counter() - t0)
+    recorder.finished(res)
     if not kept:
         raise DataError(f"{getattr(dataset, 'path', '')}: no usable frame to add as session '{session}'")
     # our final (smoothed) estimate of the kept frames; the earlier sessions as re-optimised
@@ -359,14 +365,15 @@ def map_fitness(store: MapStore) -> dict:
 # ======================================================================================== the command
 def extend_map(dataset_root: Path, sequences: list[str], store_path: Path, cfg: Config, filter_mode: str,
                frames: int | None = None, out: Path | None = None, progress: bool = True,
-               joint: bool = True) -> ExtensionResult:
+               joint: bool = True, recorder: Recorder = NO_RECORDER) -> ExtensionResult:
     """Map ``sequences[0]`` (skipped when the map already holds a session of that sequence; an existing
     map file is extended as it is), then add each next sequence as a new session localized in, and
     jointly optimised with, the map so far. ``frames`` caps the frames of each sequence (a section, as
     in the paper). With ``out``, writes metrics.json, per-session TUM trajectories (stored keyframes,
     ``<session>.tum``, with ``<session>_gt.tum``), the localization trajectories of each added day and
     ``map_extension.png`` (composed trajectories vs ground truth, the paper's Fig. 5). ``joint=False`` is
-    the ablation where earlier sessions are held by tight priors (``localize``) and never rewritten."""
+    the ablation where earlier sessions are held by tight priors (``localize``) and never rewritten.
+    ``recorder`` (slam_movable.viz) records each added day under its session name."""
     from slam_movable.pipeline import FrontEnd, build_map
 
     if not sequences:
@@ -396,7 +403,8 @@ def extend_map(dataset_root: Path, sequences: list[str], store_path: Path, cfg: 
                                                    seconds=time.perf_counter() - t0))
                     continue
                 info, res = extend_session(ds, store, cfg, filter_mode, name, show_progress=progress,
-                                           front_end=fe if n == 0 else fe_factory(), joint=joint)
+                                           front_end=fe if n == 0 else fe_factory(), joint=joint,
+                                           recorder=recorder)
                 from slam_movable.eval.metrics import localization_metrics
 
                 acc = np.array([r.accepted for r in res.records], dtype=bool)
