@@ -167,9 +167,10 @@ class RayExecutor:
         remote = ray.remote(_timed)
         refs: dict[str, Any] = {}
         pending: dict[Any, Task] = {}
-        for t in tasks:
-            ref = remote.options(num_cpus=t.cpus, max_retries=self.max_retries, name=t.key).remote(
-                t.fn, t.args, *[refs[d] for d in t.after])
+        seconds: dict[str, Any] = {}
+        for t in tasks:  # two returns: the value (what waiting tasks get) and the time it took
+            opts = remote.options(num_cpus=t.cpus, max_retries=self.max_retries, name=t.key, num_returns=2)
+            ref, seconds[t.key] = opts.remote(t.fn, t.args, *[refs[d] for d in t.after])
             refs[t.key] = ref
             pending[ref] = t
         out: dict[str, Outcome] = {}
@@ -179,7 +180,7 @@ class RayExecutor:
             for ref in done:
                 t = pending.pop(ref)
                 try:
-                    value, secs = ray.get(ref)
+                    value, secs = ray.get([ref, seconds[t.key]])
                     o = Outcome(t.key, value, None, secs)
                 except Exception as exc:  # the task raised, or its worker died: reported, others go on
                     o = _dependency_failed(t, out) or Outcome(t.key, error=describe(exc),
