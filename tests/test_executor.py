@@ -110,3 +110,31 @@ def test_table1_on_ray_matches_serial_and_reports_the_failed_run(ray_local, brok
     for name in ("trajectory_online.tum", "trajectory_final.tum"):
         a = (tmp_path / "serial" / "runs" / "map01" / "seq02" / "full" / name).read_bytes()
         assert a == (tmp_path / "ray" / "runs" / "map01" / "seq02" / "full" / name).read_bytes()
+
+
+def test_batch_build_map_one_map_per_sequence_and_resumes(simulated, tmp_path):
+    from typer.testing import CliRunner
+
+    from slam_movable.cli import _load_commands
+    from slam_movable.cli.app import app
+    from slam_movable.mapping.store import MapStore
+
+    data = simulated(["01", "02"], 25)
+    _load_commands()
+    cmd = ["build-map", str(data), "--sequences", "01,02", "--map-dir", str(tmp_path / "maps"), "--filter",
+           "none", "--frames", "10", "-q"]
+    r = CliRunner().invoke(app, cmd)
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in (tmp_path / "maps").iterdir()) == ["map01_none_f10.db", "map02_none_f10.db"]
+    for s in ("01", "02"):
+        with MapStore(tmp_path / "maps" / f"map{s}_none_f10.db") as store:
+            assert [x.name for x in store.sessions()] == [f"seq{s}"]
+    before = (tmp_path / "maps" / "map01_none_f10.db").stat().st_mtime_ns
+    r = CliRunner().invoke(app, cmd)
+    assert r.exit_code == 0 and "exists, kept" in r.output
+    assert (tmp_path / "maps" / "map01_none_f10.db").stat().st_mtime_ns == before
+    # a wrong sequence fails before any map is built; the single-sequence options do not mix in
+    r = CliRunner().invoke(app, [*cmd[:3], "01,99", *cmd[4:5], str(tmp_path / "other"), *cmd[6:]])
+    assert r.exit_code == 2 and "99" in r.output and not (tmp_path / "other").exists()
+    r = CliRunner().invoke(app, [*cmd, "--map", str(tmp_path / "x.db")])
+    assert r.exit_code == 2 and "--map" in r.output
