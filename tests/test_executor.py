@@ -50,7 +50,8 @@ def test_one_worker_is_serial_without_ray(slow_start_cfg):
 @pytest.fixture(scope="module")
 def ray_local():
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False, object_store_memory=100 * 2 ** 20)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False,
+             object_store_memory=100 * 2 ** 20)
     yield ray
     ray.shutdown()
 

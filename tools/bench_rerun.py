@@ -8,7 +8,8 @@ Builds (once, cached in ``--work``) the GT-Map of ``--map-sequence`` from its fi
 frames, then localizes the first ``--frames`` frames of ``--sequence`` alternately without a recorder
 and with one writing ``--work/run.rrd``, ``--repeats`` times each. Prints the loop's fps of each run,
 the median of each, the cost (1 - fps_on / fps_off, target <= 10 %), the process CPU time per frame
-(all threads; less sensitive to a shared machine than fps), the recording's size, and checks
+(all threads), the share of the wall time the loop spent in the recorder's hooks (the direct
+cost, least sensitive to a shared machine), the recording's size, and checks
 that both give the same trajectory. Frames are read inside the loop as in ``slam-movable localize``;
 on a shared machine give the load (``uptime``) with the figures, and compare within one run only.
 """
@@ -69,6 +70,7 @@ def run(args) -> int:
     rrd = args.work / "run.rrd"
     fps: dict[str, list[float]] = {"off": [], "on": []}
     cpu_ms: dict[str, list[float]] = {"off": [], "on": []}  # process CPU (all threads) per frame
+    hook_pct: list[float] = []  # share of the loop's wall time spent in the recorder's hooks
     traj: dict[str, np.ndarray] = {}
     for r in range(args.repeats):
         for mode in ("off", "on") if r % 2 == 0 else ("on", "off"):
@@ -80,20 +82,25 @@ def run(args) -> int:
             n = len(res.records)
             fps[mode].append(n / wall)
             cpu_ms[mode].append(1e3 * (_cpu() - c0) / n)
+            if mode == "on":
+                hook_pct.append(100.0 * rec.hook_s / wall)
             traj[mode] = res.online.positions
             print(f"repeat {r} recorder {mode:3s}: {fps[mode][-1]:.2f} fps ({wall:.1f} s for {n} frames), "
-                  f"CPU {cpu_ms[mode][-1]:.0f} ms/frame; load {os.getloadavg()[0]:.1f}", flush=True)
+                  f"CPU {cpu_ms[mode][-1]:.0f} ms/frame"
+                  + (f", recorder hooks {hook_pct[-1]:.1f} % of it" if mode == "on" else "")
+                  + f"; load {os.getloadavg()[0]:.1f}", flush=True)
     off, on = float(np.median(fps["off"])), float(np.median(fps["on"]))
     c_off, c_on = float(np.median(cpu_ms["off"])), float(np.median(cpu_ms["on"]))
     out = {"frames": args.frames, "filter": args.filter, "sequence": args.sequence,
            "fps_off": fps["off"], "fps_on": fps["on"], "median_off": off, "median_on": on,
            "cost_pct": 100.0 * (1.0 - on / off), "cpu_ms_per_frame_off": cpu_ms["off"],
            "cpu_ms_per_frame_on": cpu_ms["on"], "cpu_cost_pct": 100.0 * (c_on / c_off - 1.0),
-           "rrd_mb": os.path.getsize(rrd) / 2 ** 20,
+           "hook_pct": hook_pct, "rrd_mb": os.path.getsize(rrd) / 2 ** 20,
            "same_trajectory": bool(np.array_equal(traj["off"], traj["on"])),
            "load_avg": os.getloadavg()}
     print(f"median fps without recorder {off:.2f}, with {on:.2f}: cost {out['cost_pct']:.1f} % "
           f"(target <= 10 %); CPU per frame {c_off:.0f} -> {c_on:.0f} ms ({out['cpu_cost_pct']:+.1f} %); "
+          f"recorder hooks {min(hook_pct):.1f}-{max(hook_pct):.1f} % of the wall time; "
           f"recording {out['rrd_mb']:.1f} MB; same trajectory: {out['same_trajectory']}; "
           f"load average {out['load_avg'][0]:.2f}")
     if args.json is not None:

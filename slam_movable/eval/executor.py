@@ -153,7 +153,9 @@ class RayExecutor:
                 if address:
                     ray.init(address=address, **kw)
                 else:
-                    ray.init(num_cpus=workers, object_store_memory=object_store_mb * 2 ** 20, **kw)
+                    # "local": a new Ray of our own, even where a cluster runs (or ran) on this node
+                    ray.init(address="local", num_cpus=workers, object_store_memory=object_store_mb * 2 ** 20,
+                             **kw)
             except Exception as exc:
                 where = f"the Ray cluster at {address}" if address else f"a local Ray with {workers} CPUs"
                 raise ConfigError(f"cannot start {where}: {describe(exc)}") from exc

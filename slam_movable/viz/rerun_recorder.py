@@ -31,6 +31,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -91,6 +92,7 @@ class RerunRecorder(Recorder):
         self.rec.send_recording_name(name)
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._scope = ""
+        self.hook_s = 0.0  # time spent in the loop's hooks (what the loop waits for; tools/bench_rerun.py)
         self._removed: dict[int, np.ndarray] = {}
         self._lock = threading.Lock()
         self._reset()
@@ -118,6 +120,11 @@ class RerunRecorder(Recorder):
 
     # ------------------------------------------------------------------ hooks
     def attach(self, front_end: Any, prior_map: Any = None, dataset: Any = None) -> None:
+        t0 = time.perf_counter()
+        self._attach(front_end, prior_map)
+        self.hook_s += time.perf_counter() - t0
+
+    def _attach(self, front_end: Any, prior_map: Any) -> None:
         self._reset()
         if front_end is not None and not getattr(front_end.movable_filter, "_records_removed", False):
             front_end.movable_filter = _RemovedPoints(front_end.movable_filter, self)
@@ -170,6 +177,11 @@ class RerunRecorder(Recorder):
                                                              quaternions=[ell[1]], colors=ORANGE))
 
     def localized(self, step: Any, record: Any, localizer: Any, clock: Any) -> None:
+        t0 = time.perf_counter()
+        self._localized(step, record, localizer, clock)
+        self.hook_s += time.perf_counter() - t0
+
+    def _localized(self, step: Any, record: Any, localizer: Any, clock: Any) -> None:
         f = step.frame
         self.pose(f.index, f.stamp, record.online, frame=f, static=step.static, gt=record.gt, gps=step.gps,
                   clock=clock)
@@ -208,8 +220,10 @@ class RerunRecorder(Recorder):
                      rr.LineStrips3D([result.final.positions.astype(np.float64)], colors=ORANGE))
 
     def close(self, ok: bool = True) -> None:
+        t0 = time.perf_counter()
         self.rec.flush()
         self.rec.disconnect()
+        self.hook_s += time.perf_counter() - t0
         if self.part is None or not self.part.exists():
             return
         if ok:
