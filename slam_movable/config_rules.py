@@ -93,7 +93,9 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("paper.training.loss_lambda", NONNEG),
     ("localization.reloc.refine_above", NONNEG),  # a fitness (m^2); 0 refines every match
     ("graph.height.sigma_per_m", NONNEG),
+    ("execution.cpus_per_task.*", POSITIVE),  # Ray CPUs per task (fractions allowed)
     # ---- counts that may be 0
+    ("execution.max_retries", COUNT0),
     ("*seed", COUNT0),
     ("*seeds", COUNT0),
     ("segmentation.num_threads", COUNT0),  # 0: torch's default

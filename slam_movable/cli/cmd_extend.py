@@ -39,6 +39,10 @@ def extend_map_cmd(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it is a folder that is not "
                                    "empty, and a --map file that is not a map (a map is always extended)."),
+    rerun: Path | None = typer.Option(None, "--rerun", help="Write a Rerun recording of the added days "
+                                      "(each under world/seq<NN>)."),
+    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help="Open the Rerun viewer live (needs a "
+                                     "display)."),
 ) -> None:
     """Multi-day map extension: localize each next sequence in the map so far, with the map's sessions
     free in the same iSAM2 graph (the first anchored), and append it with our optimised poses. Prints
@@ -50,17 +54,20 @@ def extend_map_cmd(
     try:
         from slam_movable.mapping.extend import extend_map, nothing_to_extend
         from slam_movable.outputs import check_folder, check_map
+        from slam_movable.viz.recorder import check_rerun_options, recording
 
         # every output checked before the map is touched
         replace = check_map(map_path, "--map", overwrite)
         if out is not None:
             check_folder(out, "--out", overwrite)
+        check_rerun_options(rerun, rerun_spawn)
         cfg = load_config(config)
         nothing_to_extend(seqs, map_path, fresh=replace)
         if replace:
             map_path.unlink()  # not a map (checked above), replaced as --overwrite asks
-        res = extend_map(data, seqs, map_path, cfg, filter_mode, frames, out,
-                         progress=not quiet, joint=not tight_map)
+        with recording(rerun, rerun_spawn, cfg, f"extend-map {','.join(seqs)} into {map_path.name}") as rec:
+            res = extend_map(data, seqs, map_path, cfg, filter_mode, frames, out, progress=not quiet,
+                             joint=not tight_map, recorder=rec)
     except SlamMovableError as exc:
         _fail(exc)
     for s in res.sessions:
@@ -70,6 +77,8 @@ def extend_map_cmd(
         typer.echo(f"  {s.letter} {s.session} ({s.mode}): {s.keyframes} keyframes, MAE {_f(s.mae)} m{extra}")
     typer.echo(f"{map_path}: map-extension fitness {_f(res.fitness, '.4f')} m^2 (filter {filter_mode}, "
                f"{len(res.sessions)} sessions)" + (f"; run folder {out}" if out else ""))
+    if rerun is not None:
+        typer.echo(f"recording: {rerun} (open it with `rerun {rerun}`)")
 
 
 @app.command("merge-maps")
