@@ -31,6 +31,23 @@ fitness:
   max_range_m: 2.0
   min_overlap: 0.3
   source_range_m: 60.0
+hypotheses:                     # initial pose and re-initialisation (ours; the paper's 0.4 stays necessary)
+  seed_rings_m: [0.0, 7.0]      # ICP seeds: the fix and 6 points 7 m around it (GPS sigma 3.5 m; coarse pass 5 m)
+  seeds_per_ring: 6
+  max_fine: 6
+  distinct_m: 3.0               # farther apart than this (m) or ...
+  distinct_deg: 15.0            # ... this (deg): distinct hypotheses (a parking row is 2.5 m)
+  gps_gate: 9.21                # chi2(2 dof), p = 0.99, on the mean residual of the GPS window
+  gps_window: 5                 # GPS at 1 Hz: the last 5 fixes ...
+  gps_window_s: 10.0            # ... of the last 10 s (transported by odometry)
+  fitness_ratio: 1.5            # a distinct rival must fit 1.5x worse ...
+  tie_ratio: 1.25               # ... or fit at most 1.25x better and be >= 6 chi2 less consistent with GPS
+  gps_margin: 6.0               # (likelihood ratio e^3 = 20 under the fix covariance)
+  accumulate_scans: 5
+integrity:                      # while localized (ours)
+  gps_window: 5                 # mean residual of the last 5 fixes ...
+  gps_gate: 9.21                # ... beyond chi2(2 dof), p = 0.99 under the fix covariance: re-initialise
+  match_residual_m: 1.0
 source: map_points
 map_voxel_m: 0.2
 overlap_m: 10.0                 # n_reloc target counts frames within 10 m of a map keyframe

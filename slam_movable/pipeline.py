@@ -12,7 +12,7 @@ import logging
 import queue
 import threading
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -24,14 +24,19 @@ from slam_movable.config import Config
 from slam_movable.errors import ConfigError
 from slam_movable.graph.backend import GraphBackend
 from slam_movable.io.base import Dataset
+from slam_movable.localization.hypotheses import GpsWindow
+from slam_movable.localization.integrity import IntegrityEvent, IntegrityMonitor
 from slam_movable.localization.relocalize import GpsDeadReckoning, Match, Relocalizer
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import LETTERS, MapStore
 from slam_movable.registration.icp import voxel_downsample
-from slam_movable.types import FeatureSet, Frame, OdometryResult, Trajectory, invert
+from slam_movable.types import FeatureSet, Frame, OdometryResult, Trajectory, invert, transform_points
 
 log = logging.getLogger("slam_movable.pipeline")
 STAGES = ("filter", "features", "odometry", "matching", "graph")
+#: columns of relocalization.csv (one row per match attempt and per integrity event)
+MATCH_COLUMNS = ["frame", "accepted", "fitness", "map_keyframe", "kind", "fitness_ok", "overlap", "icp_ms",
+                 "reason", "gps_chi2", "rival_fitness", "hypotheses"]
 
 
 class StageClock:
@@ -303,6 +308,9 @@ class FrameRecord:
     gt: np.ndarray | None
     accepted: bool = False
     skipped: bool = False
+    #: the pose comes from the map (an accepted initial pose, integrity not lost since); False before
+    #: the initial pose (GPS dead reckoning, or no pose at all: NaN) and while re-initialising
+    localized: bool = False
 
 
 @dataclass
@@ -324,7 +332,14 @@ class Localizer:
     """State of one localization run: before the initial pose, GPS dead reckoning and a buffer of
     keyframes; from it on, the iSAM2 graph holding them (every frame is a keyframe: the paper
     re-localizes every frame). ``reloc=False`` is the paper's "LeGO-LOAM" baseline: the initial pose as
-    usual, then odometry only (no map matches, GPS or height factors after it)."""
+    usual, then odometry only (no map matches, GPS or height factors after it).
+
+    Every initial pose and re-initialisation passes the ambiguity check of
+    :mod:`slam_movable.localization.hypotheses` (fitness AND consistency with the recent GPS fixes, the
+    best clearly better than the best distinct rival). While localized, the integrity monitor
+    (:mod:`slam_movable.localization.integrity`) compares the GPS fixes with the estimate; when they
+    consistently disagree the localized state is dropped (``suspended``: the online pose is GPS dead
+    reckoning again) until a re-initialisation is accepted."""
 
     def __init__(self, cfg: Config, prior_map: PriorMap, reloc: bool = True):
         self.cfg = cfg
@@ -333,31 +348,75 @@ class Localizer:
         self.graph = GraphBackend(cfg.graph, next(c for c in LETTERS if c not in used))
         self.relocalizer = Relocalizer(cfg, prior_map)
         self.dead = GpsDeadReckoning()
+        hp = cfg.localization.hypotheses
+        self.window = GpsWindow(hp.gps_window, hp.gps_window_s)
+        self.monitor = IntegrityMonitor(cfg.localization.integrity)
+        self.events: list[IntegrityEvent] = []
+        self._new_events: list[IntegrityEvent] = []
+        self.scans: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=max(hp.accumulate_scans, 1))
+        self.ambiguous = 0  # consecutive refused (ambiguous) initial / re-initialisation attempts
+        self.suspended = False  # integrity lost: waiting for a re-initialisation
+        self._attempts = 0  # keyframes since the localized state was dropped (paces the sweeps)
         self.pending: list[tuple[OdometryResult, np.ndarray]] = []  # (step, T_odo) before the initial pose
         self.T_odo_key = np.eye(4)  # odometry pose at the newest keyframe
         self.last_gps: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.stamp = 0.0
         self.n_keys = 0
         self.lost = 0  # keyframes since the last accepted map match
 
     @property
     def localized(self) -> bool:
+        """The graph exists (an initial pose was accepted once)."""
         return self.graph.started
+
+    @property
+    def map_localized(self) -> bool:
+        """The pose comes from the map now: localized and integrity not lost."""
+        return self.graph.started and not self.suspended
 
     def add_odometry(self, step: OdometryResult, T_odo: np.ndarray) -> None:
         self.T_odo_key = T_odo.copy()
         self.n_keys += 1
+        self._attempts += 1
         if self.localized:
             self.graph.add_odometry(step)
         else:
             self.pending.append((step, T_odo.copy()))
 
     def add_gps(self, stamp: float, fix: tuple[np.ndarray, np.ndarray] | None, T_odo: np.ndarray) -> None:
+        self.stamp = stamp
         if fix is None:
             return
         self.last_gps = (stamp, fix[0], T_odo.copy())
         self.dead.add_fix(T_odo, fix[0])
+        self.window.add(stamp, fix[0], fix[1], T_odo)
         if self.localized and self.reloc:
+            if not self.suspended:
+                self._check_integrity(stamp, fix)
             self.graph.add_gps(*fix)
+
+    def _check_integrity(self, stamp: float, fix: tuple[np.ndarray, np.ndarray]) -> None:
+        est = self.graph.predicted_pose()
+        chi2 = self.monitor.gps(fix[0], fix[1], est)
+        if self.monitor.lost(chi2):
+            r = float(np.hypot(*np.mean([w[0] for w in self.monitor.window], axis=0)))
+            self._event(IntegrityEvent("integrity_lost", stamp, chi2=chi2, residual_m=r,
+                                       detail=f"mean GPS residual of the last {len(self.monitor.window)} "
+                                              f"fixes {r:.1f} m beyond the gate"))
+            log.warning("integrity lost at t=%.2f s: the GPS disagrees with the estimate by %.1f m "
+                        "(chi2 %.1f > %.2f); re-initialising", stamp, r, chi2, self.monitor.p.gps_gate)
+            self.suspended = True
+            self._attempts = 0
+            self.monitor.reset()
+
+    def _event(self, ev: IntegrityEvent) -> None:
+        self.events.append(ev)
+        self._new_events.append(ev)
+
+    def take_events(self) -> list[IntegrityEvent]:
+        """Events since the last call (the loop stamps them with the frame index)."""
+        out, self._new_events = self._new_events, []
+        return out
 
     def gps_guess(self, stamp: float) -> np.ndarray | None:
         """GPS position for the initial pose: the newest fix, if recent enough."""
@@ -365,33 +424,60 @@ class Localizer:
             return None
         return self.last_gps[1]
 
+    def gps_chi2(self, T: np.ndarray) -> float:
+        """Consistency of a hypothesis T (pose of the newest keyframe) with the recent GPS fixes."""
+        return self.window.chi2(T, self.T_odo_key, self.stamp)
+
+    def _source(self, source: np.ndarray) -> np.ndarray:
+        """This scan, or after an ambiguous attempt the last keyframes' scans merged by odometry."""
+        if self.ambiguous == 0 or len(self.scans) < 2:
+            return source
+        inv = invert(self.T_odo_key)
+        parts = [source] + [transform_points(inv @ T, pts) for T, pts in list(self.scans)[:-1]]
+        return np.vstack(parts)
+
     def match(self, source: np.ndarray, stamp: float) -> Match | None:
         """Initial pose until it is found, then continuous re-localization; when the track is lost,
-        the wide coarse pass from the prediction, and the initial-pose sweep every few keyframes."""
+        the wide coarse pass from the prediction (GPS-gated), and the initial-pose sweep every few
+        keyframes; after an integrity loss, only the ambiguity-checked sweep."""
+        self.scans.append((self.T_odo_key.copy(), np.asarray(source, dtype=np.float64)))
         rc = self.cfg.localization.reloc
-        if self.localized:
+        paper = self.cfg.paper.localization
+        if self.localized and not self.suspended:
             if not self.reloc or (self.n_keys - 1) % rc.every_n_keyframes:
                 return None
             pred = self.graph.predicted_pose()
             m = self.relocalizer.match(source, pred)
             if m.accepted or self.lost < rc.lost_after:
                 return m
-            m = self.relocalizer.recover(source, pred)
+            m = self.relocalizer.recover(source, pred, self.gps_chi2)
             guess = self.gps_guess(stamp)
             if m.accepted or guess is None or (self.lost - rc.lost_after) % rc.reinit_every:
                 return m
             # a re-initialization is held to the re-localization threshold, not the initial one
-            m = self.relocalizer.initial(source, guess, self.cfg.paper.localization.reloc_fitness_max)
+            m = self.relocalizer.initial(source, guess, paper.reloc_fitness_max, self.gps_chi2,
+                                         seeds=[(pred, "prediction")])
             if m is not None:
                 m.kind = "reinit"
             return m
-        guess = self.gps_guess(stamp)
-        if guess is None or (self.n_keys - 1) % self.cfg.localization.initial.every_n_keyframes:
+        if self.localized and not self.reloc:
             return None
-        return self.relocalizer.initial(source, guess)
+        guess = self.gps_guess(stamp)
+        if guess is None or (self._attempts - 1) % self.cfg.localization.initial.every_n_keyframes:
+            return None
+        thr = paper.reloc_fitness_max if self.suspended else None
+        m = self.relocalizer.initial(self._source(source), guess, thr, self.gps_chi2)
+        if m is not None and self.suspended:
+            m.kind = "reinit"
+        return m
 
     def add_map_match(self, match: Match | None) -> bool:
         """Turn an accepted match into a factor (the first one starts the graph); True if added."""
+        if match is not None and match.reason == "ambiguous":
+            self.ambiguous += 1
+            self._event(IntegrityEvent("ambiguous", self.stamp, chi2=match.gps_chi2,
+                                       detail=f"{match.kind}: best fitness {match.fitness:.3f}, distinct "
+                                              f"rival {match.rival_fitness:.3f}"))
         ok = self._add_map_match(match)
         self.lost = 0 if ok else self.lost + 1
         h = self.cfg.graph.height
@@ -404,17 +490,32 @@ class Localizer:
     def _add_map_match(self, match: Match | None) -> bool:
         if match is None or not match.accepted:
             return False
+        self.ambiguous = 0
         if self.localized:
-            # while lost, the prediction is what is wrong: no gate, no kernel against the map
+            if self.suspended:  # re-initialised: the ambiguity check accepted a pose again
+                self.suspended = False
+                self.monitor.reset()
+                self._event(IntegrityEvent("reinitialised", self.stamp, chi2=match.gps_chi2,
+                                           detail=f"fitness {match.fitness:.3f}, "
+                                                  f"{match.hypotheses} hypotheses"))
+                return self.graph.add_map_match(match.map_letter, match.map_idx, match.map_pose, match.T,
+                                                match.fitness, gate=False, robust=False).accepted
+            # while lost, the prediction is what is wrong: no graph gate, no kernel against the map
+            # (the match passed the GPS consistency gate, and a re-initialisation the ambiguity check)
+            pred = self.graph.predicted_pose()
             normal = match.kind == "reloc" and self.lost < self.cfg.localization.reloc.lost_after
-            return self.graph.add_map_match(match.map_letter, match.map_idx, match.map_pose, match.T,
-                                            match.fitness, gate=normal, robust=normal).accepted
+            ok = self.graph.add_map_match(match.map_letter, match.map_idx, match.map_pose, match.T,
+                                          match.fitness, gate=normal, robust=normal).accepted
+            if ok:
+                self.monitor.match(pred, match.T)
+            return ok
         # initial pose: the buffered keyframes enter the graph, placed by odometry back from T_init
         T_world_odo = match.T @ invert(self.T_odo_key)
         self.graph.start(T_world_odo @ self.pending[0][1], None)
         for step, _ in self.pending[1:]:
             self.graph.add_odometry(step)
         self.pending = []
+        self.monitor.reset()
         return self.graph.add_map_match(match.map_letter, match.map_idx, match.map_pose, match.T,
                                         match.fitness, gate=False, robust=False).accepted
 
@@ -423,11 +524,24 @@ class Localizer:
             self.graph.update()
 
     def pose(self, T_odo: np.ndarray) -> tuple[np.ndarray, int, np.ndarray]:
-        """(online T_world_sensor, graph key index or -1, T_key_frame) for the odometry pose T_odo."""
+        """(online T_world_sensor, graph key index or -1, T_key_frame) for the odometry pose T_odo. Not
+        localized: GPS dead reckoning; before any GPS fix and map pose there is no pose (NaN), never
+        the odometry origin."""
         offset = invert(self.T_odo_key) @ T_odo
         if self.localized:
-            return self.graph.predicted_pose() @ offset, self.graph.n - 1, offset
-        return self.dead.pose(T_odo), len(self.pending) - 1, offset
+            pose = self.graph.predicted_pose() @ offset
+            if self.suspended:
+                pose = self.dead.pose(T_odo)
+            return pose, self.graph.n - 1, offset
+        pose = self.dead.pose(T_odo) if self.dead.has_fix else np.full((4, 4), np.nan)
+        return pose, len(self.pending) - 1, offset
+
+    def integrity_report(self) -> dict:
+        """What metrics.json reports under ``integrity``."""
+        kinds = [e.kind for e in self.events]
+        return {**self.monitor.summary(), "events": [e.to_dict() for e in self.events],
+                **{k: kinds.count(k) for k in ("integrity_lost", "reinitialised", "ambiguous")},
+                "suspended_at_end": self.suspended}
 
 
 def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: str,
@@ -482,9 +596,14 @@ def localization_steps(dataset: Dataset, fe: FrontEnd, loc: Localizer, clock: St
             accepted = loc.add_map_match(match)
             loc.update()
         online, key, offset = loc.pose(fe.odometry.pose)
-        records.append(FrameRecord(frame.index, frame.stamp, online, key, offset, frame.gt_pose, accepted))
+        records.append(FrameRecord(frame.index, frame.stamp, online, key, offset, frame.gt_pose, accepted,
+                                   localized=loc.map_localized))
         if match is not None:
             matches.append(match_row(frame.index, match, accepted))
+        for ev in loc.take_events():
+            ev.frame = frame.index
+            if ev.kind != "ambiguous":  # an ambiguous attempt is its own match row already
+                matches.append(event_row(ev))
         yield LocalizedFrame(frame, static, features, step, fix, match, accepted)
 
 
@@ -497,16 +616,29 @@ def skipped_record(frame: Frame, records: list[FrameRecord], loc: Localizer) -> 
     if records:
         p = records[-1]
         return FrameRecord(frame.index, frame.stamp, p.online.copy(), p.key, p.offset.copy(), frame.gt_pose,
-                           False, True)
-    return FrameRecord(frame.index, frame.stamp, loc.dead.pose(np.eye(4)), -1, np.eye(4), frame.gt_pose,
-                       False, True)
+                           False, True, p.localized)
+    pose = loc.dead.pose(np.eye(4)) if loc.dead.has_fix else np.full((4, 4), np.nan)
+    return FrameRecord(frame.index, frame.stamp, pose, -1, np.eye(4), frame.gt_pose, False, True)
+
+
+def _num(v: float, nd: int = 4) -> float | str:
+    return round(float(v), nd) if np.isfinite(v) else ""
 
 
 def match_row(index: int, match: Match, accepted: bool) -> dict:
     return {"frame": index, "accepted": int(accepted), "fitness": float(match.fitness),
             "map_keyframe": f"{match.map_letter}{match.map_idx}" if match.map_idx >= 0 else "",
             "fitness_ok": int(match.accepted), "overlap": round(float(match.overlap), 4),
-            "kind": match.kind, "icp_ms": round(match.time_ms, 2)}
+            "kind": match.kind, "icp_ms": round(match.time_ms, 2), "reason": match.reason,
+            "gps_chi2": _num(match.gps_chi2, 3), "rival_fitness": _num(match.rival_fitness),
+            "hypotheses": match.hypotheses or ""}
+
+
+def event_row(ev: IntegrityEvent) -> dict:
+    """An integrity event as a relocalization.csv row (kind = the event, reason = its detail)."""
+    return {"frame": ev.frame, "accepted": 0, "fitness": "", "map_keyframe": "", "fitness_ok": "",
+            "overlap": "", "kind": ev.kind, "icp_ms": "", "reason": ev.detail, "gps_chi2": _num(ev.chi2, 3),
+            "rival_fitness": "", "hypotheses": ""}
 
 
 def finish_localization(records: list[FrameRecord], matches: list[dict], loc: Localizer,
@@ -523,7 +655,8 @@ def finish_localization(records: list[FrameRecord], matches: list[dict], loc: Lo
     if gt is not None:
         overlap = prior_map.distance_to_map(gt.positions[:, :2]) <= prior_map_overlap_m(loc.cfg)
     return LocalizationResult(online, final, gt, records, matches, dict(clock.ms),
-                              list(loc.graph.diag.update_ms), loc.graph.diag.to_dict(), seconds, overlap)
+                              list(loc.graph.diag.update_ms), loc.graph.diag.to_dict(), seconds, overlap,
+                              {"integrity": loc.integrity_report()})
 
 
 def prior_map_overlap_m(cfg: Config) -> float:

@@ -65,7 +65,7 @@ def localization_metrics(online: Trajectory, final: Trajectory, gt: Trajectory |
                    ape_final=a_fin.to_dict())
         if len(hits):
             after = slice(int(hits[0]), None)
-            out["mae_online_after_first_reloc"] = float(position_errors(online, gt)[after].mean())
+            out["mae_online_after_first_reloc"] = float(np.nanmean(position_errors(online, gt)[after]))
     else:
         out.update(mae_online=None, mae_final=None)
     if overlap is not None:

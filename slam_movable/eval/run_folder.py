@@ -19,21 +19,22 @@ def write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
     from slam_movable.eval.metrics import localization_metrics, position_errors
     from slam_movable.eval.plots import plot_error, plot_trajectory_map
     from slam_movable.io.writers import write_tum
+    from slam_movable.pipeline import MATCH_COLUMNS
 
     out.mkdir(parents=True, exist_ok=True)
-    write_tum(out / "trajectory_online.tum", res.online)
-    write_tum(out / "trajectory_final.tum", res.final)
+    write_tum(out / "trajectory_online.tum", finite(res.online))  # frames without a pose are left out
+    write_tum(out / "trajectory_final.tum", finite(res.final))
     if res.groundtruth is not None:
         write_tum(out / "groundtruth.tum", res.groundtruth)
     with (out / "relocalization.csv").open("w", newline="") as fh:
-        cols = ["frame", "accepted", "fitness", "map_keyframe", "kind", "fitness_ok", "overlap", "icp_ms"]
-        w = csv.DictWriter(fh, fieldnames=cols)
+        w = csv.DictWriter(fh, fieldnames=MATCH_COLUMNS)
         w.writeheader()
         w.writerows(res.matches)
     accepted = np.array([r.accepted for r in res.records], dtype=bool)
     m = localization_metrics(res.online, res.final, res.groundtruth, accepted, res.overlap)
     n = max(len(res.records), 1)
     ms = res.stage_ms
+    m.update(localized_counts(res))
     m.update({
         "fps": len(res.records) / res.seconds if res.seconds > 0 else None,
         "seconds": res.seconds,
@@ -48,6 +49,7 @@ def write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
         "isam2_update_ms_mean": float(np.mean(res.update_ms)) if res.update_ms else None,
         "graph": res.diagnostics,
         "paper_thresholds": cfg.paper.localization.model_dump(),
+        "integrity": res.extra.get("integrity"),
         **extra,
     })
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
@@ -61,3 +63,21 @@ def write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
         trajs = {"ground truth (DGPS)": res.groundtruth, **trajs}
     plot_trajectory_map(out / "trajectory_map.png", prior_map.cloud, trajs, title="Trajectory over the map")
     return m
+
+
+def finite(traj):
+    """The trajectory without its non-finite poses (frames before any pose)."""
+    from slam_movable.types import Trajectory
+
+    ok = np.all(np.isfinite(traj.poses.reshape(len(traj), -1)), axis=1)
+    return traj if ok.all() else Trajectory(traj.stamps[ok], traj.poses[ok])
+
+
+def localized_counts(res) -> dict:
+    """``frames_localized`` (pose from the map), ``frames_not_localized`` (before the initial pose and
+    while re-initialising: GPS dead reckoning, or no pose), ``frames_without_pose`` (no GPS fix and no
+    map pose yet: left out of the trajectories and of the MAE, never placed at an origin)."""
+    loc = np.array([r.localized for r in res.records], dtype=bool)
+    nopose = np.array([not np.all(np.isfinite(r.online)) for r in res.records], dtype=bool)
+    return {"frames_localized": int(loc.sum()), "frames_not_localized": int((~loc).sum()),
+            "frames_without_pose": int(nopose.sum())}

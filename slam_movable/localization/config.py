@@ -51,11 +51,50 @@ class FitnessParams(Strict):
     source_range_m: float  # only source points within this range (m) of the sensor are matched
 
 
+class HypothesisParams(Strict):
+    """Initial pose / re-initialisation hypotheses and the ambiguity check (docs/backend.md)."""
+
+    #: ICP seeds around the GPS fix: rings of these radii (m; 0 = the fix itself) ...
+    seed_rings_m: tuple[float, ...]
+    #: ... with this many seeds on each ring of radius > 0
+    seeds_per_ring: int
+    #: the best coarse results (distinct poses) that get the fine ICP pass
+    max_fine: int
+    #: two hypotheses are DISTINCT when farther apart than this (m, x/y) or this (deg, yaw)
+    distinct_m: float
+    distinct_deg: float
+    #: chi2 gate (2 dof) on the squared Mahalanobis distance of a hypothesis to the GPS fixes
+    gps_gate: float
+    #: GPS fixes used for the consistency: the last N, no older than gps_window_s (s)
+    gps_window: int
+    gps_window_s: float
+    #: the best is CLEARLY better than a distinct rival when the rival's fitness is >= ratio x its own ...
+    fitness_ratio: float
+    #: ... or the rival's fitness is >= the best's / tie_ratio and its GPS chi2 >= the best's + gps_margin
+    tie_ratio: float
+    gps_margin: float
+    #: after an ambiguous attempt, match the last N keyframes' scans merged by odometry (1 = this scan)
+    accumulate_scans: int
+
+
+class IntegrityParams(Strict):
+    """Integrity monitoring while localized: GPS residuals against the estimate (docs/backend.md)."""
+
+    #: the mean GPS residual of the last N fixes (x/y, vs the online estimate) ...
+    gps_window: int
+    #: ... beyond this chi2 (2 dof, under the fixes' covariance) for that many fixes: integrity lost
+    gps_gate: float
+    #: a map match correcting the prediction by more than this (m) counts as a large match residual
+    match_residual_m: float
+
+
 class LocalizationConfig(Strict):
     icp: IcpParams
     initial: InitialPoseParams
     reloc: RelocParams
     fitness: FitnessParams
+    hypotheses: HypothesisParams
+    integrity: IntegrityParams
     source: Literal["map_points", "edges"]  # which features of the current scan are matched
     map_voxel_m: float  # voxel size (m) of the submap target
     #: evaluation: a frame "overlaps the map" when a map keyframe lies within this x/y distance (m)

@@ -3,11 +3,13 @@ pose) against a prior map, paper Sec. III-B. Poses are T_world_sensor (map ENU f
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from slam_movable.config import Config
+from slam_movable.localization.hypotheses import Hypothesis, Verdict, decide, unique
 from slam_movable.mapping.prior_map import PriorMap, Submap
 from slam_movable.registration.icp import register
 from slam_movable.types import make_pose
@@ -27,7 +29,12 @@ class Match:
     map_pose: np.ndarray
     rotation_deg: float = 0.0  # initial pose: the winning T_Rot
     time_ms: float = 0.0
-    kind: str = "reloc"  # "initial" (rotation sweep) or "reloc" (continuous)
+    kind: str = "reloc"  # "initial" (rotation sweep), "reloc" (continuous), "recover", "reinit"
+    #: the ambiguity check / consistency gate: "accepted", "fitness", "gps", "ambiguous", ...
+    reason: str = ""
+    gps_chi2: float = float("nan")  # squared Mahalanobis distance to the recent GPS fixes
+    rival_fitness: float = float("nan")  # fitness of the best distinct rival hypothesis
+    hypotheses: int = 0  # distinct hypotheses scored
 
 
 def rot_z(deg: float) -> np.ndarray:
@@ -48,6 +55,7 @@ class Relocalizer:
     def __init__(self, cfg: Config, prior_map: PriorMap):
         self.cfg = cfg.localization
         self.paper = cfg.paper.localization
+        self.hyp = cfg.localization.hypotheses
         self.map = prior_map
         self._submap: Submap | None = None
 
@@ -65,50 +73,106 @@ class Relocalizer:
         ok = bool(np.isfinite(fitness) and fitness < threshold and overlap >= self.cfg.fitness.min_overlap)
         return Match(T, fitness, overlap, ok, letter, kf.idx, kf.pose, rot, ms, kind)
 
-    def initial(self, source: np.ndarray, gps_xyz: np.ndarray, threshold: float | None = None
-                ) -> Match | None:
-        """Paper's initial pose: submap around the GPS position, ICP over rotations of the current
-        features in steps of ``init_rotation_step_deg``; the best fitness is accepted below
-        ``init_fitness_max`` (or ``threshold``). T_init = T_GPS * T_ICP * T_Rot (the ICP runs in the
-        GPS-centred frame; the height of T_GPS is the nearest map keyframe's, consumer GPS altitude being
-        poor)."""
+    def initial(self, source: np.ndarray, gps_xyz: np.ndarray | None, threshold: float | None = None,
+                gps_chi2: Callable[[np.ndarray], float] | None = None,
+                seeds: list[tuple[np.ndarray, str]] | None = None) -> Match | None:
+        """Initial pose (paper Sec. III-B) made safe against aliasing: ICP over rotations of the current
+        features in steps of ``init_rotation_step_deg`` from the GPS fix and from seeds on rings around
+        it (``hypotheses.seed_rings_m``), plus any ``seeds`` (T_world_sensor, source name: place
+        recognition, the prediction). Every hypothesis is scored by its fitness and by ``gps_chi2(T)``
+        (its consistency with the recent GPS fixes), and the ambiguity check
+        (:func:`~slam_movable.localization.hypotheses.decide`) accepts the best only when it is clearly
+        better than the best DISTINCT one; the paper's ``init_fitness_max`` (or ``threshold``) stays
+        necessary. T_init = T_GPS * T_ICP * T_Rot (the height of T_GPS is the nearest map keyframe's,
+        consumer GPS altitude being poor). None when neither a fix near the map nor a seed is given."""
         src = crop_range(source, self.cfg.fitness.source_range_m)
-        _, kf, dist = self.map.nearest_keyframe(gps_xyz)
-        if dist > self.cfg.initial.submap_radius_m:
-            return None
-        T_gps = make_pose(t=[gps_xyz[0], gps_xyz[1], kf.pose[2, 3]])
-        sm = self._target(np.asarray(gps_xyz, dtype=np.float64), self.cfg.initial.submap_radius_m)
-        ini, fr = self.cfg.initial, self.cfg.fitness
-        best: tuple[float, float, np.ndarray, float] | None = None
-        ms = 0.0
-        steps = round(360.0 / self.paper.init_rotation_step_deg)
-        for k in range(steps):
-            deg = k * self.paper.init_rotation_step_deg
-            T0 = T_gps @ rot_z(deg)  # = T_GPS * T_Rot; ICP refines the middle factor T_ICP
-            coarse = register(src, sm.target, T0, fr.max_range_m, ini.coarse_max_correspondence_m,
-                              ini.coarse_iterations, ini.coarse_downsample_m)
-            fine = register(src, sm.target, coarse.T, fr.max_range_m)
-            ms += coarse.time_ms + fine.time_ms
-            if fine.overlap < fr.min_overlap:
-                continue
-            if best is None or fine.fitness < best[0]:
-                best = (fine.fitness, fine.overlap, fine.T, deg)
-        if best is None:
-            return Match(T_gps, float("inf"), 0.0, False, "", -1, T_gps, 0.0, ms, "initial")
         thr = self.paper.init_fitness_max if threshold is None else threshold
-        return self._finish(best[2], best[0], best[1], thr, best[3], ms, "initial")
+        starts: list[tuple[np.ndarray, str, float, np.ndarray]] = []  # (T0, source, rotation, centre)
+        if gps_xyz is not None:
+            _, kf, dist = self.map.nearest_keyframe(gps_xyz)
+            if dist <= self.cfg.initial.submap_radius_m:
+                starts += self._gps_starts(np.asarray(gps_xyz, dtype=np.float64), kf.pose[2, 3])
+        for T, name in seeds or []:
+            starts.append((np.asarray(T, dtype=np.float64), name, 0.0, np.asarray(T)[:3, 3]))
+        if not starts:
+            return None
+        hyps, ms = self._hypotheses(src, starts)
+        for h in hyps:
+            h.gps_chi2 = float("nan") if gps_chi2 is None else float(gps_chi2(h.T))
+        verdict = decide(hyps, thr, self.cfg.fitness.min_overlap, self.hyp)
+        return self._from_verdict(verdict, hyps, thr, ms, starts[0][0])
 
-    def recover(self, source: np.ndarray, T_pred: np.ndarray) -> Match:
+    def _gps_starts(self, gps: np.ndarray, z: float) -> list[tuple[np.ndarray, str, float, np.ndarray]]:
+        hp, step = self.hyp, self.paper.init_rotation_step_deg
+        centres = []
+        for r in hp.seed_rings_m:
+            n = 1 if r <= 0 else hp.seeds_per_ring
+            for j in range(n):
+                a = 2.0 * np.pi * j / n
+                centres.append(np.array([gps[0] + r * np.cos(a), gps[1] + r * np.sin(a), z]))
+        out = []
+        for c in centres:
+            T_gps = make_pose(t=c)
+            for k in range(round(360.0 / step)):
+                out.append((T_gps @ rot_z(k * step), "gps", k * step, gps))  # T_GPS * T_Rot
+        return out
+
+    def _hypotheses(self, src: np.ndarray, starts: list) -> tuple[list[Hypothesis], float]:
+        """Coarse ICP from every start, the best distinct results refined by the fine pass (against the
+        submap of their start: it reaches ``submap_radius_m`` - ``source_range_m`` beyond the seeds)."""
+        ini, fr = self.cfg.initial, self.cfg.fitness
+        coarse: list[Hypothesis] = []
+        centre_of: dict[int, np.ndarray] = {}
+        ms = 0.0
+        for T0, name, deg, centre in starts:
+            sm = self._target(centre, ini.submap_radius_m)
+            c = register(src, sm.target, T0, fr.max_range_m, ini.coarse_max_correspondence_m,
+                         ini.coarse_iterations, ini.coarse_downsample_m)
+            ms += c.time_ms
+            if c.overlap >= fr.min_overlap and np.isfinite(c.fitness):
+                h = Hypothesis(c.T, c.fitness, c.overlap, name, deg)
+                centre_of[id(h)] = centre
+                coarse.append(h)
+        out = []
+        for h in unique(coarse, self.hyp, self.hyp.max_fine):
+            sm = self._target(centre_of[id(h)], ini.submap_radius_m)
+            f = register(src, sm.target, h.T, fr.max_range_m)
+            ms += f.time_ms
+            out.append(Hypothesis(f.T, f.fitness, f.overlap, h.source, h.rotation_deg, time_ms=f.time_ms))
+        return unique(out, self.hyp), ms
+
+    def _from_verdict(self, v: Verdict, hyps: list[Hypothesis], thr: float, ms: float,
+                      T_fallback: np.ndarray) -> Match:
+        h = v.best
+        if h is None:
+            return Match(T_fallback, float("inf"), 0.0, False, "", -1, T_fallback, 0.0, ms, "initial",
+                         v.reason, hypotheses=len(hyps))
+        m = self._finish(h.T, h.fitness, h.overlap, thr, h.rotation_deg, ms, "initial")
+        m.accepted = bool(m.accepted and v.accepted)
+        m.reason = v.reason
+        m.gps_chi2 = h.gps_chi2
+        m.rival_fitness = float("nan") if v.rival is None else v.rival.fitness
+        m.hypotheses = len(hyps)
+        return m
+
+    def recover(self, source: np.ndarray, T_pred: np.ndarray,
+                gps_chi2: Callable[[np.ndarray], float] | None = None) -> Match:
         """Re-localization after the track was lost: the initial pose's wide coarse pass, but from the
-        predicted pose (no rotation sweep), accepted below ``reloc_fitness_max``."""
+        predicted pose (no rotation sweep), accepted below ``reloc_fitness_max`` AND inside the GPS
+        consistency gate (``hypotheses.gps_gate`` on ``gps_chi2(T)``, when a fix is recent)."""
         src = crop_range(source, self.cfg.fitness.source_range_m)
         sm = self._target(T_pred[:3, 3], self.cfg.reloc.submap_radius_m)
         ini, fr = self.cfg.initial, self.cfg.fitness
         coarse = register(src, sm.target, T_pred, fr.max_range_m, ini.coarse_max_correspondence_m,
                           ini.coarse_iterations, ini.coarse_downsample_m)
         fine = register(src, sm.target, coarse.T, fr.max_range_m)
-        return self._finish(fine.T, fine.fitness, fine.overlap, self.paper.reloc_fitness_max, 0.0,
-                            coarse.time_ms + fine.time_ms, "recover")
+        m = self._finish(fine.T, fine.fitness, fine.overlap, self.paper.reloc_fitness_max, 0.0,
+                         coarse.time_ms + fine.time_ms, "recover")
+        m.gps_chi2 = float("nan") if gps_chi2 is None else float(gps_chi2(m.T))
+        m.reason = "accepted" if m.accepted else "fitness"
+        if m.accepted and m.gps_chi2 > self.hyp.gps_gate:  # NaN (no recent fix) passes
+            m.accepted, m.reason = False, "gps"
+        return m
 
     def match(self, source: np.ndarray, T_pred: np.ndarray) -> Match:
         """Continuous re-localization: ICP from the predicted pose T_c, T_reloc = T_ICP * T_c, accepted
@@ -154,6 +218,11 @@ class GpsDeadReckoning:
         T = rot_z(np.degrees(yaw))
         T[:3, 3] = md - T[:3, :3] @ ms
         return T
+
+    @property
+    def has_fix(self) -> bool:
+        """True once a GPS fix was seen (before it there is no world pose to give)."""
+        return bool(self._gps)
 
     @property
     def aligned(self) -> bool:

@@ -252,6 +252,12 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
         raise DataError(f"{getattr(dataset, 'path', '')}: no usable frame to add as session '{session}'")
     # our final (smoothed) estimate of the kept frames; the earlier sessions as re-optimised
     poses = [res.final.poses[k.frame_pos] for k in kept]
+    keep = [bool(np.all(np.isfinite(T))) for T in poses]  # frames before any GPS fix or map pose
+    kept, poses = [k for k, ok in zip(kept, keep, strict=True) if ok], [T for T, ok in zip(poses, keep,
+                                                                                          strict=True) if ok]
+    if not kept:
+        raise DataError(f"{getattr(dataset, 'path', '')}: no frame of session '{session}' has a pose "
+                        "(no GPS fix and no map match)")
     map_est = loc.graph.map_estimates() if loc.localized and joint else {}
     with store.session_writer(session, day=None, sensor=cfg.sensor.name, config_hash=config_hash(cfg),
                               pose_source="extension", source=str(getattr(dataset, "path", ""))) as w:
@@ -449,8 +455,9 @@ def write_extension_run(out: Path, result: ExtensionResult, trajs: dict, runs: d
         if res.groundtruth is not None:
             write_tum(out / f"{name}_frames_gt.tum", res.groundtruth)
         with (out / f"{name}_relocalization.csv").open("w", newline="") as fh:
-            cols = ["frame", "accepted", "fitness", "map_keyframe", "kind", "fitness_ok", "overlap", "icp_ms"]
-            w = csv.DictWriter(fh, fieldnames=cols)
+            from slam_movable.pipeline import MATCH_COLUMNS
+
+            w = csv.DictWriter(fh, fieldnames=MATCH_COLUMNS)
             w.writeheader()
             w.writerows(res.matches)
     (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2, default=float))
