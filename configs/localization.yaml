@@ -48,6 +48,14 @@ integrity:                      # while localized (ours)
   gps_window: 5                 # mean residual of the last 5 fixes ...
   gps_gate: 9.21                # ... beyond chi2(2 dof), p = 0.99 under the fix covariance: re-initialise
   match_residual_m: 1.0
+placerec:                       # Scan Context (Kim & Kim, IROS 2018) when no GPS fix is recent (ours)
+  use: true
+  rings: 20                     # Scan Context's 20 x 60 grid
+  sectors: 60                   # 6 deg heading steps
+  max_range_m: 60.0             # = fitness.source_range_m
+  ring_candidates: 10           # ring-key first pass (Scan Context: 10)
+  candidates: 4                 # re-ranked candidates verified by ICP and the ambiguity check
+  max_distance: 0.5
 source: map_points
 map_voxel_m: 0.2
 overlap_m: 10.0                 # n_reloc target counts frames within 10 m of a map keyframe

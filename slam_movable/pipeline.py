@@ -93,6 +93,13 @@ def map_clouds(features: FeatureSet, static: Frame, cfg: Config) -> dict[str, np
     return out
 
 
+def map_descriptors(clouds: dict[str, np.ndarray], cfg: Config) -> dict[str, np.ndarray]:
+    """Place-recognition descriptors a map keyframe stores (Scan Context of its feature clouds)."""
+    from slam_movable.localization.placerec import keyframe_descriptors
+
+    return keyframe_descriptors(clouds, cfg.localization.placerec, cfg.sensor.mount_height_m)
+
+
 def config_hash(cfg: Config) -> str:
     return hashlib.sha256(cfg.to_yaml().encode()).hexdigest()[:16]
 
@@ -224,7 +231,8 @@ def build_map(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, 
                               pose_source=source, source=str(getattr(dataset, "path", ""))) as w:
         for (frame, step, clouds, gps), pose in zip(keyframes, poses, strict=True):
             gps_blob = None if gps is None else np.concatenate([gps[0], gps[1].ravel()])
-            i = w.add_keyframe(frame.index, frame.stamp, pose, clouds, dgps=frame.gt_pose, gps=gps_blob)
+            i = w.add_keyframe(frame.index, frame.stamp, pose, clouds, dgps=frame.gt_pose, gps=gps_blob,
+                               descriptors=map_descriptors(clouds, cfg))
             if source == "dgps":
                 w.add_factor("prior", i, None, pose.ravel(), sigmas)
             elif i:
@@ -341,9 +349,11 @@ class Localizer:
     consistently disagree the localized state is dropped (``suspended``: the online pose is GPS dead
     reckoning again) until a re-initialisation is accepted."""
 
-    def __init__(self, cfg: Config, prior_map: PriorMap, reloc: bool = True):
+    def __init__(self, cfg: Config, prior_map: PriorMap, reloc: bool = True, use_gps: bool = True):
         self.cfg = cfg
         self.reloc = reloc
+        self.use_gps = use_gps  # False: every GPS fix ignored (localize --no-gps)
+        self._placerec = None  # the Scan Context database, built on the first start without GPS
         used = set(prior_map.letters.values())
         self.graph = GraphBackend(cfg.graph, next(c for c in LETTERS if c not in used))
         self.relocalizer = Relocalizer(cfg, prior_map)
@@ -428,6 +438,17 @@ class Localizer:
         """Consistency of a hypothesis T (pose of the newest keyframe) with the recent GPS fixes."""
         return self.window.chi2(T, self.T_odo_key, self.stamp)
 
+    def placerec_seeds(self, source: np.ndarray) -> list[tuple[np.ndarray, str]]:
+        """Pose hypotheses from place recognition (Scan Context against the map keyframes)."""
+        p = self.cfg.localization.placerec
+        if not p.use:
+            return []
+        if self._placerec is None:
+            from slam_movable.localization.placerec import recognizer_for
+
+            self._placerec = recognizer_for(self.relocalizer.map, p, self.cfg.sensor.mount_height_m)
+        return [(c.T, "placerec") for c in self._placerec.query(source)]
+
     def _source(self, source: np.ndarray) -> np.ndarray:
         """This scan, or after an ambiguous attempt the last keyframes' scans merged by odometry."""
         if self.ambiguous == 0 or len(self.scans) < 2:
@@ -451,22 +472,26 @@ class Localizer:
             if m.accepted or self.lost < rc.lost_after:
                 return m
             m = self.relocalizer.recover(source, pred, self.gps_chi2)
-            guess = self.gps_guess(stamp)
-            if m.accepted or guess is None or (self.lost - rc.lost_after) % rc.reinit_every:
+            if m.accepted or (self.lost - rc.lost_after) % rc.reinit_every:
                 return m
             # a re-initialization is held to the re-localization threshold, not the initial one
-            m = self.relocalizer.initial(source, guess, paper.reloc_fitness_max, self.gps_chi2,
-                                         seeds=[(pred, "prediction")])
-            if m is not None:
-                m.kind = "reinit"
-            return m
+            guess = self.gps_guess(stamp)
+            seeds = [(pred, "prediction")] + (self.placerec_seeds(source) if guess is None else [])
+            r = self.relocalizer.initial(source, guess, paper.reloc_fitness_max, self.gps_chi2, seeds)
+            if r is not None:
+                r.kind = "reinit"
+            return r or m
         if self.localized and not self.reloc:
             return None
+        if (self._attempts - 1) % self.cfg.localization.initial.every_n_keyframes:
+            return None
         guess = self.gps_guess(stamp)
-        if guess is None or (self._attempts - 1) % self.cfg.localization.initial.every_n_keyframes:
+        src = self._source(source)
+        seeds = self.placerec_seeds(src) if guess is None else []  # a start without GPS
+        if guess is None and not seeds:
             return None
         thr = paper.reloc_fitness_max if self.suspended else None
-        m = self.relocalizer.initial(self._source(source), guess, thr, self.gps_chi2)
+        m = self.relocalizer.initial(src, guess, thr, self.gps_chi2, seeds)
         if m is not None and self.suspended:
             m.kind = "reinit"
         return m
@@ -545,11 +570,12 @@ class Localizer:
 
 
 def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: str,
-             show_progress: bool = True, reloc: bool = True) -> LocalizationResult:
+             show_progress: bool = True, reloc: bool = True, use_gps: bool = True) -> LocalizationResult:
     """Localize ``dataset`` in ``prior_map``; the loop of the paper's Sec. III-B. ``reloc=False``: no
-    continuous re-localization after the initial pose (odometry only, the paper's LeGO-LOAM baseline)."""
+    continuous re-localization after the initial pose (odometry only, the paper's LeGO-LOAM baseline);
+    ``use_gps=False``: every GPS fix ignored (the initial pose from place recognition)."""
     fe, clock, t0 = FrontEnd.build(cfg, filter_mode), StageClock(), time.perf_counter()
-    loc = Localizer(cfg, prior_map, reloc=reloc)
+    loc = Localizer(cfg, prior_map, reloc=reloc, use_gps=use_gps)
     records: list[FrameRecord] = []
     matches: list[dict] = []
     for _ in localization_steps(dataset, fe, loc, clock, records, matches, show_progress, "localize"):
@@ -586,7 +612,7 @@ def localization_steps(dataset: Dataset, fe: FrontEnd, loc: Localizer, clock: St
             features = fe.extractor(fe.odometry.deskew(static))
         with clock("odometry"):
             step = fe.odometry.register(features)
-        fix = gps_enu(frame, dataset)
+        fix = gps_enu(frame, dataset) if loc.use_gps else None
         with clock("graph"):
             loc.add_odometry(step, fe.odometry.pose)
             loc.add_gps(frame.stamp, fix, fe.odometry.pose)

@@ -32,12 +32,13 @@ def periodic_lot(seed: int = 5) -> np.ndarray:
     for _ in range(3):  # poles
         c = rng.uniform([-5, -18], [5, 18])
         a = rng.uniform(0, 2 * np.pi, 200)
-        module.append(np.column_stack([c[0] + 0.15 * np.cos(a), c[1] + 0.15 * np.sin(a), rng.random(200) * 5]))
+        ring = [c[0] + 0.15 * np.cos(a), c[1] + 0.15 * np.sin(a), rng.random(200) * 5]
+        module.append(np.column_stack(ring))
     for y in (-20.0, 20.0):  # walls
         t = rng.uniform(-PERIOD / 2, PERIOD / 2, 800)
         module.append(np.column_stack([t, np.full(800, y), rng.random(800) * 3]))
     module = np.vstack(module)
-    return np.vstack([module + [k * PERIOD, 0.0, 0.0] for k in range(-5, 6)])
+    return np.vstack([module + np.array([k * PERIOD, 0.0, 0.0]) for k in range(-5, 6)])
 
 
 def visible(world: np.ndarray, T: np.ndarray, radius: float = 35.0) -> np.ndarray:

@@ -83,6 +83,8 @@ def localize_cmd(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     no_reloc: bool = typer.Option(False, "--no-reloc", help="Initial pose only, then odometry alone (the "
                                   "paper's LeGO-LOAM baseline)."),
+    no_gps: bool = typer.Option(False, "--no-gps", help="Ignore every GPS fix: the initial pose from place "
+                                "recognition (Scan Context) against the map's keyframes."),
 ) -> None:
     """Localize a sequence in a map: initial pose (GPS + 45 deg rotation sweep + ICP, fitness < 0.4),
     then continuous re-localization (fitness < 0.3) as factors of one iSAM2 graph."""
@@ -100,10 +102,12 @@ def localize_cmd(
         with MapStore(map_path) as store:
             prior = PriorMap(store, sessions.split(",") if sessions else None,
                              voxel_m=cfg.localization.map_voxel_m)
-        res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet, reloc=not no_reloc)
+        res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet, reloc=not no_reloc,
+                       use_gps=not no_gps)
         m = write_run(out, res, cfg, prior, {"run": f"{data.name} seq {sequence} in {map_path.name}",
                                              "filter": filter_mode, "map": str(map_path),
-                                             "sequence": sequence, "reloc": not no_reloc})
+                                             "sequence": sequence, "reloc": not no_reloc,
+                                             "gps": not no_gps})
     except SlamMovableError as exc:
         _fail(exc)
 

@@ -88,6 +88,18 @@ class IntegrityParams(Strict):
     match_residual_m: float
 
 
+class PlaceRecParams(Strict):
+    """Scan Context place recognition for a start without GPS (docs/backend.md)."""
+
+    use: bool
+    rings: int  # radial bins of the descriptor
+    sectors: int  # azimuth bins (360 / sectors deg: the heading resolution)
+    max_range_m: float  # descriptor radius (m)
+    ring_candidates: int  # nearest ring keys of the first pass
+    candidates: int  # best re-ranked candidates handed to the ICP and the ambiguity check
+    max_distance: float  # Scan Context distance (1 - cosine similarity) above which no candidate
+
+
 class LocalizationConfig(Strict):
     icp: IcpParams
     initial: InitialPoseParams
@@ -95,6 +107,7 @@ class LocalizationConfig(Strict):
     fitness: FitnessParams
     hypotheses: HypothesisParams
     integrity: IntegrityParams
+    placerec: PlaceRecParams
     source: Literal["map_points", "edges"]  # which features of the current scan are matched
     map_voxel_m: float  # voxel size (m) of the submap target
     #: evaluation: a frame "overlaps the map" when a map keyframe lies within this x/y distance (m)

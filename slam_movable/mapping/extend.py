@@ -214,6 +214,7 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
         finish_localization,
         localization_steps,
         map_clouds,
+        map_descriptors,
     )
 
     infos = store.sessions()
@@ -266,7 +267,8 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
                                 f"{loc.graph.letter}: the map's letters are not in order")
         for j, (k, pose) in enumerate(zip(kept, poses, strict=True)):
             gps_blob = None if k.gps is None else np.concatenate([k.gps[0], k.gps[1].ravel()])
-            i = w.add_keyframe(k.index, k.stamp, pose, k.clouds, dgps=k.dgps, gps=gps_blob)
+            i = w.add_keyframe(k.index, k.stamp, pose, k.clouds, dgps=k.dgps, gps=gps_blob,
+                               descriptors=map_descriptors(k.clouds, cfg))
             if j:
                 w.add_factor("odometry", i - 1, i, (invert(kept[j - 1].T_odo) @ k.T_odo).ravel(),
                              k.cov_since.ravel())

@@ -39,14 +39,23 @@ class PriorMap:
         self.letters = {s.id: s.letter for s in infos}
         self.sessions = infos
         self.keyframes: list[Keyframe] = []
+        #: place-recognition descriptors stored in the map (keyframe position -> array), and the
+        #: keyframes' own clouds (sensor frame) to compute those an older map lacks
+        self.stored_descriptors: dict[int, np.ndarray] = {}
+        self.local_clouds: list[np.ndarray] = []
         chunks = []
         for s in infos:
             kfs = store.keyframes(s.id)
             clouds = store.clouds([k.id for k in kfs], kinds)
+            desc = store.descriptors([k.id for k in kfs], "scancontext")
             for k in kfs:
                 pts = [c for c in clouds[k.id].values() if len(c)]
+                local = np.vstack(pts).astype(np.float64) if pts else np.zeros((0, 3))
+                if k.id in desc:
+                    self.stored_descriptors[len(self.local_clouds)] = desc[k.id]
+                self.local_clouds.append(local.astype(np.float32))
                 if pts:
-                    chunks.append(transform_points(k.pose, np.vstack(pts).astype(np.float64)))
+                    chunks.append(transform_points(k.pose, local))
             self.keyframes.extend(kfs)
         if not self.keyframes:
             raise MapStoreError(f"{store.path}: the map's sessions hold no keyframe")

@@ -9,6 +9,8 @@ Schema (``SCHEMA_VERSION``)::
     clouds(keyframe_id, kind, n, codec, data)     kind: edge | surface | static; sensor frame, float32
     factors(id, session_id, type, key1, key2, measurement, noise)   gtsam keys, float64 blobs
     keyframe_xy  R*Tree(id = keyframe id, min_x, max_x, min_y, max_y)
+    descriptors(keyframe_id, kind, shape, data)   place recognition (kind: scancontext), float32;
+        optional: a map written before it has none (they are computed on load)
 
 A session is written inside ONE transaction (:meth:`MapStore.session_writer`): a crash (even SIGKILL)
 rolls it back on the next open and leaves every earlier session intact. A file of another schema
@@ -51,6 +53,11 @@ CREATE TABLE factors (
     key1 INTEGER NOT NULL, key2 INTEGER, measurement BLOB, noise BLOB);
 CREATE VIRTUAL TABLE keyframe_xy USING rtree (id, min_x, max_x, min_y, max_y);
 """
+#: optional table: added to an older map when a session writes descriptors
+_DESCRIPTORS = """CREATE TABLE IF NOT EXISTS descriptors (
+    keyframe_id INTEGER NOT NULL REFERENCES keyframes(id), kind TEXT NOT NULL, shape TEXT NOT NULL,
+    data BLOB NOT NULL, PRIMARY KEY (keyframe_id, kind))"""
+_SCHEMA += _DESCRIPTORS + ";\n"
 
 
 def encode_cloud(xyz: np.ndarray, level: int = 1) -> tuple[int, bytes]:
@@ -120,11 +127,13 @@ class SessionWriter:
     def __init__(self, store: MapStore, session_id: int, letter: str, zlib_level: int):
         self._store, self.session_id, self.letter = store, session_id, letter
         self._level, self.count = zlib_level, 0
+        self._has_descriptors = False
 
     def add_keyframe(self, frame: int, stamp: float, pose: np.ndarray, clouds: dict[str, np.ndarray],
-                     dgps: np.ndarray | None = None, gps: np.ndarray | None = None) -> int:
-        """Store one keyframe (pose T_world_sensor) with its clouds (kind -> (N, 3) sensor frame);
-        returns its index in the session."""
+                     dgps: np.ndarray | None = None, gps: np.ndarray | None = None,
+                     descriptors: dict[str, np.ndarray] | None = None) -> int:
+        """Store one keyframe (pose T_world_sensor) with its clouds (kind -> (N, 3) sensor frame) and
+        place-recognition descriptors (kind -> float32 array); returns its index in the session."""
         pose = np.asarray(pose, dtype=np.float64)
         if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
             raise MapStoreError(f"{self._store.path}: keyframe of frame {frame} has an invalid pose")
@@ -142,6 +151,13 @@ class SessionWriter:
                 raise MapStoreError(f"cloud kind '{kind}' unknown (kinds: {', '.join(CLOUD_KINDS)})")
             n, data = encode_cloud(xyz, self._level)
             con.execute("INSERT INTO clouds VALUES (?,?,?,?,?)", (kid, kind, n, CODEC, data))
+        for kind, arr in (descriptors or {}).items():
+            if not self._has_descriptors:
+                con.execute(_DESCRIPTORS)
+                self._has_descriptors = True
+            a = np.ascontiguousarray(arr, dtype=np.float32)
+            con.execute("INSERT INTO descriptors VALUES (?,?,?,?)",
+                        (kid, kind, ",".join(map(str, a.shape)), a.tobytes()))
         self.count += 1
         return self.count - 1
 
@@ -327,6 +343,25 @@ class MapStore:
                 out[kid][kind] = decode_cloud(n, data, codec)
         except (sqlite3.DatabaseError, zlib.error) as exc:
             raise MapStoreError(f"{self.path}: corrupt cloud data ({exc})") from exc
+        return out
+
+    def descriptors(self, keyframe_ids: Sequence[int], kind: str) -> dict[int, np.ndarray]:
+        """keyframe id -> descriptor (float32) of ``kind`` for those keyframes that have one ({} for a
+        map written before descriptors were stored)."""
+        ids = [int(k) for k in keyframe_ids]
+        if not ids or not self._con.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND "
+                                            "name='descriptors'").fetchone():
+            return {}
+        out = {}
+        marks = ",".join("?" * len(ids))
+        try:
+            for kid, shape, data in self._con.execute(
+                    f"SELECT keyframe_id, shape, data FROM descriptors WHERE kind=? AND keyframe_id IN "
+                    f"({marks})", (kind, *ids)):
+                out[kid] = np.frombuffer(data, dtype=np.float32).reshape(
+                    tuple(int(v) for v in shape.split(","))).copy()
+        except (sqlite3.DatabaseError, ValueError) as exc:
+            raise MapStoreError(f"{self.path}: corrupt descriptor data ({exc})") from exc
         return out
 
     def factors(self, session_id: int) -> list[Factor]:
