@@ -682,7 +682,16 @@ def finish_localization(records: list[FrameRecord], matches: list[dict], loc: Lo
         overlap = prior_map.distance_to_map(gt.positions[:, :2]) <= prior_map_overlap_m(loc.cfg)
     return LocalizationResult(online, final, gt, records, matches, dict(clock.ms),
                               list(loc.graph.diag.update_ms), loc.graph.diag.to_dict(), seconds, overlap,
-                              {"integrity": loc.integrity_report()})
+                              {"integrity": loc.integrity_report(), "graph": run_graph(loc, prior_map)})
+
+
+def run_graph(loc: Localizer, prior_map: PriorMap) -> tuple | None:
+    """(factor graph, values, key letter -> session name) of the run's iSAM2 graph, for diagnostics."""
+    if not loc.localized:
+        return None
+    names = {s.letter: s.name for s in prior_map.sessions}
+    names[loc.graph.letter] = "this run"
+    return loc.graph.isam.getFactorsUnsafe(), loc.graph.isam.calculateEstimate(), names
 
 
 def prior_map_overlap_m(cfg: Config) -> float:

@@ -71,3 +71,25 @@ def map_extension_cmd(
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     typer.echo(f"{out / 'map_extension.md'}: improvement {table['improvement_pct']}")
+
+
+@experiment.command("report")
+def report_cmd(
+    results: Path = typer.Option(Path("docs/results"), "--results", help="Folder with table1.json, "
+                                 "map_extension.json, their PNGs and notes.json."),
+    out: Path = typer.Option(Path("docs/RESULTS.md"), "--out", "-o", help="Markdown file to write."),
+    check: bool = typer.Option(False, "--check", help="Write nothing: exit 1 when OUT differs."),
+) -> None:
+    """docs/RESULTS.md generated from the experiments' JSON (Table I and the map extension)."""
+    from slam_movable.eval.report import render, write_report
+
+    try:
+        if check:
+            same = out.exists() and out.read_text() == render(results)
+            typer.echo(f"{out}: {'matches' if same else 'differs from'} {results}")
+            raise typer.Exit(0 if same else 1)
+        write_report(results, out)
+    except SlamMovableError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"{out}: written from {results}")

@@ -113,19 +113,32 @@ def graph_info_cmd(
     map_path: Path = typer.Argument(..., help="Map file."),
     g2o: Path | None = typer.Option(None, "--g2o", help="Write the pose graph as g2o to this path."),
     as_json: Path | None = typer.Option(None, "--json", help="Write the diagnostics as JSON."),
+    png: Path | None = typer.Option(None, "--png", help="Draw the graph over the map, worst factors marked."),
+    worst: int = typer.Option(10, "--worst", min=0, help="How many of the worst factors to list."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
 ) -> None:
-    """Sessions, keyframes, factors by type, map-match fitness statistics and extent of a map file."""
+    """Sessions, keyframes, factors by type (count, whitened-residual chi2 mean and max), the worst
+    factors, per-session position sigma from the marginals, connected parts, map-match fitness and
+    extent of a map file (after extend-map: the joint graph)."""
     try:
         from slam_movable.graph.diagnostics import format_info, graph_info, write_g2o
+        from slam_movable.graph.factor_diagnostics import format_diagnostics, map_diagnostics, plot_graph
+        from slam_movable.mapping.prior_map import PriorMap
         from slam_movable.mapping.store import MapStore
 
+        cfg = load_config(config)
         with MapStore(map_path) as store:
             info = graph_info(store)
-            n = write_g2o(store, load_config(config), g2o) if g2o is not None else None
+            diag, graph, values = map_diagnostics(store, cfg, worst)
+            info.update(diag)
+            n = write_g2o(store, cfg, g2o) if g2o is not None else None
+            if png is not None:
+                cloud = PriorMap(store, voxel_m=max(cfg.localization.map_voxel_m, 0.5)).cloud
+                plot_graph(png, graph, values, diag, cloud, title=f"Graph of {map_path.name}")
     except SlamMovableError as exc:
         _fail(exc)
     typer.echo(format_info(info))
+    typer.echo(format_diagnostics(diag))
     if as_json is not None:
         as_json.parent.mkdir(parents=True, exist_ok=True)
         as_json.write_text(json.dumps(info, indent=2))

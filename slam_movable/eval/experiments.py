@@ -108,6 +108,8 @@ def ensure_map(data: Path, map_seq: str, filter_mode: str, out: Path, cfg: Confi
                map_frames: int | None = None) -> Path:
     """The GT-Map of ``map_seq`` with ``filter_mode``, built once (written to a temporary file and
     renamed, so that an interrupted build never leaves a half map in the cache)."""
+    import fcntl
+
     from slam_movable.io import open_dataset
     from slam_movable.mapping.store import MapStore
     from slam_movable.pipeline import build_map
@@ -116,13 +118,17 @@ def ensure_map(data: Path, map_seq: str, filter_mode: str, out: Path, cfg: Confi
     if path.exists():
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".db.part")
-    for p in (tmp, Path(f"{tmp}-journal")):
-        p.unlink(missing_ok=True)
-    ds = FirstFrames(open_dataset(data, sequence=map_seq), map_frames)
-    with MapStore(tmp, create=True, zlib_level=cfg.mapping.zlib_level) as store:
-        build_map(ds, store, cfg, filter_mode, f"seq{map_seq}", show_progress=False)
-    os.replace(tmp, path)
+    with open(path.with_suffix(".db.lock"), "w") as lock:  # another process building it: wait for it
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.exists():
+            return path
+        tmp = path.with_suffix(".db.part")
+        for p in (tmp, Path(f"{tmp}-journal")):
+            p.unlink(missing_ok=True)
+        ds = FirstFrames(open_dataset(data, sequence=map_seq), map_frames)
+        with MapStore(tmp, create=True, zlib_level=cfg.mapping.zlib_level) as store:
+            build_map(ds, store, cfg, filter_mode, f"seq{map_seq}", show_progress=False)
+        os.replace(tmp, path)
     return path
 
 
@@ -222,7 +228,17 @@ def _row(m: dict | None) -> dict:
             "mae_final": m.get("mae_final"),
             "mae_after_first_reloc": m.get("mae_online_after_first_reloc"), "frames": m.get("frames"),
             "n_overlap": m.get("n_overlap"),
-            "fps": m.get("fps")}
+            "fps": m.get("fps"), **_integrity_row(m)}
+
+
+def _integrity_row(m: dict) -> dict:
+    """What the aliasing-safe initial pose and the integrity monitor did (docs/backend.md)."""
+    integ = m.get("integrity") or {}
+    keys = ("first_overlap", "accepted_error_max_m", "accepted_over_1m", "frames_without_pose",
+            "frames_not_localized")
+    return {**{k: m.get(k) for k in keys},
+            "integrity_lost": integ.get("integrity_lost"), "reinitialised": integ.get("reinitialised"),
+            "ambiguous": integ.get("ambiguous")}
 
 
 def build_table(pairs: list[tuple[str, str]], methods: list[str], results: dict) -> dict:

@@ -52,6 +52,10 @@ def write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
         "integrity": res.extra.get("integrity"),
         **extra,
     })
+    diag = write_graph_diagnostics(out, res, prior_map)
+    if diag is not None:
+        keep = ("factor_types", "components", "session_position_sigma")
+        m["graph_diagnostics"] = {k: diag[k] for k in keep}
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
     stamps = res.online.stamps
     if res.groundtruth is not None and len(stamps):
@@ -79,5 +83,38 @@ def localized_counts(res) -> dict:
     map pose yet: left out of the trajectories and of the MAE, never placed at an origin)."""
     loc = np.array([r.localized for r in res.records], dtype=bool)
     nopose = np.array([not np.all(np.isfinite(r.online)) for r in res.records], dtype=bool)
-    return {"frames_localized": int(loc.sum()), "frames_not_localized": int((~loc).sum()),
-            "frames_without_pose": int(nopose.sum())}
+    out = {"frames_localized": int(loc.sum()), "frames_not_localized": int((~loc).sum()),
+           "frames_without_pose": int(nopose.sum())}
+    return {**out, **accepted_errors(res)}
+
+
+def accepted_errors(res) -> dict:
+    """``accepted_error_max_m``: the largest position error (m, vs DGPS) at a frame whose pose came from
+    an accepted map match (a confidently wrong pose shows here), ``accepted_over_1m`` how many such
+    frames are more than 1 m off; ``first_overlap``: the first frame over the map (None: never)."""
+    out: dict = {"accepted_error_max_m": None, "accepted_over_1m": None, "first_overlap": None}
+    if res.groundtruth is None:
+        return out
+    err = np.linalg.norm(res.online.positions - res.groundtruth.positions, axis=1)
+    acc = np.array([r.accepted for r in res.records], dtype=bool)
+    if acc.any():
+        out["accepted_error_max_m"] = float(np.nanmax(err[acc]))
+        out["accepted_over_1m"] = int((err[acc] > 1.0).sum())
+    if res.overlap is not None and np.asarray(res.overlap).any():
+        out["first_overlap"] = int(np.flatnonzero(res.overlap)[0])
+    return out
+
+
+def write_graph_diagnostics(out: Path, res, prior_map) -> dict | None:
+    """``graph_diagnostics.json`` (the run's graph: chi2 per factor type, worst factors, position
+    sigmas, connected parts) and ``graph.png`` (the graph over the map); None without a graph."""
+    from slam_movable.graph.factor_diagnostics import diagnose, plot_graph
+
+    g = res.extra.get("graph")
+    if g is None:
+        return None
+    graph, values, names = g
+    diag = diagnose(graph, values, names)
+    (out / "graph_diagnostics.json").write_text(json.dumps(diag, indent=2))
+    plot_graph(out / "graph.png", graph, values, diag, prior_map.cloud, title="Run graph over the map")
+    return diag

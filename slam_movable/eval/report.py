@@ -1,0 +1,196 @@
+"""``docs/RESULTS.md`` generated from the experiments' data: ``table1.json`` and ``map_extension.json``
+(as ``slam-movable experiment table1`` / ``map-extension`` write them) in a results folder, with their
+PNGs and an optional ``notes.json`` (``{"01/06": "what made the difference ..."}``, written by hand
+after reading the run folders). Deterministic: the same files give the same Markdown (a test checks
+that the committed RESULTS.md matches the committed data).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from slam_movable.errors import DataError
+
+#: the issue's targets on the simulated benchmark, whole sequences
+TARGET_MAE_AFTER_M = 0.20
+TARGET_ACCEPTED_ERROR_M = 1.0
+TARGET_FIRST_RELOC = 10
+TARGET_EXTENSION_FITNESS = 0.05
+TARGET_EXTENSION_IMPROVEMENT_PCT = 50.0
+
+LABELS = {"odometry": "LeGO-LOAM", "full": "Reloc. Full", "filtered": "Ours (Filtered)",
+          "oracle": "Oracle (upper bound)"}
+
+
+def _f(v, spec: str = ".3f") -> str:
+    return "–" if v is None else format(v, spec)
+
+
+def _load(path: Path) -> dict | None:
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DataError(f"{path}: not readable JSON ({exc})") from exc
+
+
+def table_markdown(t: dict) -> list[str]:
+    methods = t["method_keys"]
+    head = ["GT-Map", "seq"]
+    for k in methods:
+        cols = ["1st_r", "MAE"] if k == "odometry" else ["#_r", "1st_r", "MAE", "MAE after 1st_r"]
+        head += [f"{LABELS.get(k, k)} {c}" for c in cols]
+    head += ["impr. vs Full", "impr. vs LeGO-LOAM"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in t["rows"]:
+        row = [r["map"], r["sequence"]]
+        for k in methods:
+            c = r.get(k) or {}
+            vals = [_f(c.get("first_reloc"), "d"), _f(c.get("mae"))] if k == "odometry" else [
+                _f(c.get("n_reloc"), "d"), _f(c.get("first_reloc"), "d"), _f(c.get("mae")),
+                _f(c.get("mae_after_first_reloc"))]
+            row += vals
+        row += [_pct(r.get("improvement_vs_full_pct")), _pct(r.get("improvement_vs_odometry_pct"))]
+        lines.append("| " + " | ".join(row) + " |")
+    for m in t.get("means", []):
+        row = [m["map"], "**mean**"]
+        for k in methods:
+            n = 2 if k == "odometry" else 4
+            cells = [""] * n
+            cells[1 if k == "odometry" else 2] = _f((m.get(k) or {}).get("mae"))
+            row += cells
+        row += [_pct(m.get("improvement_vs_full_pct")), _pct(m.get("improvement_vs_odometry_pct"))]
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def _pct(v) -> str:
+    return "–" if v is None else f"{v:.1f} %"
+
+
+def targets(t: dict, ext: dict | None) -> list[str]:
+    """The issue's targets, each with what the data says and the pairs / runs that miss it."""
+    rows = t["rows"]
+    done = [r for r in rows if (r.get("filtered") or {}).get("mae") is not None
+            and (r.get("full") or {}).get("mae") is not None]
+    beats = [r for r in done if r["filtered"]["mae"] < r["full"]["mae"]]
+    miss = [f"{r['map']}/{r['sequence']}" for r in done if r not in beats]
+    out = [f"- Filtered beats Full: **{len(beats)} / {len(done)}** pairs with both runs (target 11 / 11)"
+           + (f"; not on {', '.join(miss)}" if miss else "")]
+    after = [(r, (r.get("filtered") or {}).get("mae_after_first_reloc")) for r in rows]
+    after = [(r, v) for r, v in after if v is not None]
+    bad = [f"{r['map']}/{r['sequence']} ({v:.3f} m)" for r, v in after if v > TARGET_MAE_AFTER_M]
+    out.append(f"- Filtered MAE after the initial pose <= {TARGET_MAE_AFTER_M:.2f} m: "
+               f"**{len(after) - len(bad)} / {len(after)}** pairs"
+               + (f"; missed on {', '.join(bad)}" if bad else ""))
+    runs = [(r, k, r[k]) for r in rows for k in t["method_keys"] if r.get(k)]
+    known = [(r, k, c) for r, k, c in runs if c.get("accepted_over_1m") is not None]
+    off = [f"{r['map']}/{r['sequence']} {k} ({c['accepted_over_1m']} frames, "
+           f"max {c['accepted_error_max_m']:.2f} m)" for r, k, c in known if c["accepted_over_1m"] > 0]
+    out.append(f"- No accepted pose more than {TARGET_ACCEPTED_ERROR_M:.0f} m off: "
+               f"**{len(known) - len(off)} / {len(known)}** runs clean"
+               + (f"; off in {'; '.join(off)}" if off else ""))
+    starts = [(r, k, c) for r, k, c in runs if c.get("first_overlap") == 0]
+    late = [f"{r['map']}/{r['sequence']} {k} (1st_r {_f(c.get('first_reloc'), 'd')})" for r, k, c in starts
+            if c.get("first_reloc") is None or c["first_reloc"] > TARGET_FIRST_RELOC]
+    out.append(f"- 1st_r <= {TARGET_FIRST_RELOC} where the start overlaps the map: "
+               f"**{len(starts) - len(late)} / {len(starts)}** runs"
+               + (f"; late in {'; '.join(late)}" if late else ""))
+    if ext is not None:
+        res = ext.get("results", {})
+        fit = (res.get("learned") or {}).get("fitness")
+        full = (res.get("none") or {}).get("fitness")
+        imp = ext.get("improvement_pct")
+        ok = fit is not None and fit <= TARGET_EXTENSION_FITNESS and imp is not None and \
+            imp >= TARGET_EXTENSION_IMPROVEMENT_PCT
+        out.append(f"- Map extension fitness <= {TARGET_EXTENSION_FITNESS} m^2 and >= "
+                   f"{TARGET_EXTENSION_IMPROVEMENT_PCT:.0f} % under unfiltered: filtered {_f(fit, '.4f')}, "
+                   f"unfiltered {_f(full, '.4f')}, improvement {_pct(imp)}: **{'met' if ok else 'missed'}**")
+    else:
+        out.append("- Map extension: not run yet (no map_extension.json)")
+    return out
+
+
+def pair_lines(t: dict, notes: dict) -> list[str]:
+    out = []
+    for r in t["rows"]:
+        pair = f"{r['map']}/{r['sequence']}"
+        folder = f"runs/map{r['map']}/seq{r['sequence']}/"
+        parts = []
+        for k in t["method_keys"]:
+            c = r.get(k) or {}
+            if c.get("mae") is None:
+                continue
+            ev = [f"{c[e]} {e.replace('_', ' ')}" for e in ("integrity_lost", "reinitialised", "ambiguous")
+                  if c.get(e)]
+            parts.append(f"{LABELS.get(k, k)} MAE {_f(c.get('mae'))} m (1st_r "
+                         f"{_f(c.get('first_reloc'), 'd')}, #_r {_f(c.get('n_reloc'), 'd')}"
+                         + (f"; {', '.join(ev)}" if ev else "") + ")")
+        note = notes.get(pair, "")
+        out.append(f"- **{pair}** (`{folder}<method>/`): " + "; ".join(parts) + (f". {note}" if note else ""))
+    return out
+
+
+def extension_lines(ext: dict) -> list[str]:
+    labels = {"none": "Reloc. Full (unfiltered)", "learned": "Ours (filtered)",
+              "oracle": "Oracle (upper bound)"}
+    lines = [f"Command: `{ext.get('command', '')}`", "", f"Date: {ext.get('date_utc', '')}; sequences "
+             f"{', '.join(ext.get('sequences', []))}; frames per sequence: {ext.get('frames') or 'all'}.", "",
+             "| method | fitness (m^2) | keyframe MAE per session (m) |", "|---|---|---|"]
+    for f, res in ext.get("results", {}).items():
+        per = ", ".join(f"{s['sequence']}: {_f(s.get('mae'))}" for s in res.get("sessions", []))
+        lines.append(f"| {labels.get(f, f)} | {_f(res.get('fitness'), '.4f')} | {per} |")
+    lines += ["", f"Improvement filtered vs unfiltered: {_pct(ext.get('improvement_pct'))} (paper: 0.26 -> "
+              "0.13 m^2, 50 %)."]
+    return lines
+
+
+def render(results: Path) -> str:
+    """The Markdown of ``results`` (a folder with table1.json, map_extension.json, PNGs, notes.json)."""
+    results = Path(results)
+    t = _load(results / "table1.json")
+    if t is None:
+        raise DataError(f"{results}: no table1.json (run slam-movable experiment table1 and copy it here)")
+    ext = _load(results / "map_extension.json")
+    notes = _load(results / "notes.json") or {}
+    rel = results.name
+    lines = ["# Results: the paper's experiments, whole sequences", "",
+             f"Generated by `slam-movable experiment report` from `{rel}/table1.json` and "
+             f"`{rel}/map_extension.json` (and `{rel}/notes.json`, the per-pair notes); do not edit by hand: "
+             "`tests/test_results_report.py` checks that this file matches them. The 150-frame table of "
+             "docs/experiments.md (`--frames 150`) is the quick mode, not the result.", "",
+             "## Table I: re-localization in dynamic environments (Sec. IV-B)", "",
+             f"Command: `{t.get('command', '')}`", "",
+             f"Date: {t.get('date_utc', '')}; data `{t.get('data', '')}`; frames per sequence: "
+             f"{t.get('frames') or 'all'}; map frames: {t.get('map_frames') or 'all'}.", "",
+             "MAE = online mean position error (m) vs DGPS over the frames with a pose; 1st_r = frame of the "
+             "initial pose; #_r = frames with an accepted map match; MAE after 1st_r = from the initial pose "
+             "on. Frames before any pose (no GPS fix, no map match) are left out and counted in "
+             "`frames_without_pose` of table1.json.", ""]
+    lines += table_markdown(t)
+    if t.get("missing"):
+        lines += ["", "Not run (yet): " + ", ".join(f"{m}/{s} {k}" for m, s, k in t["missing"])]
+    if (results / "table1_mae.png").exists():
+        lines += ["", f"![Table I MAE]({rel}/table1_mae.png)"]
+    lines += ["", "## Targets (whole sequences, simulated benchmark)", "", *targets(t, ext)]
+    lines += ["", "## Per pair: what made the difference", "",
+              "Run folders are under the table's output folder (the command above); each holds "
+              "`metrics.json` (with `integrity`), `relocalization.csv` (every hypothesis test and integrity "
+              "event), `graph_diagnostics.json`, `error.png`, `graph.png`.", "", *pair_lines(t, notes)]
+    lines += ["", "## Multi-day map extension (Sec. IV-C)", ""]
+    if ext is None:
+        lines.append("Not run yet.")
+    else:
+        lines += extension_lines(ext)
+        for png in sorted(p.name for p in results.glob("map_extension*.png")):
+            lines += ["", f"![{png}]({rel}/{png})"]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(results: Path, out: Path) -> str:
+    text = render(results)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    return text

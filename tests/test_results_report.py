@@ -1,0 +1,76 @@
+"""docs/RESULTS.md is generated from docs/results/*.json by `slam-movable experiment report` and matches
+them; the targets it states are computed from the data."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from slam_movable.eval.experiments import build_table
+from slam_movable.eval.report import render
+
+DOCS = Path(__file__).resolve().parent.parent / "docs"
+
+
+def run(mae, after, first=0, n=100, off=0, lost=0) -> dict:
+    return {"mae_online": mae, "mae_online_after_first_reloc": after, "first_reloc": first, "n_reloc": n,
+            "frames": 300, "first_overlap": 0, "accepted_over_1m": off, "accepted_error_max_m": 0.1 + off,
+            "integrity": {"integrity_lost": lost, "reinitialised": lost, "ambiguous": 0}}
+
+
+def write_results(folder: Path) -> None:
+    results = {("01", "02", "full"): run(0.4, 0.3), ("01", "02", "filtered"): run(0.1, 0.08, lost=1),
+               ("01", "06", "full"): run(0.3, 0.3), ("01", "06", "filtered"): run(4.1, 0.5, first=30, off=12)}
+    table = build_table([("01", "02"), ("01", "06")], ["full", "filtered"], results)
+    table.update(command="slam-movable experiment table1 BENCH --out T", date_utc="2026-12-16 18:00 UTC",
+                 data="BENCH", frames=None, map_frames=None, missing=[])
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "table1.json").write_text(json.dumps(table))
+    (folder / "map_extension.json").write_text(json.dumps({
+        "command": "slam-movable experiment map-extension BENCH --out E", "date_utc": "2026-12-16 18:30 UTC",
+        "sequences": ["01", "02"], "frames": None, "improvement_pct": 60.0,
+        "results": {"none": {"fitness": 0.1, "sessions": [{"sequence": "02", "mae": 0.3}]},
+                    "learned": {"fitness": 0.04, "sessions": [{"sequence": "02", "mae": 0.1}]}}}))
+    (folder / "notes.json").write_text(json.dumps({"01/06": "the initial pose was 11 m off"}))
+
+
+def test_report_states_the_targets_from_the_data(tmp_path):
+    write_results(tmp_path / "results")
+    md = render(tmp_path / "results")
+    assert "Command: `slam-movable experiment table1 BENCH --out T`" in md
+    assert "Filtered beats Full: **1 / 2** pairs with both runs (target 11 / 11); not on 01/06" in md
+    assert "**1 / 2** pairs; missed on 01/06 (0.500 m)" in md
+    assert "off in 01/06 filtered (12 frames, max 12.10 m)" in md
+    assert "late in 01/06 filtered (1st_r 30)" in md
+    assert "filtered 0.0400, unfiltered 0.1000, improvement 60.0 %: **met**" in md
+    assert "- **01/06** (`runs/map01/seq06/<method>/`)" in md and "the initial pose was 11 m off" in md
+    assert "1 integrity lost, 1 reinitialised" in md
+    assert md == render(tmp_path / "results")  # deterministic
+
+
+def test_report_command_writes_and_checks(tmp_path):
+    from slam_movable.cli import _load_commands
+    from slam_movable.cli.app import app
+
+    _load_commands()
+    write_results(tmp_path / "results")
+    out = tmp_path / "RESULTS.md"
+    args = ["experiment", "report", "--results", str(tmp_path / "results"), "--out", str(out)]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert CliRunner().invoke(app, [*args, "--check"]).exit_code == 0
+    out.write_text(out.read_text() + "edited by hand\n")
+    assert CliRunner().invoke(app, [*args, "--check"]).exit_code == 1
+    missing = ["experiment", "report", "--results", str(tmp_path / "no"), "--out", str(out)]
+    r = CliRunner().invoke(app, missing)
+    assert r.exit_code == 2 and "no table1.json" in r.output
+
+
+def test_committed_results_md_matches_the_committed_data():
+    if not (DOCS / "results" / "table1.json").exists():
+        pytest.skip("docs/results/table1.json not generated yet")
+    assert (DOCS / "RESULTS.md").read_text() == render(DOCS / "results"), \
+        "docs/RESULTS.md is stale: run slam-movable experiment report"
