@@ -118,7 +118,8 @@ def ensure_map(data: Path, map_seq: str, filter_mode: str, out: Path, cfg: Confi
     if path.exists():
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_suffix(".db.lock"), "w") as lock:  # another process building it: wait for it
+    lock_path = path.with_suffix(".db.lock")
+    with open(lock_path, "w") as lock:  # another process building it: wait for it
         fcntl.flock(lock, fcntl.LOCK_EX)
         if path.exists():
             return path
@@ -129,6 +130,7 @@ def ensure_map(data: Path, map_seq: str, filter_mode: str, out: Path, cfg: Confi
         with MapStore(tmp, create=True, zlib_level=cfg.mapping.zlib_level) as store:
             build_map(ds, store, cfg, filter_mode, f"seq{map_seq}", show_progress=False)
         os.replace(tmp, path)
+        lock_path.unlink(missing_ok=True)  # later callers see the map and never lock
     return path
 
 

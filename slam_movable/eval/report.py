@@ -1,7 +1,8 @@
 """``docs/RESULTS.md`` generated from the experiments' data: ``table1.json`` and ``map_extension.json``
 (as ``slam-movable experiment table1`` / ``map-extension`` write them) in a results folder, with their
 PNGs and an optional ``notes.json`` (``{"01/06": "what made the difference ..."}``, written by hand
-after reading the run folders). Deterministic: the same files give the same Markdown (a test checks
+after reading the run folders; ``"_context"``: a paragraph on how and when the data was made).
+Deterministic: the same files give the same Markdown (a test checks
 that the committed RESULTS.md matches the committed data).
 """
 
@@ -161,6 +162,7 @@ def render(results: Path) -> str:
              f"`{rel}/map_extension.json` (and `{rel}/notes.json`, the per-pair notes); do not edit by hand: "
              "`tests/test_results_report.py` checks that this file matches them. The 150-frame table of "
              "docs/experiments.md (`--frames 150`) is the quick mode, not the result.", "",
+             *([notes["_context"], ""] if notes.get("_context") else []),
              "## Table I: re-localization in dynamic environments (Sec. IV-B)", "",
              f"Command: `{t.get('command', '')}`", "",
              f"Date: {t.get('date_utc', '')}; data `{t.get('data', '')}`; frames per sequence: "
