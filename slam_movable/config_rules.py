@@ -94,6 +94,11 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("localization.reloc.refine_above", NONNEG),  # a fitness (m^2); 0 refines every match
     ("graph.height.sigma_per_m", NONNEG),
     ("execution.cpus_per_task.*", POSITIVE),  # Ray CPUs per task (fractions allowed)
+    ("localization.hypotheses.seed_rings_m", NONNEG),  # ring radii; 0 is the fix itself
+    ("localization.hypotheses.*_ratio", Range(1.0, what="a ratio of fitness scores, 1 or more")),
+    ("*gps_gate", POSITIVE),  # a chi2 gate
+    ("*gps_margin", POSITIVE),  # a chi2 difference
+    ("localization.placerec.max_distance", UNIT),  # Scan Context distance, in [0, 1]
     # ---- counts that may be 0
     ("execution.max_retries", COUNT0),
     ("*seed", COUNT0),

@@ -141,13 +141,20 @@ def graph_info_cmd(
     map_path: Path = typer.Argument(..., help="Map file."),
     g2o: Path | None = typer.Option(None, "--g2o", help="Write the pose graph as g2o to this path."),
     as_json: Path | None = typer.Option(None, "--json", help="Write the diagnostics as JSON."),
+    png: Path | None = typer.Option(None, "--png", help="Draw the graph over the map, worst factors marked."),
+    worst: int = typer.Option(10, "--worst", min=0, help="How many of the worst factors to list."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --g2o / --json files that exist."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --g2o / --json / --png files that "
+                                   "exist."),
 ) -> None:
-    """Sessions, keyframes, factors by type, map-match fitness statistics and extent of a map file."""
+    """Sessions, keyframes, factors by type (count, whitened-residual chi2 mean and max), the worst
+    factors, per-session position sigma from the marginals, connected parts, map-match fitness and
+    extent of a map file (after extend-map: the joint graph)."""
     try:
         from slam_movable.graph.diagnostics import format_info, graph_info, write_g2o
+        from slam_movable.graph.factor_diagnostics import format_diagnostics, map_diagnostics, plot_graph
         from slam_movable.jsonio import write_json
+        from slam_movable.mapping.prior_map import PriorMap
         from slam_movable.mapping.store import MapStore
         from slam_movable.outputs import check_file
 
@@ -156,14 +163,22 @@ def graph_info_cmd(
             check_file(Path(f"{g2o}.keys.csv"), "--g2o", overwrite)
         if as_json is not None:
             check_file(as_json, "--json", overwrite)
+        if png is not None:
+            check_file(png, "--png", overwrite)
         cfg = load_config(config)
         with MapStore(map_path) as store:
             info = graph_info(store)
+            diag, graph, values = map_diagnostics(store, cfg, worst)
+            info.update(diag)
             n = write_g2o(store, cfg, g2o) if g2o is not None else None
+            if png is not None:
+                cloud = PriorMap(store, voxel_m=max(cfg.localization.map_voxel_m, 0.5)).cloud
+                plot_graph(png, graph, values, diag, cloud, title=f"Graph of {map_path.name}")
         if as_json is not None:
             write_json(as_json, info)
     except SlamMovableError as exc:
         _fail(exc)
     typer.echo(format_info(info))
+    typer.echo(format_diagnostics(diag))
     if n is not None:
         typer.echo(f"{g2o}: {n} edges ({info['keyframes']} vertices; ids in {g2o}.keys.csv)")

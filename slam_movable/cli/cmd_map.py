@@ -161,6 +161,8 @@ def localize_cmd(
                                    "not empty."),
     rerun: Path | None = typer.Option(None, "--rerun", help=RERUN_HELP),
     rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help=SPAWN_HELP),
+    no_gps: bool = typer.Option(False, "--no-gps", help="Ignore every GPS fix: the initial pose from place "
+                                "recognition (Scan Context) against the map's keyframes."),
 ) -> None:
     """Localize a sequence in a map: initial pose (GPS + 45 deg rotation sweep + ICP, fitness < 0.4),
     then continuous re-localization (fitness < 0.3) as factors of one iSAM2 graph."""
@@ -185,10 +187,11 @@ def localize_cmd(
         name = f"localize {data.name} seq {sequence} in {map_path.name}"
         with recording(rerun, rerun_spawn, cfg, name) as rec:
             res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet, reloc=not no_reloc,
-                           recorder=rec)
+                           use_gps=not no_gps, recorder=rec)
         m = write_run(out, res, cfg, prior, {"run": f"{data.name} seq {sequence} in {map_path.name}",
                                              "filter": filter_mode, "map": str(map_path),
-                                             "sequence": sequence, "reloc": not no_reloc})
+                                             "sequence": sequence, "reloc": not no_reloc,
+                                             "gps": not no_gps})
     except SlamMovableError as exc:
         _fail(exc)
 

@@ -110,7 +110,8 @@ def _map_path(out: Path, map_seq: str, filter_mode: str, map_frames: int | None)
 def ensure_map(data: Path, map_seq: str, filter_mode: str, out: Path, cfg: Config,
                map_frames: int | None = None) -> Path:
     """The GT-Map of ``map_seq`` with ``filter_mode``, built once (written to a temporary file and
-    renamed, so that an interrupted build never leaves a half map in the cache)."""
+    renamed, so that an interrupted build never leaves a half map in the cache; file-locked, so that
+    processes sharing one output folder build it once)."""
     from slam_movable.mapping.batch import build_map_file
 
     path = _map_path(out, map_seq, filter_mode, map_frames)
@@ -266,7 +267,17 @@ def _row(m: dict | None) -> dict:
             "mae_final": m.get("mae_final"),
             "mae_after_first_reloc": m.get("mae_online_after_first_reloc"), "frames": m.get("frames"),
             "n_overlap": m.get("n_overlap"),
-            "fps": m.get("fps")}
+            "fps": m.get("fps"), **_integrity_row(m)}
+
+
+def _integrity_row(m: dict) -> dict:
+    """What the aliasing-safe initial pose and the integrity monitor did (docs/backend.md)."""
+    integ = m.get("integrity") or {}
+    keys = ("first_overlap", "accepted_error_max_m", "accepted_over_1m", "frames_without_pose",
+            "frames_not_localized")
+    return {**{k: m.get(k) for k in keys},
+            "integrity_lost": integ.get("integrity_lost"), "reinitialised": integ.get("reinitialised"),
+            "ambiguous": integ.get("ambiguous")}
 
 
 def build_table(pairs: list[tuple[str, str]], methods: list[str], results: dict) -> dict:

@@ -29,20 +29,21 @@ def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
     from slam_movable.eval.metrics import localization_metrics, position_errors
     from slam_movable.eval.plots import plot_error, plot_trajectory_map
     from slam_movable.io.writers import write_tum
+    from slam_movable.pipeline import MATCH_COLUMNS
 
-    write_tum(out / "trajectory_online.tum", res.online)
-    write_tum(out / "trajectory_final.tum", res.final)
+    write_tum(out / "trajectory_online.tum", finite(res.online))  # frames without a pose are left out
+    write_tum(out / "trajectory_final.tum", finite(res.final))
     if res.groundtruth is not None:
         write_tum(out / "groundtruth.tum", res.groundtruth)
     with (out / "relocalization.csv").open("w", newline="") as fh:
-        cols = ["frame", "accepted", "fitness", "map_keyframe", "kind", "fitness_ok", "overlap", "icp_ms"]
-        w = csv.DictWriter(fh, fieldnames=cols)
+        w = csv.DictWriter(fh, fieldnames=MATCH_COLUMNS)
         w.writeheader()
         w.writerows(res.matches)
     accepted = np.array([r.accepted for r in res.records], dtype=bool)
     m = localization_metrics(res.online, res.final, res.groundtruth, accepted, res.overlap)
     n = max(len(res.records), 1)
     ms = res.stage_ms
+    m.update(localized_counts(res))
     m.update({
         "fps": len(res.records) / res.seconds if res.seconds > 0 else None,
         "seconds": res.seconds,
@@ -57,8 +58,13 @@ def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
         "isam2_update_ms_mean": float(np.mean(res.update_ms)) if res.update_ms else None,
         "graph": res.diagnostics,
         "paper_thresholds": cfg.paper.localization.model_dump(),
+        "integrity": res.extra.get("integrity"),
         **extra,
     })
+    diag = write_graph_diagnostics(out, res, prior_map)
+    if diag is not None:
+        keep = ("factor_types", "components", "session_position_sigma")
+        m["graph_diagnostics"] = {k: diag[k] for k in keep}
     write_json(out / "metrics.json", m)
     stamps = res.online.stamps
     if res.groundtruth is not None and len(stamps):
@@ -70,3 +76,54 @@ def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
         trajs = {"ground truth (DGPS)": res.groundtruth, **trajs}
     plot_trajectory_map(out / "trajectory_map.png", prior_map.cloud, trajs, title="Trajectory over the map")
     return m
+
+
+def finite(traj):
+    """The trajectory without its non-finite poses (frames before any pose)."""
+    from slam_movable.types import Trajectory
+
+    ok = np.all(np.isfinite(traj.poses.reshape(len(traj), -1)), axis=1)
+    return traj if ok.all() else Trajectory(traj.stamps[ok], traj.poses[ok])
+
+
+def localized_counts(res) -> dict:
+    """``frames_localized`` (pose from the map), ``frames_not_localized`` (before the initial pose and
+    while re-initialising: GPS dead reckoning, or no pose), ``frames_without_pose`` (no GPS fix and no
+    map pose yet: left out of the trajectories and of the MAE, never placed at an origin)."""
+    loc = np.array([r.localized for r in res.records], dtype=bool)
+    nopose = np.array([not np.all(np.isfinite(r.online)) for r in res.records], dtype=bool)
+    out = {"frames_localized": int(loc.sum()), "frames_not_localized": int((~loc).sum()),
+           "frames_without_pose": int(nopose.sum())}
+    return {**out, **accepted_errors(res)}
+
+
+def accepted_errors(res) -> dict:
+    """``accepted_error_max_m``: the largest position error (m, vs DGPS) at a frame whose pose came from
+    an accepted map match (a confidently wrong pose shows here), ``accepted_over_1m`` how many such
+    frames are more than 1 m off; ``first_overlap``: the first frame over the map (None: never)."""
+    out: dict = {"accepted_error_max_m": None, "accepted_over_1m": None, "first_overlap": None}
+    if res.groundtruth is None:
+        return out
+    err = np.linalg.norm(res.online.positions - res.groundtruth.positions, axis=1)
+    acc = np.array([r.accepted for r in res.records], dtype=bool)
+    if acc.any():
+        out["accepted_error_max_m"] = float(np.nanmax(err[acc]))
+        out["accepted_over_1m"] = int((err[acc] > 1.0).sum())
+    if res.overlap is not None and np.asarray(res.overlap).any():
+        out["first_overlap"] = int(np.flatnonzero(res.overlap)[0])
+    return out
+
+
+def write_graph_diagnostics(out: Path, res, prior_map) -> dict | None:
+    """``graph_diagnostics.json`` (the run's graph: chi2 per factor type, worst factors, position
+    sigmas, connected parts) and ``graph.png`` (the graph over the map); None without a graph."""
+    from slam_movable.graph.factor_diagnostics import diagnose, plot_graph
+
+    g = res.extra.get("graph")
+    if g is None:
+        return None
+    graph, values, names = g
+    diag = diagnose(graph, values, names)
+    write_json(out / "graph_diagnostics.json", diag)
+    plot_graph(out / "graph.png", graph, values, diag, prior_map.cloud, title="Run graph over the map")
+    return diag

@@ -4,6 +4,7 @@ that an interrupted build never leaves a half map under the final name; an exist
 
 from __future__ import annotations
 
+import fcntl
 import os
 from dataclasses import asdict
 from pathlib import Path
@@ -32,17 +33,24 @@ def build_map_file(data: Path, sequence: str, filter_mode: str, path: Path, cfg:
     ds = open_sequence(Path(data), sequence, frames)
     fe = FrontEnd.build(cfg, filter_mode)  # a missing learned filter fails before a file is made
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    for p in (tmp, Path(f"{tmp}-journal")):
-        p.unlink(missing_ok=True)
-    try:
-        with MapStore(tmp, create=True, zlib_level=cfg.mapping.zlib_level) as store:
-            res = build_map(ds, store, cfg, filter_mode, f"seq{sequence}", show_progress=False, front_end=fe)
-    except BaseException:
+    lock_path = path.with_name(path.name + ".lock")
+    with open(lock_path, "w") as lock:  # another process building the same map: wait for it, then keep it
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.exists():
+            return {"path": str(path), "built": False}
+        tmp = path.with_name(path.name + ".part")
         for p in (tmp, Path(f"{tmp}-journal")):
             p.unlink(missing_ok=True)
-        raise
-    os.replace(tmp, path)
+        try:
+            with MapStore(tmp, create=True, zlib_level=cfg.mapping.zlib_level) as store:
+                res = build_map(ds, store, cfg, filter_mode, f"seq{sequence}", show_progress=False,
+                                front_end=fe)
+        except BaseException:
+            for p in (tmp, Path(f"{tmp}-journal")):
+                p.unlink(missing_ok=True)
+            raise
+        os.replace(tmp, path)
+        lock_path.unlink(missing_ok=True)  # later callers see the map and never lock
     return {"path": str(path), "built": True, **asdict(res)}
 
 
