@@ -97,11 +97,14 @@ class Frame:
     labels: np.ndarray | None = None  # (N,) uint32 SemanticKITTI labels
     boxes: list[Box3D] | None = None
     source: str = ""  # file or bag the frame came from, for messages
+    #: (N,) bool: points left out of every score (neither movable nor static ground truth, e.g. inside a
+    #: KITTI DontCare / Misc box); None = every point is scored.
+    ignore: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.points = np.ascontiguousarray(self.points, dtype=np.float32).reshape(-1, 4)
         n = len(self.points)
-        for name in ("times", "rings", "labels"):
+        for name in ("times", "rings", "labels", "ignore"):
             arr = getattr(self, name)
             if arr is not None and len(arr) != n:
                 raise ValueError(f"{self.source or 'frame'} #{self.index}: {name} has {len(arr)} entries "
@@ -132,7 +135,7 @@ class Frame:
             return None if a is None else a[mask]
 
         return Frame(self.index, self.stamp, self.points[mask], pick(self.times), pick(self.rings),
-                     self.gps, self.gt_pose, pick(self.labels), self.boxes, self.source)
+                     self.gps, self.gt_pose, pick(self.labels), self.boxes, self.source, pick(self.ignore))
 
 
 @dataclass

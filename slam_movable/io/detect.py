@@ -6,9 +6,11 @@ Rules, first match wins (docs/formats.md):
    one -> ROS2 bag;
 2. a folder with ``manifest.json`` and ``sequences/`` -> our simulated data set (KITTI odometry layout);
 3. a folder with ``velodyne_points/data`` (a drive), or holding ``*_drive_*_sync`` drives -> KITTI raw;
-4. a folder with ``velodyne/<NNNN>/`` sub-folders (or ``training/`` holding them) -> KITTI tracking;
-5. a folder with ``sequences/NN/velodyne`` or a ``velodyne/`` of scans -> KITTI odometry;
-6. a folder of ``.bin``/``.pcd``/``.ply`` scans -> generic folder.
+4. a folder with ``velodyne/*.bin`` beside ``label_2/`` or ``calib/`` (or ``training/`` holding them)
+   -> KITTI 3D object;
+5. a folder with ``velodyne/<NNNN>/`` sub-folders (or ``training/`` holding them) -> KITTI tracking;
+6. a folder with ``sequences/NN/velodyne`` or a ``velodyne/`` of scans -> KITTI odometry;
+7. a folder of ``.bin``/``.pcd``/``.ply`` scans -> generic folder.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ KINDS: dict[str, str] = {
     "sim": "kitti-odometry",
     "kitti-raw": "kitti-raw",
     "kitti-tracking": "kitti-tracking",
+    "kitti-object": "kitti-object",
     "rosbag": "rosbag",
     "rosbag1": "rosbag",
     "rosbag2": "rosbag",
@@ -67,14 +70,18 @@ def detect_kind(path: Path | str) -> str:
         return "kitti-odometry"
     if _is_raw(path):
         return "kitti-raw"
+    from slam_movable.io.kitti_object import is_kitti_object
+
+    if is_kitti_object(path):
+        return "kitti-object"
     if _is_tracking(path):
         return "kitti-tracking"
     if (path / "sequences").is_dir() or (path / "velodyne").is_dir():
         return "kitti-odometry"
     if any(p.suffix in SCAN_SUFFIXES for p in path.iterdir() if p.is_file()):
         return "folder"
-    raise DataError(f"{path}: not a dataset this tool knows (KITTI odometry/raw/tracking, our simulated "
-                    f"layout, a ROS1 .bag, a ROS2 bag folder, or a folder of .bin/.pcd/.ply scans)")
+    raise DataError(f"{path}: not a dataset this tool knows (KITTI odometry/raw/tracking/object, our "
+                    f"simulated layout, a ROS1 .bag, a ROS2 bag folder, or a folder of .bin/.pcd/.ply scans)")
 
 
 def open_dataset(path: Path | str, kind: str | None = None, sequence: str | int | None = None,
@@ -105,6 +112,13 @@ def open_dataset(path: Path | str, kind: str | None = None, sequence: str | int 
         from slam_movable.io.kitti import KittiTracking
 
         return KittiTracking(path, sequence)
+    if reader == "kitti-object":
+        from slam_movable.io.kitti_object import KittiObject
+
+        if sequence is not None:
+            raise DataError(f"{path}: a KITTI object folder holds independent frames, not sequences "
+                            f"(drop --sequence {sequence})")
+        return KittiObject(path)
     if reader == "rosbag":
         from slam_movable.io.rosbag import RosbagDataset
 

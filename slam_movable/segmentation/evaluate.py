@@ -7,6 +7,9 @@ precision, recall and latency (the figures ``slam-movable eval-seg`` prints).
   ground-truth movable mask (labels, else boxes), summed over all evaluated frames.
 * ``ms_per_frame``: mean wall time of the whole filter (projections, both nets, fusion) per frame;
   the first frame (warm-up) is excluded when there are more than one.
+
+Points flagged in ``Frame.ignore`` (KITTI DontCare / Misc boxes) count in no figure: not in the 3D
+counts, and a pixel / cell that holds only such points is left out of the view IoU.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from slam_movable.segmentation.filter import MovableFilter
-from slam_movable.segmentation.masks import ground_truth
+from slam_movable.segmentation.masks import ground_truth, scored, view_target
 from slam_movable.segmentation.train import iou_counts, iou_of
 from slam_movable.types import Frame
 
@@ -37,6 +40,7 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
     n_points = 0
     for frame in tqdm(frames, total=total, desc="eval-seg", disable=not progress):
         gt = ground_truth(frame)
+        keep = scored(frame)
         res = filt(frame)
         times.append(res.timings_ms["total"])
         for k, v in res.timings_ms.items():
@@ -50,10 +54,10 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
         ok_b = bevp.index >= 0
         fv_map[fvp.index[ok_f]] = res.p_fv[ok_f]
         bev_map[bevp.index[ok_b]] = res.p_bev[ok_b]
-        fv_c += iou_counts(fv_map.reshape(fvp.image.shape[1:]), fvp.scatter_labels(gt))
-        bev_c += iou_counts(bev_map.reshape(bevp.image.shape[1:]), bevp.scatter_labels(gt))
-        rem = res.removed
-        pt_c += np.array([(rem & gt).sum(), (rem & ~gt).sum(), (~rem & gt).sum()], dtype=np.int64)
+        fv_c += iou_counts(fv_map.reshape(fvp.image.shape[1:]), view_target(fvp, gt, keep))
+        bev_c += iou_counts(bev_map.reshape(bevp.image.shape[1:]), view_target(bevp, gt, keep))
+        rem, gt_k = res.removed[keep], gt[keep]
+        pt_c += np.array([(rem & gt_k).sum(), (rem & ~gt_k).sum(), (~rem & gt_k).sum()], dtype=np.int64)
         n_points += len(frame)
     tp, fp, fn = (int(c) for c in pt_c)
     timed = times[1:] if len(times) > 1 else times

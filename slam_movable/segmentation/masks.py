@@ -44,6 +44,23 @@ def ground_truth(frame: Frame, prefer: str = "labels") -> np.ndarray:
                     f"ground-truth movable mask")
 
 
-def view_target(projection: Projection, point_mask: np.ndarray) -> np.ndarray:
-    """Per-pixel target (H, W) int64 for a view: 1 movable, 0 static, -1 empty (ignored by the loss)."""
-    return projection.scatter_labels(point_mask)
+def scored(frame: Frame) -> np.ndarray:
+    """Bool (N,): the points that count in scores and targets (``Frame.ignore`` left out, e.g. points in
+    KITTI DontCare / Misc boxes)."""
+    if frame.ignore is None:
+        return np.ones(len(frame), dtype=bool)
+    return ~np.asarray(frame.ignore, dtype=bool)
+
+
+def view_target(projection: Projection, point_mask: np.ndarray, scored_mask: np.ndarray | None = None
+                ) -> np.ndarray:
+    """Per-pixel target (H, W) int64 for a view: 1 movable, 0 static, -1 empty (ignored by the loss);
+    with ``scored_mask``, pixels that hold only unscored points are -1 too."""
+    target = projection.scatter_labels(point_mask)
+    if scored_mask is not None and not scored_mask.all():
+        h, w = target.shape
+        any_scored = np.zeros(h * w, dtype=bool)
+        ok = (projection.index >= 0) & scored_mask
+        any_scored[projection.index[ok]] = True
+        target.reshape(-1)[~any_scored] = -1
+    return target
