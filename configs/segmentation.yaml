@@ -43,6 +43,30 @@ train_seeds: [101, 102, 103, 104]  # training worlds (the benchmark world is cfg
 train_stride: 5              # every 5th sweep (0.5 s) ...
 train_per_sequence: 40       # ... at most 40 per sequence: 4 worlds x 7 sequences x 40 = 1120 frames
 checkpoint_every: 250
+# Point-level augmentation of training scans cached as points (segmentation/augment.py, pointdata.py;
+# an image cache is not augmented). [low, high] ranges are drawn uniformly per scan. Purpose: nets that
+# cannot take the simulator's shortcuts (its reflectivity, its exact laser rows, its few car models).
+augment:
+  enabled: true
+  resize_probability: 0.5          # per movable object ...
+  resize_scale: [0.85, 1.2]        # ... scaled about its bottom centre (KITTI car lengths 3.2-5.3 m)
+  sensor_height_m: [-0.15, 0.15]   # sensor mount height offset
+  pitch_deg: [-2.0, 2.0]
+  roll_deg: [-2.0, 2.0]
+  range_noise_m: [0.0, 0.03]       # extra 1-sigma range noise on top of the simulator's 2 cm
+  drop_points: [0.0, 0.3]          # share of returns dropped at random
+  drop_beams_probability: 0.3      # then 1..drop_beams_max whole lasers dropped
+  drop_beams_max: 8
+  fov_crop_probability: 0.4        # KITTI object scans: the front camera's frustum only
+  fov_half_deg: [38.0, 50.0]       # the real crop: +-41 deg
+  fov_center_deg: [-180.0, 180.0]
+  fov_min_elevation_deg: [-17.0, -13.0]  # the real crop: elevation >= about -15 deg (camera's lower edge)
+  reflectivity_zero_probability: 0.35    # a whole scan without reflectivity
+  reflectivity_scale: [0.5, 1.5]
+  reflectivity_offset: [-0.1, 0.1]
+  reflectivity_noise: [0.0, 0.1]   # 1-sigma
+  reflectivity_zero_share: [0.0, 0.2]    # returns with reflectivity 0 (real KITTI frames: 6-15 %)
+  ringless_probability: 0.5        # rows from elevation, as for a KITTI .bin without rings
 seed: 7
 device: auto                 # cuda when present, else cpu
 # torch threads for training and for serial inference (parallel_views: false): 1. On the shared 2-core

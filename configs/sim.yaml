@@ -1,6 +1,7 @@
 # Parking-lot simulator (slam_movable/sim, docs/simulator.md). Sensor constants: configs/sensor.yaml.
 # Lengths m, speeds m/s, times s, angles deg.
 seed: 2019                 # benchmark seed; training worlds use other seeds
+profile: default           # default (the benchmark's simulator) | kitti (calibrated to real KITTI, opt-in)
 frames: null               # cap on frames per sequence (null: the counts below)
 origin:                    # geodetic origin of the ENU world frame, near Kronach (paper Sec. IV-A)
   lat0: 50.2412

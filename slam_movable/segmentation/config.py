@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Literal
 
 from slam_movable.config import Strict
+from slam_movable.segmentation.augment import AugmentConfig
 
 
 class SegmentationConfig(Strict):
@@ -37,6 +38,7 @@ class SegmentationConfig(Strict):
     train_stride: int  # every k-th sweep of each sequence ...
     train_per_sequence: int  # ... at most this many per sequence, spread along the route
     checkpoint_every: int
+    augment: AugmentConfig  # point-level training augmentation (segmentation/augment.py)
     seed: int
     device: Literal["auto", "cpu", "cuda"]
     num_threads: int  # torch threads for training and inference

@@ -5,6 +5,8 @@ precision, recall and latency (the figures ``slam-movable eval-seg`` prints).
   p(movable); targets = the ground-truth mask projected into the view; empty pixels ignored).
 * ``fused_iou``, ``precision``, ``recall``: over the 3D points, the filter's removed mask against the
   ground-truth movable mask (labels, else boxes), summed over all evaluated frames.
+* ``fv_static_fp`` / ``bev_static_fp``: share of the static (scored) 3D points a view sees that it
+  calls movable (p >= 0.5): the false alarms each net would feed the fusion.
 * ``ms_per_frame``: mean wall time of the whole filter (projections, both nets, fusion) per frame;
   the first frame (warm-up) is excluded when there are more than one.
 
@@ -35,6 +37,7 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
     fv_c = np.zeros(3, dtype=np.int64)
     bev_c = np.zeros(3, dtype=np.int64)
     pt_c = np.zeros(3, dtype=np.int64)
+    fp_c = np.zeros(4, dtype=np.int64)  # fv: static seen, called movable; bev: the same
     times: list[float] = []
     stages: dict[str, list[float]] = {}
     n_points = 0
@@ -56,6 +59,11 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
         bev_map[bevp.index[ok_b]] = res.p_bev[ok_b]
         fv_c += iou_counts(fv_map.reshape(fvp.image.shape[1:]), view_target(fvp, gt, keep))
         bev_c += iou_counts(bev_map.reshape(bevp.image.shape[1:]), view_target(bevp, gt, keep))
+        static = keep & ~gt
+        for j, p in enumerate((res.p_fv, res.p_bev)):
+            seen = static & np.isfinite(p)
+            fp_c[2 * j] += int(seen.sum())
+            fp_c[2 * j + 1] += int((p[seen] >= 0.5).sum())
         rem, gt_k = res.removed[keep], gt[keep]
         pt_c += np.array([(rem & gt_k).sum(), (rem & ~gt_k).sum(), (~rem & gt_k).sum()], dtype=np.int64)
         n_points += len(frame)
@@ -69,6 +77,8 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
         "fused_iou": iou_of(pt_c),
         "precision": tp / (tp + fp) if tp + fp else float("nan"),
         "recall": tp / (tp + fn) if tp + fn else float("nan"),
+        "fv_static_fp": fp_c[1] / fp_c[0] if fp_c[0] else float("nan"),
+        "bev_static_fp": fp_c[3] / fp_c[2] if fp_c[2] else float("nan"),
         "ms_per_frame": float(np.mean(timed)) if timed else float("nan"),
         "ms_stages": {k: float(np.mean(v[1:] if len(v) > 1 else v)) for k, v in stages.items()},
         "movable_points": tp + fn,

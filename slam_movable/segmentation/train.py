@@ -75,14 +75,15 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
                iterations: int | None = None, resume: bool = False, device: str | None = None,
                progress: bool = True, log: Callable[[str], None] = print,
                val_frames: int = 60, val_every: int | None = None, init: Path | str | None = None,
-               lr0: float | None = None) -> dict[str, Any]:
+               lr0: float | None = None, snapshot_every: int | None = None) -> dict[str, Any]:
     """Train the ``view`` ("fv" / "bev") net on a cache (see :mod:`.data`); write the best weights to
     ``out`` and return the training metadata (also stored in the weights file). Validation runs every
     ``val_every`` iterations (default: once per epoch) on at most ``val_frames`` validation frames.
 
     ``init`` warm-starts from a weights file of the same architecture (a second training phase: fresh
     Adam, the halving schedule restarted at ``lr0`` and scaled to ``iterations``); its training
-    history is kept in the metadata under ``init``."""
+    history is kept in the metadata under ``init``. ``snapshot_every`` also keeps the weights of every
+    that many iterations as ``OUT_itNNNNNN.pt`` (so that any of them can be evaluated later)."""
     if view not in ("fv", "bev"):
         raise ConfigError(f"unknown view '{view}' (choose fv or bev)")
     seg = cfg.segmentation
@@ -90,7 +91,10 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
     iterations = iterations or (seg.fv_iterations if view == "fv" else seg.bev_iterations)
     out = Path(out)
     ckpt_path = out.with_name(out.name + ".ckpt")
-    data = CachedSet.open(cache_dir, view)
+    from slam_movable.segmentation.pointdata import PointSet, is_point_cache
+
+    data = (PointSet.open(cache_dir, view, cfg) if is_point_cache(cache_dir)
+            else CachedSet.open(cache_dir, view))
     if len(data.train_idx) == 0:
         raise ConfigError(f"{cache_dir}: the training split holds no frames")
     torch.manual_seed(seg.seed)
@@ -181,6 +185,9 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
             save_ckpt(done)
         elif done % cfg.segmentation.checkpoint_every == 0:
             save_ckpt(done)
+        if snapshot_every and done % snapshot_every == 0:
+            save_checkpoint(out.with_name(f"{out.stem}_it{done:06d}.pt"), view, net, data.grid,
+                            {**meta, "iteration": done, "loss": running})
     meta.update({"history": history, "train_time_s": elapsed0 + time.perf_counter() - t0,
                  "final_loss": running})
     # Rewrite the best weights with the complete history.

@@ -131,6 +131,9 @@ class SimConfig(Strict):
     """The simulator's section, ``cfg.sim``."""
 
     seed: int  # the benchmark seed: the benchmark world and its 7 sequences (never used for training)
+    # "default": the simulator the benchmark world and the documented figures were made with;
+    # "kitti": calibrated against real KITTI HDL-64E statistics (docs/simulator.md), opt-in.
+    profile: Literal["default", "kitti"] = "default"
     frames: int | None = None  # cap on frames per sequence (None: each sequence's own count)
     origin: OriginSim
     world: WorldSim

@@ -1,0 +1,219 @@
+"""Point-level training augmentation that closes the shortcuts a simulator offers (docs/segmentation.md,
+"Training that cannot take the reflectivity shortcut"). Every knob is in ``configs/segmentation.yaml``
+under ``augment`` (:class:`AugmentConfig`); ranges are ``[low, high]`` drawn uniformly per scan.
+
+Applied in this order to one scan (points in the sensor frame, laser rings, per-point object ids):
+
+1. **field-of-view crop**, with ``fov_crop_probability``: only the points within ``fov_half_deg`` of
+   an azimuth drawn from ``fov_center_deg`` and above ``fov_min_elevation_deg`` (the KITTI object
+   scans are cropped to the front camera's frustum: about +-41 deg, elevation >= about -15 deg);
+   first, so that the rest works on fewer points;
+2. **resized objects**: each movable object, with ``resize_probability``, scaled by ``resize_scale``
+   about its bottom centre (sizes spread as in real traffic, not the simulator's few models);
+3. **sensor pose**: height offset ``sensor_height_m``, pitch ``pitch_deg`` and roll ``roll_deg`` (a
+   different mount or a loaded car);
+4. **range noise**: extra Gaussian noise along the ray, sigma from ``range_noise_m``;
+5. **dropped points** (a share from ``drop_points``) and, with ``drop_beams_probability``, up to
+   ``drop_beams_max`` whole lasers (dead or dim beams);
+6. **reflectivity**: with ``reflectivity_zero_probability`` none at all (every return 0); else
+   ``clip(r * scale + offset + N(0, sigma))`` and a share ``reflectivity_zero_share`` of returns set to
+   0 (real HDL-64E scans hold 6-15 % zero returns);
+7. **rings dropped** with ``ringless_probability``: the rows then come from the elevation (nearest
+   laser of the table), as for a KITTI ``.bin`` that carries no ring field.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import field_validator
+
+from slam_movable.config import Strict
+
+
+class AugmentConfig(Strict):
+    enabled: bool
+    resize_probability: float
+    resize_scale: tuple[float, float]
+    sensor_height_m: tuple[float, float]
+    pitch_deg: tuple[float, float]
+    roll_deg: tuple[float, float]
+    range_noise_m: tuple[float, float]
+    drop_points: tuple[float, float]
+    drop_beams_probability: float
+    drop_beams_max: int
+    fov_crop_probability: float
+    fov_half_deg: tuple[float, float]
+    fov_center_deg: tuple[float, float]
+    fov_min_elevation_deg: tuple[float, float]
+    reflectivity_zero_probability: float
+    reflectivity_scale: tuple[float, float]
+    reflectivity_offset: tuple[float, float]
+    reflectivity_noise: tuple[float, float]
+    reflectivity_zero_share: tuple[float, float]
+    ringless_probability: float
+
+    @field_validator("resize_probability", "drop_beams_probability", "fov_crop_probability",
+                     "reflectivity_zero_probability", "ringless_probability")
+    @classmethod
+    def _probability(cls, v: float) -> float:
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"a probability must lie in [0, 1], got {v}")
+        return v
+
+    @field_validator("resize_scale", "sensor_height_m", "pitch_deg", "roll_deg", "range_noise_m",
+                     "drop_points", "fov_half_deg", "fov_center_deg", "fov_min_elevation_deg",
+                     "reflectivity_scale", "reflectivity_offset", "reflectivity_noise",
+                     "reflectivity_zero_share")
+    @classmethod
+    def _range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if v[0] > v[1]:
+            raise ValueError(f"a range must be [low, high] with low <= high, got {list(v)}")
+        return v
+
+
+@dataclass
+class PointScan:
+    """One training scan: ``points`` (N, 4) float32 x, y, z, reflectivity (sensor frame); ``rings``
+    (N,) int64 or None; ``obj`` (N,) int32: -1 static, -2 left out of the targets, >= 0 the id of the
+    movable object the point belongs to; ``ringless``: project with rows from the elevation (the rings
+    are kept as the fallback for a scan whose elevations do not fit the laser table)."""
+
+    points: np.ndarray
+    rings: np.ndarray | None
+    obj: np.ndarray
+    ringless: bool = False
+
+    @property
+    def movable(self) -> np.ndarray:
+        return self.obj >= 0
+
+    def select(self, keep: np.ndarray) -> PointScan:
+        return PointScan(self.points[keep], None if self.rings is None else self.rings[keep], self.obj[keep],
+                         self.ringless)
+
+
+def _u(rng: np.random.Generator, r: tuple[float, float]) -> float:
+    return float(r[0]) if r[0] == r[1] else float(rng.uniform(r[0], r[1]))
+
+
+def resize_objects(scan: PointScan, rng: np.random.Generator, probability: float,
+                   scale: tuple[float, float]) -> PointScan:
+    """Scale each movable object (with ``probability``) about its bottom centre (vectorised: one pass)."""
+    mov = np.flatnonzero(scan.obj >= 0)
+    if not len(mov) or probability <= 0:
+        return scan
+    ids, inv = np.unique(scan.obj[mov], return_inverse=True)
+    s = np.where(rng.random(len(ids)) < probability, rng.uniform(scale[0], scale[1], len(ids)), 1.0)
+    pts = scan.points.copy()
+    xyz = pts[mov, :3].astype(np.float64)
+    n = np.bincount(inv, minlength=len(ids))
+    base = np.empty((len(ids), 3))
+    base[:, 0] = np.bincount(inv, xyz[:, 0], len(ids)) / n
+    base[:, 1] = np.bincount(inv, xyz[:, 1], len(ids)) / n
+    base[:, 2] = np.inf
+    np.minimum.at(base[:, 2], inv, xyz[:, 2])
+    pts[mov, :3] = ((xyz - base[inv]) * s[inv, None] + base[inv]).astype(np.float32)
+    return PointScan(pts, scan.rings, scan.obj, scan.ringless)
+
+
+def tilt_and_lift(scan: PointScan, dz: float, pitch_deg: float, roll_deg: float) -> PointScan:
+    """Points seen from a sensor ``dz`` higher, pitched and rolled (rings unchanged: a laser keeps its
+    index when the head tilts)."""
+    p, r = np.radians(pitch_deg), np.radians(roll_deg)
+    Ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    Rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    R = (Ry @ Rx).astype(np.float32)
+    pts = scan.points.copy()
+    x, y, z = scan.points[:, 0], scan.points[:, 1], scan.points[:, 2]  # column ops: a strided matmul is slow
+    for i in range(3):
+        pts[:, i] = R[i, 0] * x + R[i, 1] * y + R[i, 2] * z
+    pts[:, 2] -= np.float32(dz)
+    return PointScan(pts, scan.rings, scan.obj, scan.ringless)
+
+
+def range_noise(scan: PointScan, rng: np.random.Generator, sigma: float) -> PointScan:
+    """Extra Gaussian noise of ``sigma`` metres along each point's ray."""
+    if sigma <= 0:
+        return scan
+    pts = scan.points.copy()
+    rng_m = np.sqrt(pts[:, 0] ** 2 + pts[:, 1] ** 2 + pts[:, 2] ** 2)
+    noise = rng.standard_normal(len(pts)).astype(np.float32) * np.float32(sigma)
+    factor = 1.0 + noise / np.maximum(rng_m, 1e-3)
+    pts[:, :3] *= factor[:, None]
+    return PointScan(pts, scan.rings, scan.obj, scan.ringless)
+
+
+def drop(scan: PointScan, rng: np.random.Generator, share: float, beams: int, n_beams: int) -> PointScan:
+    """Drop a random ``share`` of the points and ``beams`` whole lasers (of ``n_beams``)."""
+    keep = rng.random(len(scan.points)) >= share
+    if beams > 0:
+        if scan.rings is None:
+            raise ValueError("dropping beams needs rings")
+        dead = rng.choice(n_beams, size=min(beams, n_beams), replace=False)
+        keep &= ~np.isin(scan.rings, dead)
+    return scan.select(keep)
+
+
+def fov_crop(scan: PointScan, center_deg: float, half_deg: float, min_elevation_deg: float) -> PointScan:
+    """Keep the points within ``half_deg`` of azimuth ``center_deg`` and above ``min_elevation_deg``."""
+    x, y, z = scan.points[:, 0], scan.points[:, 1], scan.points[:, 2]
+    az = np.degrees(np.arctan2(y, x))
+    diff = (az - center_deg + 180.0) % 360.0 - 180.0
+    elev = np.degrees(np.arctan2(z, np.hypot(x, y)))
+    return scan.select((np.abs(diff) <= half_deg) & (elev >= min_elevation_deg))
+
+
+def reflectivity(scan: PointScan, rng: np.random.Generator, zero: bool, scale: float, offset: float,
+                 sigma: float, zero_share: float) -> PointScan:
+    """No reflectivity at all (``zero``), or ``clip(r * scale + offset + N(0, sigma))`` with a share
+    ``zero_share`` of the returns set to 0."""
+    pts = scan.points.copy()
+    if zero:
+        pts[:, 3] = 0.0
+        return PointScan(pts, scan.rings, scan.obj, scan.ringless)
+    r = pts[:, 3] * np.float32(scale) + np.float32(offset)
+    if sigma > 0:
+        r += rng.standard_normal(len(r)).astype(np.float32) * np.float32(sigma)
+    if zero_share > 0:
+        r[rng.random(len(r)) < zero_share] = 0.0
+    pts[:, 3] = np.clip(r, 0.0, 1.0)
+    return PointScan(pts, scan.rings, scan.obj, scan.ringless)
+
+
+def augment(scan: PointScan, cfg: AugmentConfig, rng: np.random.Generator, n_beams: int,
+            select: Callable[[PointScan], np.ndarray] | None = None) -> PointScan:
+    """The whole chain of the module docstring, drawn from ``cfg`` with ``rng``. ``select`` (optional)
+    picks the points to keep after the field-of-view crop (a training crop's window: the rest of the
+    chain then works on those only)."""
+    if not cfg.enabled:
+        return scan if select is None else scan.select(select(scan))
+    if rng.random() < cfg.fov_crop_probability:
+        scan = fov_crop(scan, _u(rng, cfg.fov_center_deg), _u(rng, cfg.fov_half_deg),
+                        _u(rng, cfg.fov_min_elevation_deg))
+    if select is not None:
+        scan = scan.select(select(scan))
+    scan = resize_objects(scan, rng, cfg.resize_probability, cfg.resize_scale)
+    scan = tilt_and_lift(scan, _u(rng, cfg.sensor_height_m), _u(rng, cfg.pitch_deg), _u(rng, cfg.roll_deg))
+    scan = range_noise(scan, rng, _u(rng, cfg.range_noise_m))
+    dead = cfg.drop_beams_max > 0 and scan.rings is not None and rng.random() < cfg.drop_beams_probability
+    beams = int(rng.integers(1, cfg.drop_beams_max + 1)) if dead else 0
+    scan = drop(scan, rng, _u(rng, cfg.drop_points), beams, n_beams)
+    scan = reflectivity(scan, rng, rng.random() < cfg.reflectivity_zero_probability,
+                        _u(rng, cfg.reflectivity_scale), _u(rng, cfg.reflectivity_offset),
+                        _u(rng, cfg.reflectivity_noise), _u(rng, cfg.reflectivity_zero_share))
+    if rng.random() < cfg.ringless_probability:
+        scan = PointScan(scan.points, scan.rings, scan.obj, ringless=True)
+    return scan
+
+
+def real_like(scan: PointScan, cfg: AugmentConfig) -> PointScan:
+    """The fixed 'looks like a KITTI object scan' variant used for validation: no reflectivity, no
+    rings, cropped to the forward camera frustum (the middle of each configured range)."""
+    mid = lambda r: 0.5 * (r[0] + r[1])  # noqa: E731
+    scan = fov_crop(scan, 0.0, mid(cfg.fov_half_deg), mid(cfg.fov_min_elevation_deg))
+    pts = scan.points.copy()
+    pts[:, 3] = 0.0
+    return PointScan(pts, scan.rings, scan.obj, ringless=True)

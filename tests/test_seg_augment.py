@@ -1,0 +1,171 @@
+"""Point-level training augmentation (segmentation/augment.py) and the point cache that feeds it
+(segmentation/pointdata.py): each step does what it says, on scans built here."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slam_movable.config import default_config
+from slam_movable.errors import ConfigError
+from slam_movable.segmentation import augment as A
+from slam_movable.segmentation.pointdata import PointSet, cache_point_frames
+from slam_movable.segmentation.projection import FrontViewGrid
+from slam_movable.segmentation.toy import toy_parking_frame
+
+
+def toy_scan(seed: int = 0) -> A.PointScan:
+    """A ring-structured scan: 64 lasers x 720 columns hitting a ground plane and walls, and two
+    'objects' (ids 0 and 1): points in two boxes."""
+    rng = np.random.default_rng(seed)
+    n = 5000
+    xyz = np.c_[rng.uniform(-30, 30, n), rng.uniform(-30, 30, n), rng.uniform(-1.7, 1.0, n)]
+    obj = np.full(n, -1, np.int32)
+    car = np.c_[rng.uniform(8, 12, 400), rng.uniform(1, 3, 400), rng.uniform(-1.7, -0.2, 400)]
+    ped = np.c_[rng.uniform(-6.2, -5.8, 100), rng.uniform(-0.2, 0.2, 100), rng.uniform(-1.7, 0.1, 100)]
+    xyz = np.r_[xyz, car, ped]
+    obj = np.r_[obj, np.zeros(400, np.int32), np.ones(100, np.int32)]
+    refl = rng.uniform(0.1, 0.9, len(xyz))
+    rings = rng.integers(0, 64, len(xyz))
+    return A.PointScan(np.c_[xyz, refl].astype(np.float32), rings, obj)
+
+
+def aug_cfg(**kw):
+    """The configured augmentation with everything off except ``kw``."""
+    base = default_config().segmentation.augment
+    off = {"resize_probability": 0.0, "sensor_height_m": (0.0, 0.0), "pitch_deg": (0.0, 0.0),
+           "roll_deg": (0.0, 0.0), "range_noise_m": (0.0, 0.0), "drop_points": (0.0, 0.0),
+           "drop_beams_probability": 0.0, "fov_crop_probability": 0.0, "reflectivity_zero_probability": 0.0,
+           "reflectivity_scale": (1.0, 1.0), "reflectivity_offset": (0.0, 0.0), "reflectivity_noise": (0.0, 0.0),
+           "reflectivity_zero_share": (0.0, 0.0), "ringless_probability": 0.0}
+    return base.model_copy(update={**off, **kw})
+
+
+def test_everything_off_is_the_identity() -> None:
+    s = toy_scan()
+    out = A.augment(s, aug_cfg(), np.random.default_rng(1), 64)
+    assert np.array_equal(out.points, s.points) and np.array_equal(out.obj, s.obj) and not out.ringless
+
+
+def test_reflectivity_zeroed_scaled_and_zero_share() -> None:
+    s = toy_scan()
+    rng = np.random.default_rng(2)
+    z = A.augment(s, aug_cfg(reflectivity_zero_probability=1.0), rng, 64)
+    assert (z.points[:, 3] == 0).all() and np.array_equal(z.points[:, :3], s.points[:, :3])
+    h = A.reflectivity(s, rng, False, 0.5, 0.0, 0.0, 0.0)
+    assert np.allclose(h.points[:, 3], 0.5 * s.points[:, 3])
+    zs = A.reflectivity(s, rng, False, 1.0, 0.0, 0.0, 0.3)
+    assert 0.25 < (zs.points[:, 3] == 0).mean() < 0.35
+    clipped = A.reflectivity(s, rng, False, 1.0, 0.5, 0.0, 0.0)
+    assert clipped.points[:, 3].max() <= 1.0 and (clipped.points[:, 3] == 1.0).any()
+
+
+def test_dropped_points_and_beams() -> None:
+    s = toy_scan()
+    out = A.drop(s, np.random.default_rng(3), 0.3, 5, 64)
+    assert len(np.unique(out.rings)) == 59
+    kept_share = len(out.points) / len(s.points)
+    assert 0.7 * 59 / 64 - 0.05 < kept_share < 0.7 * 59 / 64 + 0.05
+    # what survives is unchanged, objects keep their ids
+    assert set(np.unique(out.obj)) <= {-1, 0, 1}
+
+
+def test_sensor_pose_and_range_noise() -> None:
+    s = toy_scan()
+    lifted = A.tilt_and_lift(s, 0.2, 0.0, 0.0)
+    assert np.allclose(lifted.points[:, 2], s.points[:, 2] - 0.2, atol=1e-5)
+    pitched = A.tilt_and_lift(s, 0.0, 3.0, 0.0)
+    r0 = np.linalg.norm(s.points[:, :3], axis=1)
+    assert np.allclose(np.linalg.norm(pitched.points[:, :3], axis=1), r0, rtol=1e-5)  # a rotation
+    far = s.points[:, 0] > 5
+    # pitching the head down (+y rotation) raises what lies ahead in the sensor frame... by sin(3 deg) x
+    dz = pitched.points[far, 2] - s.points[far, 2]
+    expect = -np.sin(np.radians(3.0)) * s.points[far, 0] + (np.cos(np.radians(3.0)) - 1) * s.points[far, 2]
+    assert np.allclose(dz, expect, atol=1e-4)
+    noisy = A.range_noise(s, np.random.default_rng(4), 0.05)
+    r1 = np.linalg.norm(noisy.points[:, :3], axis=1)
+    assert 0.04 < np.std(r1 - r0) < 0.06
+    # along the ray: the direction is unchanged
+    u0 = s.points[:, :3] / r0[:, None]
+    u1 = noisy.points[:, :3] / r1[:, None]
+    assert np.allclose(u0, u1, atol=1e-4)
+
+
+def test_fov_crop_keeps_the_frustum() -> None:
+    s = toy_scan()
+    out = A.fov_crop(s, 0.0, 41.0, -15.0)
+    az = np.degrees(np.arctan2(out.points[:, 1], out.points[:, 0]))
+    el = np.degrees(np.arctan2(out.points[:, 2], np.hypot(out.points[:, 0], out.points[:, 1])))
+    assert (np.abs(az) <= 41.0).all() and (el >= -15.0).all()
+    az_all = np.degrees(np.arctan2(s.points[:, 1], s.points[:, 0]))
+    el_all = np.degrees(np.arctan2(s.points[:, 2], np.hypot(s.points[:, 0], s.points[:, 1])))
+    assert len(out.points) == int(((np.abs(az_all) <= 41.0) & (el_all >= -15.0)).sum())
+    back = A.fov_crop(s, 180.0, 30.0, -90.0)  # wraps around +-180
+    az_b = np.degrees(np.arctan2(back.points[:, 1], back.points[:, 0]))
+    assert (np.abs(az_b) >= 150.0).all() and len(back.points) > 0
+
+
+def test_resized_objects_keep_their_bottom_and_scale() -> None:
+    s = toy_scan()
+    out = A.resize_objects(s, np.random.default_rng(5), 1.0, (1.2, 1.2))
+    for k in (0, 1):
+        m = s.obj == k
+        a, b = s.points[m, :3], out.points[m, :3]
+        assert np.isclose(b[:, 2].min(), a[:, 2].min(), atol=1e-5)  # stands on the same ground
+        assert np.isclose(np.ptp(b[:, 0]), 1.2 * np.ptp(a[:, 0]), rtol=1e-4)
+        assert np.isclose(np.ptp(b[:, 2]), 1.2 * np.ptp(a[:, 2]), rtol=1e-4)
+    assert np.array_equal(out.points[s.obj == -1], s.points[s.obj == -1])  # static points untouched
+
+
+def test_ranges_and_probabilities_are_validated() -> None:
+    base = default_config().segmentation.augment
+    with pytest.raises(ValueError, match="probability"):
+        type(base).model_validate({**base.model_dump(), "ringless_probability": 1.5})
+    with pytest.raises(ValueError, match="low <= high"):
+        type(base).model_validate({**base.model_dump(), "pitch_deg": [2.0, -2.0]})
+
+
+def test_point_cache_batches_without_reflectivity_and_rings(tmp_path: Path) -> None:
+    """Batches from a point cache: augmented crops of the right shape whose reflectivity is all 0 when
+    the config says so, and whose rows come from the elevation when the rings are dropped."""
+    cfg = default_config()
+    e, cols, h = cfg.sensor.elevations_deg, cfg.sensor.columns, cfg.sensor.mount_height_m
+    frames = [toy_parking_frame(e, cols, h, seed=s, index=s) for s in range(3)]
+    cache_point_frames(((f, {"k": k}, "val" if k == 2 else "train") for k, f in enumerate(frames)), cfg,
+                       tmp_path / "pc", progress=False, total=3)
+    zero = cfg.replace("segmentation", augment=aug_cfg(reflectivity_zero_probability=1.0,
+                                                      ringless_probability=1.0).model_dump())
+    fv = PointSet.open(tmp_path / "pc", "fv", zero)
+    assert len(fv.train_idx) == 2 and fv.images.shape[0] == 2  # one val frame: plain + real-like
+    assert (fv.images[1, 1] == 0).all() and (fv.images[0, 1] > 0).any()  # real-like: no reflectivity
+    x, y = fv.batch(np.random.default_rng(6), 16, (64, 256), 0.5)
+    assert x.shape == (16, 2, 64, 256) and y.shape == (16, 64, 256)
+    assert (x[:, 1] == 0).all() and (y == 1).any() and (y == 0).any()
+    # rows from the elevation: the same as projecting the frame without its rings
+    scan = fv.scan(0)
+    proj, _ = fv.project(A.PointScan(scan.points, scan.rings, scan.obj, ringless=True))
+    frame = frames[0]
+    ref = FrontViewGrid.from_config(cfg).project(type(frame)(0, 0.0, frame.points, source="no rings"))
+    assert np.array_equal(proj.index, ref.index)
+    bev = PointSet.open(tmp_path / "pc", "bev", zero)
+    xb, yb = bev.batch(np.random.default_rng(7), 3, (160, 160), 0.5)
+    assert xb.shape == (3, 6, 160, 160) and (xb[:, 2] == 0).all() and (yb >= 0).any()
+
+
+def test_training_runs_on_a_point_cache(tmp_path: Path) -> None:
+    from slam_movable.segmentation.train import train_view
+
+    cfg = default_config()
+    e, cols, h = cfg.sensor.elevations_deg, cfg.sensor.columns, cfg.sensor.mount_height_m
+    frames = [toy_parking_frame(e, cols, h, seed=s, index=s) for s in range(3)]
+    cache_point_frames(((f, {"k": k}, "val" if k == 2 else "train") for k, f in enumerate(frames)), cfg,
+                       tmp_path / "pc", progress=False, total=3)
+    small = cfg.replace("segmentation", fv_channels=(4, 4, 4))
+    meta = train_view(small, "fv", tmp_path / "pc", tmp_path / "fv.pt", iterations=4, progress=False,
+                      log=lambda s: None, val_every=2, snapshot_every=2)
+    assert (tmp_path / "fv.pt").is_file() and (tmp_path / "fv_it000004.pt").is_file()
+    assert len(meta["history"]) == 2 and np.isfinite(meta["history"][-1]["val_iou"])
+    with pytest.raises(ConfigError):
+        train_view(small, "xx", tmp_path / "pc", tmp_path / "x.pt", iterations=1, progress=False)
