@@ -39,7 +39,8 @@ def aug_cfg(**kw):
            "roll_deg": (0.0, 0.0), "range_noise_m": (0.0, 0.0), "drop_points": (0.0, 0.0),
            "drop_beams_probability": 0.0, "fov_crop_probability": 0.0, "reflectivity_zero_probability": 0.0,
            "reflectivity_scale": (1.0, 1.0), "reflectivity_offset": (0.0, 0.0),
-           "reflectivity_noise": (0.0, 0.0), "reflectivity_zero_share": (0.0, 0.0), "ringless_probability": 0.0}
+           "reflectivity_noise": (0.0, 0.0), "reflectivity_zero_share": (0.0, 0.0),
+           "ringless_probability": 0.0}
     return base.model_copy(update={**off, **kw})
 
 
