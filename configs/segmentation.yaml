@@ -57,7 +57,7 @@ augment:
   drop_points: [0.0, 0.3]          # share of returns dropped at random
   drop_beams_probability: 0.3      # then 1..drop_beams_max whole lasers dropped
   drop_beams_max: 8
-  fov_crop_probability: 0.4        # KITTI object scans: the front camera's frustum only
+  fov_crop_probability: 0.5        # KITTI object scans: the front camera's frustum only
   fov_half_deg: [38.0, 50.0]       # the real crop: +-41 deg
   fov_center_deg: [-180.0, 180.0]
   fov_min_elevation_deg: [-17.0, -13.0]  # the real crop: elevation >= about -15 deg (camera's lower edge)
@@ -66,6 +66,10 @@ augment:
   reflectivity_offset: [-0.1, 0.1]
   reflectivity_noise: [0.0, 0.1]   # 1-sigma
   reflectivity_zero_share: [0.0, 0.2]    # returns with reflectivity 0 (real KITTI frames: 6-15 %)
+  # Movable points only, on top: simulated cars are brighter than the rest (median 0.12 vs 0.10), real
+  # KITTI cars darker (0.14 vs 0.29, 45 % zero returns; docs/simulator.md, kitti-object-dev).
+  reflectivity_movable_factor: [0.3, 1.5]
+  reflectivity_movable_zero_share: [0.0, 0.5]
   ringless_probability: 0.5        # rows from elevation, as for a KITTI .bin without rings
 seed: 7
 device: auto                 # cuda when present, else cpu

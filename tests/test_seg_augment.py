@@ -40,6 +40,7 @@ def aug_cfg(**kw):
            "drop_beams_probability": 0.0, "fov_crop_probability": 0.0, "reflectivity_zero_probability": 0.0,
            "reflectivity_scale": (1.0, 1.0), "reflectivity_offset": (0.0, 0.0),
            "reflectivity_noise": (0.0, 0.0), "reflectivity_zero_share": (0.0, 0.0),
+           "reflectivity_movable_factor": (1.0, 1.0), "reflectivity_movable_zero_share": (0.0, 0.0),
            "ringless_probability": 0.0}
     return base.model_copy(update={**off, **kw})
 
@@ -59,6 +60,12 @@ def test_reflectivity_zeroed_scaled_and_zero_share() -> None:
     assert np.allclose(h.points[:, 3], 0.5 * s.points[:, 3])
     zs = A.reflectivity(s, rng, False, 1.0, 0.0, 0.0, 0.3)
     assert 0.25 < (zs.points[:, 3] == 0).mean() < 0.35
+    mf = A.reflectivity(s, rng, False, 1.0, 0.0, 0.0, 0.0, movable_factor=0.5, movable_zero_share=0.4)
+    mov = s.obj >= 0
+    assert np.array_equal(mf.points[~mov, 3], s.points[~mov, 3])
+    nz = mov & (mf.points[:, 3] > 0)
+    assert np.allclose(mf.points[nz, 3], 0.5 * s.points[nz, 3])
+    assert 0.3 < (mf.points[mov, 3] == 0).mean() < 0.5
     clipped = A.reflectivity(s, rng, False, 1.0, 0.5, 0.0, 0.0)
     assert clipped.points[:, 3].max() <= 1.0 and (clipped.points[:, 3] == 1.0).any()
 

@@ -17,7 +17,10 @@ Applied in this order to one scan (points in the sensor frame, laser rings, per-
    ``drop_beams_max`` whole lasers (dead or dim beams);
 6. **reflectivity**: with ``reflectivity_zero_probability`` none at all (every return 0); else
    ``clip(r * scale + offset + N(0, sigma))`` and a share ``reflectivity_zero_share`` of returns set to
-   0 (real HDL-64E scans hold 6-15 % zero returns);
+   0 (real HDL-64E scans hold 6-15 % zero returns); movable points get a further factor
+   ``reflectivity_movable_factor`` and zero share ``reflectivity_movable_zero_share``, so that "brighter
+   than the background" never marks a car (simulated cars are brighter than their ground, real KITTI
+   cars darker: median 0.14 with 45 % zero returns against 0.29 for static points);
 7. **rings dropped** with ``ringless_probability``: the rows then come from the elevation (nearest
    laser of the table), as for a KITTI ``.bin`` that carries no ring field.
 """
@@ -53,6 +56,8 @@ class AugmentConfig(Strict):
     reflectivity_offset: tuple[float, float]
     reflectivity_noise: tuple[float, float]
     reflectivity_zero_share: tuple[float, float]
+    reflectivity_movable_factor: tuple[float, float]
+    reflectivity_movable_zero_share: tuple[float, float]
     ringless_probability: float
 
     @field_validator("resize_probability", "drop_beams_probability", "fov_crop_probability",
@@ -66,7 +71,8 @@ class AugmentConfig(Strict):
     @field_validator("resize_scale", "sensor_height_m", "pitch_deg", "roll_deg", "range_noise_m",
                      "drop_points", "fov_half_deg", "fov_center_deg", "fov_min_elevation_deg",
                      "reflectivity_scale", "reflectivity_offset", "reflectivity_noise",
-                     "reflectivity_zero_share")
+                     "reflectivity_zero_share", "reflectivity_movable_factor",
+                     "reflectivity_movable_zero_share")
     @classmethod
     def _range(cls, v: tuple[float, float]) -> tuple[float, float]:
         if v[0] > v[1]:
@@ -167,18 +173,25 @@ def fov_crop(scan: PointScan, center_deg: float, half_deg: float, min_elevation_
 
 
 def reflectivity(scan: PointScan, rng: np.random.Generator, zero: bool, scale: float, offset: float,
-                 sigma: float, zero_share: float) -> PointScan:
+                 sigma: float, zero_share: float, movable_factor: float = 1.0,
+                 movable_zero_share: float = 0.0) -> PointScan:
     """No reflectivity at all (``zero``), or ``clip(r * scale + offset + N(0, sigma))`` with a share
-    ``zero_share`` of the returns set to 0."""
+    ``zero_share`` of the returns set to 0; movable points also scaled by ``movable_factor`` and a
+    further share ``movable_zero_share`` of them set to 0."""
     pts = scan.points.copy()
     if zero:
         pts[:, 3] = 0.0
         return PointScan(pts, scan.rings, scan.obj, scan.ringless)
     r = pts[:, 3] * np.float32(scale) + np.float32(offset)
+    mov = scan.obj >= 0
+    if movable_factor != 1.0:
+        r[mov] *= np.float32(movable_factor)
     if sigma > 0:
         r += rng.standard_normal(len(r)).astype(np.float32) * np.float32(sigma)
     if zero_share > 0:
         r[rng.random(len(r)) < zero_share] = 0.0
+    if movable_zero_share > 0:
+        r[mov & (rng.random(len(r)) < movable_zero_share)] = 0.0
     pts[:, 3] = np.clip(r, 0.0, 1.0)
     return PointScan(pts, scan.rings, scan.obj, scan.ringless)
 
@@ -203,7 +216,9 @@ def augment(scan: PointScan, cfg: AugmentConfig, rng: np.random.Generator, n_bea
     scan = drop(scan, rng, _u(rng, cfg.drop_points), beams, n_beams)
     scan = reflectivity(scan, rng, rng.random() < cfg.reflectivity_zero_probability,
                         _u(rng, cfg.reflectivity_scale), _u(rng, cfg.reflectivity_offset),
-                        _u(rng, cfg.reflectivity_noise), _u(rng, cfg.reflectivity_zero_share))
+                        _u(rng, cfg.reflectivity_noise), _u(rng, cfg.reflectivity_zero_share),
+                        _u(rng, cfg.reflectivity_movable_factor),
+                        _u(rng, cfg.reflectivity_movable_zero_share))
     if rng.random() < cfg.ringless_probability:
         scan = PointScan(scan.points, scan.rings, scan.obj, ringless=True)
     return scan
