@@ -64,6 +64,15 @@ lidar:
   reflectivity_noise: 0.03
   incidence_floor: 0.35
   box_margin_m: 0.05
+kitti:                     # profile "kitti" only (opt-in); matched to ../shared/real/kitti-object-dev, docs/simulator.md
+  ground_reflectivity: [2.13, 0.073]   # sim ground q25/q75 0.055/0.116 -> real 0.19/0.32 (median 0.27)
+  static_reflectivity: [1.1, 0.02]     # sim other static q25/median 0.17/0.26 -> real 0.18/0.30
+  movable_reflectivity: [0.9, 0.0]     # real movable nonzero returns a little darker than simulated
+  zero_share_near: 0.05                # real static zero returns: 8 % < 10 m, 5 % 10-20 m, ...
+  zero_share_range_m: 60.0             # ... 21 % 20-40 m, 70 % 40-80 m (sim: 1 % at every range)
+  zero_share_exponent: 3.0
+  zero_share_max: 0.9
+  movable_zero_share: [0.1, 0.8]       # per object; real movable points: 45 % zero returns
 gps:                       # serial-production car GPS (paper Sec. III-B: coarse start only)
   rate_hz: 1.0
   offset_s: 0.04

@@ -100,6 +100,24 @@ class LidarSim(Strict):
     box_margin_m: float  # boxes are the objects' mesh bounds grown by this
 
 
+class KittiProfileSim(Strict):
+    """Profile "kitti" only (``SimConfig.profile``): returns calibrated against the real KITTI HDL-64E
+    frames (docs/simulator.md, "Profile kitti"). Reflectivity r (after material x incidence + noise) of
+    each group becomes ``clip(scale * r + offset)``; then a share of returns is set to 0:
+    ``zero_share_near + (range / zero_share_range_m) ** zero_share_exponent`` (at most
+    ``zero_share_max``) for every point, and per movable object a share drawn once per object from
+    ``movable_zero_share`` (dark paint and glass)."""
+
+    ground_reflectivity: tuple[float, float]  # scale, offset: road, parking, markings, sidewalk, terrain
+    static_reflectivity: tuple[float, float]  # the rest of the static world
+    movable_reflectivity: tuple[float, float]  # vehicles, people, cyclists
+    zero_share_near: float
+    zero_share_range_m: float
+    zero_share_exponent: float
+    zero_share_max: float
+    movable_zero_share: tuple[float, float]
+
+
 class GpsSim(Strict):
     """Consumer GPS: white noise plus a slowly drifting bias (Gauss-Markov random walk), dropouts."""
 
@@ -141,6 +159,7 @@ class SimConfig(Strict):
     sequences: list[SequenceSim]
     route: RouteSim
     lidar: LidarSim
+    kitti: KittiProfileSim
     gps: GpsSim
     dgps: DgpsSim
     bench: BenchSim

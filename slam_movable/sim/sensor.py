@@ -77,9 +77,10 @@ class Scan:
 class Lidar:
     """Ray table and casting for ``cfg.sensor`` with the effects of ``cfg.sim.lidar``."""
 
-    def __init__(self, sensor_cfg, lidar_cfg) -> None:
+    def __init__(self, sensor_cfg, lidar_cfg, kitti_cfg=None) -> None:
         self.s = sensor_cfg
         self.c = lidar_cfg
+        self.kitti = kitti_cfg  # profile "kitti": calibrated reflectivity (None: the default simulator)
         el = np.radians(np.asarray(sensor_cfg.elevations_deg, np.float64))
         self.rows = len(el)
         self.cols = int(sensor_cfg.columns)
@@ -153,6 +154,8 @@ class Lidar:
         pts = np.empty((len(idx), 4), np.float32)
         np.multiply(self._dirs_flat[idx], rn[:, None], out=pts[:, :3])
         pts[:, 3] = ref
+        if self.kitti is not None:  # after every other draw: the profile changes reflectivity only
+            pts[:, 3] = kitti_reflectivity(ref, sem[idx], inst[idx], tv, rng, self.kitti)
         labels = (inst[idx] << 16) | sem[idx]
         world = np.zeros((0, 3))
         if keep_world:
@@ -211,6 +214,31 @@ class Lidar:
         normal[sel] = res["primitive_normals"].numpy()[closer]
         hit[sel] = True
         is_ground[sel] = False
+
+
+def kitti_reflectivity(ref: np.ndarray, sem: np.ndarray, inst: np.ndarray, rng_m: np.ndarray,
+                       rng: np.random.Generator, k) -> np.ndarray:
+    """Profile "kitti" (``cfg.sim.kitti``): per-group linear maps of the reflectivity and the zero
+    returns of the real HDL-64E (more with range, many on vehicles: dark paint and glass)."""
+    from slam_movable.sim.world import GROUND_SEM
+
+    out = np.empty_like(ref)
+    ground = np.isin(sem, GROUND_SEM)
+    movable = sk.is_movable(sem.astype(np.uint32))
+    other = ~ground & ~movable
+    for mask, (a, b) in ((ground, k.ground_reflectivity), (other, k.static_reflectivity),
+                         (movable, k.movable_reflectivity)):
+        out[mask] = ref[mask] * np.float32(a) + np.float32(b)
+    np.clip(out, 0.0, 1.0, out=out)
+    p_zero = np.minimum(k.zero_share_near + (rng_m / k.zero_share_range_m) ** k.zero_share_exponent,
+                        k.zero_share_max).astype(np.float32)
+    if movable.any():  # one share per object, the same in every frame (a property of its paint)
+        h = (inst[movable].astype(np.uint64) * np.uint64(2654435761)) % np.uint64(1 << 32)
+        lo, hi = k.movable_zero_share
+        p_obj = lo + (hi - lo) * h.astype(np.float64) / float(1 << 32)
+        p_zero[movable] = 1.0 - (1.0 - p_zero[movable]) * (1.0 - p_obj)
+    out[rng.random(len(out), dtype=np.float32) < p_zero] = 0.0
+    return out
 
 
 def moving_label(sem: np.ndarray) -> np.ndarray:
