@@ -3,6 +3,7 @@
     .venv/bin/python tools/bench_segmentation.py latency [--data DIR --sequence NN] [--weights DIR]
     .venv/bin/python tools/bench_segmentation.py grid --data DIR --sequence NN
     .venv/bin/python tools/bench_segmentation.py fusion --val-of /work/data/segtrain/cache --weights DIR
+    .venv/bin/python tools/bench_segmentation.py real [--weights DIR | --fv F --bev B] [--real DIR]
 
 ``latency``: per-stage milliseconds of the learned filter (projection, FV net, BEV net, fusion) on
 real scans (``--data``) or cast toy scenes; the two views run concurrently as in the config
@@ -17,6 +18,10 @@ movable), and the BEV net's forward time.
 tolerance, BEV inference extent ``--bev-ranges``) swept on the *validation* frames of a training
 cache (``--val-of``; re-cast from the simulator), never on the benchmark world: 3D IoU, precision
 and recall for each setting.
+``real``: the simulator-to-real figures (``segmentation/gap.py``): per view and fused, on the real
+KITTI object frames (``--real``, default ``../shared/real/kitti-object-dev`` beside the checkout;
+skipped with a note when absent), on ``--frames`` scans of sequence 03 (day 2) of the unseen world
+``--seed`` (default 555) as cast, and the same with reflectivity 0.
 """
 
 from __future__ import annotations
@@ -196,9 +201,29 @@ def bench_fusion(args, cfg) -> dict:
             "bev": str(bev_file), "rows": rows}
 
 
+def bench_real(args, cfg) -> dict:
+    from slam_movable.segmentation.gap import EVAL_SEED, default_real, evaluate_pair, print_table
+
+    real = args.real or default_real()
+    if real is None or not Path(real).is_dir():
+        where = real or "../shared/real/kitti-object-dev"
+        print(f"real KITTI frames not found ({where}): real figures skipped")
+        real = None
+    fv, bev = args.fv, args.bev
+    if fv is None and args.weights:
+        wdir = Path(args.weights)
+        fv, bev = wdir / cfg.segmentation.fv_weights, wdir / cfg.segmentation.bev_weights
+    res = evaluate_pair(cfg, fv, bev, Path(real) if real else None,
+                        EVAL_SEED if args.seed is None else args.seed, args.frames)
+    res["utc"] = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())
+    print_table(res)
+    return res
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["latency", "grid", "fusion"])
+    ap.add_argument("what", choices=["latency", "grid", "fusion", "real"])
+    ap.add_argument("--real", type=Path, default=None, help="real: KITTI object folder")
     ap.add_argument("--val-of", type=Path, default=Path("/work/data/segtrain/cache"))
     ap.add_argument("--candidates", type=float, nargs="+", default=[0.1, 0.15, 0.2, 0.22, 0.25])
     ap.add_argument("--paper-rule", action="store_true",
@@ -223,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = default_config()
     args.threads = args.threads or cfg.segmentation.num_threads
     torch.set_num_threads(args.threads)
-    res = {"latency": bench_latency, "grid": bench_grid, "fusion": bench_fusion}[args.what](args, cfg)
+    benches = {"latency": bench_latency, "grid": bench_grid, "fusion": bench_fusion, "real": bench_real}
+    res = benches[args.what](args, cfg)
     res["note"] = "2-core machine shared with the rest of the team while measuring"
     print(json.dumps(res, indent=1))
     if args.json:

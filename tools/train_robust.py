@@ -26,14 +26,9 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from slam_movable.config import Config, load_config
-from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter
-
-REAL = Path(__file__).resolve().parent.parent.parent.parent / "shared" / "real" / "kitti-object-dev"
-DEFAULT_REAL = REAL if REAL.is_dir() else Path("/work/shared/real/kitti-object-dev")
-EVAL_SEED = 555  # a world no weights were trained on (training seeds: configs/segmentation.yaml)
+from slam_movable.segmentation.filter import WEIGHTS_DIR
+from slam_movable.segmentation.gap import EVAL_SEED, default_real, evaluate_pair, print_table
 
 
 def stage_data(cfg: Config, work: Path, seeds: list[int], stride: int, per_sequence: int,
@@ -86,57 +81,6 @@ def stage_train(cfg: Config, work: Path, view: str, iterations: int, init: Path 
                           val_every=val_every, snapshot_every=snapshot_every)
 
 
-def zero_reflectivity(frames):
-    for f in frames:
-        pts = f.points.copy()
-        pts[:, 3] = 0.0
-        f.points = pts
-        yield f
-
-
-def evaluate_pair(cfg: Config, fv: Path | None, bev: Path | None, real: Path | None, eval_seed: int,
-                  sim_frames_n: int, progress: bool = False) -> dict:
-    """Figures of the learned filter with weights ``fv`` / ``bev`` (None: the shipped ones): per view
-    and fused, on the real frames (when ``real`` exists), on ``sim_frames_n`` frames spread over
-    sequence 03 (day 2) of the world ``eval_seed`` as cast and with reflectivity 0."""
-    from slam_movable.io.detect import open_dataset
-    from slam_movable.segmentation.evaluate import evaluate_frames
-    from slam_movable.segmentation.simdata import plan_sim_frames, sim_frames
-
-    weights = None if fv is None else (fv, bev)
-    filt = MovableFilter.from_config(cfg, "learned", weights=weights)
-    keys = ("fv_iou", "bev_iou", "fused_iou", "precision", "recall", "fv_static_fp", "bev_static_fp",
-            "ms_per_frame", "frames", "movable_points", "points")
-    out: dict = {"fv": str(fv or "shipped"), "bev": str(bev or "shipped")}
-    if real is not None and real.is_dir():
-        ds = open_dataset(real)
-        per = [evaluate_frames(filt, [ds[i]], progress=False) for i in range(len(ds))]
-        r = evaluate_frames(filt, (ds[i] for i in range(len(ds))), total=len(ds), progress=progress)
-        out["real"] = {k: r[k] for k in keys} | {"path": str(real),
-                                                 "per_frame_fused_iou": [p["fused_iou"] for p in per]}
-    else:
-        out["real"] = None
-    items = plan_sim_frames(cfg, [eval_seed], 1, sequences=["03"])
-    picks = [items[i] for i in np.linspace(0, len(items) - 1, sim_frames_n).astype(int)]
-    frames = list(sim_frames(cfg, picks))
-    r = evaluate_frames(filt, frames, total=len(frames), progress=progress)
-    out["sim"] = {k: r[k] for k in keys} | {"seed": eval_seed, "sequence": "03"}
-    r = evaluate_frames(filt, zero_reflectivity(frames), total=len(frames), progress=progress)
-    out["sim_refl0"] = {k: r[k] for k in keys} | {"seed": eval_seed, "sequence": "03"}
-    return out
-
-
-def print_table(res: dict) -> None:
-    print(f"{'set':<10} {'fv_iou':>7} {'bev_iou':>7} {'fused':>7} {'P':>6} {'R':>6} {'fvFP':>6} {'bevFP':>6}")
-    for name in ("real", "sim", "sim_refl0"):
-        r = res.get(name)
-        if not r:
-            print(f"{name:<10} (skipped: no data)")
-            continue
-        print(f"{name:<10} {r['fv_iou']:7.3f} {r['bev_iou']:7.3f} {r['fused_iou']:7.3f} "
-              f"{r['precision']:6.3f} {r['recall']:6.3f} {r['fv_static_fp']:6.3f} {r['bev_static_fp']:6.3f}")
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", type=Path, required=True)
@@ -153,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--val-every", type=int, default=250)
     ap.add_argument("--fv", type=Path, default=None)
     ap.add_argument("--bev", type=Path, default=None)
-    ap.add_argument("--real", type=Path, default=DEFAULT_REAL)
+    ap.add_argument("--real", type=Path, default=default_real())
     ap.add_argument("--sim-frames", type=int, default=20)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)

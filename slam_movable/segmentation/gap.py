@@ -1,0 +1,85 @@
+"""Figures of the simulator-to-real gap of the learned filter (docs/segmentation.md, "Simulator to
+real"): one pair of weights on the real KITTI object frames (when they exist), on an unseen simulator
+world as cast, and on the same scans with reflectivity set to 0. Used by ``tools/train_robust.py``
+(checkpoint evaluation) and ``tools/bench_segmentation.py real``."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from slam_movable.segmentation.filter import MovableFilter
+from slam_movable.types import Frame
+
+if TYPE_CHECKING:
+    from slam_movable.config import Config
+
+_REPO = Path(__file__).resolve().parents[2]
+#: Where the real validation frames are looked for (never copied into the repository).
+REAL_CANDIDATES = (_REPO.parent / "shared" / "real" / "kitti-object-dev",
+                   _REPO.parent.parent / "shared" / "real" / "kitti-object-dev")
+EVAL_SEED = 555  # a simulator world no weights were trained on (training seeds: configs/segmentation.yaml)
+
+
+def default_real() -> Path | None:
+    """The KITTI object validation folder beside the checkout, or None when there is none."""
+    return next((p for p in REAL_CANDIDATES if p.is_dir()), None)
+
+
+def zero_reflectivity(frames: Iterable[Frame]) -> Iterator[Frame]:
+    """The same frames with every reflectivity set to 0 (copies; the inputs are left as they are)."""
+    for f in frames:
+        pts = f.points.copy()
+        pts[:, 3] = 0.0
+        yield dataclasses.replace(f, points=pts)
+
+
+def evaluate_pair(cfg: Config, fv: Path | None, bev: Path | None, real: Path | None, eval_seed: int,
+                  sim_frames_n: int, progress: bool = False) -> dict:
+    """Figures of the learned filter with weights ``fv`` / ``bev`` (None: the shipped ones): per view
+    and fused, on the real frames (when ``real`` exists), on ``sim_frames_n`` frames spread over
+    sequence 03 (day 2) of the world ``eval_seed`` as cast and with reflectivity 0 (none when
+    ``sim_frames_n`` is 0). ``fv_static_fp``: share of the static points the front view calls movable."""
+    from slam_movable.io.detect import open_dataset
+    from slam_movable.segmentation.evaluate import evaluate_frames
+    from slam_movable.segmentation.simdata import plan_sim_frames, sim_frames
+
+    weights = None if fv is None else (fv, bev)
+    filt = MovableFilter.from_config(cfg, "learned", weights=weights)
+    keys = ("fv_iou", "bev_iou", "fused_iou", "precision", "recall", "fv_static_fp", "bev_static_fp",
+            "ms_per_frame", "frames", "movable_points", "points")
+    out: dict = {"fv": str(fv or "shipped"), "bev": str(bev or "shipped")}
+    if real is not None and real.is_dir():
+        ds = open_dataset(real)
+        per = [evaluate_frames(filt, [ds[i]], progress=False) for i in range(len(ds))]
+        r = evaluate_frames(filt, (ds[i] for i in range(len(ds))), total=len(ds), progress=progress)
+        out["real"] = {k: r[k] for k in keys} | {"path": str(real),
+                                                 "per_frame_fused_iou": [p["fused_iou"] for p in per]}
+    else:
+        out["real"] = None
+    if sim_frames_n <= 0:
+        return out
+    items = plan_sim_frames(cfg, [eval_seed], 1, sequences=["03"])
+    picks = [items[i] for i in np.linspace(0, len(items) - 1, sim_frames_n).astype(int)]
+    frames = list(sim_frames(cfg, picks))
+    r = evaluate_frames(filt, frames, total=len(frames), progress=progress)
+    out["sim"] = {k: r[k] for k in keys} | {"seed": eval_seed, "sequence": "03"}
+    r = evaluate_frames(filt, zero_reflectivity(frames), total=len(frames), progress=progress)
+    out["sim_refl0"] = {k: r[k] for k in keys} | {"seed": eval_seed, "sequence": "03"}
+    return out
+
+
+def print_table(res: dict) -> None:
+    """The figures of :func:`evaluate_pair` as a small table on stdout."""
+    print(f"{'set':<10} {'fv_iou':>7} {'bev_iou':>7} {'fused':>7} {'P':>6} {'R':>6} {'fvFP':>6} {'bevFP':>6}")
+    for name in ("real", "sim", "sim_refl0"):
+        r = res.get(name)
+        if not r:
+            print(f"{name:<10} (skipped: no data)")
+            continue
+        print(f"{name:<10} {r['fv_iou']:7.3f} {r['bev_iou']:7.3f} {r['fused_iou']:7.3f} "
+              f"{r['precision']:6.3f} {r['recall']:6.3f} {r['fv_static_fp']:6.3f} {r['bev_static_fp']:6.3f}")
