@@ -40,7 +40,7 @@ def crop(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
 def describe(r: np.ndarray) -> dict:
     if not len(r):
         return {"n": 0}
-    return {"n": int(len(r)), "zero": float(np.mean(r == 0)),
+    return {"n": len(r), "zero": float(np.mean(r == 0)),
             "q": [round(float(v), 3) for v in np.quantile(r, [0.05, 0.25, 0.5, 0.75, 0.95])]}
 
 
