@@ -13,6 +13,9 @@ configs/segmentation.yaml) and projected afresh. ``--profile`` picks a simulator
 ``fv`` / ``bev``: warm start from ``--init`` (default: the shipped weights) with a fresh Adam at
 ``finetune_learning_rate``; the weights with the best validation IoU go to ``WORK/VIEW.pt``, a
 snapshot every ``--snapshot-every`` iterations to ``WORK/VIEW_itNNNNNN.pt``.
+``ship``: copy ``--fv`` / ``--bev`` into ``slam_movable/segmentation/weights/`` with a new
+``card.json`` (the previous card kept under ``previous``), the figures of ``--figures`` (an ``eval``
+JSON of those weights) and of ``--baseline`` (the same for the weights they replace) included.
 ``eval``: the figures of one pair of weights (see :func:`evaluate_pair`): the real KITTI object frames
 (``--real``, skipped when absent), the unseen-seed simulator (seed ``--eval-seed``, day 2, sequence
 03) as cast and with reflectivity set to 0.
@@ -81,10 +84,67 @@ def stage_train(cfg: Config, work: Path, view: str, iterations: int, init: Path 
                           val_every=val_every, snapshot_every=snapshot_every)
 
 
+def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, baseline: Path | None) -> dict:
+    import subprocess
+
+    import torch
+
+    seg = cfg.segmentation
+    old_card_file = WEIGHTS_DIR / seg.card
+    old = json.loads(old_card_file.read_text()) if old_card_file.is_file() else {}
+    index = json.loads((work / "cache_points" / "index.json").read_text())
+    card: dict = {"what": "slam-movable learned movable-object filter (paper Sec. III-A), both views; "
+                          "trained to hold on real LiDAR (docs/segmentation.md, 'Simulator to real')",
+                  "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    try:
+        card["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                        check=True, cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        card["commit"] = "unknown"
+    card["data"] = {"source": "slam_movable.sim worlds cast in memory, cached as points and augmented per "
+                              "batch (segmentation/pointdata.py, augment.py)",
+                    "seeds": index.get("seeds"), "benchmark_seed_excluded": index.get("benchmark_seed"),
+                    "eval_seed_excluded": index.get("eval_seed"), "profile": index.get("profile"),
+                    "stride": index.get("stride"), "per_sequence": index.get("per_sequence"),
+                    "frames": len(index["frames"]),
+                    "train_frames": sum(f["split"] == "train" for f in index["frames"]),
+                    "val_frames": sum(f["split"] == "val" for f in index["frames"]),
+                    "class_counts_train": index["counts"], "augment": seg.augment.model_dump()}
+    for view, src in (("fv", fv), ("bev", bev)):
+        ck = torch.load(src, map_location="cpu", weights_only=True)
+        meta = ck["meta"]
+        dst = WEIGHTS_DIR / getattr(seg, f"{view}_weights")
+        torch.save({k: ck[k] for k in ("view", "arch", "grid", "state_dict")} | {"meta": {
+            k: meta[k] for k in ("view", "iterations", "best_iteration", "best_val_iou", "class_weight",
+                                 "train_time_s", "seed", "device", "iteration") if k in meta}}, dst)
+        card[view] = {k: meta.get(k) for k in ("iterations", "iteration", "best_iteration", "best_val_iou",
+                                               "class_weight", "train_time_s", "batch_size", "device",
+                                               "seed", "lr0")}
+        card[view].update({"source_file": str(src), "warm_start": (meta.get("init") or {}).get("path"),
+                           "grid": ck["grid"], "arch": ck["arch"],
+                           "parameters": int(sum(v.numel() for v in ck["state_dict"].values())),
+                           "file_bytes": dst.stat().st_size,
+                           "val_history": [{"iteration": h["iteration"], "val_iou": h["val_iou"]}
+                                           for h in meta.get("history", [])]})
+    card["figures"] = json.loads(figures.read_text())
+    if baseline is not None:
+        card["figures_previous_weights"] = json.loads(baseline.read_text())
+    card["fusion"] = {"candidate_score": seg.candidate_score, "cluster_tolerance_m": seg.cluster_tolerance_m,
+                      **cfg.paper.fusion.model_dump()}
+    card["inference"] = {"bev_inference_range_m": seg.bev_inference_range_m,
+                         "parallel_views": seg.parallel_views, "num_threads": seg.num_threads,
+                         "inference_dtype": seg.inference_dtype}
+    card["command"] = "python tools/train_robust.py (stages data, fv, bev, eval, ship)"
+    card["previous"] = {k: old.get(k) for k in ("created_utc", "commit", "data", "heldout_benchmark")}
+    (WEIGHTS_DIR / seg.card).write_text(json.dumps(card, indent=1, default=float))
+    print(f"shipped {WEIGHTS_DIR}")
+    return card
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", type=Path, required=True)
-    ap.add_argument("--stage", choices=("data", "fv", "bev", "eval"), required=True)
+    ap.add_argument("--stage", choices=("data", "fv", "bev", "eval", "ship"), required=True)
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--profile", default=None, help="simulator profile for the training worlds (sim.profile)")
     ap.add_argument("--seeds", type=int, nargs="+", default=None, help="default: segmentation.train_seeds")
@@ -100,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--real", type=Path, default=default_real())
     ap.add_argument("--sim-frames", type=int, default=20)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--figures", type=Path, default=None, help="ship: eval JSON of --fv / --bev")
+    ap.add_argument("--baseline", type=Path, default=None, help="ship: eval JSON of the replaced weights")
     args = ap.parse_args(argv)
     cfg = load_config(args.config)
     if args.profile is not None:
@@ -109,6 +171,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.stage == "data":
         seeds = args.seeds or list(cfg.segmentation.train_seeds)
         stage_data(cfg, args.work, seeds, args.stride, args.per_sequence, args.eval_seed)
+    elif args.stage == "ship":
+        if not (args.fv and args.bev and args.figures):
+            raise SystemExit("ship needs --fv, --bev and --figures")
+        stage_ship(cfg, args.work, args.fv, args.bev, args.figures, args.baseline)
     elif args.stage in ("fv", "bev"):
         stage_train(cfg, args.work, args.stage, args.iterations, args.init, args.snapshot_every,
                     args.val_every)
