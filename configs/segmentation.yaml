@@ -70,6 +70,11 @@ augment:
   # KITTI cars darker (0.14 vs 0.29, 45 % zero returns; docs/simulator.md, kitti-object-dev).
   reflectivity_movable_factor: [0.3, 1.5]
   reflectivity_movable_zero_share: [0.0, 0.5]
+  # In this share of the scans, first the simulator profile kitti's reflectivity model (configs/sim.yaml
+  # kitti: bright ground, zero returns with range and per vehicle), applied to the cached scan; ground =
+  # static points more than kitti_ground_below_m under the sensor.
+  reflectivity_kitti_probability: 0.5
+  kitti_ground_below_m: 1.43
   ringless_probability: 0.5        # rows from elevation, as for a KITTI .bin without rings
 seed: 7
 device: auto                 # cuda when present, else cpu

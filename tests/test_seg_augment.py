@@ -41,6 +41,7 @@ def aug_cfg(**kw):
            "reflectivity_scale": (1.0, 1.0), "reflectivity_offset": (0.0, 0.0),
            "reflectivity_noise": (0.0, 0.0), "reflectivity_zero_share": (0.0, 0.0),
            "reflectivity_movable_factor": (1.0, 1.0), "reflectivity_movable_zero_share": (0.0, 0.0),
+           "reflectivity_kitti_probability": 0.0,
            "ringless_probability": 0.0}
     return base.model_copy(update={**off, **kw})
 
@@ -127,6 +128,21 @@ def test_resized_objects_keep_their_bottom_and_scale() -> None:
     assert np.array_equal(out.points[s.obj == -1], s.points[s.obj == -1])  # static points untouched
 
 
+def test_kitti_like_reflectivity() -> None:
+    s = toy_scan()
+    s.points[:, 3] = 0.1
+    k = default_config().sim.kitti
+    out = A.kitti_like(s, np.random.default_rng(8), k, 1.43)
+    rng_m = np.linalg.norm(s.points[:, :3], axis=1)
+    ground = (s.obj == -1) & (s.points[:, 2] < -1.43) & (rng_m < 15)
+    g = out.points[ground, 3]
+    expect = 0.1 * k.ground_reflectivity[0] + k.ground_reflectivity[1]
+    assert np.isclose(np.median(g[g > 0]), expect, atol=1e-5)
+    far = (s.obj == -1) & (rng_m > 40)
+    assert (out.points[far, 3] == 0).mean() > 0.3 > (out.points[ground, 3] == 0).mean()
+    assert (out.points[s.obj >= 0, 3] == 0).mean() > 0.1
+
+
 def test_ranges_and_probabilities_are_validated() -> None:
     base = default_config().segmentation.augment
     with pytest.raises(ValueError, match="probability"):
@@ -147,7 +163,9 @@ def test_point_cache_batches_without_reflectivity_and_rings(tmp_path: Path) -> N
                                                       ringless_probability=1.0).model_dump())
     fv = PointSet.open(tmp_path / "pc", "fv", zero)
     assert len(fv.train_idx) == 2 and fv.images.shape[0] == 2  # one val frame: plain + real-like
-    assert (fv.images[1, 1] == 0).all() and (fv.images[0, 1] > 0).any()  # real-like: no reflectivity
+    phi = 180.0 - (np.arange(fv.grid.width) + 0.5) * 360.0 / fv.grid.width
+    behind = np.abs(phi) > 60.0
+    assert (fv.images[0, 0][:, behind] > 0).any() and (fv.images[1, 0][:, behind] == 0).all()  # FoV crop
     x, y = fv.batch(np.random.default_rng(6), 16, (64, 256), 0.5)
     assert x.shape == (16, 2, 64, 256) and y.shape == (16, 64, 256)
     assert (x[:, 1] == 0).all() and (y == 1).any() and (y == 0).any()

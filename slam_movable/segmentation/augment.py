@@ -20,7 +20,10 @@ Applied in this order to one scan (points in the sensor frame, laser rings, per-
    0 (real HDL-64E scans hold 6-15 % zero returns); movable points get a further factor
    ``reflectivity_movable_factor`` and zero share ``reflectivity_movable_zero_share``, so that "brighter
    than the background" never marks a car (simulated cars are brighter than their ground, real KITTI
-   cars darker: median 0.14 with 45 % zero returns against 0.29 for static points);
+   cars darker: median 0.14 with 45 % zero returns against 0.29 for static points); before that,
+   with ``reflectivity_kitti_probability``, the simulator's profile ``kitti`` mapping (``cfg.sim.kitti``:
+   bright ground -- points ``kitti_ground_below_m`` under the sensor --, zero returns with range and
+   per object) is applied to the cached default-profile scan;
 7. **rings dropped** with ``ringless_probability``: the rows then come from the elevation (nearest
    laser of the table), as for a KITTI ``.bin`` that carries no ring field.
 """
@@ -58,10 +61,13 @@ class AugmentConfig(Strict):
     reflectivity_zero_share: tuple[float, float]
     reflectivity_movable_factor: tuple[float, float]
     reflectivity_movable_zero_share: tuple[float, float]
+    reflectivity_kitti_probability: float
+    kitti_ground_below_m: float
     ringless_probability: float
 
     @field_validator("resize_probability", "drop_beams_probability", "fov_crop_probability",
-                     "reflectivity_zero_probability", "ringless_probability")
+                     "reflectivity_zero_probability", "ringless_probability",
+                     "reflectivity_kitti_probability")
     @classmethod
     def _probability(cls, v: float) -> float:
         if not 0.0 <= v <= 1.0:
@@ -196,9 +202,35 @@ def reflectivity(scan: PointScan, rng: np.random.Generator, zero: bool, scale: f
     return PointScan(pts, scan.rings, scan.obj, scan.ringless)
 
 
+def kitti_like(scan: PointScan, rng: np.random.Generator, k, ground_below_m: float) -> PointScan:
+    """The simulator profile ``kitti``'s reflectivity model (``cfg.sim.kitti``, sim/sensor.py) applied
+    to a default-profile scan; ground = points lower than ``ground_below_m`` under the sensor."""
+    pts = scan.points.copy()
+    r = pts[:, 3]
+    mov = scan.obj >= 0
+    ground = ~mov & (pts[:, 2] < -ground_below_m)
+    other = ~mov & ~ground
+    for m, (a, b) in ((ground, k.ground_reflectivity), (other, k.static_reflectivity),
+                      (mov, k.movable_reflectivity)):
+        r[m] = r[m] * np.float32(a) + np.float32(b)
+    rng_m = np.sqrt(pts[:, 0] ** 2 + pts[:, 1] ** 2 + pts[:, 2] ** 2)
+    p_zero = np.minimum(k.zero_share_near + (rng_m / k.zero_share_range_m) ** k.zero_share_exponent,
+                        k.zero_share_max)
+    ids = np.unique(scan.obj[mov])
+    if len(ids):
+        lo, hi = k.movable_zero_share
+        share = dict(zip(ids.tolist(), rng.uniform(lo, hi, len(ids)), strict=True))
+        p_obj = np.array([share[i] for i in scan.obj[mov].tolist()])
+        p_zero[mov] = 1.0 - (1.0 - p_zero[mov]) * (1.0 - p_obj)
+    r[rng.random(len(r)) < p_zero] = 0.0
+    pts[:, 3] = np.clip(r, 0.0, 1.0)
+    return PointScan(pts, scan.rings, scan.obj, scan.ringless)
+
+
 def augment(scan: PointScan, cfg: AugmentConfig, rng: np.random.Generator, n_beams: int,
-            select: Callable[[PointScan], np.ndarray] | None = None) -> PointScan:
-    """The whole chain of the module docstring, drawn from ``cfg`` with ``rng``. ``select`` (optional)
+            select: Callable[[PointScan], np.ndarray] | None = None, kitti=None) -> PointScan:
+    """The whole chain of the module docstring, drawn from ``cfg`` with ``rng`` (``kitti``: the
+    simulator's ``cfg.sim.kitti`` settings, for the kitti-like reflectivity). ``select`` (optional)
     picks the points to keep after the field-of-view crop (a training crop's window: the rest of the
     chain then works on those only)."""
     if not cfg.enabled:
@@ -214,6 +246,8 @@ def augment(scan: PointScan, cfg: AugmentConfig, rng: np.random.Generator, n_bea
     dead = cfg.drop_beams_max > 0 and scan.rings is not None and rng.random() < cfg.drop_beams_probability
     beams = int(rng.integers(1, cfg.drop_beams_max + 1)) if dead else 0
     scan = drop(scan, rng, _u(rng, cfg.drop_points), beams, n_beams)
+    if kitti is not None and rng.random() < cfg.reflectivity_kitti_probability:
+        scan = kitti_like(scan, rng, kitti, cfg.kitti_ground_below_m)
     scan = reflectivity(scan, rng, rng.random() < cfg.reflectivity_zero_probability,
                         _u(rng, cfg.reflectivity_scale), _u(rng, cfg.reflectivity_offset),
                         _u(rng, cfg.reflectivity_noise), _u(rng, cfg.reflectivity_zero_share),
@@ -224,11 +258,15 @@ def augment(scan: PointScan, cfg: AugmentConfig, rng: np.random.Generator, n_bea
     return scan
 
 
-def real_like(scan: PointScan, cfg: AugmentConfig) -> PointScan:
-    """The fixed 'looks like a KITTI object scan' variant used for validation: no reflectivity, no
-    rings, cropped to the forward camera frustum (the middle of each configured range)."""
+def real_like(scan: PointScan, cfg: AugmentConfig, kitti=None) -> PointScan:
+    """The fixed 'looks like a KITTI object scan' variant used for validation: no rings, cropped to the
+    forward camera frustum (the middle of each configured range), and the kitti-like reflectivity
+    (``kitti``: ``cfg.sim.kitti``; fixed draws) or, without it, none."""
     mid = lambda r: 0.5 * (r[0] + r[1])  # noqa: E731
     scan = fov_crop(scan, 0.0, mid(cfg.fov_half_deg), mid(cfg.fov_min_elevation_deg))
+    if kitti is not None:
+        scan = kitti_like(scan, np.random.default_rng(0), kitti, cfg.kitti_ground_below_m)
+        return PointScan(scan.points, scan.rings, scan.obj, ringless=True)
     pts = scan.points.copy()
     pts[:, 3] = 0.0
     return PointScan(pts, scan.rings, scan.obj, ringless=True)

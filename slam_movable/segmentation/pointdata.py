@@ -9,9 +9,9 @@
 
 :class:`PointSet` has the interface the training loop needs (``batch``, ``train_idx``, ``val_idx``,
 ``images`` / ``targets`` of the validation images, ``counts``, ``grid``). Validation images are cast
-once, two per validation frame: the scan as simulated, and its "real-like" variant (no
-reflectivity, no rings, cropped to the front camera's frustum; :func:`.augment.real_like`), so that
-the kept weights are the ones that work on both.
+once, two per validation frame: the scan as simulated, and its "real-like" variant (no rings,
+cropped to the front camera's frustum, the kitti-like reflectivity; :func:`.augment.real_like`), so
+that the kept weights are the ones that work on both.
 """
 
 from __future__ import annotations
@@ -121,6 +121,7 @@ class PointSet:
     aug: AugmentConfig
     n_beams: int
     path: Path
+    kitti: object = None  # cfg.sim.kitti: the simulator profile kitti's reflectivity model
 
     @property
     def train_idx(self) -> np.ndarray:
@@ -147,11 +148,11 @@ class PointSet:
         aug = cfg.segmentation.augment
         self = cls(view, arrays["points"], arrays["rings"], arrays["obj"], offsets,
                    np.flatnonzero(split == "train"), val, np.zeros(0), np.zeros(0),
-                   tuple(index["counts"][view]), grid, aug, len(cfg.sensor.elevations_deg), d)
+                   tuple(index["counts"][view]), grid, aug, len(cfg.sensor.elevations_deg), d, cfg.sim.kitti)
         imgs, tgts = [], []
         for k in val:
             scan = self.scan(int(k))
-            for variant in (scan, real_like(scan, aug)):
+            for variant in (scan, real_like(scan, aug, cfg.sim.kitti)):
                 proj, target = self.project(variant)
                 imgs.append(proj.image.astype(np.float16))
                 tgts.append(target.astype(np.int8))
@@ -206,7 +207,7 @@ class PointSet:
             half = max(ch, cw) * self.grid.cell_m / 2 + 3.0
             return (np.abs(scan.points[:, 0] - p[0]) <= half) & (np.abs(scan.points[:, 1] - p[1]) <= half)
 
-        scan = augment(self.scan(k), self.aug, rng, self.n_beams, select=select)
+        scan = augment(self.scan(k), self.aug, rng, self.n_beams, select=select, kitti=self.kitti)
         if (ch, cw) == (H, W):
             proj, y = self.project(scan)
             return proj.image, y
