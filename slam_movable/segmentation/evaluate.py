@@ -5,8 +5,13 @@ precision, recall and latency (the figures ``slam-movable eval-seg`` prints).
   p(movable); targets = the ground-truth mask projected into the view; empty pixels ignored).
 * ``fused_iou``, ``precision``, ``recall``: over the 3D points, the filter's removed mask against the
   ground-truth movable mask (labels, else boxes), summed over all evaluated frames.
+* ``fv_static_fp`` / ``bev_static_fp``: share of the static (scored) 3D points a view sees that it
+  calls movable (p >= 0.5): the false alarms each net would feed the fusion.
 * ``ms_per_frame``: mean wall time of the whole filter (projections, both nets, fusion) per frame;
   the first frame (warm-up) is excluded when there are more than one.
+
+Points flagged in ``Frame.ignore`` (KITTI DontCare / Misc boxes) count in no figure: not in the 3D
+counts, and a pixel / cell that holds only such points is left out of the view IoU.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from slam_movable.segmentation.filter import MovableFilter
-from slam_movable.segmentation.masks import ground_truth
+from slam_movable.segmentation.masks import ground_truth, scored, view_target
 from slam_movable.segmentation.train import iou_counts, iou_of
 from slam_movable.types import Frame
 
@@ -32,11 +37,13 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
     fv_c = np.zeros(3, dtype=np.int64)
     bev_c = np.zeros(3, dtype=np.int64)
     pt_c = np.zeros(3, dtype=np.int64)
+    fp_c = np.zeros(4, dtype=np.int64)  # fv: static seen, called movable; bev: the same
     times: list[float] = []
     stages: dict[str, list[float]] = {}
     n_points = 0
     for frame in tqdm(frames, total=total, desc="eval-seg", disable=not progress):
         gt = ground_truth(frame)
+        keep = scored(frame)
         res = filt(frame)
         times.append(res.timings_ms["total"])
         for k, v in res.timings_ms.items():
@@ -50,10 +57,15 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
         ok_b = bevp.index >= 0
         fv_map[fvp.index[ok_f]] = res.p_fv[ok_f]
         bev_map[bevp.index[ok_b]] = res.p_bev[ok_b]
-        fv_c += iou_counts(fv_map.reshape(fvp.image.shape[1:]), fvp.scatter_labels(gt))
-        bev_c += iou_counts(bev_map.reshape(bevp.image.shape[1:]), bevp.scatter_labels(gt))
-        rem = res.removed
-        pt_c += np.array([(rem & gt).sum(), (rem & ~gt).sum(), (~rem & gt).sum()], dtype=np.int64)
+        fv_c += iou_counts(fv_map.reshape(fvp.image.shape[1:]), view_target(fvp, gt, keep))
+        bev_c += iou_counts(bev_map.reshape(bevp.image.shape[1:]), view_target(bevp, gt, keep))
+        static = keep & ~gt
+        for j, p in enumerate((res.p_fv, res.p_bev)):
+            seen = static & np.isfinite(p)
+            fp_c[2 * j] += int(seen.sum())
+            fp_c[2 * j + 1] += int((p[seen] >= 0.5).sum())
+        rem, gt_k = res.removed[keep], gt[keep]
+        pt_c += np.array([(rem & gt_k).sum(), (rem & ~gt_k).sum(), (~rem & gt_k).sum()], dtype=np.int64)
         n_points += len(frame)
     tp, fp, fn = (int(c) for c in pt_c)
     timed = times[1:] if len(times) > 1 else times
@@ -65,6 +77,8 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
         "fused_iou": iou_of(pt_c),
         "precision": tp / (tp + fp) if tp + fp else float("nan"),
         "recall": tp / (tp + fn) if tp + fn else float("nan"),
+        "fv_static_fp": fp_c[1] / fp_c[0] if fp_c[0] else float("nan"),
+        "bev_static_fp": fp_c[3] / fp_c[2] if fp_c[2] else float("nan"),
         "ms_per_frame": float(np.mean(timed)) if timed else float("nan"),
         "ms_stages": {k: float(np.mean(v[1:] if len(v) > 1 else v)) for k, v in stages.items()},
         "movable_points": tp + fn,
