@@ -99,6 +99,24 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("*gps_gate", POSITIVE),  # a chi2 gate
     ("*gps_margin", POSITIVE),  # a chi2 difference
     ("localization.placerec.max_distance", UNIT),  # Scan Context distance, in [0, 1]
+    # ---- training augmentation (configs/segmentation.yaml augment): [min, max] draws
+    ("segmentation.augment.*probability", UNIT),
+    ("segmentation.augment.sensor_height_m", SIGNED.as_pair()),
+    ("segmentation.augment.pitch_deg", SIGNED_ANGLE.as_pair()),
+    ("segmentation.augment.roll_deg", SIGNED_ANGLE.as_pair()),
+    ("segmentation.augment.fov_center_deg", SIGNED_ANGLE.as_pair()),
+    ("segmentation.augment.fov_min_elevation_deg", ELEVATION.as_pair()),
+    ("segmentation.augment.fov_half_deg", POSITIVE.as_pair()),
+    ("segmentation.augment.range_noise_m", NONNEG.as_pair()),
+    ("segmentation.augment.drop_points", UNIT.as_pair()),
+    ("segmentation.augment.resize_scale", POSITIVE.as_pair()),
+    ("segmentation.augment.reflectivity_offset", SIGNED.as_pair()),
+    ("segmentation.augment.reflectivity_*_share", UNIT.as_pair()),
+    ("segmentation.augment.reflectivity_*", NONNEG.as_pair()),
+    ("sim.kitti.zero_share_range_m", POSITIVE),
+    ("sim.kitti.zero_share_exponent", POSITIVE),
+    ("sim.kitti.*zero_share*", UNIT),
+    ("sim.kitti.*_reflectivity", NONNEG),
     # ---- counts that may be 0
     ("execution.max_retries", COUNT0),
     ("*seed", COUNT0),
