@@ -27,53 +27,10 @@ sys.path.insert(0, str(ROOT))
 
 from slam_movable.config import load_config  # noqa: E402
 from slam_movable.errors import SlamMovableError  # noqa: E402
+from slam_movable.eval.odometry_metrics import ate, kitti_errors, path_distances, segment_lengths  # noqa: E402
 from slam_movable.features.extractor import FeatureExtractor  # noqa: E402
-from slam_movable.odometry.odometry import Odometry, rotation_angle  # noqa: E402
+from slam_movable.odometry.odometry import Odometry  # noqa: E402
 from slam_movable.types import invert  # noqa: E402
-
-KITTI_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
-
-
-def segment_lengths(gt: np.ndarray) -> list[float]:
-    """KITTI's lengths shorter than the path, else eight fractions of it."""
-    dist = path_distances(gt)
-    total = float(dist[-1]) if len(dist) else 0.0
-    lengths = [ln for ln in KITTI_LENGTHS if ln < total]
-    if lengths:
-        return lengths
-    return [total * f for f in np.linspace(0.1, 0.8, 8)] if total > 0 else []
-
-
-def path_distances(gt: np.ndarray) -> np.ndarray:
-    steps = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(steps)])
-
-
-def kitti_errors(est: np.ndarray, gt: np.ndarray, lengths: list[float]) -> tuple[float, float]:
-    """Mean translation error (%) and rotation error (deg/m) over all segments (every first frame)."""
-    dist = path_distances(gt)
-    t_err, r_err = [], []
-    for length in lengths:
-        last = np.searchsorted(dist, dist + length)  # first j with dist[j] >= dist[i] + length
-        for i in np.flatnonzero(last < len(gt)):
-            j = last[i]
-            e = invert(invert(gt[i]) @ gt[j]) @ (invert(est[i]) @ est[j])
-            t_err.append(np.linalg.norm(e[:3, 3]) / length)
-            r_err.append(rotation_angle(e) / length)
-    if not t_err:
-        return float("nan"), float("nan")
-    return 100.0 * float(np.mean(t_err)), float(np.degrees(np.mean(r_err)))
-
-
-def ate(est: np.ndarray, gt: np.ndarray) -> float:
-    """RMSE (m) of the positions after the best rigid alignment (Umeyama, no scale)."""
-    a, b = est[:, :3, 3], gt[:, :3, 3]
-    ma, mb = a.mean(0), b.mean(0)
-    U, _, Vt = np.linalg.svd((b - mb).T @ (a - ma))
-    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = U @ S @ Vt
-    aligned = (a - ma) @ R.T + mb
-    return float(np.sqrt(np.mean(np.sum((aligned - b) ** 2, axis=1))))
 
 
 def metrics(est: np.ndarray, gt: np.ndarray, seconds: float, lengths: list[float]) -> dict:

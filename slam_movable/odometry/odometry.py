@@ -129,6 +129,8 @@ class Odometry:
         self._columns = cfg.sensor.columns
         self.frames = 0
         self.workers = 1  # KD-tree query threads (-1: all cores)
+        self.mode = "features"  # "gicp" once the run switched to scan-to-map GICP (any cloud)
+        self.switch: dict | None = None  # frame and reason of that switch
 
     # -------------------------------------------------------------------------------- deskew
     def deskew(self, frame: Frame) -> Frame:

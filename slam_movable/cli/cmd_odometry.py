@@ -1,0 +1,58 @@
+"""``slam-movable odometry``: the front-end alone on any dataset (what a KISS-ICP user runs first).
+
+Writes ``odometry.tum``, ``odometry.kitti``, ``groundtruth.tum`` (when the data has it),
+``metrics.json`` and ``trajectory.png`` to ``--out`` (slam_movable/odometry/run.py).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import typer
+
+from slam_movable.cli.app import app
+from slam_movable.config import load_config
+from slam_movable.errors import SlamMovableError
+
+FILTERS = ("none", "learned", "oracle")
+
+
+@app.command("odometry")
+def odometry_cmd(
+    data: Path = typer.Argument(..., help="Dataset: KITTI odometry/raw/tracking, simulator output, ROS1/ROS2 "
+                                "bag, or a folder of .bin/.pcd/.ply scans."),
+    sequence: str | None = typer.Option(None, "--sequence", "-s", help="Sequence / drive, e.g. 01."),
+    out: Path = typer.Option(..., "--out", "-o", help="Run folder to write."),
+    filter_mode: str = typer.Option("none", "--filter", help="Movable filter: none, learned or oracle."),
+    frames: int | None = typer.Option(None, "--frames", "-n", min=1, help="Only the first N frames."),
+    kind: str | None = typer.Option(None, "--kind", help="Reader, when the path does not tell."),
+    topic: str | None = typer.Option(None, "--topic", help="PointCloud2 topic of a bag."),
+    config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """LiDAR odometry (LeGO-LOAM features on organised scans, scan-to-map GICP on any other cloud):
+    trajectory as TUM and KITTI poses, fps and per-stage ms, RTE/ATE when the data has ground truth."""
+    if filter_mode not in FILTERS:
+        raise typer.BadParameter(f"--filter must be one of {', '.join(FILTERS)}, not '{filter_mode}'")
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
+    try:
+        from slam_movable.errors import DataError
+        from slam_movable.io import open_dataset
+        from slam_movable.odometry.run import FirstFrames, run_odometry, write_odometry_run
+
+        if out.exists() and not out.is_dir():
+            raise DataError(f"{out}: exists and is not a folder; --out needs a run folder")
+        cfg = load_config(config)
+        ds = open_dataset(data, kind=kind, sequence=sequence, topic=topic)
+        if frames is not None:
+            ds = FirstFrames(ds, frames)
+        run = run_odometry(ds, cfg, filter_mode, show_progress=not quiet)
+        m = write_odometry_run(out, run, {"data": str(data), "sequence": sequence, "filter": filter_mode})
+    except SlamMovableError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    d = m["drift"]
+    drift = (f", RTE {d['rte_percent']:.3f} %, ATE {d['ate_m']:.3f} m over {d['path_length_m']:.1f} m"
+             if d else ", no ground truth")
+    typer.echo(f"{out}: {m['frames']} frames, {m['registration']} registration, {m['fps']:.1f} fps{drift}")
