@@ -5,6 +5,43 @@
 
 scan_to_scan: true
 
+# ours: odometry for any cloud (slam_movable/odometry/cloud.py, docs/frontend.md "Any cloud"). A scan
+# the range image cannot hold (slam_movable/features/layout.py), or a feature set too small, switches
+# the run to scan-to-local-map GICP (small_gicp) with KISS-ICP's adaptive correspondence threshold; the
+# switch is logged once. Organised 64-beam scans never reach it.
+cloud:
+  mode: auto                  # auto | features | gicp
+  # no rings: an organised HDL-64E scan has 100 % of its points within 1/4 beam spacing of a laser of
+  # the table; uniform elevations 50 %, a real KITTI scan against our two-block table 44-50 %
+  min_on_table: 0.8
+  # filled pixels with a filled left/right neighbour: organised 98-99 %, thinned to 0.15 m 59-76 %
+  min_row_continuity: 0.85
+  min_edges: 30               # the issue's thinned real KITTI pair gave 12 edges
+  min_surfaces: 300
+  rescue_failed_frames: true  # a frame whose feature registration is rejected (jump, < 6 rows) gets GICP
+  features_voxel_m: 0.4       # the surfaces a GICP run hands to mapping / matching
+  # measured (tools/bench_odometry.py --thin 0.15 --no-kiss, bench seq 01, first 100 frames, RTE %):
+  # map/source voxel 1.0/0.5 -> 2.42, 0.75/0.3 -> 1.26, 0.5/0.5 -> 1.21, 0.5/0.25 -> 1.12 (1.5x the CPU)
+  source_voxel_m: 0.5
+  map_voxel_m: 0.5            # small_gicp's VGICP odometry example: 1.0 m
+  map_horizon_frames: 100     # small_gicp GaussianVoxelMap LRU defaults
+  map_clear_cycle: 10
+  neighbours: 10              # small_gicp preprocess_points default
+  min_range_m: 1.0
+  max_range_m: 100.0          # KISS-ICP default max_range
+  initial_threshold_m: 2.0    # KISS-ICP adaptive_thresholding.initial_threshold
+  min_motion_m: 0.1           # KISS-ICP adaptive_thresholding.min_motion_th
+  threshold_sigmas: 3.0       # KISS-ICP: max correspondence distance 3 sigma
+  max_iterations: 20          # small_gicp default
+  min_inliers: 50
+  # information per inlier (rotations as displacement at the scan's RMS range) below this: degenerate.
+  # Measured at the 0.5 m map voxel (tests/test_odometry_cloud.py scenes): a flat plane's in-plane
+  # directions ~100, undulating bare ground ~55, the ray-cast parking lot >= 700
+  degeneracy_threshold: 300.0
+  degenerate_sigma: 10.0
+  covariance_scale: 10.0      # as registration.covariance_scale (correlated residuals)
+  threads: 2
+
 # ours: when the motion found differs from the one the deskew assumed (constant velocity) by more than
 # this, the features are deskewed again with the difference (sweep time per azimuth, learnt from the
 # first scan) and re-registered. Inactive on smooth drives (the yaw rate changes < 1 deg per frame).

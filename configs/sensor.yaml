@@ -13,3 +13,22 @@ mount_height_m: 1.73          # KITTI's HDL-64E mount height above the ground
 min_range_m: 2.5              # returns closer than this hit the ego vehicle and are dropped
 max_range_m: 120.0
 range_noise_m: 0.02           # 1-sigma range noise (HDL-64E S3 data sheet: < 2 cm)
+
+# Other sensors' tables (beam count; elevations top to bottom as two linear blocks; columns per turn at
+# 10 Hz). `sensor: {model: VLP-16}` in a user config makes one of them the range image's geometry
+# (ground_rows: LeGO-LOAM's groundScanInd for that sensor, include/utility.h). Scans that fit no range
+# image (no rings and elevations off the table, or thinned) go to the GICP odometry instead
+# (configs/odometry.yaml cloud). Data sheets: Velodyne VLP-16 (+-15 deg, 2 deg apart), HDL-32E
+# (+10.67 .. -30.67 deg, 1.33 deg apart), Ouster OS1-64 / OS1-128 gen 1 (33.2 / 45 deg, uniform).
+model: null
+ground_rows: null
+models:
+  HDL-64E-S3: {n_lasers: 64, upper_block_deg: [2.0, -8.33], lower_block_deg: [-8.87, -24.9], columns: 2000}
+  VLP-16: {n_lasers: 16, upper_block_deg: [15.0, 1.0], lower_block_deg: [-1.0, -15.0], columns: 1800,
+           ground_rows: 7}
+  HDL-32E: {n_lasers: 32, upper_block_deg: [10.67, -9.33], lower_block_deg: [-10.67, -30.67], columns: 1800,
+            ground_rows: 20}
+  OS1-64: {n_lasers: 64, upper_block_deg: [16.6, 0.264], lower_block_deg: [-0.264, -16.6], columns: 1024,
+           ground_rows: 32}
+  OS1-128: {n_lasers: 128, upper_block_deg: [22.5, 0.177], lower_block_deg: [-0.177, -22.5], columns: 1024,
+            ground_rows: 64}

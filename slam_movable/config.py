@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
 from slam_movable.errors import ConfigError
 
@@ -120,8 +120,23 @@ class PaperConfig(Strict):
 
 
 # ---------------------------------------------------------------- sensor.yaml
+class SensorModel(Strict):
+    """One entry of ``sensor.models``: the geometry a range image needs (the laser table as two linear
+    blocks, top to bottom; columns per turn)."""
+
+    n_lasers: int
+    upper_block_deg: tuple[float, float]
+    lower_block_deg: tuple[float, float]
+    columns: int
+    ground_rows: int | None = None  # rows that may hold ground (features.ground.ground_rows otherwise)
+
+
 class SensorConfig(Strict):
     name: str
+    # sensor.models[model] replaces name, n_lasers, the blocks, columns and azimuth step when given
+    model: str | None = None
+    models: dict[str, SensorModel] = {}
+    ground_rows: int | None = None
     n_lasers: int
     upper_block_deg: tuple[float, float]
     lower_block_deg: tuple[float, float]
@@ -132,6 +147,22 @@ class SensorConfig(Strict):
     min_range_m: float
     max_range_m: float
     range_noise_m: float
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_model(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or not data.get("model"):
+            return data
+        models = data.get("models") or {}
+        name = data["model"]
+        if name not in models:
+            raise ValueError(f"model '{name}' is not in sensor.models (have: {', '.join(models) or 'none'})")
+        m = SensorModel.model_validate(models[name]).model_dump()
+        return {**data, **m, "name": name, "azimuth_step_deg": 360.0 / m["columns"]}
+
+    def model_table(self, name: str) -> SensorConfig:
+        """This sensor with the geometry of ``models[name]``."""
+        return SensorConfig.model_validate({**self.model_dump(), "model": name})
 
     @cached_property
     def elevations_deg(self) -> np.ndarray:

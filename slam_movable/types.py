@@ -145,6 +145,9 @@ class FeatureSet:
     sharp: np.ndarray | None = None  # (K, 3) the few sharpest edges (scan-to-scan source)
     flat: np.ndarray | None = None  # (L, 3) the few flattest planar points (scan-to-scan source)
     stamp: float = 0.0
+    cloud: np.ndarray | None = None  # (P, 3) the (deskewed) scan itself, for the GICP odometry
+    organised: bool = True  # False: no range image holds the scan (edges empty, surfaces voxelled)
+    layout: str = ""  # why not, when not organised
 
     @property
     def surfaces_no_ground(self) -> np.ndarray:

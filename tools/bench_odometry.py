@@ -30,7 +30,19 @@ from slam_movable.errors import SlamMovableError  # noqa: E402
 from slam_movable.eval.odometry_metrics import ate, kitti_errors, path_distances, segment_lengths  # noqa: E402
 from slam_movable.features.extractor import FeatureExtractor  # noqa: E402
 from slam_movable.odometry.odometry import Odometry  # noqa: E402
-from slam_movable.types import invert  # noqa: E402
+from slam_movable.types import Frame, invert  # noqa: E402
+
+
+def thin_frame(frame: Frame, voxel: float, rng: np.random.Generator) -> Frame:
+    """One point per ``voxel`` (the first in it), shuffled, without rings and per-point times."""
+    ok = np.flatnonzero(np.isfinite(frame.xyz).all(axis=1))
+    key = np.floor(frame.xyz[ok] / voxel).astype(np.int64)
+    key -= key.min(axis=0)
+    dims = key.max(axis=0) + 1
+    _, first = np.unique((key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2], return_index=True)
+    first = ok[first]
+    keep = first[rng.permutation(len(first))]
+    return Frame(frame.index, frame.stamp, frame.points[keep], gt_pose=frame.gt_pose, source=frame.source)
 
 
 def metrics(est: np.ndarray, gt: np.ndarray, seconds: float, lengths: list[float]) -> dict:
@@ -56,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-kiss", action="store_true", help="run ours only")
     ap.add_argument("--kiss-no-deskew", action="store_true", help="KISS-ICP without its deskew")
     ap.add_argument("--no-ours", action="store_true", help="run KISS-ICP only")
+    ap.add_argument("--thin", type=float, default=None, metavar="VOXEL_M",
+                    help="feed both methods the scans thinned to one point per VOXEL_M voxel, shuffled, "
+                         "without rings and per-point times")
     ap.add_argument("--trajectories", type=Path, default=None, help="save est/gt poses (.npz) here")
     args = ap.parse_args(argv)
 
@@ -83,8 +98,11 @@ def main(argv: list[str] | None = None) -> int:
     t_ours = t_extract = t_kiss = 0.0
     cpu_ours = cpu_kiss = 0.0  # process CPU time: less sensitive than wall time to a shared machine
     period = cfg.sensor.period_s
+    rng = np.random.default_rng(0)
     for i in tqdm(range(n), unit=" frames", desc=f"seq {args.sequence}"):
         frame = ds[i]
+        if args.thin:
+            frame = thin_frame(frame, args.thin, rng)
         if frame.gt_pose is None:
             print(f"error: {ds.path}: frame {i} has no ground-truth pose", file=sys.stderr)
             return 2
@@ -123,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
            "path_length_m": float(path_distances(gt)[-1]),
            "ours": metrics(np.stack(ours), gt, t_ours, lengths)}
     out["ours"]["extraction_ms"] = 1000.0 * t_extract / max(n, 1)
+    out["ours"].update(registration=odom.mode, switch_to_gicp=odom.switch, rescued_frames=odom.rescued)
+    out["thin_voxel_m"] = args.thin
     out["ours"]["cpu_ms_per_frame"] = 1000.0 * cpu_ours / max(n, 1)
     if kiss is not None:
         out["kiss_icp"] = metrics(np.stack(theirs), gt, t_kiss, lengths)
@@ -130,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         out["ratio_ours_over_kiss"] = {k: out["ours"][k] / out["kiss_icp"][k]
                                        for k in ("rte_percent", "rre_deg_per_m", "ate_m", "fps")
                                        if out["kiss_icp"][k] not in (0.0,)}
+    print(f"ours: {odom.mode} registration, switch {odom.switch}, {len(odom.rescued)} frames rescued by GICP")
     print(f"sequence {args.sequence}: {n} frames, {out['path_length_m']:.1f} m, segments "
           f"{', '.join(f'{x:.0f}' for x in lengths)} m")
     print(f"{'method':<10} {'RTE %':>8} {'RRE deg/m':>10} {'ATE m':>8} {'fps':>7} {'cpu ms/f':>9}")

@@ -16,14 +16,20 @@ whose larger neighbour was itself suppressed, without a Python loop.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from slam_movable.config import Config, SensorConfig, default_config
 from slam_movable.features.config import FeaturesConfig
-from slam_movable.features.ground import mark_ground
+from slam_movable.features.ground import fit_ground_plane, mark_ground
+from slam_movable.features.layout import Layout, check_layout
 from slam_movable.features.range_image import RangeImage, project
 from slam_movable.features.segmentation import segment
-from slam_movable.types import FeatureSet, Frame
+from slam_movable.types import FeatureSet, Frame, finite_rows
+
+if TYPE_CHECKING:
+    from slam_movable.odometry.config import CloudConfig
 
 
 def voxel_centroids(xyz: np.ndarray, leaf_m: float) -> np.ndarray:
@@ -72,6 +78,7 @@ class FeatureExtractor:
         cfg = cfg or default_config()
         self.cfg: FeaturesConfig = cfg.features
         self.sensor: SensorConfig = cfg.sensor
+        self.cloud: CloudConfig = cfg.odometry.cloud
         # 64-beam: each row's elevation step from the laser table
         self.elevations = np.asarray(self.sensor.elevations_deg, dtype=np.float64)
 
@@ -80,7 +87,10 @@ class FeatureExtractor:
         return project(frame.xyz, frame.rings, self.sensor, self.cfg.segment.min_range_m)
 
     def ground(self, img: RangeImage) -> np.ndarray:
-        return mark_ground(img, self.cfg.ground, self.sensor.mount_height_m)
+        g = self.cfg.ground
+        if self.sensor.ground_rows is not None:  # a sensor.models table names its own
+            g = g.model_copy(update={"ground_rows": self.sensor.ground_rows})
+        return mark_ground(img, g, self.sensor.mount_height_m)
 
     def segments(self, img: RangeImage, ground: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return segment(img.range, img.valid & ~ground, self.elevations, self.sensor.azimuth_step_deg,
@@ -89,9 +99,38 @@ class FeatureExtractor:
     # ------------------------------------------------------------------ the whole front-end
     def __call__(self, frame: Frame) -> FeatureSet:
         img = self.range_image(frame)
+        layout = self.layout(frame, img)
+        if not layout.organised:
+            return self.cloud_features(frame, layout.reason)
         ground = self.ground(img)
         _, kept = self.segments(img, ground)
-        return self.features_from(img, ground, kept, frame.stamp)
+        features = self.features_from(img, ground, kept, frame.stamp)
+        features.cloud = frame.xyz
+        return features
+
+    def layout(self, frame: Frame, img: RangeImage) -> Layout:
+        """Whether the range image holds the scan (``configs/odometry.yaml cloud``)."""
+        c = self.cloud
+        if c.mode == "features":
+            return Layout(True, "", 1.0, 1.0)
+        if c.mode == "gicp":
+            return Layout(False, "cloud.mode is gicp", 0.0, 0.0)
+        return check_layout(frame.xyz, frame.rings, img.valid, self.sensor, c.min_on_table,
+                            c.min_row_continuity)
+
+    def cloud_features(self, frame: Frame, reason: str) -> FeatureSet:
+        """The FeatureSet of a scan no range image holds: no edges, the scan voxelled as surfaces
+        (ground = within the plane tolerance of a plane fitted below the sensor), the scan as ``cloud``."""
+        xyz = frame.xyz[finite_rows(frame.xyz)]
+        surfaces = voxel_centroids(xyz, self.cloud.features_voxel_m)
+        ground = np.zeros(len(surfaces), dtype=bool)
+        if len(surfaces) >= 10:
+            tol = self.cfg.ground.plane_tolerance_m
+            a, b, c = fit_ground_plane(surfaces, self.sensor.mount_height_m, tol)
+            ground = np.abs(surfaces[:, 2] - (a * surfaces[:, 0] + b * surfaces[:, 1] + c)) < tol
+        empty = np.zeros((0, 3), dtype=np.float32)
+        return FeatureSet(empty, surfaces, ground, empty, empty, frame.stamp, cloud=frame.xyz,
+                          organised=False, layout=reason)
 
     def features_from(self, img: RangeImage, ground: np.ndarray, kept: np.ndarray, stamp: float
                       ) -> FeatureSet:

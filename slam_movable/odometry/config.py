@@ -55,7 +55,34 @@ class RedeskewConfig(Strict):
     iterations: int  # ... at most this many times
 
 
+class CloudConfig(Strict):
+    mode: str  # auto: features on organised scans, GICP otherwise; features / gicp: always that one
+    min_on_table: float  # no rings: share of points on a laser elevation for an organised scan
+    min_row_continuity: float  # share of range-image pixels with a filled row neighbour
+    min_edges: int  # a feature set with fewer edges ...
+    min_surfaces: int  # ... or fewer planar points sends the run to GICP
+    rescue_failed_frames: bool  # a frame the feature registration rejects is registered by GICP
+    features_voxel_m: float  # GICP run: the FeatureSet's surfaces are the scan voxelled at this
+    source_voxel_m: float  # scan downsampling before GICP
+    map_voxel_m: float  # Gaussian voxel map cell
+    map_horizon_frames: int  # voxels not seen for this many frames leave the map (LRU)
+    map_clear_cycle: int
+    neighbours: int  # nearest neighbours per point covariance
+    min_range_m: float
+    max_range_m: float
+    initial_threshold_m: float  # adaptive threshold before any motion sample (KISS-ICP)
+    min_motion_m: float  # model deviations below this are not sampled (KISS-ICP)
+    threshold_sigmas: float  # max correspondence distance = this x sigma (KISS-ICP: 3)
+    max_iterations: int
+    min_inliers: int
+    degeneracy_threshold: float  # eigenvalue of the scaled information below this -> degenerate
+    degenerate_sigma: float
+    covariance_scale: float
+    threads: int
+
+
 class OdometryConfig(Strict):
+    cloud: CloudConfig
     yaw_search: YawSearchConfig
     redeskew: RedeskewConfig
     scan_to_scan: bool  # run the sharp/flat -> previous scan stage before the local map refinement

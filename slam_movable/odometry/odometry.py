@@ -22,6 +22,7 @@ on the right in the body frame, tangent order (rx, ry, rz, tx, ty, tz) -- gtsam'
 
 from __future__ import annotations
 
+import logging
 from collections import deque
 from dataclasses import dataclass
 
@@ -32,8 +33,11 @@ from scipy.spatial.transform import Rotation
 from slam_movable.config import Config, default_config
 from slam_movable.features.extractor import voxel_centroids
 from slam_movable.features.range_image import columns_from_azimuth
+from slam_movable.odometry.cloud import CloudOdometry
 from slam_movable.odometry.config import OdometryConfig
 from slam_movable.types import FeatureSet, Frame, OdometryResult, finite_rows, invert, transform_points
+
+log = logging.getLogger("slam_movable.odometry")
 
 
 # ------------------------------------------------------------------------------------ SE(3) helpers
@@ -131,6 +135,9 @@ class Odometry:
         self.workers = 1  # KD-tree query threads (-1: all cores)
         self.mode = "features"  # "gicp" once the run switched to scan-to-map GICP (any cloud)
         self.switch: dict | None = None  # frame and reason of that switch
+        self.rescued: list[int] = []  # frames the feature registration rejected and GICP registered
+        self._gicp: CloudOdometry | None = None
+        self._prev_cloud: np.ndarray | None = None
 
     # -------------------------------------------------------------------------------- deskew
     def deskew(self, frame: Frame) -> Frame:
@@ -232,18 +239,14 @@ class Odometry:
             dt = stamp - self._last_stamp
         else:
             dt = self._last_dt
+        if self.mode == "gicp" or self._switch_to_cloud(features):
+            return self._register_cloud(features, dt, stamp)
         if self.frames == 0:
             self._prev = _Target(edges, surfs)
             self._add_to_map(edges, surfs, self.pose, force=True)
-            self._mid_prev = exp_se3(0.5 * self._deskew_xi)
-            self._deskew_xi = np.zeros(6)
-            self.frames = 1
-            self._last_stamp = stamp
-            return OdometryResult(np.eye(4), self._floor_cov(np.zeros((6, 6))), np.zeros((0, 6)), True)
+            return self._first_frame(features, stamp)
 
-        # constant velocity, scaled to this frame's time step
-        scale = dt / self._last_dt if self._last_dt > 0 else 1.0
-        pred = exp_se3(log_se3(self.velocity) * scale) if abs(scale - 1.0) > 1e-6 else self.velocity.copy()
+        pred = self._prediction(dt)
         delta, refined = pred, False
         if self._prev is not None and cfg.yaw_search.enabled:
             structure = _finite(features.surfaces[~features.ground]) if len(features.ground) else surfs
@@ -265,11 +268,44 @@ class Odometry:
             degenerate = sol.degenerate
             converged = sol.converged
         else:  # nothing to match, or a jump away from the prediction: keep the prediction, unconstrained
-            delta = pred
-            cov = self._floor_cov(np.eye(6) * cfg.registration.degenerate_sigma ** 2)
-            degenerate = np.eye(6)
-            converged = False
+            delta, cov, degenerate, converged = self._rescue(features, pred)
 
+        delta = self._advance(delta, dt, stamp)
+        self._prev_cloud = features.cloud
+        self._prev = _Target(edges, surfs)
+        self._add_to_map(edges, surfs, self.pose, force=self.frames == 1)
+        self.frames += 1
+        if self.frames == 2 and self.cfg.deskew and self._time_of_column is not None:
+            self._undistort_first_frames()
+        return OdometryResult(delta, cov, degenerate, converged)
+
+    # -------------------------------------------------------------------------------- shared steps
+    def _first_frame(self, features: FeatureSet, stamp: float) -> OdometryResult:
+        self._mid_prev = exp_se3(0.5 * self._deskew_xi)
+        self._deskew_xi = np.zeros(6)
+        self.frames = 1
+        self._last_stamp = stamp
+        self._prev_cloud = features.cloud
+        return OdometryResult(np.eye(4), self._floor_cov(np.zeros((6, 6))), np.zeros((0, 6)), True)
+
+    def _prediction(self, dt: float) -> np.ndarray:
+        """Constant velocity, scaled to this frame's time step."""
+        scale = dt / self._last_dt if self._last_dt > 0 else 1.0
+        return exp_se3(log_se3(self.velocity) * scale) if abs(scale - 1.0) > 1e-6 else self.velocity.copy()
+
+    def _sane(self, pred: np.ndarray, T: np.ndarray) -> bool:
+        """``T`` (T_world_sensor) within ``max_jump_m`` / ``max_jump_rad`` of the prediction."""
+        rc = self.cfg.registration
+        jump = invert(self.pose @ pred) @ T
+        return bool(np.all(np.isfinite(T)) and np.linalg.norm(jump[:3, 3]) <= rc.max_jump_m
+                    and rotation_angle(jump) <= rc.max_jump_rad)
+
+    def _unconstrained(self, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        cov = self._floor_cov(np.eye(6) * self.cfg.registration.degenerate_sigma ** 2)
+        return pred, cov, np.eye(6), False
+
+    def _advance(self, delta: np.ndarray, dt: float, stamp: float) -> np.ndarray:
+        """Move the pose by ``delta``; velocity, stamps and deskew state for the next frame."""
         delta = rigid(delta)
         self.pose = rigid(self.pose @ delta)
         # Velocity from mid-sweep poses. A deskew with a wrong velocity v + e shifts the cloud by about
@@ -282,12 +318,68 @@ class Odometry:
         self._deskew_xi = np.zeros(6)
         self._last_dt = dt
         self._last_stamp = stamp
-        self._prev = _Target(edges, surfs)
-        self._add_to_map(edges, surfs, self.pose, force=self.frames == 1)
+        return delta
+
+    # -------------------------------------------------------------------------------- any cloud (GICP)
+    def _switch_to_cloud(self, features: FeatureSet) -> bool:
+        """Send the rest of the run to GICP when the scan is not organised or its feature set is too
+        small (``configs/odometry.yaml cloud``); logged once."""
+        c = self.cfg.cloud
+        if c.mode == "features" or features.cloud is None:
+            return False
+        if not features.organised:
+            reason = features.layout or "scan not organised"
+        elif len(features.edges) < c.min_edges or len(features.surfaces) < c.min_surfaces:
+            reason = (f"feature set too small ({len(features.edges)} edges < {c.min_edges} or "
+                      f"{len(features.surfaces)} planar points < {c.min_surfaces})")
+        else:
+            return False
+        self.mode = "gicp"
+        self.switch = {"frame": self.frames, "reason": reason}
+        log.info("odometry: scan-to-map GICP from frame %d on (%s)", self.frames, reason)
+        self._gicp = CloudOdometry(c)
+        if self.frames > 0 and self._prev_cloud is not None:
+            self._gicp.seed(self._prev_cloud, self.pose)
+        return True
+
+    def _register_cloud(self, features: FeatureSet, dt: float, stamp: float) -> OdometryResult:
+        gicp = self._gicp
+        cloud = features.cloud if features.cloud is not None else np.zeros((0, 3))
+        if self.frames == 0 or gicp.scans == 0:
+            gicp.seed(cloud, self.pose)
+            if self.frames == 0:
+                return self._first_frame(features, stamp)
+        pred = self._prediction(dt)
+        sol = gicp.register(cloud, self.pose @ pred)
+        if sol is not None and sol.inliers >= self.cfg.cloud.min_inliers and self._sane(pred, sol.T):
+            cov, degenerate = gicp.covariance(sol)
+            delta, cov, converged = invert(self.pose) @ sol.T, self._floor_cov(cov), sol.converged
+        else:
+            delta, cov, degenerate, converged = self._unconstrained(pred)
+        delta = self._advance(delta, dt, stamp)
         self.frames += 1
-        if self.frames == 2 and self.cfg.deskew and self._time_of_column is not None:
-            self._undistort_first_frames()
+        self._prev_cloud = cloud
         return OdometryResult(delta, cov, degenerate, converged)
+
+    def _rescue(self, features: FeatureSet, pred: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """A frame the feature registration could not place: GICP of its scan against the previous
+        scan from the prediction (``cloud.rescue_failed_frames``), else the prediction, unconstrained."""
+        c = self.cfg.cloud
+        if not c.rescue_failed_frames or features.cloud is None or self._prev_cloud is None:
+            return self._unconstrained(pred)
+        pair = CloudOdometry(c)
+        if not pair.seed(self._prev_cloud, np.eye(4)):
+            return self._unconstrained(pred)
+        sol = pair.register(features.cloud, pred, insert=False)
+        if sol is None or sol.inliers < c.min_inliers or not self._sane(pred, self.pose @ sol.T):
+            return self._unconstrained(pred)
+        if not self.rescued:
+            log.info("odometry: frame %d rejected by the feature registration, registered by GICP "
+                     "against the previous scan (logged once)", self.frames)
+        self.rescued.append(self.frames)
+        cov, degenerate = pair.covariance(sol)
+        return sol.T, self._floor_cov(cov), degenerate, sol.converged
 
     # -------------------------------------------------------------------------------- internals
     def _add_to_map(self, edges: np.ndarray, surfs: np.ndarray, pose: np.ndarray, force: bool = False

@@ -65,6 +65,7 @@ class OdometryRun:
     mode: str  # "features" (LeGO-LOAM) or "gicp" (any cloud), the mode the run ended in
     switch: dict | None  # frame and reason of the switch to GICP, None when there was none
     skipped: list[int] = field(default_factory=list)
+    rescued: list[int] = field(default_factory=list)  # frames the features could not place, GICP did
 
 
 def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_progress: bool = True
@@ -98,7 +99,8 @@ def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_
     if all(g is not None for g in gts):
         g = np.stack(gts)
         gt = Trajectory(traj.stamps.copy(), invert(g[0])[None] @ g)
-    return OdometryRun(traj, gt, dict(clock.ms), seconds, fe.odometry.mode, fe.odometry.switch, skipped)
+    return OdometryRun(traj, gt, dict(clock.ms), seconds, fe.odometry.mode, fe.odometry.switch, skipped,
+                       list(fe.odometry.rescued))
 
 
 def odometry_metrics(run: OdometryRun) -> dict:
@@ -117,6 +119,7 @@ def odometry_metrics(run: OdometryRun) -> dict:
         "stage_ms_per_frame": {k: ms.get(k, 0.0) / n for k in stages},
         "registration": run.mode,
         "switch_to_gicp": run.switch,
+        "rescued_frames": run.rescued,
         "skipped_frames": run.skipped,
     }
     if run.groundtruth is not None and len(run.trajectory) >= 2:
