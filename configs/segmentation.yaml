@@ -55,6 +55,11 @@ parallel_views: true
 # The nets' precision at inference. auto = bfloat16 where the processor has it natively (AVX512-BF16 /
 # AMX / CUDA), else float32. See docs/segmentation.md "Latency" for its speed and its IoU.
 inference_dtype: auto
+# Which runtime executes the nets: torch, onnxruntime or openvino (an ONNX graph exported from the .pt
+# weights at load time, cached per weight-file hash; torch when the backend is missing or fails, logged).
+# `tools/bench_backends.py` (docs/segmentation.md "Backends", float32, 2026-12-16, load ~18): whole
+# filter openvino 576-1007 ms, torch 694-1413, onnxruntime 1003-1376; outputs within 1e-7 / 3e-6 of torch.
+inference_backend: openvino
 # The map-building and localization loops read and filter the next frame in a worker thread while the
 # current one goes through features, odometry, matching and the graph (0 = one after the other).
 prefetch_frames: 1

@@ -43,6 +43,7 @@ class SegmentationConfig(Strict):
     prefetch_frames: int  # the map / localization loops read and filter this many frames ahead (0: inline)
     parallel_views: bool  # inference: the two views' branches run concurrently, one torch thread each
     inference_dtype: Literal["auto", "float32", "bfloat16"]  # the nets' precision at inference
+    inference_backend: Literal["torch", "onnxruntime", "openvino"]  # falls back to torch (logged)
     # --- fusion
     candidate_score: float  # a point joins clustering when its fused score w_bev p_bev + w_fv p_fv >= this
     cluster_tolerance_m: float  # Euclidean clustering distance, metres

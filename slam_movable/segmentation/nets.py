@@ -292,12 +292,19 @@ class DualViewPredictor:
 
     def __init__(self, fv_net: nn.Module, fv_grid: FrontViewGrid, bev_net: nn.Module, bev_grid: BevGrid,
                  device: torch.device | None = None, meta: dict[str, Any] | None = None,
-                 parallel: bool = False, dtype: torch.dtype = torch.float32):
+                 parallel: bool = False, dtype: torch.dtype = torch.float32, backend: str = "torch",
+                 weights: tuple[Path | str, Path | str] | None = None):
+        from slam_movable.segmentation.backends import make_runner
+
         self.device = device or torch.device("cpu")
         self.dtype = dtype
-        cl = torch.channels_last
-        self.fv_net = fold_batchnorm(fv_net.eval()).to(self.device, dtype).to(memory_format=cl)
-        self.bev_net = fold_batchnorm(bev_net.eval()).to(self.device, dtype).to(memory_format=cl)
+        self.fv_net = fold_batchnorm(fv_net.eval())
+        self.bev_net = fold_batchnorm(bev_net.eval())
+        if weights is None:  # nets not from files: nothing to key an export by
+            backend = "torch"
+        w = weights or ("", "")
+        self.runners = {"fv": make_runner(backend, self.fv_net, w[0], self.device, dtype),
+                        "bev": make_runner(backend, self.bev_net, w[1], self.device, dtype)}
         self.fv_grid = fv_grid
         self.bev_grid = bev_grid
         self.meta = meta or {}
@@ -328,21 +335,33 @@ class DualViewPredictor:
             run_grid = replace(bev_grid, x_min=-r, x_max=r, y_min=-r, y_max=r)
         dtype = inference_dtype(seg.inference_dtype, device)
         return cls(fv_net, fv_grid, bev_net, run_grid, device, {"fv": fv_meta, "bev": bev_meta}, parallel,
-                   dtype)
+                   dtype, seg.inference_backend, (fv_path, bev_path))
 
-    def _run(self, net: nn.Module, image: np.ndarray) -> np.ndarray:
-        x = torch.from_numpy(image).unsqueeze(0).to(self.device, self.dtype).contiguous(
-            memory_format=torch.channels_last)
-        with torch.inference_mode():
-            prob = movable_probability(net(x, all_scales=False)[0])
-        return prob[0].float().cpu().numpy()
+    @property
+    def backend(self) -> dict[str, str]:
+        """The backend each view runs on (after any fallback)."""
+        return {v: r.name for v, r in self.runners.items()}
+
+    def _run(self, view: str, image: np.ndarray) -> np.ndarray:
+        runner = self.runners[view]
+        try:
+            return runner(image)
+        except Exception as exc:
+            if runner.name == "torch":
+                raise
+            from slam_movable.segmentation.backends import _torch, log
+
+            log.warning("movable filter: inference backend '%s' failed on the %s net (%s: %s); using torch",
+                        runner.name, view, type(exc).__name__, exc)
+            self.runners[view] = _torch(runner.net, self.device, self.dtype)
+            return self.runners[view](image)
 
     def _branch(self, view: str, frame: Frame) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
-        grid, net = (self.fv_grid, self.fv_net) if view == "fv" else (self.bev_grid, self.bev_net)
+        grid = self.fv_grid if view == "fv" else self.bev_grid
         t0 = time.perf_counter()
         proj = grid.project(frame)
         t1 = time.perf_counter()
-        prob_map = self._run(net, proj.image)
+        prob_map = self._run(view, proj.image)
         t2 = time.perf_counter()
         per_point = proj.gather(prob_map)
         t3 = time.perf_counter()

@@ -1,0 +1,180 @@
+"""Inference backends for the two nets: torch, ONNX Runtime, OpenVINO (``segmentation.inference_backend``).
+
+The shipped weights are the ``.pt`` checkpoints only (they may be retrained at any time): an ONNX graph
+is exported from the loaded, batch-norm-folded float32 net the first time an image of a given shape
+is run, into a user cache folder keyed by the weight file's SHA-256, the torch version and the shape
+(``$SLAM_MOVABLE_CACHE`` or ``~/.cache/slam-movable/nets``; a temporary folder when that is not
+writable). Every runner maps a float32 (C, H, W) image to the per-pixel p(movable) (H, W) float32.
+
+A backend that is not installed, or fails to export, load or run, falls back to torch with one
+warning in the log; the run goes on. ``auto`` picks the fastest measured on the 2-core machine
+(docs/segmentation.md "Backends").
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import tempfile
+import threading
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+log = logging.getLogger("slam_movable.segmentation")
+BACKENDS = ("torch", "onnxruntime", "openvino")
+OPSET = 17
+_EXPORT_LOCK = threading.Lock()  # torch.onnx.export keeps global state: one export at a time
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("SLAM_MOVABLE_CACHE")
+    base = Path(env) if env else Path.home() / ".cache" / "slam-movable"
+    return base / "nets"
+
+
+def file_digest(path: Path | str) -> str:
+    h = hashlib.sha256()
+    with Path(path).open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:20]
+
+
+class _Probability(nn.Module):
+    """The net's full-resolution head as p(movable): sigmoid of the logit difference."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        logits = self.net(x, all_scales=False)[0]
+        return torch.sigmoid(logits[:, 1] - logits[:, 0])
+
+
+def export_onnx(net: nn.Module, shape: tuple[int, ...], key: str) -> Path:
+    """The ONNX file of ``net`` (float32, eval) for inputs (1, *shape); exported once per ``key`` and
+    shape, written atomically."""
+    name = f"{key}-torch{torch.__version__.split('+')[0]}-{'x'.join(map(str, shape))}.onnx"
+    for folder in (cache_dir(), Path(tempfile.gettempdir()) / "slam-movable-nets"):
+        path = folder / name
+        if path.is_file():
+            return path
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f".{name}.{os.getpid()}.{threading.get_ident()}.tmp"
+            model = _Probability(net.float().eval())
+            with _EXPORT_LOCK, warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
+                warnings.simplefilter("ignore")  # tracer notes on the static padding of a fixed shape
+                torch.onnx.export(model, (torch.zeros((1, *shape)),), str(tmp), dynamo=False,
+                                  input_names=["image"], output_names=["p_movable"], opset_version=OPSET)
+            tmp.replace(path)
+            return path
+        except OSError as exc:  # not writable: try the next folder
+            log.debug("cannot write %s (%s)", path, exc)
+    raise OSError(f"no writable folder for the ONNX export of {name}")
+
+
+class TorchRunner:
+    name = "torch"
+
+    def __init__(self, net: nn.Module, device: torch.device, dtype: torch.dtype):
+        self.net, self.device, self.dtype = net, device, dtype
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        x = torch.from_numpy(image).unsqueeze(0).to(self.device, self.dtype).contiguous(
+            memory_format=torch.channels_last)
+        with torch.inference_mode():
+            logits = self.net(x, all_scales=False)[0]
+            prob = torch.sigmoid(logits[:, 1] - logits[:, 0])
+        return prob[0].float().cpu().numpy()
+
+
+class _ExportedRunner:
+    """Compiles lazily per input shape (the export needs one)."""
+
+    name = ""
+
+    def __init__(self, net: nn.Module, key: str, bf16: bool):
+        self.net = net  # float32 copy, eval, batch norms folded
+        self.key = key
+        self.bf16 = bf16
+        self._compiled: dict[tuple[int, ...], Any] = {}
+        self._lock = threading.Lock()
+
+    def _get(self, shape: tuple[int, ...]) -> Any:
+        with self._lock:
+            if shape not in self._compiled:
+                self._compiled[shape] = self._compile(export_onnx(self.net, shape, self.key))
+            return self._compiled[shape]
+
+    def _compile(self, path: Path) -> Any:
+        raise NotImplementedError
+
+    def prepare(self, shape: tuple[int, ...]) -> None:
+        """Export and compile for ``shape`` now (the first frame need not pay for it)."""
+        self._get(tuple(shape))
+
+
+class OrtRunner(_ExportedRunner):
+    name = "onnxruntime"
+
+    def _compile(self, path: Path) -> Any:
+        import onnxruntime as ort
+
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1  # the two views run side by side, one thread each (as torch)
+        so.inter_op_num_threads = 1
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        sess = self._get(tuple(image.shape))
+        out = sess.run(None, {"image": np.ascontiguousarray(image, dtype=np.float32)[None]})[0]
+        return np.asarray(out[0], dtype=np.float32)
+
+
+class OpenVinoRunner(_ExportedRunner):
+    name = "openvino"
+
+    def _compile(self, path: Path) -> Any:
+        import openvino as ov
+
+        core = ov.Core()
+        conf = {"INFERENCE_NUM_THREADS": 1, "PERFORMANCE_HINT": "LATENCY",
+                "INFERENCE_PRECISION_HINT": "bf16" if self.bf16 else "f32"}
+        return core.compile_model(core.read_model(str(path)), "CPU", conf).create_infer_request()
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        req = self._get(tuple(image.shape))
+        req.infer({0: np.ascontiguousarray(image, dtype=np.float32)[None]})
+        return np.asarray(req.get_output_tensor(0).data[0], dtype=np.float32).copy()
+
+
+def make_runner(backend: str, net: nn.Module, weights: Path | str, device: torch.device,
+                dtype: torch.dtype, shape: tuple[int, ...] | None = None):
+    """The runner of ``backend`` for ``net`` (float32, eval, folded) loaded from ``weights``; torch on
+    a GPU, or when the backend is missing or fails (logged). ``shape`` (C, H, W): compile for it now."""
+    if backend == "torch" or device.type != "cpu":
+        return _torch(net, device, dtype)
+    try:
+        key = file_digest(weights)
+        bf16 = dtype == torch.bfloat16
+        runner = OrtRunner(net, key, bf16) if backend == "onnxruntime" else OpenVinoRunner(net, key, bf16)
+        if shape is not None:
+            runner.prepare(tuple(shape))
+        return runner
+    except Exception as exc:  # missing package, export or compile failure: torch goes on
+        log.warning("movable filter: inference backend '%s' unavailable for %s (%s: %s); using torch",
+                    backend, Path(weights).name, type(exc).__name__, exc)
+        return _torch(net, device, dtype)
+
+
+def _torch(net: nn.Module, device: torch.device, dtype: torch.dtype) -> TorchRunner:
+    return TorchRunner(net.to(device, dtype).to(memory_format=torch.channels_last), device, dtype)

@@ -1,0 +1,112 @@
+#!/usr/bin/env python
+"""The whole localization loop with the learned filter vs KISS-ICP's odometry alone, on the same frames,
+one after the other in one process (not a test; the figures are printed).
+
+    .venv/bin/python tools/bench_pipeline.py --data /work/data/bench --map-seq 01 --seq 03 \\
+        --frames 100 [--reps 2] [--filter learned] [--json OUT]
+
+1. a map is built from the first ``--map-frames`` frames of ``--map-seq`` (DGPS poses, the given
+   filter) into a temporary file -- not timed;
+2. per repetition: ``localize`` runs on the first ``--frames`` frames of ``--seq`` (reading, filter in
+   its worker thread, features, odometry, matching, graph: the loop's wall clock, fps), then KISS-ICP
+   (default config, deskew on with our per-point times) registers the same frames, already in memory
+   (its reading is not timed: in its favour);
+3. printed: both fps, their ratio loop / KISS-ICP (target >= 1.0), the loop's per-stage ms per frame
+   and ``uptime`` before each repetition.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from slam_movable.config import load_config  # noqa: E402
+from slam_movable.io import open_dataset  # noqa: E402
+from slam_movable.mapping.prior_map import PriorMap  # noqa: E402
+from slam_movable.mapping.store import MapStore  # noqa: E402
+from slam_movable.odometry.run import FirstFrames  # noqa: E402
+from slam_movable.pipeline import build_map, localize  # noqa: E402
+
+
+def kiss_fps(frames: list, period: float) -> tuple[float, float]:
+    """KISS-ICP (default config) over frames in memory: (fps, CPU ms per frame)."""
+    from kiss_icp.config import load_config as kiss_load_config
+    from kiss_icp.kiss_icp import KissICP
+
+    kiss = KissICP(kiss_load_config(None))
+    data = [(f.xyz.astype(np.float64), f.times.astype(np.float64) / period if f.times is not None
+             else np.zeros(0)) for f in frames]
+    c0, t0 = time.process_time(), time.perf_counter()
+    for xyz, ts in data:
+        kiss.register_frame(xyz, ts)
+    wall = time.perf_counter() - t0
+    return len(data) / wall, 1e3 * (time.process_time() - c0) / len(data)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, required=True)
+    ap.add_argument("--map-seq", default="01")
+    ap.add_argument("--seq", default="03")
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--map-frames", type=int, default=None, help="map frames (default: --frames)")
+    ap.add_argument("--filter", default="learned", choices=["learned", "oracle", "none"])
+    ap.add_argument("--reps", type=int, default=2)
+    ap.add_argument("--config", type=Path)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
+    cfg = load_config(args.config)
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
+    map_path = tmp / "map.db"
+    map_ds = FirstFrames(open_dataset(args.data, sequence=args.map_seq), args.map_frames or args.frames)
+    with MapStore(map_path, create=True) as store:
+        build_map(map_ds, store, cfg, args.filter, f"seq{args.map_seq}", show_progress=False)
+    with MapStore(map_path) as store:
+        prior = PriorMap(store, voxel_m=cfg.localization.map_voxel_m)
+    ds = FirstFrames(open_dataset(args.data, sequence=args.seq), args.frames)
+    frames = [ds[i] for i in range(len(ds))]
+
+    reps = []
+    for rep in range(args.reps):
+        up = os.popen("uptime").read().strip()
+        c0 = time.process_time()
+        res = localize(ds, prior, cfg, args.filter, show_progress=False)
+        loop_cpu = 1e3 * (time.process_time() - c0) / len(res.records)
+        loop_fps = len(res.records) / res.seconds
+        k_fps, k_cpu = kiss_fps(frames, cfg.sensor.period_s)
+        n = max(len(res.records), 1)
+        stage = {k: v / n for k, v in res.stage_ms.items()}
+        r = {"uptime": up, "loop_fps": loop_fps, "loop_cpu_ms_per_frame": loop_cpu, "kiss_fps": k_fps,
+             "kiss_cpu_ms_per_frame": k_cpu, "ratio_loop_over_kiss": loop_fps / k_fps,
+             "stage_ms_per_frame": stage}
+        reps.append(r)
+        print(f"rep {rep + 1}: {up}")
+        print(f"  loop ({args.filter} filter) {loop_fps:6.2f} fps ({loop_cpu:.0f} ms CPU/frame) | KISS-ICP "
+              f"{k_fps:6.2f} fps ({k_cpu:.0f} ms CPU/frame) | ratio {loop_fps / k_fps:.2f}")
+        print("  stages ms/frame: " + ", ".join(f"{k} {v:.1f}" for k, v in stage.items()))
+    ratios = [r["ratio_loop_over_kiss"] for r in reps]
+    out = {"data": str(args.data), "map_seq": args.map_seq, "seq": args.seq, "frames": len(frames),
+           "filter": args.filter, "reps": reps, "ratio_range": [min(ratios), max(ratios)],
+           "backend": cfg.segmentation.inference_backend}
+    print(f"ratio loop / KISS-ICP: {min(ratios):.2f} - {max(ratios):.2f} (target >= 1.0)")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
