@@ -4,6 +4,7 @@ ground-truth poses, and a folder of thinned, shuffled .pcd scans without rings a
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -114,3 +115,37 @@ def test_odometry_on_thinned_pcd_scans_switches_to_gicp(tmp_path: Path) -> None:
     gt = [np.linalg.inv(frames[0].gt_pose) @ f.gt_pose for f in frames]
     path = sum(np.linalg.norm(gt[i + 1][:3, 3] - gt[i][:3, 3]) for i in range(len(gt) - 1))
     assert np.linalg.norm(est[-1][:3, 3] - gt[-1][:3, 3]) < 0.02 * path
+
+
+def test_odometry_on_a_vlp16_bag_switches_to_gicp(tmp_path: Path) -> None:
+    """A ROS2 bag of VLP-16 sweeps (rings 0..15, elevations 2 deg apart): they fill a quarter of the
+    HDL-64E range image, so the run registers them with GICP, within 2 % of the path."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+    from test_io_rosbag import cloud_msg
+
+    cfg = default_config()
+    vlp = cfg.sensor.model_table("VLP-16")
+    scene = parking_lot(seed=3)
+    poses = _poses(8)
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    bag = tmp_path / "vlp16"
+    with Writer(bag, version=9) as w:
+        conn = w.add_connection("/velodyne_points", "sensor_msgs/msg/PointCloud2", typestore=ts)
+        for i, T in enumerate(poses):
+            f = render(scene, vlp, T, seed=i)
+            fields = {"x": f.xyz[:, 0].copy(), "y": f.xyz[:, 1].copy(), "z": f.xyz[:, 2].copy(),
+                      "intensity": np.full(len(f), 100.0, np.float32),
+                      "ring": (15 - f.rings).astype(np.uint16)}  # the driver's ring 0 is the lowest beam
+            stamp = 100.0 + 0.1 * i
+            w.write(conn, round(stamp * 1e9), ts.serialize_cdr(cloud_msg(ts, stamp, fields),
+                                                               "sensor_msgs/msg/PointCloud2"))
+    out = tmp_path / "run"
+    assert main(["odometry", str(bag), "--out", str(out), "-q"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["registration"] == "gicp"
+    assert re.search(r"rings use 1[56] of the 64 rows", m["switch_to_gicp"]["reason"])
+    est = read_tum(out / "odometry.tum").poses
+    gt = [np.linalg.inv(poses[0]) @ T for T in poses]
+    path = sum(np.linalg.norm(gt[i + 1][:3, 3] - gt[i][:3, 3]) for i in range(len(gt) - 1))
+    assert len(est) == 8 and np.linalg.norm(est[-1][:3, 3] - gt[-1][:3, 3]) < 0.02 * path

@@ -99,21 +99,20 @@ def test_thinned_shuffled_scans_are_registered_by_gicp(cfg, scene):
         pose = pose @ exp_se3(STEP)
 
 
-def test_too_small_feature_set_switches_and_is_logged_once(cfg, caplog):
-    """An organised scan of bare ground within 15 m has no edges: GICP from the first frame, one log
-    line."""
-    from slam_movable.features.synthetic import Scene
-
-    bare = Scene(boxes=[], poles=[])
-    cfg = cfg.replace("sensor", max_range_m=15.0)
+def test_too_small_feature_set_switches_and_is_logged_once(cfg, scene, caplog):
+    """An organised scan whose feature set is below cloud.min_edges (here raised above what the scene
+    gives): GICP from the first frame, one log line."""
+    cloud = {**cfg.odometry.cloud.model_dump(), "min_edges": 100_000}
+    cfg = cfg.replace("odometry", cloud=cloud)
     ex, odo = FeatureExtractor(cfg), Odometry(cfg)
     with caplog.at_level("INFO", logger="slam_movable.odometry"):
         for i in range(3):
-            frame = render(bare, cfg.sensor, _start() @ exp_se3(STEP * i), seed=i, stamp=0.1 * i, index=i)
+            frame = render(scene, cfg.sensor, _start() @ exp_se3(STEP * i), seed=i, stamp=0.1 * i, index=i)
             feats = ex(odo.deskew(frame))
             assert feats.organised
             res = odo.register(feats)
     assert odo.mode == "gicp" and "feature set too small" in odo.switch["reason"]
+    assert odo.switch["frame"] == 0
     assert caplog.text.count("scan-to-map GICP") == 1
     assert np.all(np.isfinite(res.delta)) and np.all(np.linalg.eigvalsh(res.covariance) > 0)
 

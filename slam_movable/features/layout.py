@@ -3,7 +3,9 @@ GICP odometry (``configs/odometry.yaml cloud``).
 
 A scan is *organised* for ``cfg.sensor`` when
 
-* its points carry ring indices inside the laser table (``Frame.rings``), or, without rings, at least
+* its points carry ring indices inside the laser table (``Frame.rings``) that use at least
+  ``min_on_table`` of its rows (a VLP-16's rings 0..15 are valid rows of a 64-row image), or, without
+  rings, at least
   ``min_on_table`` of the (sampled) points lie within a quarter of the local beam spacing of a laser
   elevation of the table (an HDL-64E scan of the simulator: 1.00; a real KITTI scan against our
   two-block table: 0.44-0.50; uniform elevations: 0.5), and
@@ -67,13 +69,18 @@ def row_continuity(valid: np.ndarray) -> float:
 def check_layout(xyz: np.ndarray, rings: np.ndarray | None, valid: np.ndarray, sensor: SensorConfig,
                  min_on_table: float, min_row_continuity: float) -> Layout:
     """Whether the range image ``valid`` (the projection of ``xyz``) holds the scan; see the module."""
+    cont = row_continuity(valid)
     if rings is not None:
         r = np.asarray(rings)
-        inside = float(np.mean((r >= 0) & (r < sensor.n_lasers))) if len(r) else 0.0
-        on = inside
+        ok = (r >= 0) & (r < sensor.n_lasers)
+        on = float(np.mean(ok)) if len(r) else 0.0
+        # a 16-beam unit's rings 0..15 are valid row numbers of a 64-row image, but fill a quarter of it
+        used = len(np.unique(r[ok])) if ok.any() else 0
+        if used < min_on_table * sensor.n_lasers:
+            return Layout(False, f"rings use {used} of the {sensor.n_lasers} rows of {sensor.name}", on, cont)
     else:
+        # (on the deskewed scan: near points moved by a fast motion leave their laser's elevation)
         on = on_table_fraction(xyz, sensor.elevations_deg)
-    cont = row_continuity(valid)
     if on < min_on_table:
         what = "rings outside the laser table" if rings is not None else "no rings, elevations off the table"
         return Layout(False, f"{what} of {sensor.name} ({on:.0%} of the points on it)", on, cont)
