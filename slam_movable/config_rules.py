@@ -71,6 +71,10 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("features.ground.sensor_mount_angle_deg", SIGNED_ANGLE),
     ("sensor.upper_block_deg", ELEVATION),
     ("sensor.lower_block_deg", ELEVATION),
+    ("sensor.models.*_block_deg", ELEVATION),
+    ("sensor.models.*elevation*", ELEVATION),
+    ("odometry.cloud.min_on_table", UNIT),  # share of points on a laser elevation
+    ("odometry.cloud.min_row_continuity", UNIT),  # share of row-continuous neighbours
     ("localization.reloc.refine_yaw_deg", SIGNED_ANGLE),
     ("sim.origin.lat0", Range(-90.0, 90.0, what="a latitude in degrees")),
     ("sim.origin.lon0", Range(-180.0, 180.0, what="a longitude in degrees")),

@@ -27,53 +27,22 @@ sys.path.insert(0, str(ROOT))
 
 from slam_movable.config import load_config  # noqa: E402
 from slam_movable.errors import SlamMovableError  # noqa: E402
+from slam_movable.eval.odometry_metrics import ate, kitti_errors, path_distances, segment_lengths  # noqa: E402
 from slam_movable.features.extractor import FeatureExtractor  # noqa: E402
-from slam_movable.odometry.odometry import Odometry, rotation_angle  # noqa: E402
-from slam_movable.types import invert  # noqa: E402
-
-KITTI_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
+from slam_movable.odometry.odometry import Odometry  # noqa: E402
+from slam_movable.types import Frame, invert  # noqa: E402
 
 
-def segment_lengths(gt: np.ndarray) -> list[float]:
-    """KITTI's lengths shorter than the path, else eight fractions of it."""
-    dist = path_distances(gt)
-    total = float(dist[-1]) if len(dist) else 0.0
-    lengths = [ln for ln in KITTI_LENGTHS if ln < total]
-    if lengths:
-        return lengths
-    return [total * f for f in np.linspace(0.1, 0.8, 8)] if total > 0 else []
-
-
-def path_distances(gt: np.ndarray) -> np.ndarray:
-    steps = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(steps)])
-
-
-def kitti_errors(est: np.ndarray, gt: np.ndarray, lengths: list[float]) -> tuple[float, float]:
-    """Mean translation error (%) and rotation error (deg/m) over all segments (every first frame)."""
-    dist = path_distances(gt)
-    t_err, r_err = [], []
-    for length in lengths:
-        last = np.searchsorted(dist, dist + length)  # first j with dist[j] >= dist[i] + length
-        for i in np.flatnonzero(last < len(gt)):
-            j = last[i]
-            e = invert(invert(gt[i]) @ gt[j]) @ (invert(est[i]) @ est[j])
-            t_err.append(np.linalg.norm(e[:3, 3]) / length)
-            r_err.append(rotation_angle(e) / length)
-    if not t_err:
-        return float("nan"), float("nan")
-    return 100.0 * float(np.mean(t_err)), float(np.degrees(np.mean(r_err)))
-
-
-def ate(est: np.ndarray, gt: np.ndarray) -> float:
-    """RMSE (m) of the positions after the best rigid alignment (Umeyama, no scale)."""
-    a, b = est[:, :3, 3], gt[:, :3, 3]
-    ma, mb = a.mean(0), b.mean(0)
-    U, _, Vt = np.linalg.svd((b - mb).T @ (a - ma))
-    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = U @ S @ Vt
-    aligned = (a - ma) @ R.T + mb
-    return float(np.sqrt(np.mean(np.sum((aligned - b) ** 2, axis=1))))
+def thin_frame(frame: Frame, voxel: float, rng: np.random.Generator) -> Frame:
+    """One point per ``voxel`` (the first in it), shuffled, without rings and per-point times."""
+    ok = np.flatnonzero(np.isfinite(frame.xyz).all(axis=1))
+    key = np.floor(frame.xyz[ok] / voxel).astype(np.int64)
+    key -= key.min(axis=0)
+    dims = key.max(axis=0) + 1
+    _, first = np.unique((key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2], return_index=True)
+    first = ok[first]
+    keep = first[rng.permutation(len(first))]
+    return Frame(frame.index, frame.stamp, frame.points[keep], gt_pose=frame.gt_pose, source=frame.source)
 
 
 def metrics(est: np.ndarray, gt: np.ndarray, seconds: float, lengths: list[float]) -> dict:
@@ -99,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-kiss", action="store_true", help="run ours only")
     ap.add_argument("--kiss-no-deskew", action="store_true", help="KISS-ICP without its deskew")
     ap.add_argument("--no-ours", action="store_true", help="run KISS-ICP only")
+    ap.add_argument("--thin", type=float, default=None, metavar="VOXEL_M",
+                    help="feed both methods the scans thinned to one point per VOXEL_M voxel, shuffled, "
+                         "without rings and per-point times")
     ap.add_argument("--trajectories", type=Path, default=None, help="save est/gt poses (.npz) here")
     args = ap.parse_args(argv)
 
@@ -126,8 +98,11 @@ def main(argv: list[str] | None = None) -> int:
     t_ours = t_extract = t_kiss = 0.0
     cpu_ours = cpu_kiss = 0.0  # process CPU time: less sensitive than wall time to a shared machine
     period = cfg.sensor.period_s
+    rng = np.random.default_rng(0)
     for i in tqdm(range(n), unit=" frames", desc=f"seq {args.sequence}"):
         frame = ds[i]
+        if args.thin:
+            frame = thin_frame(frame, args.thin, rng)
         if frame.gt_pose is None:
             print(f"error: {ds.path}: frame {i} has no ground-truth pose", file=sys.stderr)
             return 2
@@ -166,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
            "path_length_m": float(path_distances(gt)[-1]),
            "ours": metrics(np.stack(ours), gt, t_ours, lengths)}
     out["ours"]["extraction_ms"] = 1000.0 * t_extract / max(n, 1)
+    out["ours"].update(registration=odom.mode, switch_to_gicp=odom.switch, rescued_frames=odom.rescued)
+    out["thin_voxel_m"] = args.thin
     out["ours"]["cpu_ms_per_frame"] = 1000.0 * cpu_ours / max(n, 1)
     if kiss is not None:
         out["kiss_icp"] = metrics(np.stack(theirs), gt, t_kiss, lengths)
@@ -173,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         out["ratio_ours_over_kiss"] = {k: out["ours"][k] / out["kiss_icp"][k]
                                        for k in ("rte_percent", "rre_deg_per_m", "ate_m", "fps")
                                        if out["kiss_icp"][k] not in (0.0,)}
+    print(f"ours: {odom.mode} registration, switch {odom.switch}, {len(odom.rescued)} frames rescued by GICP")
     print(f"sequence {args.sequence}: {n} frames, {out['path_length_m']:.1f} m, segments "
           f"{', '.join(f'{x:.0f}' for x in lengths)} m")
     print(f"{'method':<10} {'RTE %':>8} {'RRE deg/m':>10} {'ATE m':>8} {'fps':>7} {'cpu ms/f':>9}")
