@@ -141,3 +141,24 @@ def test_cli_rerun_options_fail_clearly(run, tmp_path, monkeypatch):
     r = CliRunner().invoke(app, [*base, "--rerun", str(tmp_path / "run.txt")])
     assert r.exit_code == 2 and "is a .rrd file" in r.output
     assert not (tmp_path / "run").exists()
+
+
+def test_odometry_command_records_each_scan_and_its_pose(data, tmp_path):
+    """``slam-movable odometry --rerun``: one pose and one kept scan per frame, the removed points of the
+    oracle filter, the ground truth; the run folder is written as without the recording."""
+    from slam_movable.cli import _load_commands, app
+
+    _load_commands()
+    rrd, out = tmp_path / "odo.rrd", tmp_path / "odo"
+    r = CliRunner().invoke(app, ["odometry", str(data), "--sequence", "02", "--out", str(out),
+                                 "--frames", "8", "--filter", "oracle", "--rerun", str(rrd), "-q"])
+    assert r.exit_code == 0, r.output
+    assert (out / "odometry.tum").exists() and rrd.exists() and not Path(f"{rrd}.part").exists()
+    cs = chunks(rrd)
+    assert rows(cs, "/world/vehicle") == 8
+    assert rows(cs, "/world/vehicle/scan/kept") == 8
+    assert rows(cs, "/world/vehicle/scan/removed") > 0
+    assert rows(cs, "/world/trajectory/groundtruth") == 8
+    tum = np.loadtxt(out / "odometry.tum")
+    last = column(cs, "/world/trajectory/online", "strips")[-1]
+    assert np.allclose(np.asarray(last[-1])[-1], tum[-1, 1:4], atol=1e-4)  # the last pose of the strip

@@ -30,6 +30,12 @@ def odometry_cmd(
     topic: str | None = typer.Option(None, "--topic", help="PointCloud2 topic of a bag."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it is a folder that is "
+                                   "not empty."),
+    rerun: Path | None = typer.Option(None, "--rerun", help="Write a Rerun recording of the run (scans, "
+                                      "removed points, trajectory, ground truth, timings)."),
+    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help="Open the Rerun viewer live (needs a "
+                                     "display)."),
 ) -> None:
     """LiDAR odometry (LeGO-LOAM features on organised scans, scan-to-map GICP on any other cloud):
     trajectory as TUM and KITTI poses, fps and per-stage ms, RTE/ATE when the data has ground truth."""
@@ -37,17 +43,19 @@ def odometry_cmd(
         raise typer.BadParameter(f"--filter must be one of {', '.join(FILTERS)}, not '{filter_mode}'")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     try:
-        from slam_movable.errors import DataError
         from slam_movable.io import open_dataset
         from slam_movable.odometry.run import FirstFrames, run_odometry, write_odometry_run
+        from slam_movable.outputs import check_folder
+        from slam_movable.viz.recorder import check_rerun_options, recording
 
-        if out.exists() and not out.is_dir():
-            raise DataError(f"{out}: exists and is not a folder; --out needs a run folder")
+        check_folder(out, "--out", overwrite)  # before any work
+        check_rerun_options(rerun, rerun_spawn)
         cfg = load_config(config)
         ds = open_dataset(data, kind=kind, sequence=sequence, topic=topic)
         if frames is not None:
             ds = FirstFrames(ds, frames)
-        run = run_odometry(ds, cfg, filter_mode, show_progress=not quiet)
+        with recording(rerun, rerun_spawn, cfg, f"odometry {data.name} seq {sequence}") as rec:
+            run = run_odometry(ds, cfg, filter_mode, show_progress=not quiet, recorder=rec)
         m = write_odometry_run(out, run, {"data": str(data), "sequence": sequence, "filter": filter_mode})
     except SlamMovableError as exc:
         typer.echo(f"error: {exc}", err=True)
@@ -56,3 +64,5 @@ def odometry_cmd(
     drift = (f", RTE {d['rte_percent']:.3f} %, ATE {d['ate_m']:.3f} m over {d['path_length_m']:.1f} m"
              if d else ", no ground truth")
     typer.echo(f"{out}: {m['frames']} frames, {m['registration']} registration, {m['fps']:.1f} fps{drift}")
+    if rerun is not None:
+        typer.echo(f"Recording: {rerun} (open it with `rerun {rerun}`)")

@@ -9,7 +9,6 @@ ms, the registration mode, RTE / RRE / ATE against ground truth) and ``trajector
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from collections.abc import Iterator
@@ -21,7 +20,10 @@ import numpy as np
 from slam_movable.config import Config
 from slam_movable.errors import DataError
 from slam_movable.io.base import Dataset, DatasetInfo
+from slam_movable.jsonio import write_json
+from slam_movable.outputs import atomic_folder
 from slam_movable.types import Frame, Trajectory, invert
+from slam_movable.viz.recorder import NO_RECORDER, Recorder
 
 log = logging.getLogger("slam_movable.odometry")
 
@@ -68,12 +70,14 @@ class OdometryRun:
     rescued: list[int] = field(default_factory=list)  # frames the features could not place, GICP did
 
 
-def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_progress: bool = True
-                 ) -> OdometryRun:
-    """Filter, deskew, extract and register every frame of ``dataset``."""
+def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_progress: bool = True,
+                 recorder: Recorder = NO_RECORDER) -> OdometryRun:
+    """Filter, deskew, extract and register every frame of ``dataset``; ``recorder`` (slam_movable.viz)
+    records each scan and pose in the first scan's frame (default: nothing)."""
     from slam_movable.pipeline import FrontEnd, StageClock, filtered_frames
 
     fe = FrontEnd.build(cfg, filter_mode)
+    recorder.attach(fe, None, dataset)
     clock, t0 = StageClock(), time.perf_counter()
     stamps, poses, gts, skipped = [], [], [], []
     for frame, static in filtered_frames(dataset, fe.movable_filter, clock, show_progress, "odometry",
@@ -91,6 +95,9 @@ def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_
         with clock("odometry"):
             fe.odometry.register(features)
         poses.append(fe.odometry.pose.copy())
+        recorder.pose(frame.index, frame.stamp, poses[-1], frame=frame, static=static,
+                      gt=None if frame.gt_pose is None or gts[0] is None else invert(gts[0]) @ frame.gt_pose,
+                      clock=clock)
     seconds = time.perf_counter() - t0
     if not stamps:
         raise DataError(f"{dataset.path}: no frames to run the odometry on")
@@ -131,18 +138,22 @@ def odometry_metrics(run: OdometryRun) -> dict:
 
 def write_odometry_run(out: Path, run: OdometryRun, extra: dict) -> dict:
     """Write the run folder (see the module docstring); returns the metrics."""
+    with atomic_folder(out) as tmp:  # complete under a temporary name, then renamed to ``out``
+        return _write_odometry_run(tmp, run, extra)
+
+
+def _write_odometry_run(out: Path, run: OdometryRun, extra: dict) -> dict:
     from slam_movable.eval.plots import plot_trajectory_map
     from slam_movable.io.writers import write_kitti_poses, write_tum
 
     m = {**odometry_metrics(run), **extra}
-    out.mkdir(parents=True, exist_ok=True)
     write_tum(out / "odometry.tum", run.trajectory)
     write_kitti_poses(out / "odometry.kitti", run.trajectory)
     trajs = {"odometry": run.trajectory}
     if run.groundtruth is not None:
         write_tum(out / "groundtruth.tum", run.groundtruth)
         trajs = {"ground truth": run.groundtruth, **trajs}
-    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    write_json(out / "metrics.json", m)
     plot_trajectory_map(out / "trajectory.png", np.zeros((0, 3)), trajs,
                         title=f"Odometry ({run.mode}), world = first scan's sensor frame")
     return m
