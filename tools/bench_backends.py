@@ -15,7 +15,6 @@ per weight hash) is excluded.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -29,6 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from slam_movable.config import default_config  # noqa: E402
 from slam_movable.io import open_dataset  # noqa: E402
+from slam_movable.jsonio import write_json  # noqa: E402
 from slam_movable.segmentation.backends import make_runner  # noqa: E402
 from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter  # noqa: E402
 from slam_movable.segmentation.nets import fold_batchnorm, inference_dtype, load_net  # noqa: E402
@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{k:<28} {min(v):>7.1f}-{max(v):<8.1f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2))
+        write_json(args.json, out)
     return 0
 
 

@@ -13,7 +13,6 @@ scan on 2 cores; say in any report whether the machine was shared.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ from slam_movable.config import load_config  # noqa: E402
 from slam_movable.errors import SlamMovableError  # noqa: E402
 from slam_movable.features.extractor import FeatureExtractor  # noqa: E402
 from slam_movable.features.synthetic import parking_lot, render  # noqa: E402
+from slam_movable.jsonio import write_json  # noqa: E402
 from slam_movable.types import make_pose  # noqa: E402
 
 STAGES = ("range_image", "ground", "segmentation", "features", "total")
@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     print("features per scan: " + ", ".join(f"{k} {v:.0f}" for k, v in per.items() if k != "points"))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2))
+        write_json(args.json, out)
     return 0
 
 

@@ -10,7 +10,6 @@ in frames and million points per second. The machine may be shared: say so when 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from slam_movable.errors import SlamMovableError  # noqa: E402
 from slam_movable.io import open_dataset  # noqa: E402
+from slam_movable.jsonio import write_json  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in result.items():
         print(f"{k:>18}: {v}")
     if args.json is not None:
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        write_json(args.json, result)
     return 0
 
 

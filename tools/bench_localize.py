@@ -20,6 +20,7 @@ import numpy as np
 from slam_movable.config import load_config
 from slam_movable.eval.run_folder import write_run
 from slam_movable.io import open_dataset
+from slam_movable.jsonio import write_json
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore
 from slam_movable.pipeline import build_map, localize
@@ -75,7 +76,7 @@ def main() -> None:
     }
     print(json.dumps(summary, indent=2))
     if args.json:
-        args.json.write_text(json.dumps(summary, indent=2))
+        write_json(args.json, summary)
 
 
 if __name__ == "__main__":

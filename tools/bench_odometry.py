@@ -14,7 +14,6 @@ Works on the simulator's output and on any KITTI odometry folder.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -29,6 +28,7 @@ from slam_movable.config import load_config  # noqa: E402
 from slam_movable.errors import SlamMovableError  # noqa: E402
 from slam_movable.eval.odometry_metrics import ate, kitti_errors, path_distances, segment_lengths  # noqa: E402
 from slam_movable.features.extractor import FeatureExtractor  # noqa: E402
+from slam_movable.jsonio import write_json  # noqa: E402
 from slam_movable.odometry.odometry import Odometry  # noqa: E402
 from slam_movable.types import Frame, invert  # noqa: E402
 
@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         print("ours/kiss  " + "  ".join(f"{k}={v:.2f}" for k, v in r.items()))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2))
+        write_json(args.json, out)
     if args.trajectories:
         np.savez(args.trajectories, ours=np.stack(ours), gt=gt,
                  kiss=np.stack(theirs) if theirs else np.zeros((0, 4, 4)))

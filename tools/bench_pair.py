@@ -16,7 +16,6 @@ geometry, not drift over a drive.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -27,6 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 from slam_movable.config import default_config  # noqa: E402
 from slam_movable.features.extractor import FeatureExtractor  # noqa: E402
+from slam_movable.jsonio import write_json  # noqa: E402
 from slam_movable.odometry.odometry import Odometry, exp_se3, log_se3  # noqa: E402
 from slam_movable.types import Frame, invert  # noqa: E402
 
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
               f"features forced ({f['edges'][1]} edges) {f['m']:.3f} m {f['deg']:.3f} deg | "
               f"KISS-ICP {kiss_t:.3f} m {kiss_r:.3f} deg")
     if args.json:
-        args.json.write_text(json.dumps({"move": args.move, "thin": args.thin, "rows": rows}, indent=2))
+        write_json(args.json, {"move": args.move, "thin": args.thin, "rows": rows})
     return 0
 
 

@@ -18,7 +18,6 @@ one after the other in one process (not a test; the figures are printed).
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import sys
@@ -33,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from slam_movable.config import load_config  # noqa: E402
 from slam_movable.io import open_dataset  # noqa: E402
+from slam_movable.jsonio import write_json  # noqa: E402
 from slam_movable.mapping.prior_map import PriorMap  # noqa: E402
 from slam_movable.mapping.store import MapStore  # noqa: E402
 from slam_movable.odometry.run import FirstFrames  # noqa: E402
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ratio loop / KISS-ICP: {min(ratios):.2f} - {max(ratios):.2f} (target >= 1.0)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2))
+        write_json(args.json, out)
     return 0
 
 

@@ -10,7 +10,6 @@ The machine is shared: read the times as relative (same run, same load).
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import numpy as np
 
 from slam_movable.config import default_config
 from slam_movable.io import open_dataset
+from slam_movable.jsonio import write_json
 from slam_movable.localization.relocalize import crop_range
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore
@@ -112,8 +112,7 @@ def main() -> None:
               f"{r['rot_err_deg_mean']:.3f} deg"
               f"  fitness {r['fitness_mean']:.3f}  accepted {r['accepted']}/{len(jobs)}")
     if args.json:
-        args.json.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()},
-                                         "results": results}, indent=2))
+        write_json(args.json, {"args": {k: str(v) for k, v in vars(args).items()}, "results": results})
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ on a shared machine give the load (``uptime``) with the figures, and compare wit
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import sys
@@ -31,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from slam_movable.config import load_config  # noqa: E402
 from slam_movable.errors import SlamMovableError  # noqa: E402
+from slam_movable.jsonio import write_json  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -104,7 +104,7 @@ def run(args) -> int:
           f"recording {out['rrd_mb']:.1f} MB; same trajectory: {out['same_trajectory']}; "
           f"load average {out['load_avg'][0]:.2f}")
     if args.json is not None:
-        args.json.write_text(json.dumps(out, indent=2))
+        write_json(args.json, out)
     return 0
 
 

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from slam_movable.config import default_config
+from slam_movable.jsonio import write_json
 from slam_movable.segmentation.masks import ground_truth
 from slam_movable.segmentation.nets import BevNet, build_net, fold_batchnorm, parameter_count
 from slam_movable.segmentation.projection import BevGrid, FrontViewGrid
@@ -254,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(res, indent=1))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(res, indent=1))
+        write_json(args.json, res)
     return 0
 
 

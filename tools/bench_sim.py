@@ -14,7 +14,6 @@ The machine may be shared: the figures say what this run saw (``load_avg_1min``)
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import sys
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from slam_movable.config import default_config
+from slam_movable.jsonio import write_json
 from slam_movable.sim import simulate
 from slam_movable.sim.scenario import plan
 from slam_movable.sim.sequence import SequenceSim
@@ -192,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in figures.items():
         print(f"{k:24s} {v}")
     if args.json:
-        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+        write_json(args.json, figures)
     return 0
 
 

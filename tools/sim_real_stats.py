@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from slam_movable.config import load_config
+from slam_movable.jsonio import write_json
 from slam_movable.segmentation.masks import ground_truth, scored
 from slam_movable.segmentation.projection import FrontViewGrid
 from slam_movable.types import Frame
@@ -127,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         "seed": args.seed, "sequence": args.sequence, "profile": args.profile}
     print(json.dumps(out, indent=1))
     if args.json:
-        args.json.write_text(json.dumps(out, indent=1))
+        write_json(args.json, out)
     return 0
 
 

@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 from slam_movable.config import Config, load_config
+from slam_movable.jsonio import write_json
 from slam_movable.segmentation.filter import WEIGHTS_DIR
 from slam_movable.segmentation.gap import EVAL_SEED, default_real, evaluate_pair, print_table
 
@@ -136,7 +137,7 @@ def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, base
                          "inference_dtype": seg.inference_dtype}
     card["command"] = "python tools/train_robust.py (stages data, fv, bev, eval, ship)"
     card["previous"] = {k: old.get(k) for k in ("created_utc", "commit", "data", "heldout_benchmark")}
-    (WEIGHTS_DIR / seg.card).write_text(json.dumps(card, indent=1, default=float))
+    write_json(WEIGHTS_DIR / seg.card, card)
     print(f"shipped {WEIGHTS_DIR}")
     return card
 
@@ -183,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         res["utc"] = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())
         print_table(res)
         if args.json:
-            args.json.write_text(json.dumps(res, indent=1, default=float))
+            write_json(args.json, res)
             print(f"wrote {args.json}")
     return 0
 

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from slam_movable.config import load_config
+from slam_movable.jsonio import write_json
 from slam_movable.segmentation.data import cache_frames
 from slam_movable.segmentation.filter import WEIGHTS_DIR
 from slam_movable.segmentation.simdata import plan_sim_frames, sim_frames
@@ -87,7 +88,7 @@ def stage_data(cfg, work: Path) -> Path:
                         "cast_s": None})
     index = json.loads((cache / "index.json").read_text())
     index["cast_s"] = time.perf_counter() - t0
-    (cache / "index.json").write_text(json.dumps(index, indent=1))
+    write_json(cache / "index.json", index)
     print(f"cached {len(items)} frames in {index['cast_s']:.0f} s: {cache}")
     return cache
 
@@ -169,7 +170,7 @@ def stage_eval(cfg, work: Path, bench: Path, stride: int) -> dict:
            "fv_iou_mean": pooled("fv_iou"), "bev_iou_mean": pooled("bev_iou"),
            "ms_per_frame": float(np.mean([r["ms_per_frame"] for r in per_seq.values()])),
            "sequences": per_seq}
-    (work / "heldout.json").write_text(json.dumps(res, indent=1, default=float))
+    write_json(work / "heldout.json", res)
     print(f"held-out: fused IoU {res['fused_iou']:.4f} P {res['precision']:.4f} R {res['recall']:.4f}")
     return res
 
@@ -240,7 +241,7 @@ def stage_ship(cfg, work: Path) -> dict:
     notes = work / "NOTES.txt"
     if notes.is_file():
         card["notes"] = notes.read_text().strip().splitlines()
-    (WEIGHTS_DIR / seg.card).write_text(json.dumps(card, indent=1, default=float))
+    write_json(WEIGHTS_DIR / seg.card, card)
     print(f"shipped {WEIGHTS_DIR}")
     plot_curves(card, work / "training_curves.png")
     return card
