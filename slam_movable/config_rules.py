@@ -72,7 +72,6 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("sensor.upper_block_deg", ELEVATION),
     ("sensor.lower_block_deg", ELEVATION),
     ("sensor.models.*_block_deg", ELEVATION),
-    ("sensor.models.*elevation*", ELEVATION),
     ("odometry.cloud.min_on_table", UNIT),  # share of points on a laser elevation
     ("odometry.cloud.min_row_continuity", UNIT),  # share of row-continuous neighbours
     ("localization.reloc.refine_yaw_deg", SIGNED_ANGLE),
