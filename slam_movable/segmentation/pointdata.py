@@ -26,6 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from slam_movable.errors import DataError
+from slam_movable.jsonio import write_json
 from slam_movable.segmentation.augment import AugmentConfig, PointScan, augment, real_like
 from slam_movable.segmentation.masks import ground_truth, scored, view_target
 from slam_movable.segmentation.projection import BevGrid, FrontViewGrid, Projection
@@ -94,7 +95,7 @@ def cache_point_frames(items: Iterable[tuple[Frame, dict, str]], cfg: Config, ou
     np.save(out / "offsets.npy", np.asarray(offsets, dtype=np.int64))
     index = {"kind": "points", "frames": frames, "fv_grid": fv_grid.to_dict(), "bev_grid": bev_grid.to_dict(),
              "counts": counts, **(extra or {})}
-    (out / "index.json").write_text(json.dumps(index, indent=1))
+    write_json(out / "index.json", index)
     return out
 
 
