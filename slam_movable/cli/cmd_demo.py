@@ -17,6 +17,7 @@ import typer
 from slam_movable.cli.app import app
 from slam_movable.config import load_config
 from slam_movable.jsonio import write_json
+from slam_movable.viz.recorder import SPAWN_HELP
 
 DEMO_SEQUENCES = ("01", "03")
 METHODS = (("learned", "Reloc. Filtered (learned filter)"), ("none", "Reloc. Full (no filter)"))
@@ -46,8 +47,7 @@ def demo(
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
     rerun: Path | None = typer.Option(None, "--rerun", help="Write a Rerun recording of both runs "
                                       "(world/learned, world/none); open it with `rerun FILE.rrd`."),
-    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help="Open the Rerun viewer live (needs a "
-                                     "display)."),
+    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help=SPAWN_HELP),
 ) -> None:
     """Simulate two days of the parking lot, build a map on day 1, re-localize day 2 with and without
     the learned movable filter, and print the paper's metrics (1st_r, #_r, MAE)."""

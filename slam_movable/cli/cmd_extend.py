@@ -11,6 +11,7 @@ import typer
 from slam_movable.cli.app import app
 from slam_movable.config import load_config
 from slam_movable.errors import SlamMovableError
+from slam_movable.viz.recorder import SPAWN_HELP
 
 FILTERS = ("learned", "oracle", "none")
 
@@ -41,8 +42,7 @@ def extend_map_cmd(
                                    "empty, and a --map file that is not a map (a map is always extended)."),
     rerun: Path | None = typer.Option(None, "--rerun", help="Write a Rerun recording of the added days "
                                       "(each under world/seq<NN>)."),
-    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help="Open the Rerun viewer live (needs a "
-                                     "display)."),
+    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help=SPAWN_HELP),
 ) -> None:
     """Multi-day map extension: localize each next sequence in the map so far, with the map's sessions
     free in the same iSAM2 graph (the first anchored), and append it with our optimised poses. Prints

@@ -15,10 +15,9 @@ import typer
 from slam_movable.cli.app import app
 from slam_movable.config import load_config
 from slam_movable.errors import SlamMovableError
+from slam_movable.viz.recorder import RERUN_HELP, SPAWN_HELP
 
 FILTERS = ("learned", "oracle", "none")
-RERUN_HELP = "Write a Rerun recording of the run (scans, map, matches, trajectories, GPS, timings)."
-SPAWN_HELP = "Open the Rerun viewer and stream the run to it live (needs a display)."
 
 
 def _fail(exc: SlamMovableError) -> None:

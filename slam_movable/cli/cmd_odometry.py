@@ -14,6 +14,7 @@ import typer
 from slam_movable.cli.app import app
 from slam_movable.config import load_config
 from slam_movable.errors import SlamMovableError
+from slam_movable.viz.recorder import RERUN_HELP, SPAWN_HELP
 
 FILTERS = ("none", "learned", "oracle")
 
@@ -32,10 +33,8 @@ def odometry_cmd(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it is a folder that is "
                                    "not empty."),
-    rerun: Path | None = typer.Option(None, "--rerun", help="Write a Rerun recording of the run (scans, "
-                                      "removed points, trajectory, ground truth, timings)."),
-    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help="Open the Rerun viewer live (needs a "
-                                     "display)."),
+    rerun: Path | None = typer.Option(None, "--rerun", help=RERUN_HELP),
+    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help=SPAWN_HELP),
 ) -> None:
     """LiDAR odometry (LeGO-LOAM features on organised scans, scan-to-map GICP on any other cloud):
     trajectory as TUM and KITTI poses, fps and per-stage ms, RTE/ATE when the data has ground truth."""

@@ -19,6 +19,7 @@ import os
 import tempfile
 import threading
 import warnings
+from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any
 
@@ -96,8 +97,8 @@ class TorchRunner:
         return prob[0].float().cpu().numpy()
 
 
-class _ExportedRunner:
-    """Compiles lazily per input shape (the export needs one)."""
+class _ExportedRunner(ABC):
+    """Compiles lazily per input shape (the export needs one); a backend implements :meth:`_compile`."""
 
     name = ""
 
@@ -114,8 +115,9 @@ class _ExportedRunner:
                 self._compiled[shape] = self._compile(export_onnx(self.net, shape, self.key))
             return self._compiled[shape]
 
+    @abstractmethod
     def _compile(self, path: Path) -> Any:
-        raise NotImplementedError
+        """The backend's executable model of the ONNX file ``path``."""
 
     def prepare(self, shape: tuple[int, ...]) -> None:
         """Export and compile for ``shape`` now (the first frame need not pay for it)."""

@@ -55,6 +55,10 @@ class Recorder:
 
 NO_RECORDER = Recorder()
 
+#: help texts of the ``--rerun`` / ``--rerun-spawn`` options, shared by every command that records
+RERUN_HELP = "Write a Rerun recording of the run (scans, map, matches, trajectories, GPS, timings)."
+SPAWN_HELP = "Open the Rerun viewer and stream the run to it live (needs a display)."
+
 
 def display_available() -> bool:
     """Whether a viewer window can open here (Linux/BSD: an X11 or Wayland display)."""
