@@ -30,9 +30,23 @@ prior:
   map_sigmas: [1.0e-4, 1.0e-4, 1.0e-4, 1.0e-3, 1.0e-3, 1.0e-3]
   gps_anchor_rot_sigmas: [0.05, 0.05, 3.2]
   first_sigmas: [1.0e-3, 1.0e-3, 1.0e-3, 1.0e-2, 1.0e-2, 1.0e-2]
-height:                         # map-height prior (ours): z of nearby map keyframes (mount height on the same road)
+height:                         # map-height prior (ours): map matching without ground features barely sees z
   use: true
+  # 1) the scan's ground points over the map's ground grid (lowest point per cell of the keyframes'
+  #    filtered scans, mapping/ground.py): works wherever the scan sees mapped ground, also from
+  #    outside the keyframes, where 2) alone left whole-length runs 1-2 m off in z for 150 frames
+  ground_cell_m: 1.0
+  # a keyframe's scan holds ground only near it and near the mount height below it (+- band + slope * r)
+  ground_range_m: 40.0           # the HDL-64E's ground rows reach ~38 m (configs/features.yaml ground_rows)
+  ground_band_m: 0.3
+  ground_band_slope: 0.05        # a 5 % grade
+  ground_min_points: 50          # scan ground points over mapped cells for a measurement
+  ground_sigma_m: 0.05           # 1-sigma of that height prior ...
+  ground_sigma_per_mad: 1.0      # ... plus this times the median absolute deviation of the residuals
+  ground_max_mad_m: 0.3          # residuals more spread than this (a ramp, a wrong cell): no prior
+  # 2) without a ground grid (a map stored without static clouds) or scan ground: z of the nearby map
+  #    keyframes (mount height on the same road)
   sigma_m: 0.05
   sigma_per_m: 0.01              # z of map keyframes 5-15 m away is 6-7 cm off on the benchmark lot
-  max_distance_m: 15.0
+  max_distance_m: 60.0           # the 0.8 % grade of the benchmark lot: 0.5 m at 60 m
   neighbours: 3

@@ -96,6 +96,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("paper.training.loss_lambda", NONNEG),
     ("localization.reloc.refine_above", NONNEG),  # a fitness (m^2); 0 refines every match
     ("graph.height.sigma_per_m", NONNEG),
+    ("graph.height.ground_band_slope", NONNEG),  # a grade (m per m)
     ("execution.cpus_per_task.*", POSITIVE),  # Ray CPUs per task (fractions allowed)
     ("localization.hypotheses.seed_rings_m", NONNEG),  # ring radii; 0 is the fix itself
     ("localization.hypotheses.*_ratio", Range(1.0, what="a ratio of fitness scores, 1 or more")),

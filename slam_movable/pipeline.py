@@ -12,7 +12,7 @@ import logging
 import queue
 import threading
 import time
-from collections import defaultdict, deque
+from collections import Counter, defaultdict, deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -375,6 +375,7 @@ class Localizer:
         self.stamp = 0.0
         self.n_keys = 0
         self.lost = 0  # keyframes since the last accepted map match
+        self.height_sources: Counter[str] = Counter()  # height priors by source: ground, keyframes
 
     @property
     def localized(self) -> bool:
@@ -498,8 +499,34 @@ class Localizer:
             m.kind = "reinit"
         return m
 
-    def add_map_match(self, match: Match | None) -> bool:
-        """Turn an accepted match into a factor (the first one starts the graph); True if added."""
+    def height(self, T: np.ndarray, ground: np.ndarray | None) -> tuple[float, float, str] | None:
+        """(z, 1-sigma, source) the map gives pose ``T`` (x/y, heading) whose scan's ground points are
+        ``ground`` (sensor frame). ``ground``: the scan's ground over the map's ground grid; else
+        ``keyframes``: the nearby map keyframes' z (the mount height over the same ground), within
+        ``graph.height.max_distance_m``. None without either (or with ``graph.height.use`` off)."""
+        grid, h = self.relocalizer.map.ground, self.cfg.graph.height
+        if not h.use:
+            return None
+        if grid is not None and ground is not None and len(ground):
+            off = grid.offset(transform_points(T, ground), h.ground_min_points)
+            if off is not None and off.spread <= h.ground_max_mad_m:
+                return T[2, 3] + off.dz, h.ground_sigma_m + h.ground_sigma_per_mad * off.spread, "ground"
+        z, d = self.relocalizer.map.height_at(T[:2, 3], h.neighbours)
+        if d <= h.max_distance_m:
+            return z, h.sigma_m + h.sigma_per_m * d, "keyframes"
+        return None
+
+    def add_map_match(self, match: Match | None, ground: np.ndarray | None = None) -> bool:
+        """Turn an accepted match into a factor (the first one starts the graph); True if added.
+        ``ground``: the scan's ground points (sensor frame). Map matching without ground features
+        barely sees z (from far off, an initial ICP went 2 m up along walls), so an accepted match
+        takes its z from the map's height (:meth:`height`), and every keyframe gets that height as a
+        prior."""
+        if match is not None and match.accepted:
+            fix = self.height(match.T, ground)
+            if fix is not None:
+                match.T = match.T.copy()
+                match.T[2, 3] = fix[0]
         if match is not None and match.reason == "ambiguous":
             self.ambiguous += 1
             self._event(IntegrityEvent("ambiguous", self.stamp, chi2=match.gps_chi2,
@@ -507,11 +534,11 @@ class Localizer:
                                               f"rival {match.rival_fitness:.3f}"))
         ok = self._add_map_match(match)
         self.lost = 0 if ok else self.lost + 1
-        h = self.cfg.graph.height
-        if h.use and self.localized and self.reloc:
-            z, d = self.relocalizer.map.height_at(self.graph.predicted_pose()[:2, 3], h.neighbours)
-            if d <= h.max_distance_m:
-                self.graph.add_height(z, h.sigma_m + h.sigma_per_m * d)
+        if self.localized and self.reloc:
+            fix = self.height(self.graph.predicted_pose(), ground)
+            if fix is not None:
+                self.graph.add_height(fix[0], fix[1])
+                self.height_sources[fix[2]] += 1
         return ok
 
     def _add_map_match(self, match: Match | None) -> bool:
@@ -626,7 +653,7 @@ def localization_steps(dataset: Dataset, fe: FrontEnd, loc: Localizer, clock: St
         with clock("matching"):
             match = loc.match(match_source(features, loc.cfg), frame.stamp)
         with clock("graph"):
-            accepted = loc.add_map_match(match)
+            accepted = loc.add_map_match(match, features.surfaces[features.ground])
             loc.update()
         online, key, offset = loc.pose(fe.odometry.pose)
         records.append(FrameRecord(frame.index, frame.stamp, online, key, offset, frame.gt_pose, accepted,
@@ -689,7 +716,8 @@ def finish_localization(records: list[FrameRecord], matches: list[dict], loc: Lo
         overlap = prior_map.distance_to_map(gt.positions[:, :2]) <= prior_map_overlap_m(loc.cfg)
     return LocalizationResult(online, final, gt, records, matches, dict(clock.ms),
                               list(loc.graph.diag.update_ms), loc.graph.diag.to_dict(), seconds, overlap,
-                              {"integrity": loc.integrity_report(), "graph": run_graph(loc, prior_map)})
+                              {"integrity": loc.integrity_report(), "graph": run_graph(loc, prior_map),
+                               "height_priors": dict(loc.height_sources)})
 
 
 def run_graph(loc: Localizer, prior_map: PriorMap) -> tuple | None:

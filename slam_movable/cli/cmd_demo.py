@@ -89,7 +89,7 @@ def _runs(data: Path, out: Path, cfg, rec) -> list:
                       front_end=FrontEnd.build(cfg, mode))
         typer.echo(f"[3/3] localizing day-2 sequence 03 in that map, filter '{mode}'")
         with MapStore(map_path) as store:
-            prior = PriorMap(store, None, voxel_m=cfg.localization.map_voxel_m)
+            prior = PriorMap.for_localization(store, cfg)
         rec.scope(mode)
         res = localize(open_dataset(data, sequence="03"), prior, cfg, mode, recorder=rec)
         run = out / f"run03_{mode}"

@@ -180,8 +180,7 @@ def localize_cmd(
         check_rerun_options(rerun, rerun_spawn)
         cfg = load_config(config)
         with MapStore(map_path) as store:
-            prior = PriorMap(store, sessions.split(",") if sessions else None,
-                             voxel_m=cfg.localization.map_voxel_m)
+            prior = PriorMap.for_localization(store, cfg, sessions.split(",") if sessions else None)
         ds = open_dataset(data, sequence=sequence)
         name = f"localize {data.name} seq {sequence} in {map_path.name}"
         with recording(rerun, rerun_spawn, cfg, name) as rec:

@@ -130,7 +130,7 @@ def run_one(data: Path, map_path: Path, seq: str, method: Method, run_dir: Path,
 
     ds = FirstFrames(open_dataset(data, sequence=seq), frames)
     with MapStore(map_path) as store:
-        prior = PriorMap(store, voxel_m=cfg.localization.map_voxel_m)
+        prior = PriorMap.for_localization(store, cfg)
     res = localize(ds, prior, cfg, method.filter_mode, show_progress=False, reloc=method.reloc)
     return write_run(run_dir, res, cfg, prior, {
         "run": f"seq {seq} in map {map_path.name}, {method.label}", "filter": method.filter_mode,

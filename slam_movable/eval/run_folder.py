@@ -59,6 +59,8 @@ def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
         "graph": res.diagnostics,
         "paper_thresholds": cfg.paper.localization.model_dump(),
         "integrity": res.extra.get("integrity"),
+        # height priors by source: "ground" (scan ground over the map's ground grid), "keyframes"
+        "height_priors": res.extra.get("height_priors"),
         **extra,
     })
     diag = write_graph_diagnostics(out, res, prior_map)

@@ -66,6 +66,14 @@ class HeightParams(Strict):
     map keyframe (x/y) its z is the map keyframes' z. Map matches on non-ground features barely see z."""
 
     use: bool
+    ground_cell_m: float  # x/y cell (m) of the map's ground grid
+    ground_range_m: float  # a keyframe's scan holds ground within this x/y range (m) ...
+    ground_band_m: float  # ... and this close (m) to the mount height below the sensor ...
+    ground_band_slope: float  # ... plus this grade times the range
+    ground_min_points: int  # scan ground points over mapped cells needed for a ground measurement
+    ground_sigma_m: float  # 1-sigma (m) of the ground height prior ...
+    ground_sigma_per_mad: float  # ... plus this times the residuals' median absolute deviation
+    ground_max_mad_m: float  # no ground prior when the residuals spread more than this (m)
     sigma_m: float  # 1-sigma (m) at a map keyframe
     sigma_per_m: float  # ... plus this per metre of x/y distance to it
     max_distance_m: float  # no prior farther than this from every map keyframe

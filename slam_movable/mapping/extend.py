@@ -224,7 +224,7 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
     infos = store.sessions()
     if not infos:
         raise MapStoreError(f"{store.path}: the map holds no session to extend")
-    prior = PriorMap(store, None, voxel_m=cfg.localization.map_voxel_m)
+    prior = PriorMap.for_localization(store, cfg)
     fe = front_end or FrontEnd.build(cfg, filter_mode)
     clock, t0 = StageClock(), time.perf_counter()
     loc = Localizer(cfg, prior)

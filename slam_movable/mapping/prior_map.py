@@ -10,11 +10,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from slam_movable.errors import MapStoreError
+from slam_movable.mapping.ground import GroundBand, GroundGrid, ground_candidates
 from slam_movable.mapping.store import Keyframe, MapStore
 from slam_movable.registration.icp import Target, voxel_downsample
 from slam_movable.types import transform_points
 
 if TYPE_CHECKING:
+    from slam_movable.config import Config
     from slam_movable.localization.config import IcpParams
 
 
@@ -28,10 +30,13 @@ class Submap:
 
 
 class PriorMap:
-    """Map sessions ``sessions`` (names; None = all) of ``store``, world frame, ``kinds`` clouds."""
+    """Map sessions ``sessions`` (names; None = all) of ``store``, world frame, ``kinds`` clouds; with
+    ``ground_cell_m`` also the map's ground height grid (:mod:`slam_movable.mapping.ground`) from the
+    keyframes' ``static`` clouds (``ground`` is None for a map stored without them)."""
 
     def __init__(self, store: MapStore, sessions: list[str] | None = None,
-                 kinds: tuple[str, ...] = ("edge", "surface"), voxel_m: float = 0.2):
+                 kinds: tuple[str, ...] = ("edge", "surface"), voxel_m: float = 0.2,
+                 ground_cell_m: float | None = None, ground_band: GroundBand | None = None):
         infos = store.sessions() if sessions is None else [store.session(n) for n in sessions]
         if not infos:
             raise MapStoreError(f"{store.path}: the map holds no session to localize in")
@@ -43,13 +48,17 @@ class PriorMap:
         #: keyframes' own clouds (sensor frame) to compute those an older map lacks
         self.stored_descriptors: dict[int, np.ndarray] = {}
         self.local_clouds: list[np.ndarray] = []
-        chunks = []
+        chunks, ground = [], []
+        want = tuple(kinds) + (("static",) if ground_cell_m and "static" not in kinds else ())
         for s in infos:
             kfs = store.keyframes(s.id)
-            clouds = store.clouds([k.id for k in kfs], kinds)
+            clouds = store.clouds([k.id for k in kfs], want)
             desc = store.descriptors([k.id for k in kfs], "scancontext")
             for k in kfs:
-                pts = [c for c in clouds[k.id].values() if len(c)]
+                pts = [c for kind, c in clouds[k.id].items() if kind in kinds and len(c)]
+                static = clouds[k.id].get("static")
+                if ground_cell_m and static is not None and len(static):
+                    ground.append(transform_points(k.pose, ground_candidates(static, ground_band)))
                 local = np.vstack(pts).astype(np.float64) if pts else np.zeros((0, 3))
                 if k.id in desc:
                     self.stored_descriptors[len(self.local_clouds)] = desc[k.id]
@@ -63,6 +72,17 @@ class PriorMap:
         self.positions = np.array([k.pose[:3, 3] for k in self.keyframes])
         self._kf_tree = cKDTree(self.positions[:, :2])
         self._cloud_tree = cKDTree(self.cloud[:, :2]) if len(self.cloud) else None
+        self.ground = GroundGrid(np.vstack(ground), ground_cell_m) if ground_cell_m and ground else None
+
+    @classmethod
+    def for_localization(cls, store: MapStore, cfg: Config, sessions: list[str] | None = None,
+                         ) -> PriorMap:
+        """The map as localization uses it: ``localization.map_voxel_m``, and the ground grid of
+        ``graph.height.ground_cell_m``."""
+        h = cfg.graph.height
+        band = GroundBand(cfg.sensor.mount_height_m, h.ground_range_m, h.ground_band_m, h.ground_band_slope)
+        return cls(store, sessions, voxel_m=cfg.localization.map_voxel_m,
+                   ground_cell_m=h.ground_cell_m if h.use else None, ground_band=band)
 
     def __len__(self) -> int:
         return len(self.keyframes)

@@ -1,0 +1,108 @@
+"""The map's ground as a height grid, and the height of a scan over it.
+
+Map matching uses edges and non-ground surfaces only (the paper drops the ground features from the
+map), so it barely sees z: started 2 m too high outside the map's keyframes, a run stays 1-2 m off in
+z for a hundred frames while x/y is right to a few centimetres. The ground still tells the height,
+as LeGO-LOAM's two-step optimisation takes z (and roll, pitch) from the ground: the lowest point in
+each ``cell_m`` x/y cell of the keyframes' filtered scans (``static`` clouds) is the map's ground there,
+and the median difference between it and the scan's ground points (placed by a pose) is that pose's
+height error. It reaches as far as the scan sees ground, so it works from outside the keyframes too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GroundBand:
+    """Where a keyframe's scan may hold ground (sensor frame): within ``range_m`` (x/y) and within
+    ``band_m + slope * range`` of the mount height below the sensor. Farther away and higher up a scan
+    sees only what stands above the ground (walls over the cars, canopies): the lowest of those is not
+    the ground."""
+
+    mount_height_m: float
+    range_m: float
+    band_m: float
+    slope: float
+
+
+def ground_candidates(local: np.ndarray, band: GroundBand | None) -> np.ndarray:
+    """The points of ``local`` (N, 3, a keyframe's sensor frame) inside ``band`` (all without one)."""
+    xyz = np.asarray(local, dtype=np.float64).reshape(-1, 3)
+    if band is None:
+        return xyz
+    r = np.hypot(xyz[:, 0], xyz[:, 1])
+    keep = (r <= band.range_m) & (np.abs(xyz[:, 2] + band.mount_height_m) <= band.band_m + band.slope * r)
+    return xyz[keep]
+
+
+@dataclass
+class HeightOffset:
+    """``dz`` (m) to add to a pose's z so its scan's ground lies on the map's ground; ``n`` scan ground
+    points over a mapped cell; ``spread`` = median absolute deviation (m) of their residuals."""
+
+    dz: float
+    n: int
+    spread: float
+
+
+class GroundGrid:
+    """Lowest z per ``cell_m`` x/y cell of world-frame points (the map's filtered scans)."""
+
+    def __init__(self, xyz_world: np.ndarray, cell_m: float):
+        self.cell_m = float(cell_m)
+        xyz = np.asarray(xyz_world, dtype=np.float64).reshape(-1, 3)
+        xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
+        if len(xyz) == 0:
+            self.keys = np.zeros(0, np.int64)
+            self.z = np.zeros(0)
+            self._origin = np.zeros(2, np.int64)
+            self._ny = 1
+            return
+        ij = np.floor(xyz[:, :2] / self.cell_m).astype(np.int64)
+        self._origin = ij.min(axis=0) - 1
+        self._ny = int(ij[:, 1].max() - self._origin[1] + 2)
+        keys = self._key(ij)
+        order = np.lexsort((xyz[:, 2], keys))  # by cell, then z: the first of each cell is its lowest
+        keys, z = keys[order], xyz[order, 2]
+        first = np.r_[True, keys[1:] != keys[:-1]]
+        self.keys, self.z = keys[first], z[first]
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def _key(self, ij: np.ndarray) -> np.ndarray:
+        return (ij[:, 0] - self._origin[0]) * self._ny + (ij[:, 1] - self._origin[1])
+
+    def heights(self, xy: np.ndarray) -> np.ndarray:
+        """Ground z (m) of the cells holding the points ``xy`` (N, 2); NaN over unmapped cells."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        out = np.full(len(xy), np.nan)
+        if len(self.keys) == 0 or len(xy) == 0:
+            return out
+        ij = np.floor(xy / self.cell_m).astype(np.int64)
+        inside = ((ij[:, 0] > self._origin[0]) & (ij[:, 1] > self._origin[1])
+                  & (ij[:, 1] < self._origin[1] + self._ny - 1))
+        k = self._key(ij[inside])
+        pos = np.clip(np.searchsorted(self.keys, k), 0, len(self.keys) - 1)
+        hit = self.keys[pos] == k
+        idx = np.flatnonzero(inside)
+        out[idx[hit]] = self.z[pos[hit]]
+        return out
+
+    def offset(self, ground_world: np.ndarray, min_points: int) -> HeightOffset | None:
+        """Height error of a scan whose ground points are ``ground_world`` (M, 3, world frame, placed by
+        the pose under test): median (map ground - scan ground) over the points above a mapped cell.
+        None with fewer than ``min_points`` of them."""
+        g = np.asarray(ground_world, dtype=np.float64).reshape(-1, 3)
+        g = g[np.all(np.isfinite(g), axis=1)]
+        h = self.heights(g[:, :2])
+        ok = np.isfinite(h)
+        if int(ok.sum()) < max(int(min_points), 1):
+            return None
+        r = h[ok] - g[ok, 2]
+        dz = float(np.median(r))
+        return HeightOffset(dz, int(ok.sum()), float(np.median(np.abs(r - dz))))

@@ -1,0 +1,111 @@
+"""The map's ground grid (lowest point per cell of the keyframes' filtered scans) and the height it gives
+a pose: map matching without ground features barely sees z, the ground does."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_registration_icp import scene, yaw_pose
+
+from slam_movable.config import default_config
+from slam_movable.localization.relocalize import Match
+from slam_movable.mapping.ground import GroundGrid
+from slam_movable.mapping.prior_map import PriorMap
+from slam_movable.mapping.store import MapStore
+from slam_movable.pipeline import Localizer
+from slam_movable.types import OdometryResult, invert, transform_points
+
+SLOPE = 0.04  # the lot rises 4 cm per metre eastwards: 1.6 m over the keyframes' 40 m
+
+
+def ground_z(x: np.ndarray) -> np.ndarray:
+    return SLOPE * np.asarray(x)
+
+
+def sloped_ground(rng: np.random.Generator, n: int = 40000, half: float = 30.0) -> np.ndarray:
+    xy = rng.uniform(-half, half, (n, 2))
+    return np.column_stack([xy, ground_z(xy[:, 0]) + rng.normal(0, 0.01, n)])
+
+
+def in_view(world: np.ndarray, T: np.ndarray, radius: float = 30.0) -> np.ndarray:
+    local = transform_points(invert(T), world)
+    return local[np.hypot(local[:, 0], local[:, 1]) < radius].astype(np.float32)
+
+
+def test_grid_holds_the_lowest_point_per_cell_and_nan_elsewhere():
+    rng = np.random.default_rng(0)
+    ground = sloped_ground(rng, half=10.0)
+    pole = np.column_stack([np.full(50, 2.3), np.full(50, 2.3), np.linspace(0.1, 4.0, 50)])  # above ground
+    grid = GroundGrid(np.vstack([ground, pole]), 1.0)
+    xy = np.array([[2.3, 2.3], [-7.5, 4.5], [40.0, 0.0], [-40.0, -40.0]])
+    h = grid.heights(xy)
+    assert h[0] == pytest.approx(ground_z(2.3), abs=0.06)  # the pole's cell: its ground, not the pole
+    assert h[1] == pytest.approx(ground_z(-7.5), abs=0.06)
+    assert np.isnan(h[2]) and np.isnan(h[3])  # never mapped
+
+
+def test_offset_is_the_height_error_of_the_pose_that_placed_the_scan_ground():
+    rng = np.random.default_rng(1)
+    grid = GroundGrid(sloped_ground(rng), 1.0)
+    scan = sloped_ground(rng, n=3000, half=20.0)
+    off = grid.offset(scan + np.array([0.0, 0.0, 2.0]), min_points=50)  # placed 2 m too high
+    assert off is not None and off.n > 2500
+    assert off.dz == pytest.approx(-2.0, abs=0.05) and off.spread < 0.05
+    outside = scan[:, :2] + 100.0
+    assert grid.offset(np.column_stack([outside, scan[:, 2]]), min_points=50) is None
+    assert grid.offset(scan[:10], min_points=50) is None
+    assert GroundGrid(np.zeros((0, 3)), 1.0).offset(scan, min_points=1) is None
+
+
+@pytest.fixture(scope="module")
+def sloped_lot(tmp_path_factory):
+    """A map of a sloped lot: keyframes at the mount height over the ground, static clouds with it."""
+    rng = np.random.default_rng(2)
+    world = scene(seed=4, n=30000)
+    world[:, 2] += ground_z(world[:, 0])
+    ground = sloped_ground(rng)
+    path = tmp_path_factory.mktemp("map") / "map.db"
+    poses = [yaw_pose(0.0, [x, -10.0, 1.7 + ground_z(x)]) for x in np.arange(-20.0, 21.0, 4.0)]
+    with MapStore(path, create=True) as store, store.session_writer("day1", pose_source="dgps") as w:
+        for i, T in enumerate(poses):
+            pts = in_view(world, T)
+            half = rng.random(len(pts)) < 0.5
+            static = np.vstack([pts, in_view(ground, T)])
+            w.add_keyframe(i, float(i), T, {"edge": pts[half], "surface": pts[~half], "static": static},
+                           dgps=T)
+    cfg = default_config()
+    with MapStore(path) as store:
+        prior = PriorMap.for_localization(store, cfg)
+        bare = PriorMap(store, voxel_m=cfg.localization.map_voxel_m)
+    return world, ground, prior, bare
+
+
+def test_prior_map_builds_the_ground_grid_from_the_static_clouds(sloped_lot):
+    _, _, prior, bare = sloped_lot
+    assert bare.ground is None  # not asked for
+    assert prior.ground is not None and len(prior.ground) > 1000
+    xy = np.array([[-15.0, -10.0], [15.0, -10.0], [0.0, 5.0]])
+    assert np.allclose(prior.ground.heights(xy), ground_z(xy[:, 0]), atol=0.08)
+
+
+def test_an_accepted_match_too_high_is_put_on_the_ground_and_the_graph_follows(sloped_lot):
+    """Outside the keyframes (22 m east of the last one, 5 m north): the keyframes' heights say nothing
+    there, the scan's ground over the mapped ground does."""
+    _, ground, prior, _ = sloped_lot
+    cfg = default_config()
+    T_true = yaw_pose(30.0, [42.0, -5.0, 1.7 + ground_z(42.0)])
+    scan_ground = in_view(ground, T_true)
+    T_match = T_true.copy()
+    T_match[2, 3] += 2.0  # map matching left z 2 m too high
+    loc = Localizer(cfg, prior)
+    loc.add_odometry(OdometryResult(np.eye(4), np.eye(6) * 1e-6), np.eye(4))
+    letter, kf, _ = prior.nearest_keyframe(T_match[:2, 3])
+    match = Match(T_match, 0.05, 0.9, True, letter, kf.idx, kf.pose, kind="initial", reason="accepted")
+    assert loc.height(T_match, None)[2] == "keyframes"  # no scan ground: the keyframes' z, 22 m off
+    z, sigma, source = loc.height(T_match, scan_ground)
+    assert source == "ground" and z == pytest.approx(T_true[2, 3], abs=0.05) and sigma < 0.1
+    assert loc.add_map_match(match, scan_ground)
+    loc.update()
+    assert match.T[2, 3] == pytest.approx(T_true[2, 3], abs=0.05)
+    assert loc.graph.predicted_pose()[2, 3] == pytest.approx(T_true[2, 3], abs=0.05)
+    assert loc.height_sources["ground"] == 1 and loc.height_sources["keyframes"] == 0
