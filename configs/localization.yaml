@@ -44,6 +44,11 @@ hypotheses:                     # initial pose and re-initialisation (ours; the 
   tie_ratio: 1.25               # ... or fit at most 1.25x better and be >= 6 chi2 less consistent with GPS
   gps_margin: 6.0               # (likelihood ratio e^3 = 20 under the fix covariance)
   accumulate_scans: 5
+  # A start without GPS (no recent fix, or localize --no-gps) has no GPS consistency to check: its
+  # fitness must carry that weight. Whole-length seq 07 in GT-Map 03 (no fix for 9 s) accepted a Scan
+  # Context candidate 24 m off at fitness 0.335 < 0.4; right initial poses fit at 0.02-0.15.
+  no_gps_fitness_max: 0.2
+  no_gps_accumulate: true        # and match the last accumulate_scans keyframes' scans merged
 integrity:                      # while localized (ours)
   gps_window: 5                 # mean residual of the last 5 fixes ...
   gps_gate: 9.21                # ... beyond chi2(2 dof), p = 0.99 under the fix covariance: re-initialise

@@ -452,9 +452,11 @@ class Localizer:
             self._placerec = recognizer_for(self.relocalizer.map, p, self.cfg.sensor.mount_height_m)
         return [(c.T, "placerec") for c in self._placerec.query(source)]
 
-    def _source(self, source: np.ndarray) -> np.ndarray:
-        """This scan, or after an ambiguous attempt the last keyframes' scans merged by odometry."""
-        if self.ambiguous == 0 or len(self.scans) < 2:
+    def _source(self, source: np.ndarray, gps: bool = True) -> np.ndarray:
+        """This scan, or after an ambiguous attempt (or for a start without GPS, with
+        ``hypotheses.no_gps_accumulate``) the last keyframes' scans merged by odometry."""
+        merge = self.ambiguous > 0 or (not gps and self.cfg.localization.hypotheses.no_gps_accumulate)
+        if not merge or len(self.scans) < 2:
             return source
         inv = invert(self.T_odo_key)
         parts = [source] + [transform_points(inv @ T, pts) for T, pts in list(self.scans)[:-1]]
@@ -480,7 +482,10 @@ class Localizer:
             # a re-initialization is held to the re-localization threshold, not the initial one
             guess = self.gps_guess(stamp)
             seeds = [(pred, "prediction")] + (self.placerec_seeds(source) if guess is None else [])
-            r = self.relocalizer.initial(source, guess, paper.reloc_fitness_max, self.gps_chi2, seeds)
+            thr = paper.reloc_fitness_max
+            if guess is None:
+                thr = min(thr, self.cfg.localization.hypotheses.no_gps_fitness_max)
+            r = self.relocalizer.initial(source, guess, thr, self.gps_chi2, seeds)
             if r is not None:
                 r.kind = "reinit"
             return r or m
@@ -489,11 +494,13 @@ class Localizer:
         if (self._attempts - 1) % self.cfg.localization.initial.every_n_keyframes:
             return None
         guess = self.gps_guess(stamp)
-        src = self._source(source)
+        src = self._source(source, gps=guess is not None)
         seeds = self.placerec_seeds(src) if guess is None else []  # a start without GPS
         if guess is None and not seeds:
             return None
-        thr = paper.reloc_fitness_max if self.suspended else None
+        thr = paper.reloc_fitness_max if self.suspended else paper.init_fitness_max
+        if guess is None:  # no GPS consistency to check: the fitness carries its weight
+            thr = min(thr, self.cfg.localization.hypotheses.no_gps_fitness_max)
         m = self.relocalizer.initial(src, guess, thr, self.gps_chi2, seeds)
         if m is not None and self.suspended:
             m.kind = "reinit"

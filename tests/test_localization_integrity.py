@@ -79,6 +79,20 @@ def test_start_without_gps_by_place_recognition(data, prior, tmp_path):
     assert "initial" in kinds and res.diagnostics["factors"]["gps"] == 0
 
 
+def test_start_without_gps_is_held_to_its_own_fitness_bound(data, prior):
+    """Without GPS the fitness is the only evidence: a bound below every candidate's fitness refuses the
+    start that the paper's 0.4 accepts above (no pose at all rather than a doubtful one)."""
+    base = default_config()
+    cfg = base.replace("localization", hypotheses={"no_gps_fitness_max": 1e-4})
+    res = localize(open_dataset(data, sequence="01"), prior, cfg, "oracle", show_progress=False,
+                   use_gps=False)
+    assert not any(r.accepted for r in res.records)
+    assert not any(np.all(np.isfinite(r.online)) for r in res.records)  # never placed at an origin
+    tried = [m for m in res.matches if m["kind"] == "initial"]
+    assert tried and not any(m["accepted"] for m in tried)
+    assert min(float(m["fitness"]) for m in tried) < base.paper.localization.init_fitness_max
+
+
 def test_frames_before_any_pose_are_left_out_never_at_the_origin(data, prior, tmp_path):
     cfg = default_config().replace("localization", placerec={"use": False})
     ds = NoGpsUntil(open_dataset(data, sequence="01"), 12)

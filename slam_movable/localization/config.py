@@ -75,6 +75,10 @@ class HypothesisParams(Strict):
     gps_margin: float
     #: after an ambiguous attempt, match the last N keyframes' scans merged by odometry (1 = this scan)
     accumulate_scans: int
+    #: an initial pose without a recent GPS fix must fit below this (m^2; no GPS consistency to check) ...
+    no_gps_fitness_max: float
+    #: ... and is matched with the last ``accumulate_scans`` keyframes' scans merged
+    no_gps_accumulate: bool
 
 
 class IntegrityParams(Strict):
