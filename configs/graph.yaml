@@ -6,6 +6,10 @@ isam2:
 odometry:
   min_sigmas: [0.002, 0.002, 0.002, 0.01, 0.01, 0.01]
   fallback_sigmas: [0.01, 0.01, 0.01, 0.1, 0.1, 0.1]
+  # a re-initialisation distinct from the prediction (localization.hypotheses.distinct_m / _deg) says
+  # the track before it was wrong: the odometry link into it gets these sigmas (ours), so the wrong
+  # past stops holding the new pose (whole-length seq 07 in GT-Map 03 stayed 5-8 m off for 45 frames)
+  cut_sigmas: [3.14, 3.14, 3.14, 1000.0, 1000.0, 1000.0]
 gps:
   use: true
   skip_below_pose_var_m2: 0.25  # LIO-SAM gpsCovThreshold = 2.0 (m^2) on a 0.1 m-level pose; ours gates at 0.5 m sigma

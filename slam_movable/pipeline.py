@@ -24,7 +24,7 @@ from slam_movable.config import Config
 from slam_movable.errors import ConfigError
 from slam_movable.graph.backend import GraphBackend
 from slam_movable.io.base import Dataset
-from slam_movable.localization.hypotheses import GpsWindow
+from slam_movable.localization.hypotheses import GpsWindow, distinct
 from slam_movable.localization.integrity import IntegrityEvent, IntegrityMonitor
 from slam_movable.localization.relocalize import GpsDeadReckoning, Match, Relocalizer
 from slam_movable.mapping.prior_map import PriorMap
@@ -552,6 +552,8 @@ class Localizer:
         if match is None or not match.accepted:
             return False
         self.ambiguous = 0
+        if self.localized and match.kind == "reinit":
+            self._cut_if_distinct(match)
         if self.localized:
             if self.suspended:  # re-initialised: the ambiguity check accepted a pose again
                 self.suspended = False
@@ -580,6 +582,19 @@ class Localizer:
         return self.graph.add_map_match(match.map_letter, match.map_idx, match.map_pose, match.T,
                                         match.fitness, gate=False, robust=False).accepted
 
+    def _cut_if_distinct(self, match: Match) -> None:
+        """A re-initialisation DISTINCT from the prediction (``hypotheses.distinct_m`` / ``_deg``) says
+        the track before it was wrong: cut the odometry link into it (:meth:`GraphBackend.cut_odometry`),
+        so the earlier keyframes' wrong matches stop holding the new pose; an integrity event says so."""
+        pred = self.graph.predicted_pose()
+        if not distinct(pred, match.T, self.cfg.localization.hypotheses):
+            return
+        if self.graph.cut_odometry(match.T):
+            jump = float(np.hypot(*(match.T[:2, 3] - pred[:2, 3])))
+            self._event(IntegrityEvent("track_cut", self.stamp, chi2=match.gps_chi2, residual_m=jump,
+                                       detail=f"re-initialised {jump:.1f} m from the prediction: the "
+                                              "track before it was wrong, odometry link cut"))
+
     def update(self) -> None:
         if self.localized:
             self.graph.update()
@@ -601,7 +616,7 @@ class Localizer:
         """What metrics.json reports under ``integrity``."""
         kinds = [e.kind for e in self.events]
         return {**self.monitor.summary(), "events": [e.to_dict() for e in self.events],
-                **{k: kinds.count(k) for k in ("integrity_lost", "reinitialised", "ambiguous")},
+                **{k: kinds.count(k) for k in ("integrity_lost", "reinitialised", "ambiguous", "track_cut")},
                 "suspended_at_end": self.suspended}
 
 

@@ -153,3 +153,28 @@ def test_height_prior_fixes_z_only():
     assert T[2, 3] == pytest.approx(1.7, abs=0.01)
     np.testing.assert_allclose(T[:2, 3], [3.0, 4.0], atol=1e-3)
     assert g.diag.factors["height"] == 1
+
+
+def test_cut_odometry_frees_a_reinitialisation_from_the_wrong_track(scenario):
+    """A track held 8 m off by wrong matches, then a re-initialisation at the truth: without the cut the
+    wrong past holds the new pose metres off; with it the new pose is the re-initialisation's."""
+    gt, odo, _, _ = scenario
+    wrong = make_pose(t=[8.0, 0.0, 0.0])
+    ends = {}
+    for cut in (False, True):
+        g = GraphBackend(default_config().graph, "b")
+        g.start(wrong @ gt[0], None)
+        g.add_map_match("a", 0, gt[0], wrong @ gt[0], 0.02, gate=False)
+        g.update()
+        for i in range(1, 20):
+            g.add_odometry(odo[i - 1])
+            g.add_map_match("a", i, gt[i], wrong @ gt[i], 0.02)  # the wrong track, confirmed
+            g.update()
+        g.add_odometry(odo[19])
+        if cut:
+            assert g.cut_odometry(gt[20])
+        g.add_map_match("a", 20, gt[20], gt[20], 0.02, gate=False, robust=False)
+        ends[cut] = float(np.linalg.norm(g.update()[:3, 3] - gt[20][:3, 3]))
+        assert g.diag.factors.get("odometry_cut", 0) == int(cut)
+        assert not g.cut_odometry(gt[20])  # the link is in iSAM2 now: nothing left to cut
+    assert ends[False] > 1.0 and ends[True] < 0.05

@@ -97,6 +97,8 @@ class GraphBackend:
         self._estimates: dict[int, np.ndarray] = {}  # idx -> last T_world_sensor after an update
         self._cov: np.ndarray = np.diag(np.square(cfg.prior.first_sigmas))  # 6x6 of the newest key
         self._pending_cov = np.zeros((6, 6))  # odometry covariance added since the last update
+        #: (index in the pending graph, measurement) of the newest odometry link until the next update
+        self._pending_odometry: tuple[int, gtsam.Pose3] | None = None
         self._map_keys: set[int] = set()
         self._last_gps_xy: np.ndarray | None = None
         self.diag = Diagnostics()
@@ -148,9 +150,30 @@ class GraphBackend:
         self._values.insert(self.key(i), gtsam.Pose3(pred))
         self._estimates[i] = pred
         self._pending_cov = self._pending_cov + cov
+        self._pending_odometry = (int(self._graph.size()) - 1, delta)
         self.diag.factors["odometry"] += 1
         self.n += 1
         return i
+
+    def cut_odometry(self, pose: np.ndarray) -> bool:
+        """A re-initialisation at ``pose`` (T_world_sensor of the newest keyframe) that says the track
+        before it was wrong: the newest keyframe's odometry link, not yet in iSAM2, gets
+        ``odometry.cut_sigmas`` and the keyframe starts at ``pose``, so the earlier keyframes' wrong
+        matches stop holding it. False when that link is already in iSAM2 (nothing to cut)."""
+        if self._pending_odometry is None:
+            return False
+        idx, delta = self._pending_odometry
+        k0, k1 = self.key(self.n - 2), self.key(self.n - 1)
+        sig = np.asarray(self.cfg.odometry.cut_sigmas, dtype=np.float64)
+        loose = gtsam.noiseModel.Diagonal.Sigmas(sig)
+        self._graph.replace(idx, gtsam.BetweenFactorPose3(k0, k1, delta, loose))
+        T = np.asarray(pose, dtype=np.float64)
+        self._values.update(k1, gtsam.Pose3(T))
+        self._estimates[self.n - 1] = T.copy()
+        self._pending_cov = np.diag(np.square(sig))
+        self._pending_odometry = None
+        self.diag.factors["odometry_cut"] = self.diag.factors.get("odometry_cut", 0) + 1
+        return True
 
     def predicted_pose(self) -> np.ndarray:
         """Current estimate of the newest keyframe (T_world_sensor)."""
@@ -316,6 +339,7 @@ class GraphBackend:
             self._graph = gtsam.NonlinearFactorGraph()
             self._values = gtsam.Values()
             self._had_match = False
+            self._pending_odometry = None
         self._pending_cov = np.zeros((6, 6))
         for i in range(self.n):
             self._estimates[i] = est.atPose3(self.key(i)).matrix()

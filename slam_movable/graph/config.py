@@ -18,6 +18,8 @@ class OdometryNoise(Strict):
     min_sigmas: tuple[float, float, float, float, float, float]
     #: used when the odometry reports a non-finite or non positive-definite covariance
     fallback_sigmas: tuple[float, float, float, float, float, float]
+    #: the odometry link into a re-initialisation that says the track before it was wrong
+    cut_sigmas: tuple[float, float, float, float, float, float]
 
 
 class GpsParams(Strict):
