@@ -51,6 +51,16 @@ def test_report_states_the_targets_from_the_data(tmp_path):
     assert md == render(tmp_path / "results")  # deterministic
 
 
+def test_report_says_what_happened_to_a_missing_map_extension(tmp_path):
+    write_results(tmp_path / "results")
+    (tmp_path / "results" / "map_extension.json").unlink()
+    notes = {"_map_extension": "The unfiltered run failed after 100 min."}
+    (tmp_path / "results" / "notes.json").write_text(json.dumps(notes))
+    md = render(tmp_path / "results")
+    ext = md[md.index("## Multi-day map extension"):]
+    assert "The unfiltered run failed after 100 min." in ext and "Not run yet (no map_extension.json)." in ext
+
+
 def test_report_command_writes_and_checks(tmp_path):
     from slam_movable.cli import _load_commands
     from slam_movable.cli.app import app

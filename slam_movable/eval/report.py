@@ -182,8 +182,10 @@ def render(results: Path) -> str:
               "`metrics.json` (with `integrity`), `relocalization.csv` (every hypothesis test and integrity "
               "event), `graph_diagnostics.json`, `error.png`, `graph.png`.", "", *pair_lines(t, notes)]
     lines += ["", "## Multi-day map extension (Sec. IV-C)", ""]
+    if notes.get("_map_extension"):  # what happened to the run, written by hand like the pair notes
+        lines += [notes["_map_extension"], ""]
     if ext is None:
-        lines.append("Not run yet.")
+        lines.append("Not run yet (no map_extension.json).")
     else:
         lines += extension_lines(ext)
         for png in sorted(p.name for p in results.glob("map_extension*.png")):
