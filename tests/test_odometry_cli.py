@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenes.synthetic import parking_lot, render
 
 from slam_movable.cli import main
 from slam_movable.config import default_config
-from slam_movable.features.synthetic import parking_lot, render
 from slam_movable.io.writers import read_kitti_poses, read_tum, write_pcd
 from slam_movable.odometry.odometry import exp_se3
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scenes.synthetic import parking_lot, render
 
 from slam_movable.config import default_config
 from slam_movable.errors import ConfigError
 from slam_movable.features.extractor import FeatureExtractor
-from slam_movable.features.synthetic import parking_lot, render
 from slam_movable.odometry.cloud import AdaptiveThreshold
 from slam_movable.odometry.odometry import Odometry, exp_se3, log_se3
 from slam_movable.types import Frame, invert

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scenes.synthetic import Box, Scene, parking_lot, render
 
 from slam_movable.config import default_config
 from slam_movable.features.extractor import FeatureExtractor
-from slam_movable.features.synthetic import Box, Scene, parking_lot, render
 from slam_movable.odometry.keyframes import KeyframeSelector
 from slam_movable.odometry.odometry import Odometry, adjoint, exp_se3, log_se3
 from slam_movable.types import FeatureSet, OdometryResult, invert, make_pose

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenes.toy import toy_parking_frame
 
 from slam_movable.config import default_config
 from slam_movable.errors import ConfigError
 from slam_movable.segmentation import augment as A
 from slam_movable.segmentation.pointdata import PointSet, cache_point_frames
 from slam_movable.segmentation.projection import FrontViewGrid
-from slam_movable.segmentation.toy import toy_parking_frame
 
 
 def toy_scan(seed: int = 0) -> A.PointScan:

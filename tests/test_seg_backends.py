@@ -8,10 +8,10 @@ import sys
 
 import numpy as np
 import pytest
+from scenes.toy import toy_parking_frame
 
 from slam_movable.config import default_config
 from slam_movable.segmentation.filter import MovableFilter
-from slam_movable.segmentation.toy import toy_parking_frame
 
 # float32 against float32: the runtimes fuse and reorder the convolutions' sums, nothing else (measured:
 # max |dp| 3e-6 ONNX Runtime, 1e-7 OpenVINO on benchmark scans, tools/bench_backends.py)

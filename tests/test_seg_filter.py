@@ -3,6 +3,7 @@ probability vs 0.13, 10 cm removal) on a cast scene with a car, a wall and a pol
 
 import numpy as np
 import pytest
+from scenes.toy import ToyBox, ToyCylinder, toy_frame
 from scipy.spatial import cKDTree
 
 from slam_movable import labels as sk
@@ -15,7 +16,6 @@ from slam_movable.segmentation.filter import (
     select_movable,
     within_radius,
 )
-from slam_movable.segmentation.toy import ToyBox, ToyCylinder, toy_frame
 
 
 @pytest.fixture(scope="module")

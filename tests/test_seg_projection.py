@@ -3,13 +3,13 @@ come back to the right points."""
 
 import numpy as np
 import pytest
+from scenes.toy import ToyBox, toy_frame
 
 from slam_movable import labels as sk
 from slam_movable.config import default_config
 from slam_movable.errors import DataError
 from slam_movable.segmentation.masks import ground_truth
 from slam_movable.segmentation.projection import BevGrid, FrontViewGrid
-from slam_movable.segmentation.toy import ToyBox, toy_frame
 from slam_movable.types import Frame
 
 

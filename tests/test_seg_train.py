@@ -5,12 +5,12 @@ import json
 import numpy as np
 import pytest
 import torch
+from scenes.toy import toy_parking_frame
 
 from slam_movable.config import default_config
 from slam_movable.segmentation.data import CachedSet, cache_frames
 from slam_movable.segmentation.loss import multires_loss
 from slam_movable.segmentation.nets import BevNet, FrontViewNet, build_net, load_net, parameter_count
-from slam_movable.segmentation.toy import toy_parking_frame
 from slam_movable.segmentation.train import lr_at, train_view
 
 

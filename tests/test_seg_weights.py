@@ -11,7 +11,7 @@ import torch
 from slam_movable import labels as sk
 from slam_movable.config import default_config
 from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter
-from slam_movable.segmentation.simdata import sim_frames
+from slam_movable.sim.training_frames import sim_frames
 
 UNSEEN_SEED = 77
 

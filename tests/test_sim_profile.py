@@ -10,7 +10,7 @@ import pytest
 from slam_movable import labels as sk
 from slam_movable.config import default_config
 from slam_movable.errors import ConfigError
-from slam_movable.segmentation.simdata import sim_frames
+from slam_movable.sim.training_frames import sim_frames
 from slam_movable.sim.world import GROUND_SEM
 
 

@@ -22,11 +22,13 @@ from tqdm import tqdm
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # the ray-cast test scenes (tests/scenes/)
+
+from scenes.synthetic import parking_lot, render  # noqa: E402
 
 from slam_movable.config import load_config  # noqa: E402
 from slam_movable.errors import SlamMovableError  # noqa: E402
 from slam_movable.features.extractor import FeatureExtractor  # noqa: E402
-from slam_movable.features.synthetic import parking_lot, render  # noqa: E402
 from slam_movable.jsonio import write_json  # noqa: E402
 from slam_movable.types import make_pose  # noqa: E402
 

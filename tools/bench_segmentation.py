@@ -42,6 +42,9 @@ from slam_movable.segmentation.masks import ground_truth
 from slam_movable.segmentation.nets import BevNet, build_net, fold_batchnorm, parameter_count
 from slam_movable.segmentation.projection import BevGrid, FrontViewGrid
 
+#: The tests' folder: the toy scenes of the no-data latency run come from tests/scenes/toy.py.
+TESTS = Path(__file__).resolve().parent.parent / "tests"
+
 
 def load_frames(args, cfg) -> list:
     if args.data:
@@ -51,12 +54,13 @@ def load_frames(args, cfg) -> list:
         idx = np.linspace(0, len(ds) - 1, min(args.frames, len(ds))).astype(int)
         return [ds[int(i)] for i in idx]
     if args.seed is not None:
-        from slam_movable.segmentation.simdata import plan_sim_frames, sim_frames
+        from slam_movable.sim.training_frames import plan_sim_frames, sim_frames
 
         items = plan_sim_frames(cfg, [args.seed], 1, sequences=[args.sequence] if args.sequence else None)
         picks = np.linspace(0, len(items) - 1, min(args.frames, len(items))).astype(int)
         return list(sim_frames(cfg, [items[i] for i in picks]))
-    from slam_movable.segmentation.toy import toy_parking_frame
+    sys.path.insert(0, str(TESTS))
+    from scenes.toy import toy_parking_frame
 
     e = cfg.sensor.elevations_deg
     return [toy_parking_frame(e, cfg.sensor.columns, cfg.sensor.mount_height_m, seed=s, index=s)
@@ -154,7 +158,7 @@ def bench_grid(args, cfg) -> dict:
 def bench_fusion(args, cfg) -> dict:
     from slam_movable.segmentation.filter import WEIGHTS_DIR, fuse_scores, select_movable
     from slam_movable.segmentation.nets import DualViewPredictor
-    from slam_movable.segmentation.simdata import sim_frames
+    from slam_movable.sim.training_frames import sim_frames
 
     index = json.loads((Path(args.val_of) / "index.json").read_text())
     val = [(f["seed"], f["sequence"], f["index"]) for f in index["frames"] if f["split"] == "val"]
@@ -203,7 +207,14 @@ def bench_fusion(args, cfg) -> dict:
 
 
 def bench_real(args, cfg) -> dict:
-    from slam_movable.segmentation.gap import EVAL_SEED, default_real, evaluate_pair, print_table
+    from slam_movable.segmentation.gap import (
+        EVAL_SEED,
+        EVAL_SEQUENCE,
+        default_real,
+        evaluate_pair,
+        print_table,
+    )
+    from slam_movable.sim.training_frames import spread_frames
 
     real = args.real or default_real()
     if real is None or not Path(real).is_dir():
@@ -214,8 +225,10 @@ def bench_real(args, cfg) -> dict:
     if fv is None and args.weights:
         wdir = Path(args.weights)
         fv, bev = wdir / cfg.segmentation.fv_weights, wdir / cfg.segmentation.bev_weights
-    res = evaluate_pair(cfg, fv, bev, Path(real) if real else None,
-                        EVAL_SEED if args.seed is None else args.seed, args.frames)
+    seed = EVAL_SEED if args.seed is None else args.seed
+    sim = spread_frames(cfg, seed, EVAL_SEQUENCE, args.frames)
+    res = evaluate_pair(cfg, fv, bev, Path(real) if real else None, sim,
+                        {"seed": seed, "sequence": EVAL_SEQUENCE})
     res["utc"] = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())
     print_table(res)
     return res

@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
 
         ds = open_dataset(real)
         out["real"] = stats([ds[i] for i in range(len(ds))], grid, table) | {"path": str(real)}
-    from slam_movable.segmentation.simdata import plan_sim_frames, sim_frames
+    from slam_movable.sim.training_frames import plan_sim_frames, sim_frames
 
     items = plan_sim_frames(cfg, [args.seed], 1, sequences=[args.sequence])
     picks = [items[i] for i in np.linspace(0, len(items) - 1, args.frames).astype(int)]

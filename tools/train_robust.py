@@ -32,13 +32,13 @@ from pathlib import Path
 from slam_movable.config import Config, load_config
 from slam_movable.jsonio import write_json
 from slam_movable.segmentation.filter import WEIGHTS_DIR
-from slam_movable.segmentation.gap import EVAL_SEED, default_real, evaluate_pair, print_table
+from slam_movable.segmentation.gap import EVAL_SEED, EVAL_SEQUENCE, default_real, evaluate_pair, print_table
 
 
 def stage_data(cfg: Config, work: Path, seeds: list[int], stride: int, per_sequence: int,
                eval_seed: int) -> Path:
     from slam_movable.segmentation.pointdata import cache_point_frames
-    from slam_movable.segmentation.simdata import plan_sim_frames, sim_frames
+    from slam_movable.sim.training_frames import plan_sim_frames, sim_frames
 
     if eval_seed in seeds:
         raise SystemExit(f"seed {eval_seed} is the evaluation seed; train on others")
@@ -180,7 +180,11 @@ def main(argv: list[str] | None = None) -> int:
         stage_train(cfg, args.work, args.stage, args.iterations, args.init, args.snapshot_every,
                     args.val_every)
     else:
-        res = evaluate_pair(cfg, args.fv, args.bev, args.real, args.eval_seed, args.sim_frames, progress=True)
+        from slam_movable.sim.training_frames import spread_frames
+
+        sim = spread_frames(cfg, args.eval_seed, EVAL_SEQUENCE, args.sim_frames)
+        res = evaluate_pair(cfg, args.fv, args.bev, args.real, sim,
+                            {"seed": args.eval_seed, "sequence": EVAL_SEQUENCE}, progress=True)
         res["utc"] = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())
         print_table(res)
         if args.json:

@@ -36,7 +36,7 @@ from slam_movable.config import load_config
 from slam_movable.jsonio import write_json
 from slam_movable.segmentation.data import cache_frames
 from slam_movable.segmentation.filter import WEIGHTS_DIR
-from slam_movable.segmentation.simdata import plan_sim_frames, sim_frames
+from slam_movable.sim.training_frames import plan_sim_frames, sim_frames
 
 STAGES = ("data", "fv", "bev", "fv_ft", "bev_ft", "eval", "ship")
 
@@ -191,7 +191,7 @@ def stage_ship(cfg, work: Path) -> dict:
     card: dict = {"what": "slam-movable learned movable-object filter (paper Sec. III-A), both views",
                   "commit": git_commit(), "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     index = json.loads((work / "cache" / "index.json").read_text())
-    card["data"] = {"source": "slam_movable.sim worlds, cast in memory (segmentation/simdata.py)",
+    card["data"] = {"source": "slam_movable.sim worlds, cast in memory (sim/training_frames.py)",
                     "seeds": index.get("seeds"), "benchmark_seed_excluded": index.get("benchmark_seed"),
                     "stride": index.get("stride"), "per_sequence": index.get("per_sequence"),
                     "frames": len(index["frames"]),

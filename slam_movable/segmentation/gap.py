@@ -1,16 +1,16 @@
 """Figures of the simulator-to-real gap of the learned filter (docs/segmentation.md, "Simulator to
 real"): one pair of weights on the real KITTI object frames (when they exist), on an unseen simulator
 world as cast, and on the same scans with reflectivity set to 0. Used by ``tools/train_robust.py``
-(checkpoint evaluation) and ``tools/bench_segmentation.py real``."""
+(checkpoint evaluation) and ``tools/bench_segmentation.py real``, which cast the simulator frames
+(``spread_frames`` of ``sim/training_frames.py``, seed ``EVAL_SEED``, sequence ``EVAL_SEQUENCE``)
+and hand them in: the learned filter does not import the simulator."""
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from slam_movable.segmentation.filter import MovableFilter
 from slam_movable.types import Frame
@@ -23,6 +23,7 @@ _REPO = Path(__file__).resolve().parents[2]
 REAL_CANDIDATES = (_REPO.parent / "shared" / "real" / "kitti-object-dev",
                    _REPO.parent.parent / "shared" / "real" / "kitti-object-dev")
 EVAL_SEED = 555  # a simulator world no weights were trained on (training seeds: configs/segmentation.yaml)
+EVAL_SEQUENCE = "03"  # day 2 of that world
 
 
 def default_real() -> Path | None:
@@ -38,15 +39,15 @@ def zero_reflectivity(frames: Iterable[Frame]) -> Iterator[Frame]:
         yield dataclasses.replace(f, points=pts)
 
 
-def evaluate_pair(cfg: Config, fv: Path | None, bev: Path | None, real: Path | None, eval_seed: int,
-                  sim_frames_n: int, progress: bool = False) -> dict:
+def evaluate_pair(cfg: Config, fv: Path | None, bev: Path | None, real: Path | None, sim: Sequence[Frame],
+                  sim_source: dict[str, Any] | None = None, progress: bool = False) -> dict:
     """Figures of the learned filter with weights ``fv`` / ``bev`` (None: the shipped ones): per view
-    and fused, on the real frames (when ``real`` exists), on ``sim_frames_n`` frames spread over
-    sequence 03 (day 2) of the world ``eval_seed`` as cast and with reflectivity 0 (none when
-    ``sim_frames_n`` is 0). ``fv_static_fp``: share of the static points the front view calls movable."""
+    and fused, on the real frames (when ``real`` exists), on the simulator frames ``sim`` as cast and
+    with reflectivity 0 (none when ``sim`` is empty; ``sim_source``, e.g. the world's seed and the
+    sequence, is stored with their figures). ``fv_static_fp``: share of the static points the front view
+    calls movable."""
     from slam_movable.io.detect import open_dataset
     from slam_movable.segmentation.evaluate import evaluate_frames
-    from slam_movable.segmentation.simdata import plan_sim_frames, sim_frames
 
     weights = None if fv is None else (fv, bev)
     filt = MovableFilter.from_config(cfg, "learned", weights=weights)
@@ -61,15 +62,14 @@ def evaluate_pair(cfg: Config, fv: Path | None, bev: Path | None, real: Path | N
                                                  "per_frame_fused_iou": [p["fused_iou"] for p in per]}
     else:
         out["real"] = None
-    if sim_frames_n <= 0:
+    if not sim:
         return out
-    items = plan_sim_frames(cfg, [eval_seed], 1, sequences=["03"])
-    picks = [items[i] for i in np.linspace(0, len(items) - 1, sim_frames_n).astype(int)]
-    frames = list(sim_frames(cfg, picks))
+    frames = list(sim)
+    about = dict(sim_source or {})
     r = evaluate_frames(filt, frames, total=len(frames), progress=progress)
-    out["sim"] = {k: r[k] for k in keys} | {"seed": eval_seed, "sequence": "03"}
+    out["sim"] = {k: r[k] for k in keys} | about
     r = evaluate_frames(filt, zero_reflectivity(frames), total=len(frames), progress=progress)
-    out["sim_refl0"] = {k: r[k] for k in keys} | {"seed": eval_seed, "sequence": "03"}
+    out["sim_refl0"] = {k: r[k] for k in keys} | about
     return out
 
 

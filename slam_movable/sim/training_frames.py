@@ -1,7 +1,11 @@
-"""Training frames straight from the simulator: every ``stride``-th sweep of each sequence of the world
-of ``seed``, cast in memory (no scan files), so that a training set covers whole routes of many worlds
-instead of their first seconds. Uses the simulator's per-frame API (``SequenceSim.frame``, random
-access, the same casting ``slam_movable.sim.simulate()`` writes to disk)."""
+"""Training and evaluation frames straight from the simulator: every ``stride``-th sweep of each
+sequence of the world of ``seed``, cast in memory (no scan files), so that a training set covers whole
+routes of many worlds instead of their first seconds. Uses the simulator's per-frame API
+(``SequenceSim.frame``, random access, the same casting ``slam_movable.sim.simulate()`` writes to disk).
+
+The segmentation package never imports the simulator: the tools cast the frames here and hand them to
+``segmentation.data.cache_frames`` / ``segmentation.pointdata.cache_point_frames`` (training) and
+``segmentation.gap.evaluate_pair`` (the simulator-to-real figures)."""
 
 from __future__ import annotations
 
@@ -56,3 +60,13 @@ def sim_frames(cfg: Config, items: Sequence[tuple[int, str, int]]) -> Iterator[F
         stamp, _T0, scan, boxes, _ = sim.frame(i)
         yield Frame(i, float(stamp), scan.points, times=scan.times, rings=scan.rings.astype(np.int16),
                     labels=scan.labels, boxes=boxes, source=f"sim seed {seed} seq {name}")
+
+
+def spread_frames(cfg: Config, seed: int, sequence: str, n: int) -> list[Frame]:
+    """``n`` frames spread evenly over the whole route of ``sequence`` of the world ``seed`` (none when
+    ``n`` is 0): the held-out simulator frames of the simulator-to-real figures."""
+    if n <= 0:
+        return []
+    items = plan_sim_frames(cfg, [seed], 1, sequences=[sequence])
+    picks = [items[i] for i in np.linspace(0, len(items) - 1, n).astype(int)]
+    return list(sim_frames(cfg, picks))
