@@ -11,7 +11,7 @@ from scenes.synthetic import Box, Pole, Scene, render
 from slam_movable.config import default_config
 from slam_movable.features.extractor import FeatureExtractor
 from slam_movable.features.range_image import project, rows_from_elevation
-from slam_movable.features.segmentation import segment
+from slam_movable.features.range_segments import segment
 from slam_movable.types import FeatureSet, Frame, make_pose
 
 MOUNT = [0.0, 0.0, 1.73]

@@ -25,7 +25,7 @@ from slam_movable.features.config import FeaturesConfig
 from slam_movable.features.ground import fit_ground_plane, mark_ground
 from slam_movable.features.layout import Layout, check_layout
 from slam_movable.features.range_image import RangeImage, project
-from slam_movable.features.segmentation import segment
+from slam_movable.features.range_segments import segment
 from slam_movable.types import FeatureSet, Frame, finite_rows
 
 if TYPE_CHECKING:

@@ -1,4 +1,4 @@
-"""Range-image segmentation (LeGO-LOAM ``imageProjection.cpp`` ``labelComponents``).
+"""Range-image segments (LeGO-LOAM ``imageProjection.cpp`` ``labelComponents``).
 
 LeGO-LOAM grows regions breadth-first from every unlabelled pixel: a 4-neighbour (left/right wrap
 around the azimuth, up/down stop at the first/last row) joins the region when the angle
