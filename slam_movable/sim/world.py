@@ -14,11 +14,15 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from slam_movable import labels as sk
 from slam_movable.sim.mesh import Mesh, box, concat, cylinder, ellipsoid, grid
+
+if TYPE_CHECKING:
+    from slam_movable.config import Config
 
 # ground raster codes -> (SemanticKITTI class, base reflectivity)
 G_TERRAIN, G_ROAD, G_PARKING, G_MARKING, G_PAVED = 0, 1, 2, 3, 4
@@ -374,20 +378,46 @@ class _Builder:
 
 
 # ---------------------------------------------------------------------------------------------
-# the world
+# the world, in named steps
 # ---------------------------------------------------------------------------------------------
+# Every step draws from the one random stream of build_world, in the order build_world calls them:
+# reordering steps (or the draws inside one) changes the world of every seed.
 
 
-def build_world(seed: int, cfg) -> World:
-    """The static world of ``seed`` (``cfg`` is the full Config; uses ``cfg.sim.world``)."""
-    wc = cfg.sim.world
-    rng = rng_for(seed, 1)
-    W, H = wc.size_m
-    x0, x1, y0, y1 = -W / 2, W / 2, -H / 2, H / 2
-    margin = wc.ground_margin_m
-    ext = (x0 - margin, x1 + margin, y0 - margin, y1 + margin)
+@dataclass
+class _Layout:
+    """Where the lot's parts lie (world frame, m): the parking area's bounds, the strips from the
+    supermarket's facade southwards, the cross aisles, the entrance road and the street outside."""
 
-    # ---- ground height model
+    x0: float
+    x1: float
+    y0: float
+    y1: float
+    facade_y: float
+    front_y: float  # the front road's centre
+    islands_y: list[tuple[float, float]]  # kerbed islands between the slot rows, south, north
+    rows: list[tuple[float, int, int]]  # (south edge of the slot row, direction to its aisle, row)
+    aisles: list[float]  # aisle centres
+    perim_y: float  # the perimeter road's centre
+    south_y: float  # the lot's southern edge
+    cross: list[float]  # cross aisle centres, west to east
+    entrance_x: float
+    street_y: float
+    blocks: list[tuple[float, float]]  # x extents of the slot blocks between the cross aisles
+
+
+@dataclass
+class _Shop:
+    """The supermarket's extent along the facade, its entrance and the side of the second building."""
+
+    x0: float
+    x1: float
+    entrance: float  # x of the entrance
+    east: bool  # the second building stands east of the lot
+
+
+def _ground_relief(wc, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The ground's slope (2,) and its undulations (5, 4): wave vector, amplitude, phase per row."""
     g = rng.uniform(-1, 1, 2)
     slope = g / max(1e-9, np.hypot(*g)) * rng.uniform(0.3, 1.0) * wc.slope_max
     waves = []
@@ -402,38 +432,23 @@ def build_world(seed: int, cfg) -> World:
                 rng.uniform(0, 2 * np.pi),
             ]
         )
-    world = World(
-        seed=seed,
-        bounds=(x0, x1, y0, y1),
-        ground_extent=ext,
-        slots=[],
-        lanes_y=[],
-        cross_x=[],
-        entrance_x=0.0,
-        street_y=0.0,
-        nodes=np.zeros((0, 2)),
-        edges=[],
-        outside_nodes=[],
-        static=Mesh.empty(),
-        ground=Mesh.empty(),
-        trees=[],
-        bushes=[],
-        day_spots={},
-        walk_paths=[],
-        _slope=slope,
-        _waves=np.asarray(waves),
-    )
+    return slope, np.asarray(waves)
 
-    # ---- north-south layout
+
+def _layout(wc, rng: np.random.Generator, bounds: tuple[float, float, float, float]) -> _Layout:
+    """North to south: facade, sidewalk, front road, then modules of two slot rows around an aisle with
+    kerbed islands between them, a kerb strip and the perimeter road; cross aisles run north-south, one
+    of them leads out to the street."""
+    x0, x1, y0, y1 = bounds
     facade_y = y1 - rng.uniform(6.0, 10.0)
     n_mod = int(rng.integers(wc.modules[0], wc.modules[1] + 1))
-    sw, lane, isl, (slot_w, slot_d), aisle = wc.sidewalk_m, wc.lane_m, wc.island_m, wc.slot_m, wc.aisle_m
+    sw, lane, isl, slot_d, aisle = wc.sidewalk_m, wc.lane_m, wc.island_m, wc.slot_m[1], wc.aisle_m
     y = facade_y - sw
     front_y = y - lane / 2
     y -= lane
     islands_y: list[tuple[float, float]] = [(y - isl, y)]
     y -= isl
-    rows: list[tuple[float, float, int]] = []  # (y of the slot row's aisle edge, direction to aisle, row)
+    rows: list[tuple[float, int, int]] = []
     aisles: list[float] = []
     for m in range(n_mod):
         rows.append((y - slot_d, -1, 2 * m))  # row A: y-slot_d .. y, aisle below
@@ -450,23 +465,23 @@ def build_world(seed: int, cfg) -> World:
     perim_y = y - lane / 2
     y -= lane
     south_y = y
-    world._drain_y = np.array([*aisles, front_y, perim_y])
-    world._drain_depth = wc.drain_depth_m
-
-    cx_w, cx_e = x0 + lane / 2 + 1.0, x1 - lane / 2 - 1.0
-    cross = [cx_w, cx_e]
+    cross = [x0 + lane / 2 + 1.0, x1 - lane / 2 - 1.0]
     cross.insert(1, rng.uniform(-wc.middle_aisle_m, wc.middle_aisle_m))
     entrance_x = cross[-1] if rng.random() < 0.6 else cross[0]
     street_y = south_y - rng.uniform(38.0, 50.0)
-    world.lanes_y = [front_y, *aisles, perim_y]
-    world.cross_x = cross
-    world.entrance_x = entrance_x
-    world.street_y = street_y
+    blocks = [(a + lane / 2 + 0.5, b - lane / 2 - 0.5) for a, b in itertools.pairwise(cross)]
+    return _Layout(x0, x1, y0, y1, facade_y, front_y, islands_y, rows, aisles, perim_y, south_y, cross,
+                   entrance_x, street_y, blocks)
 
-    # ---- ground raster
+
+def _paint_ground(world: World, lay: _Layout, wc) -> None:
+    """The ground classes' raster (parking, roads, the street and its pavements, slot lines, dashed
+    centre lines) and the slots of every row, into ``world``."""
+    x0, x1 = lay.x0, lay.x1
+    lane, aisle, (slot_w, slot_d) = wc.lane_m, wc.aisle_m, wc.slot_m
     cell = wc.label_cell_m
-    rx0, ry0 = x0 - 20.0, street_y - 12.0
-    nx, ny = int((x1 + 45.0 - rx0) / cell), int((y1 + 5.0 - ry0) / cell)
+    rx0, ry0 = x0 - 20.0, lay.street_y - 12.0
+    nx, ny = int((x1 + 45.0 - rx0) / cell), int((lay.y1 + 5.0 - ry0) / cell)
     raster = np.full((ny, nx), G_TERRAIN, np.uint8)
 
     def paint(a0: float, a1: float, b0: float, b1: float, code: int) -> None:
@@ -474,24 +489,20 @@ def build_world(seed: int, cfg) -> World:
         i0, i1 = int(np.clip((b0 - ry0) / cell, 0, ny)), int(np.clip((b1 - ry0) / cell, 0, ny))
         raster[i0:i1, j0:j1] = code
 
-    paint(x0, x1, south_y, facade_y, G_PARKING)
-    paint(x0, x1, front_y - lane / 2, front_y + lane / 2, G_ROAD)
-    paint(x0, x1, perim_y - lane / 2, perim_y + lane / 2, G_ROAD)
-    for ay in aisles:
+    paint(x0, x1, lay.south_y, lay.facade_y, G_PARKING)
+    paint(x0, x1, lay.front_y - lane / 2, lay.front_y + lane / 2, G_ROAD)
+    paint(x0, x1, lay.perim_y - lane / 2, lay.perim_y + lane / 2, G_ROAD)
+    for ay in lay.aisles:
         paint(x0, x1, ay - aisle / 2, ay + aisle / 2, G_ROAD)
-    for cx in cross:
-        paint(cx - lane / 2, cx + lane / 2, perim_y, front_y, G_ROAD)
-    paint(entrance_x - lane / 2, entrance_x + lane / 2, street_y, perim_y, G_ROAD)
-    paint(rx0, x1 + 45.0, street_y - 4.0, street_y + 4.0, G_ROAD)
-    paint(rx0, x1 + 45.0, street_y + 4.0, street_y + 6.0, G_PAVED)
-    paint(rx0, x1 + 45.0, street_y - 6.0, street_y - 4.0, G_PAVED)
-
-    # ---- slots (blocks between the cross aisles)
-    blocks = []
-    for a, b in itertools.pairwise(cross):
-        blocks.append((a + lane / 2 + 0.5, b - lane / 2 - 0.5))
-    for ya, direction, row in rows:
-        for bx0, bx1 in blocks:
+    for cx in lay.cross:
+        paint(cx - lane / 2, cx + lane / 2, lay.perim_y, lay.front_y, G_ROAD)
+    paint(lay.entrance_x - lane / 2, lay.entrance_x + lane / 2, lay.street_y, lay.perim_y, G_ROAD)
+    paint(rx0, x1 + 45.0, lay.street_y - 4.0, lay.street_y + 4.0, G_ROAD)
+    paint(rx0, x1 + 45.0, lay.street_y + 4.0, lay.street_y + 6.0, G_PAVED)
+    paint(rx0, x1 + 45.0, lay.street_y - 6.0, lay.street_y - 4.0, G_PAVED)
+    # slots (blocks between the cross aisles)
+    for ya, direction, row in lay.rows:
+        for bx0, bx1 in lay.blocks:
             n = int((bx1 - bx0) // slot_w)
             off = bx0 + ((bx1 - bx0) - n * slot_w) / 2
             for k in range(n):
@@ -503,35 +514,43 @@ def build_world(seed: int, cfg) -> World:
                 paint(lx - 0.06, lx + 0.06, ya + 0.3, ya + slot_d, G_MARKING)
             edge = ya if direction < 0 else ya + slot_d
             paint(off, off + n * slot_w, edge - 0.06, edge + 0.06, G_MARKING)
-    for ay in [*aisles, front_y, perim_y]:  # dashed centre lines
+    for ay in [*lay.aisles, lay.front_y, lay.perim_y]:  # dashed centre lines
         for lx in np.arange(x0 + 2.0, x1 - 2.0, 6.0):
             paint(lx, lx + 3.0, ay - 0.06, ay + 0.06, G_MARKING)
     world._raster, world._raster_origin, world._raster_cell = raster, (rx0, ry0), cell
 
-    # ---- ground mesh
+
+def _ground_mesh(world: World, lay: _Layout, wc, rng: np.random.Generator) -> None:
+    """The ground's height-field mesh with centimetre roughness, from ``world.ground_extent`` (widened
+    towards the street and the shop's back), into ``world``."""
+    ext = world.ground_extent
     gc = wc.ground_cell_m
     gx = np.arange(ext[0], ext[1] + gc / 2, gc)
-    gy = np.arange(ext[2], min(ext[3], facade_y + 60.0) + gc / 2, gc)
-    gy = np.arange(min(ext[2], street_y - 80.0), gy[-1] + gc / 2, gc)
+    gy = np.arange(ext[2], min(ext[3], lay.facade_y + 60.0) + gc / 2, gc)
+    gy = np.arange(min(ext[2], lay.street_y - 80.0), gy[-1] + gc / 2, gc)
     GX, GY = np.meshgrid(gx, gy)
     GZ = world.height(GX, GY) + rng.normal(0.0, wc.roughness_m, GX.shape)
     world.ground = grid(gx, gy, GZ, sk.ROAD, 0.15)
     world.ground_extent = (float(gx[0]), float(gx[-1]), float(gy[0]), float(gy[-1]))
 
-    b = _Builder(world.height)
-    # ---- supermarket and sidewalk
+
+def _shop(b: _Builder, lay: _Layout, wc, rng: np.random.Generator) -> _Shop:
+    """The supermarket with its sidewalk, the second building beside the lot facing it (pillars, a
+    canopy) and maybe a kiosk on the other side."""
+    x0, x1, facade_y = lay.x0, lay.x1, lay.facade_y
     bx0 = x0 + rng.uniform(2.0, 18.0)
     bx1 = x1 - rng.uniform(2.0, 22.0)
     bh = rng.uniform(*wc.building_height_m)
     ent = rng.uniform(bx0 + 0.3 * (bx1 - bx0), bx0 + 0.7 * (bx1 - bx0))
     b.building(bx0, bx1, facade_y, facade_y + rng.uniform(35.0, 50.0), bh, "south", rng, ent)
     b.kerbed_strip(
-        x0 - 2.0, x1 + 2.0, facade_y - sw, facade_y, wc.kerb_m, sk.SIDEWALK, 0.28, seg=5.0, kind="sidewalk"
+        x0 - 2.0, x1 + 2.0, facade_y - wc.sidewalk_m, facade_y, wc.kerb_m, sk.SIDEWALK, 0.28, seg=5.0,
+        kind="sidewalk",
     )
     # second building beside the lot (east or west), facing the lot; a kiosk on the other side maybe
-    east = entrance_x > 0 if rng.random() < 0.5 else entrance_x <= 0
+    east = lay.entrance_x > 0 if rng.random() < 0.5 else lay.entrance_x <= 0
     w2 = rng.uniform(12.0, 20.0)
-    y2a, y2b = rng.uniform(south_y + 5.0, aisles[-1]), rng.uniform(front_y, facade_y)
+    y2a, y2b = rng.uniform(lay.south_y + 5.0, lay.aisles[-1]), rng.uniform(lay.front_y, facade_y)
     h2 = rng.uniform(4.5, 7.0)
     if east:
         b.grounded_box(x1 + 4.0, x1 + 4.0 + w2, y2a, y2b, h2, sk.BUILDING, BRICK, "building", sink=0.5)
@@ -540,13 +559,13 @@ def build_world(seed: int, cfg) -> World:
         b.grounded_box(x0 - 4.0 - w2, x0 - 4.0, y2a, y2b, h2, sk.BUILDING, BRICK, "building", sink=0.5)
         fx = x0 - 4.0
     for yy in np.arange(y2a + 3.0, y2b - 2.0, rng.uniform(4.0, 6.0)):  # pillars / downpipes on its facade
-        zb = float(world.height(fx, yy))
+        zb = float(b.h(fx, yy))
         b.add(
             box(
                 (fx - 0.2 if east else fx + 0.2, yy, zb + h2 / 2), (0.4, 0.5, h2 + 0.4), sk.BUILDING, CONCRETE
             )
         )
-    zb = float(world.height(fx, (y2a + y2b) / 2))
+    zb = float(b.h(fx, (y2a + y2b) / 2))
     b.add(
         box(
             (fx - 1.2 if east else fx + 1.2, (y2a + y2b) / 2, zb + 3.0),
@@ -557,18 +576,21 @@ def build_world(seed: int, cfg) -> World:
     )  # its canopy
     if rng.random() < 0.7:  # kiosk / recycling container block on the opposite side
         kx = x0 - 6.0 if east else x1 + 6.0
-        ky = rng.uniform(south_y + 8.0, front_y - 5.0)
+        ky = rng.uniform(lay.south_y + 8.0, lay.front_y - 5.0)
         b.grounded_box(
             kx - 2.5, kx + 2.5, ky - 4.0, ky + 4.0, rng.uniform(2.5, 3.5), sk.BUILDING, 0.4, "building"
         )
+    return _Shop(bx0, bx1, ent, east)
 
-    # ---- islands: kerbs, poles, trees, shelters
+
+def _islands(b: _Builder, lay: _Layout, wc, rng: np.random.Generator, pole_h: float) -> list[Tree]:
+    """The kerbed islands of every block, with light poles, trees and a few cart shelters; returns the
+    islands' trees."""
     trees: list[Tree] = []
-    pole_h = rng.uniform(7.0, 9.0)
     shelters_left = int(rng.integers(2, 4))
-    for iy0, iy1 in islands_y:
+    for iy0, iy1 in lay.islands_y:
         grassy = rng.random() < 0.6
-        for bx0_, bx1_ in blocks:
+        for bx0_, bx1_ in lay.blocks:
             b.kerbed_strip(
                 bx0_,
                 bx1_,
@@ -606,16 +628,23 @@ def build_world(seed: int, cfg) -> World:
                     trees = [t for t in trees if not (abs(t.x - sx) < 3.5 and abs(t.y - ymid) < 2.0)]
                 b.shelter(sx, ymid, 0.0, rng.uniform(4.0, 7.0))
                 shelters_left -= 1
-    # ---- border: fences, wall, trees along the south and the sides; bushes along the sidewalk
-    gap = (entrance_x - lane / 2 - 1.0, entrance_x + lane / 2 + 1.0)
+    return trees
+
+
+def _border(b: _Builder, lay: _Layout, shop: _Shop, wc, rng: np.random.Generator,
+            trees: list[Tree]) -> list[tuple[float, float, float, float]]:
+    """Fences along the south (open at the entrance road) and one side (maybe a low wall), trees
+    along the south (appended to ``trees``); returns the bushes along the sidewalk and that side."""
+    x0, x1, lane = lay.x0, lay.x1, wc.lane_m
+    gap = (lay.entrance_x - lane / 2 - 1.0, lay.entrance_x + lane / 2 + 1.0)
     fh = rng.uniform(1.2, 1.9)
-    fy = south_y - 1.0
+    fy = lay.south_y - 1.0
     b.fence((x0 - 1.0, fy), (gap[0], fy), wc.fence_post_m, fh, rng)
     b.fence((gap[1], fy), (x1 + 1.0, fy), wc.fence_post_m, fh, rng)
-    side_x = x0 - 1.0 if east else x1 + 1.0
+    side_x = x0 - 1.0 if shop.east else x1 + 1.0
     b.fence(
         (side_x, fy),
-        (side_x, front_y - lane / 2),
+        (side_x, lay.front_y - lane / 2),
         wc.fence_post_m,
         rng.uniform(0.7, 1.0),
         rng,
@@ -635,30 +664,42 @@ def build_world(seed: int, cfg) -> World:
             )
         )
     bushes: list[tuple[float, float, float, float]] = []
-    for bxx in np.arange(bx0 + 2.0, bx1 - 2.0, rng.uniform(3.0, 5.0)):
-        if abs(bxx - ent) > 9.0 and rng.random() < 0.6:
-            bushes.append((float(bxx), facade_y - 3.6, rng.uniform(0.4, 0.6), rng.uniform(0.6, 1.0)))
-    for tyy in np.arange(south_y + 3.0, front_y - 3.0, rng.uniform(3.0, 6.0)):
+    for bxx in np.arange(shop.x0 + 2.0, shop.x1 - 2.0, rng.uniform(3.0, 5.0)):
+        if abs(bxx - shop.entrance) > 9.0 and rng.random() < 0.6:
+            bushes.append((float(bxx), lay.facade_y - 3.6, rng.uniform(0.4, 0.6), rng.uniform(0.6, 1.0)))
+    for tyy in np.arange(lay.south_y + 3.0, lay.front_y - 3.0, rng.uniform(3.0, 6.0)):
         bushes.append(
             (side_x + (-2.0 if side_x < 0 else 2.0), float(tyy), rng.uniform(0.8, 1.5), rng.uniform(0.8, 1.6))
         )
-    # bicycle rack on the sidewalk east of the shop: posts between the places (bikes come per day)
+    return bushes
+
+
+def _sidewalk_furniture(b: _Builder, lay: _Layout, shop: _Shop, wc) -> list[tuple[float, float, float]]:
+    """The bicycle rack east of the shop (returns its places, x, y, yaw: the bikes come per day), the
+    bollards in front of the entrance and the signs at the entrance road and the cross aisles."""
+    facade_y, lane = lay.facade_y, wc.lane_m
     bike_spots = []
-    for k in range(int(min(x1 + 1.5 - (bx1 + 0.5), 6.0) // 0.8)):
-        px = bx1 + 0.5 + k * 0.8
-        zb = world.height(px, facade_y - 1.5)
+    for k in range(int(min(lay.x1 + 1.5 - (shop.x1 + 0.5), 6.0) // 0.8)):
+        px = shop.x1 + 0.5 + k * 0.8
+        zb = b.h(px, facade_y - 1.5)
         b.add(box((px, facade_y - 1.5, zb + 0.45), (0.05, 0.05, 0.7), sk.OTHER_STRUCTURE, METAL))
         if k > 0:
             bike_spots.append((px - 0.4, facade_y - 1.5, -np.pi / 2))
-    # bollards in front of the entrance, signs at the entrance road and the cross aisles
-    for bxx in np.arange(ent - 8.0, ent + 8.01, 1.6):
-        b.bollard(float(bxx), facade_y - sw + 0.3)
-    b.sign(entrance_x + lane / 2 + 0.8, south_y - 3.0, 0.0)
-    b.sign(entrance_x - lane / 2 - 0.8, street_y + 7.0, 0.0)
-    for cx in cross:
-        b.sign(cx + lane / 2 + 0.6, front_y - lane / 2 - 0.6, np.pi / 2)
-    # street outside: houses south of it, trees along it, light poles
-    for k in range(wc.outside_houses):
+    for bxx in np.arange(shop.entrance - 8.0, shop.entrance + 8.01, 1.6):
+        b.bollard(float(bxx), facade_y - wc.sidewalk_m + 0.3)
+    b.sign(lay.entrance_x + lane / 2 + 0.8, lay.south_y - 3.0, 0.0)
+    b.sign(lay.entrance_x - lane / 2 - 0.8, lay.street_y + 7.0, 0.0)
+    for cx in lay.cross:
+        b.sign(cx + lane / 2 + 0.6, lay.front_y - lane / 2 - 0.6, np.pi / 2)
+    return bike_spots
+
+
+def _street(b: _Builder, lay: _Layout, wc, rng: np.random.Generator, trees: list[Tree],
+            pole_h: float) -> None:
+    """Outside the lot: houses south of the street, trees along it (appended to ``trees``), light
+    poles."""
+    x0, x1, street_y, entrance_x = lay.x0, lay.x1, lay.street_y, lay.entrance_x
+    for _ in range(wc.outside_houses):
         hx = rng.uniform(x0 - 10.0, x1 + 35.0)
         hw, hd = rng.uniform(8.0, 16.0), rng.uniform(8.0, 12.0)
         hy = street_y - 8.0 - rng.uniform(2.0, 10.0)
@@ -667,7 +708,6 @@ def build_world(seed: int, cfg) -> World:
         b.grounded_box(
             hx - hw / 2, hx + hw / 2, hy - hd, hy, rng.uniform(5.0, 9.0), sk.BUILDING, BRICK, "building"
         )
-        _ = k
     for tx in np.arange(x0 - 15.0, x1 + 40.0, wc.tree_spacing_m * 1.4):
         if abs(tx - entrance_x) > 8:
             trees.append(
@@ -682,9 +722,12 @@ def build_world(seed: int, cfg) -> World:
             )
     for px in np.arange(x0 - 10.0, x1 + 40.0, 30.0):
         b.pole(float(px), street_y - 5.0, pole_h, np.pi / 2)
-    # tree trunks are static for every day; crowns (foliage) are built per day
+
+
+def _tree_trunks(b: _Builder, trees: list[Tree]) -> None:
+    """The trunks, static for every day; the crowns (foliage) are built per day (:func:`day_mesh`)."""
     for t in trees:
-        z = float(world.height(t.x, t.y))
+        z = float(b.h(t.x, t.y))
         b.add(
             cylinder(
                 (t.x, t.y, z + t.trunk_h / 2 - 0.1),
@@ -696,69 +739,134 @@ def build_world(seed: int, cfg) -> World:
             ),
             "tree",
         )
-    world.trees, world.bushes = trees, bushes
-    world.static = concat(b.parts)
-    world.footprints = b.footprints
-    world.strips = np.asarray(b.strips, np.float64).reshape(-1, 5)
 
-    # ---- candidate spots for changeable things (per day): sidewalk, island ends, near shelters
-    # sidewalk, from the facade out: pillars (0-0.5 m), walkers (1.2 m), people standing (2.0 m), changeable
-    # things (2.2-2.7 m), bushes and bollards (3.6 m); island ends take things and people too
+
+def _day_spots(lay: _Layout, shop: _Shop, rng: np.random.Generator,
+               bike_spots: list[tuple[float, float, float]]) -> dict[str, np.ndarray]:
+    """Candidate spots (x, y, yaw) for the changeable things of each day: the sidewalk, from the facade
+    out: pillars (0-0.5 m), walkers (1.2 m), people standing (2.0 m), changeable things (2.2-2.7 m),
+    bushes and bollards (3.6 m); the island ends take things and people too; bicycles at the rack."""
     things, people = [], []
-    for k, sx in enumerate(np.arange(bx0 + 1.0, bx1 - 1.0, 1.3)):
-        if (k % 2 == 0) and abs(sx - ent) > 6.0:
-            things.append((sx, facade_y - rng.uniform(2.2, 2.7), rng.uniform(0, 2 * np.pi)))
+    for k, sx in enumerate(np.arange(shop.x0 + 1.0, shop.x1 - 1.0, 1.3)):
+        if (k % 2 == 0) and abs(sx - shop.entrance) > 6.0:
+            things.append((sx, lay.facade_y - rng.uniform(2.2, 2.7), rng.uniform(0, 2 * np.pi)))
         elif k % 2 == 1:
-            people.append((sx, facade_y - 2.0, rng.uniform(0, 2 * np.pi)))
-    for iy0, iy1 in islands_y:
-        for bx0_, bx1_ in blocks:
+            people.append((sx, lay.facade_y - 2.0, rng.uniform(0, 2 * np.pi)))
+    for iy0, iy1 in lay.islands_y:
+        for bx0_, bx1_ in lay.blocks:
             things.append((bx0_ + 0.8, (iy0 + iy1) / 2, rng.uniform(0, 2 * np.pi)))
             people.append((bx1_ - 0.8, (iy0 + iy1) / 2, rng.uniform(0, 2 * np.pi)))
-    world.day_spots = {
+    return {
         "things": np.asarray(things),
         "people": np.asarray(people),
         "bicycles": np.asarray(bike_spots).reshape(-1, 3),
     }
-    world.sidewalk = (x0 - 2.0, x1 + 2.0, facade_y - sw, facade_y)
-    world.kerb = wc.kerb_m
 
-    # ---- drive graph: lanes x cross aisles, entrance road, street
+
+def _drive_graph(lanes_y: list[float], lay: _Layout) -> tuple[np.ndarray, list[tuple[int, int]], list[int]]:
+    """The drive graph: nodes (N, 2) at every lane x cross aisle crossing, the entrance road's gate on
+    the street and two nodes each way along the street; its edges; the nodes outside the lot."""
+    cross = lay.cross
     nodes, idx = [], {}
-    for li, ly in enumerate(world.lanes_y):
+    for li, ly in enumerate(lanes_y):
         for ci, cx in enumerate(cross):
             idx[(li, ci)] = len(nodes)
             nodes.append((cx, ly))
     edges = []
-    for li in range(len(world.lanes_y)):
+    for li in range(len(lanes_y)):
         for ci in range(len(cross) - 1):
             edges.append((idx[(li, ci)], idx[(li, ci + 1)]))
     for ci in range(len(cross)):
-        for li in range(len(world.lanes_y) - 1):
+        for li in range(len(lanes_y) - 1):
             edges.append((idx[(li, ci)], idx[(li + 1, ci)]))
-    ent_ci = cross.index(entrance_x)
+    ent_ci = cross.index(lay.entrance_x)
     n_gate = len(nodes)
-    nodes.append((entrance_x, street_y))
-    edges.append((idx[(len(world.lanes_y) - 1, ent_ci)], n_gate))
+    nodes.append((lay.entrance_x, lay.street_y))
+    edges.append((idx[(len(lanes_y) - 1, ent_ci)], n_gate))
     outside = [n_gate]
     for dx in (-1, 1):
         prev = n_gate
         for k in (1, 2):
-            nodes.append((entrance_x + dx * 30.0 * k, street_y))
+            nodes.append((lay.entrance_x + dx * 30.0 * k, lay.street_y))
             edges.append((prev, len(nodes) - 1))
             outside.append(len(nodes) - 1)
             prev = len(nodes) - 1
-    world.nodes = np.asarray(nodes, np.float64)
-    world.edges = edges
-    world.outside_nodes = outside
-    # pedestrian paths: from the aisles' edges to the sidewalk along the cross aisles' edges
+    return np.asarray(nodes, np.float64), edges, outside
+
+
+def _walk_paths(lay: _Layout, shop: _Shop, wc) -> list[np.ndarray]:
+    """Pedestrian paths: from the aisles' edges to the sidewalk along the cross aisles' edges, and
+    along the shop on both sides of the entrance (not into it)."""
+    lane, facade_y = wc.lane_m, lay.facade_y
     paths = []
-    for ay in aisles:
-        for cx in cross:
-            paths.append(np.array([[cx + lane / 2 - 0.5, ay], [cx + lane / 2 - 0.5, facade_y - sw - 0.7]]))
-    for a, b_ in ((bx0 + 1.0, ent - 7.0), (ent + 7.0, bx1 - 1.0)):  # along the shop, not into the entrance
+    for ay in lay.aisles:
+        for cx in lay.cross:
+            paths.append(
+                np.array([[cx + lane / 2 - 0.5, ay], [cx + lane / 2 - 0.5, facade_y - wc.sidewalk_m - 0.7]])
+            )
+    for a, b_ in ((shop.x0 + 1.0, shop.entrance - 7.0), (shop.entrance + 7.0, shop.x1 - 1.0)):
         if b_ - a > 5.0:
             paths.append(np.array([[a, facade_y - 1.2], [b_, facade_y - 1.2]]))
-    world.walk_paths = paths
+    return paths
+
+
+def build_world(seed: int, cfg: Config) -> World:
+    """The static world of ``seed`` (``cfg`` is the full Config; uses ``cfg.sim.world``).
+
+    Built in named steps that draw from one random stream in a fixed order (ground relief, layout,
+    ground mesh, shop, islands, border, street, day spots), so that a seed always gives the same world.
+    """
+    wc = cfg.sim.world
+    rng = rng_for(seed, 1)
+    W, H = wc.size_m
+    x0, x1, y0, y1 = -W / 2, W / 2, -H / 2, H / 2
+    margin = wc.ground_margin_m
+    slope, waves = _ground_relief(wc, rng)
+    lay = _layout(wc, rng, (x0, x1, y0, y1))
+    world = World(
+        seed=seed,
+        bounds=(x0, x1, y0, y1),
+        ground_extent=(x0 - margin, x1 + margin, y0 - margin, y1 + margin),
+        slots=[],
+        lanes_y=[lay.front_y, *lay.aisles, lay.perim_y],
+        cross_x=lay.cross,
+        entrance_x=lay.entrance_x,
+        street_y=lay.street_y,
+        nodes=np.zeros((0, 2)),
+        edges=[],
+        outside_nodes=[],
+        static=Mesh.empty(),
+        ground=Mesh.empty(),
+        trees=[],
+        bushes=[],
+        day_spots={},
+        walk_paths=[],
+        sidewalk=(x0 - 2.0, x1 + 2.0, lay.facade_y - wc.sidewalk_m, lay.facade_y),
+        kerb=wc.kerb_m,
+        _slope=slope,
+        _waves=waves,
+        _drain_y=np.array([*lay.aisles, lay.front_y, lay.perim_y]),
+        _drain_depth=wc.drain_depth_m,
+    )
+    _paint_ground(world, lay, wc)
+    _ground_mesh(world, lay, wc, rng)
+
+    b = _Builder(world.height)
+    shop = _shop(b, lay, wc, rng)
+    pole_h = rng.uniform(7.0, 9.0)
+    trees = _islands(b, lay, wc, rng, pole_h)
+    world.bushes = _border(b, lay, shop, wc, rng, trees)
+    bike_spots = _sidewalk_furniture(b, lay, shop, wc)
+    _street(b, lay, wc, rng, trees, pole_h)
+    _tree_trunks(b, trees)
+    world.trees = trees
+    world.static = concat(b.parts)
+    world.footprints = b.footprints
+    world.strips = np.asarray(b.strips, np.float64).reshape(-1, 5)
+
+    world.day_spots = _day_spots(lay, shop, rng, bike_spots)
+    world.nodes, world.edges, world.outside_nodes = _drive_graph(world.lanes_y, lay)
+    world.walk_paths = _walk_paths(lay, shop, wc)
     return world
 
 
