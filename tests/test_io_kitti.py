@@ -13,7 +13,7 @@ from slam_movable import labels as sk
 from slam_movable.errors import DataError
 from slam_movable.geodesy import LocalENU
 from slam_movable.io import Dataset, detect_kind, open_dataset, write_label
-from slam_movable.io.kitti import KittiOdometry
+from slam_movable.io.kitti_odometry import KittiOdometry
 from slam_movable.types import make_pose
 
 ORIGIN = (48.1372, 11.5756, 519.0)

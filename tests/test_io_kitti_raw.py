@@ -11,7 +11,8 @@ from slam_movable import labels as sk
 from slam_movable.errors import DataError
 from slam_movable.geodesy import LocalENU
 from slam_movable.io import Dataset, detect_kind, open_dataset
-from slam_movable.io.kitti import KittiRaw, KittiTracking
+from slam_movable.io.kitti_raw import KittiRaw
+from slam_movable.io.kitti_tracking import KittiTracking
 
 ORIGIN = LocalENU(49.011, 8.423, 112.0)
 # velodyne -> camera: cam x = -velo y, cam y = -velo z, cam z = velo x

@@ -9,7 +9,7 @@ import torch
 from slam_movable import labels as sk
 from slam_movable.cli import main
 from slam_movable.config import default_config
-from slam_movable.io.kitti import KittiOdometry
+from slam_movable.io.kitti_odometry import KittiOdometry
 from slam_movable.segmentation.nets import build_net, save_checkpoint
 from slam_movable.segmentation.projection import BevGrid, FrontViewGrid
 

@@ -138,7 +138,7 @@ def default_bench() -> Path:
 
 
 def stage_eval(cfg, work: Path, bench: Path, stride: int) -> dict:
-    from slam_movable.io.kitti import KittiOdometry, kitti_sequences
+    from slam_movable.io.kitti_odometry import KittiOdometry, kitti_sequences
     from slam_movable.segmentation.evaluate import evaluate_frames
     from slam_movable.segmentation.filter import MovableFilter
 

@@ -10,7 +10,7 @@ import typer
 from slam_movable.cli.app import app
 from slam_movable.io import DatasetInfo, open_dataset
 from slam_movable.io.detect import detect_kind
-from slam_movable.io.kitti import kitti_sequences
+from slam_movable.io.kitti_odometry import kitti_sequences
 from slam_movable.io.rosbag import RosbagDataset
 
 

@@ -101,15 +101,15 @@ def open_dataset(path: Path | str, kind: str | None = None, sequence: str | int 
             raise DataError(f"{path}: no such file or folder")
         reader = KINDS[kind]
     if reader == "kitti-odometry":
-        from slam_movable.io.kitti import KittiOdometry
+        from slam_movable.io.kitti_odometry import KittiOdometry
 
         return KittiOdometry(path, sequence)
     if reader == "kitti-raw":
-        from slam_movable.io.kitti import KittiRaw
+        from slam_movable.io.kitti_raw import KittiRaw
 
         return KittiRaw(path, sequence)
     if reader == "kitti-tracking":
-        from slam_movable.io.kitti import KittiTracking
+        from slam_movable.io.kitti_tracking import KittiTracking
 
         return KittiTracking(path, sequence)
     if reader == "kitti-object":

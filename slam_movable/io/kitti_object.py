@@ -27,7 +27,7 @@ from slam_movable import labels as sk
 from slam_movable.errors import DataError
 from slam_movable.io.base import DatasetInfo
 from slam_movable.io.common import DEFAULT_PERIOD_S, finite_mask, frame_index, read_bin_scan
-from slam_movable.io.kitti import read_calib
+from slam_movable.io.kitti_common import read_calib
 from slam_movable.types import Box3D, Frame, invert
 
 __all__ = ["KITTI_OBJECT_IGNORED", "KITTI_OBJECT_MOVABLE", "KittiObject", "ObjectLabel", "is_kitti_object",

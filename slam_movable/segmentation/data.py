@@ -40,7 +40,7 @@ def build_cache(roots: Sequence[Path | str], cfg: Config, out_dir: Path | str, *
                 sequences: Sequence[str] | None = None, stride: int = 1, val_fraction: float | None = None,
                 progress: bool = True) -> Path:
     """Project every ``stride``-th frame of the datasets ``roots`` into both views and cache them."""
-    from slam_movable.io.kitti import KittiOdometry, kitti_sequences
+    from slam_movable.io.kitti_odometry import KittiOdometry, kitti_sequences
 
     out = Path(out_dir)
     vf = cfg.segmentation.val_fraction if val_fraction is None else val_fraction
