@@ -30,6 +30,7 @@ from slam_movable.segmentation.nets import build_net, movable_probability, pick_
 
 if TYPE_CHECKING:
     from slam_movable.config import Config
+    from slam_movable.segmentation.pointdata import PointSet
 
 
 def lr_at(iteration: int, cfg: Config, iterations: int, lr0: float | None = None) -> float:
@@ -71,6 +72,80 @@ def evaluate_view(net: torch.nn.Module, data: CachedSet, indices: np.ndarray, de
     return iou_of(counts)
 
 
+def _open_data(cfg: Config, view: str, cache_dir: Path | str) -> CachedSet | PointSet:
+    """The training cache: a point cache (augmented and projected per batch) or an image cache."""
+    from slam_movable.segmentation.pointdata import PointSet, is_point_cache
+
+    data = (PointSet.open(cache_dir, view, cfg) if is_point_cache(cache_dir)
+            else CachedSet.open(cache_dir, view))
+    if len(data.train_idx) == 0:
+        raise ConfigError(f"{cache_dir}: the training split holds no frames")
+    return data
+
+
+def _warm_start(net: torch.nn.Module, view: str, init: Path | str) -> dict[str, Any]:
+    """Load the weights file ``init`` into ``net`` (same view and architecture, else a ConfigError);
+    returns its path and training history for the new metadata."""
+    from slam_movable.segmentation.nets import load_checkpoint
+
+    ck0 = load_checkpoint(init)
+    if ck0.get("view") != view or ck0.get("arch") != net.arch:
+        raise ConfigError(f"{init}: holds a {ck0.get('view')} net with arch {ck0.get('arch')}, expected "
+                          f"{view} with {net.arch} (the configured widths)")
+    net.load_state_dict(ck0["state_dict"])
+    m0 = ck0.get("meta", {})
+    return {"path": str(init), **{k: m0.get(k) for k in (
+        "iterations", "best_iteration", "best_val_iou", "train_time_s", "history") if k in m0}}
+
+
+def _class_weight(cfg: Config, view: str, data: CachedSet | PointSet) -> tuple[float, tuple[int, int]]:
+    """The movable class weight omega (measured on the training split and capped, or the paper's) and
+    the training crop (rows, columns) of ``view``."""
+    seg = cfg.segmentation
+    if view == "fv":
+        paper_w, cap = cfg.paper.front_view.class_weight, seg.class_weight_cap_fv
+        crop = (data.targets.shape[1], seg.fv_crop_width)
+    else:
+        paper_w, cap = cfg.paper.birds_eye_view.class_weight, seg.class_weight_cap_bev
+        crop = (seg.bev_crop, seg.bev_crop)
+    omega = paper_w if seg.class_weight == "paper" else class_weight_from_counts(*data.counts, cap)
+    return omega, crop
+
+
+def _resume(ckpt_path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer,
+            rng: np.random.Generator) -> tuple[int, float, list[dict[str, Any]], float]:
+    """Restore net, optimiser and both random states from the checkpoint; returns its iteration, best
+    validation IoU, history and elapsed seconds."""
+    ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    net.load_state_dict(ck["state_dict"])
+    opt.load_state_dict(ck["optimizer"])
+    rng.bit_generator.state = ck["rng"]
+    torch.set_rng_state(ck["torch_rng"])
+    return ck["iteration"], ck["best_val_iou"], ck["history"], ck.get("elapsed_s", 0.0)
+
+
+def _val_indices(data: CachedSet | PointSet, val_frames: int) -> np.ndarray:
+    """At most ``val_frames`` validation frames, spread evenly over the validation split."""
+    val_idx = data.val_idx
+    if len(val_idx) > val_frames:
+        val_idx = val_idx[np.linspace(0, len(val_idx) - 1, val_frames).astype(int)]
+    return val_idx
+
+
+def _finish(out: Path, meta: dict[str, Any], history: list[dict[str, Any]],
+            iterations: int) -> dict[str, Any]:
+    """Rewrite the best weights with the complete history and write their metadata beside them as
+    ``OUT.json``; returns that metadata."""
+    if out.is_file():
+        best_ck = torch.load(out, map_location="cpu", weights_only=True)
+        best_ck["meta"].update({"history": history, "train_time_s": meta["train_time_s"],
+                                "iterations": iterations})
+        torch.save(best_ck, out)
+        meta = best_ck["meta"]
+    write_json(out.with_name(out.stem + ".json"), meta, indent=1)
+    return meta
+
+
 def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *,
                iterations: int | None = None, resume: bool = False, device: str | None = None,
                progress: bool = True, log: Callable[[str], None] = print,
@@ -91,52 +166,22 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
     iterations = iterations or (seg.fv_iterations if view == "fv" else seg.bev_iterations)
     out = Path(out)
     ckpt_path = out.with_name(out.name + ".ckpt")
-    from slam_movable.segmentation.pointdata import PointSet, is_point_cache
-
-    data = (PointSet.open(cache_dir, view, cfg) if is_point_cache(cache_dir)
-            else CachedSet.open(cache_dir, view))
-    if len(data.train_idx) == 0:
-        raise ConfigError(f"{cache_dir}: the training split holds no frames")
+    data = _open_data(cfg, view, cache_dir)
     torch.manual_seed(seg.seed)
     rng = np.random.default_rng(seg.seed)
     dev = pick_device(device or seg.device)
     if dev.type == "cpu" and seg.num_threads > 0:
         torch.set_num_threads(seg.num_threads)
     net = build_net(view, cfg).to(dev)
-    init_meta: dict[str, Any] | None = None
-    if init is not None:
-        from slam_movable.segmentation.nets import load_checkpoint
-
-        ck0 = load_checkpoint(init)
-        if ck0.get("view") != view or ck0.get("arch") != net.arch:
-            raise ConfigError(f"{init}: holds a {ck0.get('view')} net with arch {ck0.get('arch')}, expected "
-                              f"{view} with {net.arch} (the configured widths)")
-        net.load_state_dict(ck0["state_dict"])
-        m0 = ck0.get("meta", {})
-        init_meta = {"path": str(init), **{k: m0.get(k) for k in (
-            "iterations", "best_iteration", "best_val_iou", "train_time_s", "history") if k in m0}}
-    if view == "fv":
-        paper_w, cap = cfg.paper.front_view.class_weight, seg.class_weight_cap_fv
-        crop = (data.targets.shape[1], seg.fv_crop_width)
-    else:
-        paper_w, cap = cfg.paper.birds_eye_view.class_weight, seg.class_weight_cap_bev
-        crop = (seg.bev_crop, seg.bev_crop)
-    omega = paper_w if seg.class_weight == "paper" else class_weight_from_counts(*data.counts, cap)
+    init_meta = None if init is None else _warm_start(net, view, init)
+    omega, crop = _class_weight(cfg, view, data)
     opt = torch.optim.Adam(net.parameters(), lr=tr.learning_rate, betas=tuple(tr.adam_betas))
     start, best, history, elapsed0 = 0, -1.0, [], 0.0
     if resume and ckpt_path.is_file():
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        net.load_state_dict(ck["state_dict"])
-        opt.load_state_dict(ck["optimizer"])
-        start, best, history = ck["iteration"], ck["best_val_iou"], ck["history"]
-        elapsed0 = ck.get("elapsed_s", 0.0)
-        rng.bit_generator.state = ck["rng"]
-        torch.set_rng_state(ck["torch_rng"])
+        start, best, history, elapsed0 = _resume(ckpt_path, net, opt, rng)
         log(f"resumed {view} from {ckpt_path} at iteration {start}")
     epoch_its = val_every or max(1, math.ceil(len(data.train_idx) / tr.batch_size))
-    val_idx = data.val_idx
-    if len(val_idx) > val_frames:
-        val_idx = val_idx[np.linspace(0, len(val_idx) - 1, val_frames).astype(int)]
+    val_idx = _val_indices(data, val_frames)
     meta: dict[str, Any] = {"view": view, "iterations": iterations, "batch_size": tr.batch_size,
                             "class_weight": omega, "train_frames": len(data.train_idx),
                             "val_frames": len(data.val_idx), "cache": str(cache_dir),
@@ -190,12 +235,4 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
                             {**meta, "iteration": done, "loss": running})
     meta.update({"history": history, "train_time_s": elapsed0 + time.perf_counter() - t0,
                  "final_loss": running})
-    # Rewrite the best weights with the complete history.
-    if out.is_file():
-        best_ck = torch.load(out, map_location="cpu", weights_only=True)
-        best_ck["meta"].update({"history": history, "train_time_s": meta["train_time_s"],
-                                "iterations": iterations})
-        torch.save(best_ck, out)
-        meta = best_ck["meta"]
-    write_json(out.with_name(out.stem + ".json"), meta, indent=1)
-    return meta
+    return _finish(out, meta, history, iterations)
