@@ -1,0 +1,42 @@
+"""The package's functions stay small enough to change safely: none is over MAX_LINES lines, counted
+from its ``def`` to its last line (signature, docstring and body; a nested function counts in its
+parent too, and on its own)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import slam_movable
+
+MAX_LINES = 120
+PACKAGE = Path(slam_movable.__file__).resolve().parent
+
+
+def long_functions(root: Path, max_lines: int) -> list[str]:
+    """``path:line name (N lines)`` of every function or method under ``root`` longer than
+    ``max_lines``."""
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                n = node.end_lineno - node.lineno + 1
+                if n > max_lines:
+                    found.append(f"{path.relative_to(root.parent)}:{node.lineno} {node.name} ({n} lines)")
+    return found
+
+
+def test_no_function_over_the_limit():
+    too_long = long_functions(PACKAGE, MAX_LINES)
+    assert not too_long, f"functions over {MAX_LINES} lines:\n" + "\n".join(too_long)
+
+
+def test_the_count_sees_a_long_function(tmp_path):
+    """The check itself: a function one line over the limit is listed, one at the limit is not."""
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    at_limit = "".join(f"    x{i} = {i}\n" for i in range(MAX_LINES - 1))  # def + 119 lines
+    over = "".join(f"        y{i} = {i}\n" for i in range(MAX_LINES))  # def + 120 lines
+    (pkg / "mod.py").write_text(f"def at_limit():\n{at_limit}\n\nclass C:\n    def over(self):\n{over}")
+    assert long_functions(pkg, MAX_LINES) == [f"pkg/mod.py:{MAX_LINES + 4} over ({MAX_LINES + 1} lines)"]
