@@ -40,6 +40,19 @@ def test_serial_runs_in_order_and_reports_failures():
         SerialExecutor().run([Task("x", abs, (1,), after=("y",))])
 
 
+def test_a_failure_says_where_in_the_project_it_was_raised(tmp_path):
+    from slam_movable.eval.experiments import keep_traceback
+    from slam_movable.mapping.extend import kabsch
+
+    nan = [[float("nan")] * 3] * 3
+    out = SerialExecutor().run([Task("run 01 02 full", kabsch, (nan, nan))])
+    o = out["run 01 02 full"]
+    assert not o.ok and "at slam_movable/mapping/extend.py:" in o.error and "in kabsch" in o.error
+    path = keep_traceback(tmp_path, Task("run 01 02 full", abs), o)
+    assert path == tmp_path / "failed" / "run_01_02_full.txt"
+    assert "Traceback (most recent call last)" in path.read_text()
+
+
 def test_one_worker_is_serial_without_ray(slow_start_cfg):
     ex = make_executor(1, None, slow_start_cfg)
     assert isinstance(ex, SerialExecutor) and ex.engine == "serial" and ex.workers == 1

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -47,6 +48,7 @@ class Outcome:
     value: Any = None
     error: str | None = None
     seconds: float = 0.0
+    traceback: str | None = None  # the failed task's whole traceback, where the engine kept it
 
     @property
     def ok(self) -> bool:
@@ -54,12 +56,26 @@ class Outcome:
 
 
 def describe(exc: BaseException) -> str:
-    """One line naming what went wrong: the task's own exception, unwrapped from Ray's."""
+    """One line naming what went wrong: the task's own exception, unwrapped from Ray's, and where it was
+    raised (the innermost frame of the project's code, ``at slam_movable/x.py:123 in fn``)."""
     cause = getattr(exc, "cause", None)  # ray.exceptions.RayTaskError keeps the task's exception
     if isinstance(cause, BaseException):
         exc = cause
     text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
+    line = f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
+    where = raised_at(exc)
+    return f"{line} ({where})" if where else line
+
+
+def raised_at(exc: BaseException) -> str | None:
+    """``at slam_movable/x.py:123 in fn``: the innermost traceback frame in the project's own code
+    (numpy's or gtsam's frames below it say less than the call that handed them bad data)."""
+    frames = [f for f in traceback.extract_tb(exc.__traceback__) if "slam_movable" in f.filename]
+    if not frames:
+        return None
+    f = frames[-1]
+    path = f.filename[f.filename.rfind("slam_movable"):]
+    return f"at {path}:{f.lineno} in {f.name}"
 
 
 def _timed(fn: Callable[..., Any], args: tuple, *deps: Any) -> tuple[Any, float]:
@@ -108,8 +124,9 @@ class SerialExecutor:
                     value, secs = _timed(t.fn, t.args, *[out[d].value for d in t.after])
                     o = Outcome(t.key, value, None, secs)
                 except Exception as exc:  # reported as the task's outcome; the others go on
-                    log.debug("task %s failed", t.key, exc_info=True)
-                    o = Outcome(t.key, error=describe(exc), seconds=time.perf_counter() - t0)
+                    log.warning("task %s failed", t.key, exc_info=True)  # the whole traceback, in the log
+                    o = Outcome(t.key, error=describe(exc), seconds=time.perf_counter() - t0,
+                                traceback="".join(traceback.format_exception(exc)))
             out[t.key] = o
             if on_done is not None:
                 on_done(t, o)
@@ -185,8 +202,9 @@ class RayExecutor:
                     value, secs = ray.get([ref, seconds[t.key]])
                     o = Outcome(t.key, value, None, secs)
                 except Exception as exc:  # the task raised, or its worker died: reported, others go on
-                    o = _dependency_failed(t, out) or Outcome(t.key, error=describe(exc),
-                                                              seconds=time.perf_counter() - started)
+                    o = _dependency_failed(t, out) or Outcome(
+                        t.key, error=describe(exc), seconds=time.perf_counter() - started,
+                        traceback=str(exc))  # RayTaskError's text holds the remote traceback
                 out[t.key] = o
                 if on_done is not None:
                     on_done(t, o)

@@ -215,6 +215,7 @@ def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
     bar = tqdm(total=len(runs), desc="table1", unit=" run", disable=not progress, dynamic_ncols=True)
 
     def done(task: Task, o: Outcome) -> None:
+        keep_traceback(out, task, o)
         if not task.key.startswith("run "):
             if not o.ok:
                 bar.write(f"{task.key}: FAILED: {o.error}")
@@ -234,6 +235,16 @@ def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
     executor.run(tasks, done)
     bar.close()
     return tabulate()
+
+
+def keep_traceback(out: Path, task: Task, o: Outcome) -> Path | None:
+    """A failed task's whole traceback in ``out/failed/<task key>.txt`` (the table keeps one line)."""
+    if o.ok or not o.traceback:
+        return None
+    path = out / "failed" / (task.key.replace(" ", "_") + ".txt")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f"{o.error}\n\n{o.traceback}")
+    return path
 
 
 def _run_tasks(scheduled: list[Task], data: Path, out: Path, cfg: Config, map_seq: str, seq: str,
@@ -469,6 +480,7 @@ def map_extension(data: Path, out: Path, cfg: Config, sequences: list[str], fram
 
     def done(task: Task, o: Outcome) -> None:
         bar.update(1)
+        keep_traceback(out, task, o)
         if not o.ok:
             bar.write(f"map extension, filter {task.key}: FAILED: {o.error}")
 

@@ -317,6 +317,7 @@ def extension_fitness(est: np.ndarray, gt: np.ndarray, iterations: int = 30) -> 
     georeferenced), then the mean squared nearest-neighbour distance (PCL's getFitnessScore, all
     points). Returns (fitness, T_gt_est)."""
     est, gt = np.asarray(est, dtype=np.float64), np.asarray(gt, dtype=np.float64)
+    est, gt = est[np.isfinite(est).all(1)], gt[np.isfinite(gt).all(1)]  # a pose never estimated is NaN
     if len(est) < 3 or len(gt) < 3:
         return float("nan"), np.eye(4)
     tree = cKDTree(gt)
@@ -357,6 +358,8 @@ def map_fitness(store: MapStore) -> dict:
     if not est or len(gt) != len(trajs):
         return {"fitness": None, "fitness_corresponding": None, "mae_per_session": per}
     E, G = np.vstack(est), np.vstack(gt)
+    ok = np.isfinite(E).all(1) & np.isfinite(G).all(1)  # keyframes without a pose are left out
+    E, G = E[ok], G[ok]
     fit, T = extension_fitness(E, G)
     if len(E) < 3:  # too few keyframes to align: no fitness (None, never NaN)
         return {"fitness": None, "fitness_corresponding": None, "mae_per_session": per, "keyframes": len(E)}
