@@ -482,9 +482,7 @@ class Localizer:
             # a re-initialization is held to the re-localization threshold, not the initial one
             guess = self.gps_guess(stamp)
             seeds = [(pred, "prediction")] + (self.placerec_seeds(source) if guess is None else [])
-            thr = paper.reloc_fitness_max
-            if guess is None:
-                thr = min(thr, self.cfg.localization.hypotheses.no_gps_fitness_max)
+            thr = self._bound(paper.reloc_fitness_max, gps=guess is not None)
             r = self.relocalizer.initial(source, guess, thr, self.gps_chi2, seeds)
             if r is not None:
                 r.kind = "reinit"
@@ -498,13 +496,18 @@ class Localizer:
         seeds = self.placerec_seeds(src) if guess is None else []  # a start without GPS
         if guess is None and not seeds:
             return None
-        thr = paper.reloc_fitness_max if self.suspended else paper.init_fitness_max
-        if guess is None:  # no GPS consistency to check: the fitness carries its weight
-            thr = min(thr, self.cfg.localization.hypotheses.no_gps_fitness_max)
+        thr = self._bound(paper.reloc_fitness_max if self.suspended else paper.init_fitness_max,
+                          gps=guess is not None)
         m = self.relocalizer.initial(src, guess, thr, self.gps_chi2, seeds)
         if m is not None and self.suspended:
             m.kind = "reinit"
         return m
+
+    def _bound(self, threshold: float, gps: bool) -> float:
+        """The fitness bound of an initial pose or re-initialisation: ``threshold`` (the paper's), and
+        without GPS at most ``hypotheses.no_gps_fitness_max`` (no GPS consistency to check, so the
+        fitness carries its weight)."""
+        return threshold if gps else min(threshold, self.cfg.localization.hypotheses.no_gps_fitness_max)
 
     def height(self, T: np.ndarray, ground: np.ndarray | None) -> tuple[float, float, str] | None:
         """(z, 1-sigma, source) the map gives pose ``T`` (x/y, heading) whose scan's ground points are
