@@ -32,7 +32,10 @@ map_match:
   max_jump_rad: 0.15
 prior:
   map_sigmas: [1.0e-4, 1.0e-4, 1.0e-4, 1.0e-3, 1.0e-3, 1.0e-3]
-  gps_anchor_rot_sigmas: [0.05, 0.05, 3.2]
+  # the first pose of a map built on our odometry + GPS (build-map, pose_source graph): roll, pitch,
+  # yaw (rad). The graph starts once the GPS track spans localization.dead_reckoning.min_span_m, so
+  # the heading is known from the track fit: yaw 0.1 rad, not free
+  gps_anchor_rot_sigmas: [0.05, 0.05, 0.1]
   first_sigmas: [1.0e-3, 1.0e-3, 1.0e-3, 1.0e-2, 1.0e-2, 1.0e-2]
 height:                         # map-height prior (ours): map matching without ground features barely sees z
   use: true

@@ -61,6 +61,8 @@ placerec:                       # Scan Context (Kim & Kim, IROS 2018) when no GP
   ring_candidates: 10           # ring-key first pass (Scan Context: 10)
   candidates: 4                 # re-ranked candidates verified by ICP and the ambiguity check
   max_distance: 0.5
+dead_reckoning:                 # the pose before the initial map match (paper: "until then from GPS")
+  min_span_m: 5.0               # fit odometry to the GPS track (yaw + x/y) once the fixes span 5 m
 source: map_points
 map_voxel_m: 0.2
 overlap_m: 10.0                 # n_reloc target counts frames within 10 m of a map keyframe

@@ -98,6 +98,8 @@ local_map:
   voxel_m: 0.3
   max_range_m: 80.0
 
-keyframes:
-  min_translation_m: 1.0      # issue #5 (LeGO-LOAM mapOptimization saveKeyFramesAndFactor: 0.3 m)
-  min_rotation_rad: 0.2
+# KD-tree query threads (scipy cKDTree.query workers) of the yaw search and the local-map matching;
+# -1: all cores. 1: the shared 2-core machine runs the filter thread beside it.
+workers: 1
+# keyframes: mapping.keyframe_distance_m / keyframe_angle_rad (configs/mapping.yaml), one rule for
+# every loop (slam_movable/odometry/keyframes.py)

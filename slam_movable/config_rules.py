@@ -126,6 +126,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("*seed", COUNT0),
     ("*seeds", COUNT0),
     ("segmentation.num_threads", COUNT0),  # 0: torch's default
+    ("odometry.workers", Range(-1.0, what="KD-tree query threads; -1: all cores")),
     ("segmentation.prefetch_frames", COUNT0),  # 0: no filter thread
     ("graph.isam2.extra_updates", COUNT0),
     ("odometry.redeskew.iterations", COUNT0),

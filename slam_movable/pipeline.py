@@ -1,5 +1,7 @@
-"""The two loops of the paper: building a map (Sec. III-B "Ground Truth Map Building") and localizing in
-it (initial pose + continuous re-localization), each reading stage by stage.
+"""The loops of the paper: building a map (Sec. III-B "Ground Truth Map Building"), localizing in it
+(initial pose + continuous re-localization) and adding one more day to a map (Sec. IV-C,
+:func:`extend_session`, the localization loop with the map's sessions free in its graph), each reading
+stage by stage.
 
 Frames: ``T_odo`` is the odometry's accumulated pose (its own frame, first scan = identity); every
 other pose is T_world_sensor in the map's ENU world frame (metres). Per-stage times are milliseconds.
@@ -21,14 +23,22 @@ import numpy as np
 from tqdm import tqdm
 
 from slam_movable.config import Config
-from slam_movable.errors import ConfigError
+from slam_movable.errors import ConfigError, DataError, MapStoreError
 from slam_movable.graph.backend import GraphBackend
 from slam_movable.io.base import Dataset
 from slam_movable.localization.hypotheses import GpsWindow, distinct
 from slam_movable.localization.integrity import IntegrityEvent, IntegrityMonitor
 from slam_movable.localization.relocalize import GpsDeadReckoning, Match, Relocalizer
 from slam_movable.mapping.prior_map import PriorMap
-from slam_movable.mapping.store import LETTERS, MapStore
+from slam_movable.mapping.store import (
+    LETTERS,
+    KeyframeGps,
+    MapMatchRecord,
+    MapStore,
+    OdometryRecord,
+    PriorRecord,
+)
+from slam_movable.odometry.keyframes import compose
 from slam_movable.registration.icp import voxel_downsample
 from slam_movable.types import FeatureSet, Frame, OdometryResult, Trajectory, invert, transform_points
 from slam_movable.viz.recorder import NO_RECORDER, Recorder
@@ -205,7 +215,7 @@ def build_map(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, 
     if source == "auto":
         source = "dgps" if len(dataset) and dataset[0].gt_pose is not None else "graph"
     builder = GraphPoses(cfg) if source == "graph" else None
-    keyframes, skipped, frames, last = [], [], 0, None
+    keyframes, skipped, frames = [], [], 0
     for frame, static in filtered_frames(dataset, fe.movable_filter, clock, show_progress,
                                          f"build-map {session}", cfg.segmentation.prefetch_frames):
         frames += 1
@@ -216,47 +226,39 @@ def build_map(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, 
         with clock("features"):
             features = fe.extractor(fe.odometry.deskew(static))
         with clock("odometry"):
-            step = fe.keyframes.update(fe.odometry.register(features))
-        if source == "dgps":  # GT-Map: keyframes every keyframe_distance_m of DGPS travel
-            step = dgps_keyframe(frame, last, cfg)
+            odo = fe.odometry.register(features)  # also for a GT-Map: the deskew follows the odometry
+            # the keyframe rule on our odometry, or for a GT-Map on the DGPS poses
+            step = (fe.keyframes.update_pose(dgps_pose(frame)) if source == "dgps"
+                    else fe.keyframes.update(odo))
         if step is None:
             continue
         with clock("graph"):
             if builder is not None:
                 builder.add(step, fe.odometry.pose, gps_enu(frame, dataset))
         keyframes.append((frame, step, map_clouds(features, static, cfg), gps_enu(frame, dataset)))
-        last = frame
     with clock("graph"):
         poses = builder.finish() if builder is not None else [k[0].gt_pose for k in keyframes]
     sigmas = np.asarray(cfg.graph.prior.map_sigmas)
     with store.session_writer(session, day=None, sensor=cfg.sensor.name, config_hash=config_hash(cfg),
                               pose_source=source, source=str(getattr(dataset, "path", ""))) as w:
         for (frame, step, clouds, gps), pose in zip(keyframes, poses, strict=True):
-            gps_blob = None if gps is None else np.concatenate([gps[0], gps[1].ravel()])
-            i = w.add_keyframe(frame.index, frame.stamp, pose, clouds, dgps=frame.gt_pose, gps=gps_blob,
-                               descriptors=map_descriptors(clouds, cfg))
+            i = w.add_keyframe(frame.index, frame.stamp, pose, clouds, dgps=frame.gt_pose,
+                               gps=KeyframeGps.from_fix(gps), descriptors=map_descriptors(clouds, cfg))
             if source == "dgps":
-                w.add_factor("prior", i, None, pose.ravel(), sigmas)
+                w.add_factor(PriorRecord(pose, sigmas), i)
             elif i:
-                w.add_factor("odometry", i - 1, i, step.delta.ravel(), step.covariance.ravel())
+                w.add_factor(OdometryRecord(step.delta, step.covariance), i - 1, i)
         letter = w.letter
     return MapBuildResult(session, letter, len(keyframes), frames, skipped, source, dict(clock.ms),
                           time.perf_counter() - t0)
 
 
-def dgps_keyframe(frame: Frame, last: Frame | None, cfg: Config) -> OdometryResult | None:
-    """A map keyframe once the DGPS pose moved ``keyframe_distance_m`` or turned ``keyframe_angle_rad``
-    since the last one (the DGPS relative pose is returned as the step)."""
+def dgps_pose(frame: Frame) -> np.ndarray:
+    """The frame's DGPS pose, which a GT-Map needs (ConfigError without one)."""
     if frame.gt_pose is None:
         raise ConfigError(f"{frame.source}: frame {frame.index} has no DGPS pose; build with "
                           f"mapping.pose_source: graph")
-    if last is None:
-        return OdometryResult(np.eye(4), np.zeros((6, 6)))
-    d = invert(last.gt_pose) @ frame.gt_pose
-    angle = float(np.arccos(np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
-    if np.linalg.norm(d[:3, 3]) < cfg.mapping.keyframe_distance_m and angle < cfg.mapping.keyframe_angle_rad:
-        return None
-    return OdometryResult(d, np.zeros((6, 6)))
+    return frame.gt_pose
 
 
 class GraphPoses:
@@ -266,7 +268,7 @@ class GraphPoses:
     def __init__(self, cfg: Config):
         self.cfg = cfg
         self.graph = GraphBackend(cfg.graph, "a")
-        self.dead = GpsDeadReckoning()
+        self.dead = GpsDeadReckoning(cfg.localization.dead_reckoning.min_span_m)
         self.pending: list[tuple[OdometryResult, np.ndarray, tuple | None]] = []
 
     def add(self, step: OdometryResult, T_odo: np.ndarray, gps: tuple | None) -> None:
@@ -287,7 +289,7 @@ class GraphPoses:
         _, T0, _ = self.pending[0]
         if self.dead.aligned:
             gps_sig = np.sqrt(np.mean([np.diag(g[1]) for _, _, g in self.pending if g is not None], axis=0))
-            sig = np.concatenate([pr.gps_anchor_rot_sigmas[:2], [0.1], gps_sig])
+            sig = np.concatenate([pr.gps_anchor_rot_sigmas, gps_sig])  # heading from the GPS track
         else:
             sig = np.asarray(pr.first_sigmas)
         self.graph.start(self.dead.pose(T0), sig)
@@ -359,7 +361,7 @@ class Localizer:
         used = set(prior_map.letters.values())
         self.graph = GraphBackend(cfg.graph, next(c for c in LETTERS if c not in used))
         self.relocalizer = Relocalizer(cfg, prior_map)
-        self.dead = GpsDeadReckoning()
+        self.dead = GpsDeadReckoning(cfg.localization.dead_reckoning.min_span_m)
         hp = cfg.localization.hypotheses
         self.window = GpsWindow(hp.gps_window, hp.gps_window_s)
         self.monitor = IntegrityMonitor(cfg.localization.integrity)
@@ -754,3 +756,113 @@ def run_graph(loc: Localizer, prior_map: PriorMap) -> tuple | None:
 def prior_map_overlap_m(cfg: Config) -> float:
     """A frame 'overlaps the map' when a map keyframe lies within this x/y distance (m)."""
     return cfg.localization.overlap_m
+
+
+# ======================================================================================== one more day
+@dataclass
+class _Kept:
+    """A frame of the localization loop that the keyframe rule makes a keyframe of the new session."""
+
+    frame_pos: int  # position in the records list
+    index: int
+    stamp: float
+    clouds: dict[str, np.ndarray]
+    gps: KeyframeGps | None
+    dgps: np.ndarray | None
+    step: OdometryResult  # odometry since the previous keyframe, composed by the KeyframeSelector
+    match: Match | None = None  # the accepted Match of this frame, if any
+
+
+def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, session: str,
+                   show_progress: bool = True, front_end: FrontEnd | None = None, joint: bool = True,
+                   recorder: Recorder = NO_RECORDER) -> tuple[dict, LocalizationResult]:
+    """Map extension (paper Sec. IV-C), one new day: the localization loop (:func:`localization_steps`)
+    over ``dataset`` in every session of ``store``, with the earlier sessions as FREE variables of the
+    same iSAM2 graph (:func:`slam_movable.graph.map_factors.map_session_factors`); the keyframe rule
+    (:class:`slam_movable.odometry.keyframes.KeyframeSelector`) picks the new session's keyframes from
+    it. Then writes it as session ``session`` (our poses, DGPS beside them for evaluation) and rewrites
+    the earlier sessions' poses, all in one transaction. ``joint=False`` (ablation): the map is held by
+    tight priors as in :func:`localize` and not rewritten. Returns (info dict, LocalizationResult)."""
+    from slam_movable.graph.map_factors import map_session_factors
+
+    infos = store.sessions()
+    if not infos:
+        raise MapStoreError(f"{store.path}: the map holds no session to extend")
+    prior = PriorMap.for_localization(store, cfg)
+    fe = front_end or FrontEnd.build(cfg, filter_mode)
+    clock, t0 = StageClock(), time.perf_counter()
+    loc = Localizer(cfg, prior)
+    counts: dict[str, int] = {}
+    if joint:
+        values, factors, counts = map_session_factors(store, cfg, infos[0])
+        loc.graph.add_map_session(values, factors)
+    records: list[FrameRecord] = []
+    matches: list[dict] = []
+    kept: list[_Kept] = []
+    recorder.scope(session)
+    recorder.attach(fe, prior, dataset)
+    for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress,
+                                 f"extend {session}"):
+        recorder.localized(lf, records[-1], loc, clock)
+        step = fe.keyframes.update(lf.step)
+        if step is not None:
+            clouds = map_clouds(lf.features, lf.static, cfg)
+            kept.append(_Kept(len(records) - 1, lf.frame.index, lf.frame.stamp, clouds,
+                              KeyframeGps.from_fix(lf.gps), lf.frame.gt_pose, step,
+                              lf.match if lf.accepted else None))
+    res = finish_localization(records, matches, loc, prior, clock, time.perf_counter() - t0)
+    recorder.finished(res)
+    where = getattr(dataset, "path", "")
+    if not kept:
+        raise DataError(f"{where}: no usable frame to add as session '{session}'")
+    # our final (smoothed) estimate of the kept frames; frames before any GPS fix or map pose have none
+    poses = [res.final.poses[k.frame_pos] for k in kept]
+    if not any(np.all(np.isfinite(T)) for T in poses):
+        raise DataError(f"{where}: no frame of session '{session}' has a pose (no GPS fix and no map match)")
+    map_est = loc.graph.map_estimates() if loc.localized and joint else {}
+    letter, n, moved = _write_extension(store, cfg, session, dataset, loc, kept, poses, map_est)
+    info = {"letter": letter, "keyframes": n, "frames": len(records), "map_factors": counts,
+            "map_keyframes_moved_mean_m": float(np.mean(moved)) if moved else 0.0,
+            "map_keyframes_moved_max_m": float(np.max(moved)) if moved else 0.0}
+    return info, res
+
+
+def _write_extension(store: MapStore, cfg: Config, session: str, dataset: Dataset, loc: Localizer,
+                     kept: list[_Kept], poses: list[np.ndarray], map_est: dict[int, np.ndarray]
+                     ) -> tuple[str, int, list[float]]:
+    """The new session (its kept frames with a pose; the odometry of a frame left out is composed into
+    the next link) and the earlier sessions' re-optimised poses, in one transaction. Returns (letter,
+    keyframes written, how far each earlier keyframe moved in m)."""
+    import gtsam
+
+    infos = store.sessions()
+    n = 0
+    with store.session_writer(session, day=None, sensor=cfg.sensor.name, config_hash=config_hash(cfg),
+                              pose_source="extension", source=str(getattr(dataset, "path", ""))) as w:
+        if w.letter != loc.graph.letter:
+            raise MapStoreError(f"{store.path}: session letter {w.letter} differs from the graph's "
+                                f"{loc.graph.letter}: the map's letters are not in order")
+        link: OdometryResult | None = None  # odometry since the last keyframe written
+        for k, pose in zip(kept, poses, strict=True):
+            link = k.step if link is None else compose(link, k.step)
+            if not np.all(np.isfinite(pose)):
+                continue
+            i = w.add_keyframe(k.index, k.stamp, pose, k.clouds, dgps=k.dgps, gps=k.gps,
+                               descriptors=map_descriptors(k.clouds, cfg))
+            if i:
+                w.add_factor(OdometryRecord(link.delta, link.covariance), i - 1, i)
+            link = None
+            n += 1
+            m = k.match
+            if m is not None:
+                rec = MapMatchRecord(invert(m.map_pose) @ m.T, m.fitness, loc.graph.match_noise(m.fitness))
+                w.add_factor(rec, gtsam.symbol(m.map_letter, m.map_idx), gtsam.symbol(w.letter, i))
+        moved = []
+        for s in infos:
+            for kf in store.keyframes(s.id):
+                T = map_est.get(gtsam.symbol(s.letter, kf.idx))
+                if T is not None:
+                    moved.append(float(np.linalg.norm(T[:3, 3] - kf.pose[:3, 3])))
+                    w.update_pose(s.id, kf.idx, T)
+        letter = w.letter
+    return letter, n, moved

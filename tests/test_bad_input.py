@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from slam_movable.errors import MapStoreError
-from slam_movable.mapping.store import MapStore
+from slam_movable.mapping.store import MapStore, PriorRecord
 from slam_movable.types import GpsFix, make_pose
 
 FRAMES = 20  # the session fixture's data set of test_extend_multiday: simulated once per session
@@ -69,7 +69,7 @@ def write_map(path: Path, sessions: dict[str, float]) -> Path:
                     w.add_keyframe(i, 0.1 * i, p, {"edge": rng.normal(size=(30, 3)).astype(np.float32),
                                                    "surface": rng.normal(size=(30, 3)).astype(np.float32)},
                                    dgps=p)
-                    w.add_factor("prior", i, None, p.ravel(), np.full(6, 0.01))
+                    w.add_factor(PriorRecord(p, np.full(6, 0.01)), i)
     return path
 
 
@@ -429,8 +429,8 @@ def test_skip_warning_names_the_frame_once(caplog):
 
 
 def test_map_fitness_of_too_few_keyframes_is_none_not_nan(tmp_path):
+    from slam_movable.eval.extension import map_fitness
     from slam_movable.jsonio import dumps
-    from slam_movable.mapping.extend import map_fitness
 
     path = tmp_path / "m.db"
     with MapStore(path, create=True) as store, store.session_writer("d1", pose_source="extension") as w:

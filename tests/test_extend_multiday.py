@@ -13,11 +13,13 @@ from typer.testing import CliRunner
 
 from slam_movable.config import default_config
 from slam_movable.errors import DataError, MapStoreError
+from slam_movable.eval.extension import extend_map, extension_fitness
 from slam_movable.graph.backend import GraphBackend
+from slam_movable.graph.map_factors import map_session_factors
 from slam_movable.io import open_dataset, read_ply, read_tum
-from slam_movable.mapping.extend import extend_map, extend_session, extension_fitness, map_session_factors
 from slam_movable.mapping.merge import merge_maps
-from slam_movable.mapping.store import MapStore
+from slam_movable.mapping.store import MapMatchRecord, MapStore, OdometryRecord, PriorRecord
+from slam_movable.pipeline import extend_session
 from slam_movable.types import make_pose
 
 FRAMES = 20
@@ -112,13 +114,13 @@ def _write_session(store: MapStore, name: str, poses, prior: bool, matches=(), c
             c = {"edge": rng.normal(size=(20, 3)).astype(np.float32)} if clouds else {}
             w.add_keyframe(i, 0.1 * i, p, c, dgps=p)
             if prior:
-                w.add_factor("prior", i, None, p.ravel(), np.full(6, 0.01))
+                w.add_factor(PriorRecord(p, np.full(6, 0.01)), i)
             elif i:
-                w.add_factor("odometry", i - 1, i, (np.linalg.inv(poses[i - 1]) @ p).ravel(),
-                             np.diag(np.full(6, 1e-4)).ravel())
+                delta = np.linalg.inv(poses[i - 1]) @ p
+                w.add_factor(OdometryRecord(delta, np.diag(np.full(6, 1e-4))), i - 1, i)
         for key, i, T in matches:
-            w.add_factor("map_match", key, gtsam.symbol(w.letter, i), np.append(T.ravel(), 0.05),
-                         np.array([0.01, 0.01, 0.01, 0.05, 0.05, 0.05]))
+            w.add_factor(MapMatchRecord(T, 0.05, np.array([0.01, 0.01, 0.01, 0.05, 0.05, 0.05])), key,
+                         gtsam.symbol(w.letter, i))
         return w.letter
 
 

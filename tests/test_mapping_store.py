@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from slam_movable.errors import MapStoreError
-from slam_movable.mapping.store import MapStore, decode_cloud, encode_cloud
+from slam_movable.mapping.store import MapStore, OdometryRecord, decode_cloud, encode_cloud
 from slam_movable.types import make_pose
 
 
@@ -30,7 +30,7 @@ def add_session(store: MapStore, name: str, n: int, seed: int = 0) -> list[np.nd
             pose = make_pose(t=[2.0 * i, 0.0, 0.0])
             w.add_keyframe(i, 0.1 * i, pose, {"edge": e, "surface": rng.normal(size=(30, 3))}, dgps=pose)
             if i:
-                w.add_factor("odometry", i - 1, i, np.eye(4).ravel(), np.full(6, 0.01))
+                w.add_factor(OdometryRecord(np.eye(4), np.diag(np.full(6, 1e-4))), i - 1, i)
     return edges
 
 

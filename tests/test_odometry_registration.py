@@ -107,7 +107,6 @@ def test_keyframes_compose_deltas_and_covariances(cfg):
     import gtsam
 
     sel = KeyframeSelector(cfg)
-    kcfg = cfg.odometry.keyframes
     step = exp_se3(np.array([0.0, 0.0, 0.01, 0.3, 0.02, 0.0]))
     cov = np.diag([1e-4, 2e-4, 3e-4, 1e-3, 2e-3, 3e-3])
     first = sel.update(OdometryResult(np.eye(4), cov))
@@ -116,7 +115,7 @@ def test_keyframes_compose_deltas_and_covariances(cfg):
     while got is None:
         got = sel.update(OdometryResult(step, cov))
         n += 1
-    assert n == int(np.ceil(kcfg.min_translation_m / 0.3006))  # first time >= 1 m
+    assert n == int(np.ceil(cfg.mapping.keyframe_distance_m / 0.3006))  # first time >= 1 m
     assert np.allclose(got.delta, np.linalg.matrix_power(step, n))
     # reference: gtsam's compose Jacobians, Sigma = H1 S1 H1^T + H2 S2 H2^T
     acc, S = gtsam.Pose3(np.eye(4)), np.zeros((6, 6))
@@ -132,7 +131,7 @@ def test_keyframes_compose_deltas_and_covariances(cfg):
     # a turn alone also makes a keyframe
     sel.reset()
     sel.update(OdometryResult(np.eye(4), cov))
-    turn = exp_se3(np.array([0.0, 0.0, kcfg.min_rotation_rad + 0.01, 0.0, 0.0, 0.0]))
+    turn = exp_se3(np.array([0.0, 0.0, cfg.mapping.keyframe_angle_rad + 0.01, 0.0, 0.0, 0.0]))
     assert sel.update(OdometryResult(turn, cov)) is not None
 
 

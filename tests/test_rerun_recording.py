@@ -25,8 +25,8 @@ def data(simulated):
 
 @pytest.fixture(scope="module")
 def run(data, slow_start_cfg, tmp_path_factory):
+    from slam_movable.eval.batch import build_map_file
     from slam_movable.io import open_dataset
-    from slam_movable.mapping.batch import build_map_file
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore
     from slam_movable.pipeline import localize
@@ -118,7 +118,7 @@ def test_the_recording_agrees_with_the_run(run):
 
 def test_without_rerun_nothing_is_imported():
     code = ("import sys; import slam_movable.pipeline, slam_movable.eval.experiments, "
-            "slam_movable.mapping.extend, slam_movable.mapping.batch; "
+            "slam_movable.eval.extension, slam_movable.eval.batch; "
             "from slam_movable.cli import _load_commands; _load_commands(); "
             "print(sorted(m for m in ('rerun', 'ray') if m in sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)

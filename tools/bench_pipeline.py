@@ -31,11 +31,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from slam_movable.config import load_config  # noqa: E402
-from slam_movable.io import open_dataset  # noqa: E402
+from slam_movable.io import FirstFrames, open_dataset  # noqa: E402
 from slam_movable.jsonio import write_json  # noqa: E402
 from slam_movable.mapping.prior_map import PriorMap  # noqa: E402
 from slam_movable.mapping.store import MapStore  # noqa: E402
-from slam_movable.odometry.run import FirstFrames  # noqa: E402
 from slam_movable.pipeline import build_map, localize  # noqa: E402
 
 

@@ -54,9 +54,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run(args) -> int:
-    from slam_movable.eval.experiments import FirstFrames
-    from slam_movable.io import open_dataset
-    from slam_movable.mapping.batch import build_map_file, map_file
+    from slam_movable.eval.batch import build_map_file, map_file
+    from slam_movable.io import FirstFrames, open_dataset
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore
     from slam_movable.pipeline import localize

@@ -52,7 +52,7 @@ def extend_map_cmd(
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
     seqs = [s.strip() for s in sequences.split(",") if s.strip()]
     try:
-        from slam_movable.mapping.extend import extend_map, nothing_to_extend
+        from slam_movable.eval.extension import extend_map, nothing_to_extend
         from slam_movable.outputs import check_folder, check_map
         from slam_movable.viz.recorder import check_rerun_options, recording
 

@@ -112,9 +112,9 @@ def _build_maps_batch(data: Path, sequences: str | None, map_dir: Path | None, f
     try:
         from tqdm import tqdm
 
+        from slam_movable.eval.batch import build_maps
         from slam_movable.eval.executor import make_executor
         from slam_movable.io import open_dataset
-        from slam_movable.mapping.batch import build_maps
 
         cfg = load_config(config)
         for s in seqs:  # a wrong name fails now, not after the other maps

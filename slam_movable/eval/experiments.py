@@ -59,29 +59,6 @@ METHODS: dict[str, Method] = {
 }
 
 
-class FirstFrames:
-    """The first ``n`` frames of a dataset (a Dataset itself)."""
-
-    def __init__(self, ds, n: int | None):
-        self.ds = ds
-        self.n = len(ds) if n is None else min(int(n), len(ds))
-        self.kind, self.path, self.origin = ds.kind, ds.path, ds.origin
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __getitem__(self, i: int):
-        if not -self.n <= i < self.n:
-            raise IndexError(i)
-        return self.ds[i % self.n]
-
-    def __iter__(self):
-        return (self.ds[i] for i in range(self.n))
-
-    def info(self):
-        return self.ds.info()
-
-
 def parse_list(text: str | None, known: list[str] | None = None, what: str = "value") -> list[str] | None:
     """"01,03" -> ["01", "03"] (None stays None); names not in ``known`` are a ConfigError."""
     if text is None:
@@ -102,7 +79,7 @@ def improvement(reference: float | None, ours: float | None) -> float | None:
 
 
 def _map_path(out: Path, map_seq: str, filter_mode: str, map_frames: int | None) -> Path:
-    from slam_movable.mapping.batch import map_file
+    from slam_movable.eval.batch import map_file
 
     return map_file(out / "maps", map_seq, filter_mode, map_frames)
 
@@ -112,7 +89,7 @@ def ensure_map(data: Path, map_seq: str, filter_mode: str, out: Path, cfg: Confi
     """The GT-Map of ``map_seq`` with ``filter_mode``, built once (written to a temporary file and
     renamed, so that an interrupted build never leaves a half map in the cache; file-locked, so that
     processes sharing one output folder build it once)."""
-    from slam_movable.mapping.batch import build_map_file
+    from slam_movable.eval.batch import build_map_file
 
     path = _map_path(out, map_seq, filter_mode, map_frames)
     build_map_file(data, map_seq, filter_mode, path, cfg, map_frames)
@@ -123,7 +100,7 @@ def run_one(data: Path, map_path: Path, seq: str, method: Method, run_dir: Path,
             frames: int | None) -> dict:
     """Localize ``seq`` in ``map_path`` with ``method``; writes the run folder, returns its metrics."""
     from slam_movable.eval.run_folder import write_run
-    from slam_movable.io import open_dataset
+    from slam_movable.io import FirstFrames, open_dataset
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore
     from slam_movable.pipeline import localize
@@ -239,7 +216,7 @@ def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
 def _run_tasks(scheduled: list[Task], data: Path, out: Path, cfg: Config, map_seq: str, seq: str,
                method: Method, run_dir: Path, frames: int | None, map_frames: int | None) -> list[Task]:
     """The task of one run, preceded by the build of its map unless the map exists or is scheduled."""
-    from slam_movable.mapping.batch import build_map_file
+    from slam_movable.eval.batch import build_map_file
 
     cpus = cfg.execution.cpus_per_task
     map_path = _map_path(out, map_seq, method.filter_mode, map_frames)
@@ -432,7 +409,7 @@ def extension_job(data: Path, sequences: list[str], store: Path, cfg: Config, fi
                   frames: int | None, run_out: Path) -> dict:
     """One filter of the map extension as an executor task: a fresh map file, the run folder, and the
     summary (also written to ``run_out/extension.json``, which marks the filter done for a resume)."""
-    from slam_movable.mapping.extend import extend_map
+    from slam_movable.eval.extension import extend_map
 
     for p in (store, Path(f"{store}-journal")):
         p.unlink(missing_ok=True)

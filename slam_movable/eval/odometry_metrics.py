@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from slam_movable.registration.align import apply, finite_pairs, kabsch
 from slam_movable.types import invert
 
 KITTI_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
@@ -56,15 +57,12 @@ def kitti_errors(est: np.ndarray, gt: np.ndarray, lengths: list[float]) -> tuple
 
 
 def ate(est: np.ndarray, gt: np.ndarray) -> float:
-    """RMSE (m) of the positions after the best rigid alignment (Umeyama, no scale)."""
-    if len(est) == 0:
+    """RMSE (m) of the positions after the best rigid alignment (Umeyama, no scale;
+    :func:`slam_movable.registration.align.kabsch`), over the poses finite in both."""
+    a, b, _ = finite_pairs(est[:, :3, 3], gt[:, :3, 3])
+    if len(a) == 0:
         return float("nan")
-    a, b = est[:, :3, 3], gt[:, :3, 3]
-    ma, mb = a.mean(0), b.mean(0)
-    U, _, Vt = np.linalg.svd((b - mb).T @ (a - ma))
-    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = U @ S @ Vt
-    aligned = (a - ma) @ R.T + mb
+    aligned = apply(kabsch(a, b), a)
     return float(np.sqrt(np.mean(np.sum((aligned - b) ** 2, axis=1))))
 
 

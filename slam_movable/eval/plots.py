@@ -57,3 +57,29 @@ def plot_trajectory_map(path: Path | str, map_xyz: np.ndarray, trajectories: dic
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def plot_extension(path: Path | str, trajs: dict[str, tuple[Trajectory, Trajectory | None]],
+                   maes: dict[str, float | None], filter_mode: str, fitness: float | None) -> None:
+    """Top view of the composed per-day keyframe trajectories over their ground truth (the paper's
+    Fig. 5); ``maes``: session -> keyframe MAE (m) for the legend."""
+    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    for k, (name, (est, gt)) in enumerate(trajs.items()):
+        c = f"C{k % 10}"
+        if gt is not None and len(gt):
+            ax.plot(gt.positions[:, 0], gt.positions[:, 1], color=c, lw=5, alpha=0.25)
+        if len(est):
+            mae = maes.get(name)
+            lab = f"{name}" + (f" (MAE {mae:.3f} m)" if mae is not None else "")
+            ax.plot(est.positions[:, 0], est.positions[:, 1], color=c, lw=1.2, label=lab)
+    ax.plot([], [], color="0.5", lw=5, alpha=0.25, label="ground truth (DGPS)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(f"Map extension, filter {filter_mode}: fitness "
+                 + ("n/a" if fitness is None else f"{fitness:.4f} m^2"))
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,6 +1,9 @@
-"""The run folder of a localization: trajectories (TUM), relocalization.csv, metrics.json and plots.
+"""Run folders: of a localization (trajectories (TUM), relocalization.csv, metrics.json and plots) and
+of a map extension (:func:`write_extension_run`).
 
-One writer for ``slam-movable localize``, the demo, the experiment runner and the benchmarks.
+One writer for ``slam-movable localize``, ``extend-map``, the demo, the experiment runners and the
+benchmarks. Frames without a pose (NaN: before any GPS fix or map match) are left out of every TUM
+file (:func:`finite`).
 """
 
 from __future__ import annotations
@@ -29,16 +32,12 @@ def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
     from slam_movable.eval.metrics import localization_metrics, position_errors
     from slam_movable.eval.plots import plot_error, plot_trajectory_map
     from slam_movable.io.writers import write_tum
-    from slam_movable.pipeline import MATCH_COLUMNS
 
     write_tum(out / "trajectory_online.tum", finite(res.online))  # frames without a pose are left out
     write_tum(out / "trajectory_final.tum", finite(res.final))
     if res.groundtruth is not None:
         write_tum(out / "groundtruth.tum", res.groundtruth)
-    with (out / "relocalization.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=MATCH_COLUMNS)
-        w.writeheader()
-        w.writerows(res.matches)
+    write_matches(out / "relocalization.csv", res.matches)
     accepted = np.array([r.accepted for r in res.records], dtype=bool)
     m = localization_metrics(res.online, res.final, res.groundtruth, accepted, res.overlap)
     n = max(len(res.records), 1)
@@ -78,6 +77,42 @@ def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
         trajs = {"ground truth (DGPS)": res.groundtruth, **trajs}
     plot_trajectory_map(out / "trajectory_map.png", prior_map.cloud, trajs, title="Trajectory over the map")
     return m
+
+
+def write_matches(path: Path, rows: list[dict]) -> None:
+    """relocalization.csv: one row per match attempt and per integrity event (``MATCH_COLUMNS``)."""
+    from slam_movable.pipeline import MATCH_COLUMNS
+
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=MATCH_COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def write_extension_run(out: Path, result, trajs: dict, runs: dict) -> None:
+    """The run folder of a map extension (complete, or not there at all): ``metrics.json``,
+    ``<session>.tum`` / ``<session>_gt.tum`` (stored keyframes), for each added day
+    ``<session>_online.tum`` / ``_final.tum`` / ``_frames_gt.tum`` (every frame with a pose) and
+    ``<session>_relocalization.csv``, and ``map_extension.png`` (the paper's Fig. 5).
+    ``result``: an :class:`slam_movable.eval.extension.ExtensionResult`; ``trajs``: session name ->
+    (keyframe trajectory, DGPS or None); ``runs``: session name -> LocalizationResult."""
+    from slam_movable.eval.plots import plot_extension
+    from slam_movable.io.writers import write_tum
+
+    with atomic_folder(out) as tmp:
+        for name, (est, gt) in trajs.items():
+            write_tum(tmp / f"{name}.tum", finite(est))
+            if gt is not None:
+                write_tum(tmp / f"{name}_gt.tum", finite(gt))
+        for name, res in runs.items():
+            write_tum(tmp / f"{name}_online.tum", finite(res.online))
+            write_tum(tmp / f"{name}_final.tum", finite(res.final))
+            if res.groundtruth is not None:
+                write_tum(tmp / f"{name}_frames_gt.tum", res.groundtruth)
+            write_matches(tmp / f"{name}_relocalization.csv", res.matches)
+        write_json(tmp / "metrics.json", result.metrics)
+        maes = {s.session: s.mae for s in result.sessions}
+        plot_extension(tmp / "map_extension.png", trajs, maes, result.filter_mode, result.fitness)
 
 
 def finite(traj):

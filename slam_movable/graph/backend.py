@@ -18,6 +18,7 @@ import numpy as np
 
 from slam_movable.errors import SlamMovableError
 from slam_movable.graph.config import GraphConfig
+from slam_movable.graph.noise import gps_noise, match_noise, match_sigmas, odometry_noise, prior_noise
 from slam_movable.types import OdometryResult
 
 
@@ -60,24 +61,6 @@ class Diagnostics:
                 "match_rejected": dict(self.match_rejected), "updates": len(self.update_ms),
                 "isam2_update_ms_mean": float(ms.mean()), "isam2_update_ms_median": float(np.median(ms)),
                 "isam2_update_ms_max": float(ms.max())}
-
-
-def _robust(kind: str, k: float, base: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
-    if kind == "huber":
-        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k), base)
-    if kind == "cauchy":
-        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(k), base)
-    return base
-
-
-def _psd(cov: np.ndarray) -> bool:
-    if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
-        return False
-    try:
-        np.linalg.cholesky(0.5 * (cov + cov.T))
-    except np.linalg.LinAlgError:
-        return False
-    return True
 
 
 class GraphBackend:
@@ -132,11 +115,9 @@ class GraphBackend:
         return k
 
     def odometry_noise(self, cov: np.ndarray) -> tuple[gtsam.noiseModel.Base, np.ndarray]:
-        floor = np.square(np.asarray(self.cfg.odometry.min_sigmas))
-        cov = np.asarray(cov, dtype=np.float64)
-        cov = 0.5 * (cov + cov.T) + np.diag(floor) if _psd(cov) else \
-            np.diag(np.square(self.cfg.odometry.fallback_sigmas))
-        return gtsam.noiseModel.Gaussian.Covariance(cov), cov
+        """(noise model, covariance used) of an odometry link
+        (:func:`slam_movable.graph.noise.odometry_noise`)."""
+        return odometry_noise(self.cfg, cov)
 
     def add_odometry(self, odo: OdometryResult) -> int:
         """Next keyframe, ``odo.delta`` = T_prev_curr from the previous keyframe; returns its index."""
@@ -186,16 +167,13 @@ class GraphBackend:
     def add_gps(self, enu: np.ndarray, cov: np.ndarray) -> Decision:
         """GPS fix (ENU metres, 3x3 covariance m^2) for the newest keyframe, gated as LIO-SAM does
         (skip while well constrained, minimum spacing) plus a Mahalanobis gate against jumps."""
-        g = self.cfg.gps
         enu = np.asarray(enu, dtype=np.float64).reshape(3)
         cov = np.asarray(cov, dtype=np.float64).reshape(3, 3)
         d = self._gps_gate(enu, cov)
         if not d.accepted:
             self.diag.count(self.diag.gps_skipped, d.reason)
             return d
-        cov = cov.copy()
-        cov[2, 2] = max(cov[2, 2], g.min_vertical_sigma_m ** 2)
-        noise = _robust(g.robust, g.robust_k, gtsam.noiseModel.Gaussian.Covariance(cov))
+        noise = gps_noise(self.cfg, cov)
         self._graph.add(gtsam.GPSFactor(self.key(self.n - 1), gtsam.Point3(*enu), noise))
         self._last_gps_xy = enu[:2].copy()
         self.diag.factors["gps"] += 1
@@ -237,11 +215,7 @@ class GraphBackend:
 
     def match_noise(self, fitness: float) -> np.ndarray:
         """Sigmas (6,) of a map match of PCL fitness ``fitness`` (m^2)."""
-        m = self.cfg.map_match
-        s = np.sqrt(max(float(fitness), 0.0))
-        rot = np.clip(m.rot_sigma_per_sqrt_fitness * s, m.min_rot_sigma_rad, m.max_rot_sigma_rad)
-        tr = np.clip(m.trans_sigma_per_sqrt_fitness * s, m.min_trans_sigma_m, m.max_trans_sigma_m)
-        return np.array([rot, rot, rot, tr, tr, tr])
+        return match_sigmas(self.cfg, fitness)
 
     def add_map_match(self, map_letter: str, map_idx: int, map_pose: np.ndarray, T_match: np.ndarray,
                       fitness: float, gate: bool = True, robust: bool = True) -> Decision:
@@ -251,7 +225,6 @@ class GraphBackend:
         ``gate=False`` (the initial pose, a re-localization after the track was lost) skips the
         consistency gates; ``robust=False`` drops the kernel (a lost track's prediction is so far off that
         a kernel would weigh the correct match down to nothing)."""
-        m = self.cfg.map_match
         sig = self.match_noise(fitness)
         if gate:
             d = self._match_gate(T_match, sig)
@@ -264,12 +237,11 @@ class GraphBackend:
         if mk not in self._map_keys:
             self._values.insert(mk, gtsam.Pose3(map_pose))
             self._graph.add(gtsam.PriorFactorPose3(mk, gtsam.Pose3(map_pose),
-                                                   gtsam.noiseModel.Diagonal.Sigmas(np.asarray(
-                                                       self.cfg.prior.map_sigmas))))
+                                                   prior_noise(self.cfg.prior.map_sigmas)))
             self._map_keys.add(mk)
             self.diag.factors["map_prior"] += 1
         rel = np.linalg.inv(map_pose) @ np.asarray(T_match, dtype=np.float64)
-        noise = _robust(m.robust if robust else "none", m.robust_k, gtsam.noiseModel.Diagonal.Sigmas(sig))
+        noise = match_noise(self.cfg, sig, robust)
         self._graph.add(gtsam.BetweenFactorPose3(mk, self.key(self.n - 1), gtsam.Pose3(rel), noise))
         self.diag.factors["map_match"] += 1
         self._had_match = True

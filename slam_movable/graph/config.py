@@ -57,7 +57,8 @@ class MapMatchParams(Strict):
 class PriorParams(Strict):
     #: sigmas (rad, rad, rad, m, m, m) of the priors holding map-session keyframes when localizing
     map_sigmas: tuple[float, float, float, float, float, float]
-    #: first pose of a session anchored by GPS only: roll/pitch small, yaw free, position from the fix
+    #: first pose of a session anchored by GPS only (roll, pitch, yaw): roll/pitch small, yaw from the
+    #: fit of the odometry track to the GPS track; position from the fixes
     gps_anchor_rot_sigmas: tuple[float, float, float]
     #: first pose of a mapping session (or when DGPS gives it)
     first_sigmas: tuple[float, float, float, float, float, float]

@@ -44,8 +44,7 @@ def graph_info(store: MapStore) -> dict:
             by_type[f.type] = by_type.get(f.type, 0) + 1
             totals[f.type] = totals.get(f.type, 0) + 1
         mm = [f for f in facs if f.type == "map_match"]
-        fit = np.array([f.measurement[16] for f in mm
-                        if f.measurement is not None and len(f.measurement) > 16])
+        fit = np.array([r.fitness for r in (f.record for f in mm) if r.fitness is not None])
         targets: dict[str, int] = {}
         for f in mm:
             c = chr(gtsam.Symbol(f.key1).chr())
@@ -96,7 +95,7 @@ def write_g2o(store: MapStore, cfg: Config, path: Path) -> int:
     writer; priors and GPS factors are not g2o edges and are left out). g2o ids are integers, so keys
     are renumbered 0..N-1; ``<path>.keys.csv`` maps each id to its gtsam key name (``a12``). Returns the
     number of edges."""
-    from slam_movable.mapping.extend import map_session_factors
+    from slam_movable.graph.map_factors import map_session_factors
 
     values, factors, _ = map_session_factors(store, cfg, store.sessions()[0] if store.sessions() else None)
     ids = {k: i for i, k in enumerate(sorted(values))}

@@ -219,9 +219,9 @@ def to_values(poses: dict[int, np.ndarray]) -> gtsam.Values:
 
 def map_diagnostics(store, cfg, k: int = 10, marginals: bool = True):
     """(diagnostics, factor graph, values) of a map file's graph: every session's keyframes at their
-    stored poses with the factors that tie them (:func:`slam_movable.mapping.extend.map_session_factors`,
+    stored poses with the factors that tie them (:func:`slam_movable.graph.map_factors.map_session_factors`,
     the graph map extension optimises; after ``extend-map`` the joint graph)."""
-    from slam_movable.mapping.extend import map_session_factors
+    from slam_movable.graph.map_factors import map_session_factors
 
     infos = store.sessions()
     anchored = next((s for s in infos if s.pose_source != "dgps"), infos[0]) if infos else None

@@ -5,7 +5,7 @@ docs/formats.md.
 """
 
 from slam_movable.io.base import Dataset, DatasetInfo
-from slam_movable.io.detect import KINDS, detect_kind, open_dataset
+from slam_movable.io.detect import KINDS, FirstFrames, detect_kind, open_dataset, open_sequence
 from slam_movable.io.semantickitti import read_label, write_label
 from slam_movable.io.writers import (
     read_kitti_poses,
@@ -22,8 +22,10 @@ __all__ = [
     "KINDS",
     "Dataset",
     "DatasetInfo",
+    "FirstFrames",
     "detect_kind",
     "open_dataset",
+    "open_sequence",
     "read_kitti_poses",
     "read_label",
     "read_pcd",

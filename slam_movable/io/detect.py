@@ -15,10 +15,12 @@ Rules, first match wins (docs/formats.md):
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 from slam_movable.errors import DataError
-from slam_movable.io.base import Dataset
+from slam_movable.io.base import Dataset, DatasetInfo
+from slam_movable.types import Frame
 
 #: Accepted ``kind`` names and the reader each selects.
 KINDS: dict[str, str] = {
@@ -126,3 +128,48 @@ def open_dataset(path: Path | str, kind: str | None = None, sequence: str | int 
     from slam_movable.io.folder import ScanFolder
 
     return ScanFolder(path)
+
+
+class FirstFrames:
+    """The first ``n`` frames of a dataset (all of them when ``n`` is None), as a dataset: random
+    access, iteration (streamed from the dataset's own, so a bag is read once), info. A section of a
+    sequence, as in the paper."""
+
+    def __init__(self, dataset: Dataset, n: int | None):
+        self.dataset = dataset
+        self.n = len(dataset) if n is None else max(0, min(int(n), len(dataset)))
+        self.kind = dataset.kind
+        self.path = dataset.path
+        self.origin = dataset.origin
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, index: int) -> Frame:
+        if not -self.n <= index < self.n:
+            raise IndexError(index)
+        return self.dataset[index % self.n]
+
+    def __iter__(self) -> Iterator[Frame]:
+        if self.n == 0:
+            return
+        for i, frame in enumerate(self.dataset):
+            yield frame
+            if i + 1 >= self.n:
+                return
+
+    def info(self) -> DatasetInfo:
+        return self.dataset.info()
+
+
+def open_sequence(root: Path | str, sequence: str, frames: int | None) -> Dataset:
+    """Sequence ``sequence`` of the data set at ``root``, its first ``frames`` frames when given (at least
+    2); DataError for a sequence without a frame."""
+    ds: Dataset = open_dataset(root, sequence=sequence)
+    if frames is not None:
+        if frames < 2:
+            raise DataError(f"{root}: --frames {frames}: need at least 2 frames per sequence")
+        ds = FirstFrames(ds, frames)
+    if len(ds) == 0:
+        raise DataError(f"{root}: sequence {sequence} holds no frame")
+    return ds

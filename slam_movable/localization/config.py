@@ -104,6 +104,14 @@ class PlaceRecParams(Strict):
     max_distance: float  # Scan Context distance (1 - cosine similarity) above which no candidate
 
 
+class DeadReckoningParams(Strict):
+    """GPS dead reckoning before the initial pose
+    (:class:`slam_movable.localization.relocalize.GpsDeadReckoning`)."""
+
+    #: the odometry track is fitted to the GPS fixes (heading known) once they span this x/y extent (m)
+    min_span_m: float
+
+
 class LocalizationConfig(Strict):
     icp: IcpParams
     initial: InitialPoseParams
@@ -112,6 +120,7 @@ class LocalizationConfig(Strict):
     hypotheses: HypothesisParams
     integrity: IntegrityParams
     placerec: PlaceRecParams
+    dead_reckoning: DeadReckoningParams
     source: Literal["map_points", "edges"]  # which features of the current scan are matched
     map_voxel_m: float  # voxel size (m) of the submap target
     #: evaluation: a frame "overlaps the map" when a map keyframe lies within this x/y distance (m)

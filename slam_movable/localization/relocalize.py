@@ -200,9 +200,10 @@ class Relocalizer:
 class GpsDeadReckoning:
     """Pose before the initial map match: odometry anchored to GPS (paper: "until then the pose comes
     from GPS"). The odometry track is fitted (yaw + translation, x/y) to the GPS fixes seen so far once
-    they span ``min_span_m``; before that the newest fix plus the odometry travelled since."""
+    they span ``min_span_m`` (``localization.dead_reckoning.min_span_m``); before that the newest fix
+    plus the odometry travelled since."""
 
-    def __init__(self, min_span_m: float = 5.0):
+    def __init__(self, min_span_m: float):
         self.min_span_m = min_span_m
         self._odo: list[np.ndarray] = []
         self._gps: list[np.ndarray] = []

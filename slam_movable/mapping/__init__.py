@@ -1,5 +1,15 @@
 """Map store (SQLite), submaps for localization, map building."""
 
-from slam_movable.mapping.store import MapStore, SessionInfo, decode_cloud, encode_cloud
+from slam_movable.mapping.store import (
+    KeyframeGps,
+    MapMatchRecord,
+    MapStore,
+    OdometryRecord,
+    PriorRecord,
+    SessionInfo,
+    decode_cloud,
+    encode_cloud,
+)
 
-__all__ = ["MapStore", "SessionInfo", "decode_cloud", "encode_cloud"]
+__all__ = ["KeyframeGps", "MapMatchRecord", "MapStore", "OdometryRecord", "PriorRecord", "SessionInfo",
+           "decode_cloud", "encode_cloud"]

@@ -75,9 +75,9 @@ def copy_sessions(src: MapStore, dst: MapStore, suffix: str, renamed: dict[str, 
             for f in src.factors(s.id):
                 if f.type == "map_match":
                     k2 = None if f.key2 is None else relettered(f.key2, mapping)
-                    w.add_factor(f.type, relettered(f.key1, mapping), k2, f.measurement, f.noise)
+                    w.copy_factor(f, relettered(f.key1, mapping), k2)
                 else:
-                    w.add_factor(f.type, f.key1, f.key2, f.measurement, f.noise)
+                    w.copy_factor(f, f.key1, f.key2)
                 n_f += 1
         used.add(name)
         letters_out[name] = w.letter

@@ -8,9 +8,15 @@ Schema (``SCHEMA_VERSION``)::
         pose / dgps: 16 float64 (row-major 4x4 T_world_sensor, ENU metres); gps: 3 float64 ENU + 9 cov
     clouds(keyframe_id, kind, n, codec, data)     kind: edge | surface | static; sensor frame, float32
     factors(id, session_id, type, key1, key2, measurement, noise)   gtsam keys, float64 blobs
+        (one typed record per type, :data:`RECORDS`: prior, odometry, map_match)
     keyframe_xy  R*Tree(id = keyframe id, min_x, max_x, min_y, max_y)
     descriptors(keyframe_id, kind, shape, data)   place recognition (kind: scancontext), float32;
         optional: a map written before it has none (they are computed on load)
+
+Every blob is written and read through a typed record here (:class:`KeyframeGps`, :class:`PriorRecord`,
+:class:`OdometryRecord`, :class:`MapMatchRecord`): its ``encode`` is the on-disk layout, its ``decode``
+reads it back (also from maps written before the records existed: the layout is the same). No caller
+packs or slices a blob.
 
 A session is written inside ONE transaction (:meth:`MapStore.session_writer`): a crash (even SIGKILL)
 rolls it back on the next open and leaves every earlier session intact. A file of another schema
@@ -27,6 +33,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -86,6 +93,109 @@ def _unblob(b: bytes | None, shape: tuple[int, ...]) -> np.ndarray | None:
     return None if b is None else np.frombuffer(b, dtype=np.float64).reshape(shape).copy()
 
 
+def _floats(blob: np.ndarray | None, n: int | tuple[int, ...], what: str) -> np.ndarray:
+    """A stored float64 blob checked for length ``n`` (one of several lengths when a tuple)."""
+    a = np.asarray(blob if blob is not None else [], dtype=np.float64).ravel()
+    sizes = (n,) if isinstance(n, int) else n
+    if a.size not in sizes:
+        raise MapStoreError(f"{what}: {a.size} stored floats, expected {' or '.join(map(str, sizes))}: the "
+                            f"map file is corrupt")
+    return a
+
+
+@dataclass(frozen=True)
+class KeyframeGps:
+    """A keyframe's GPS fix in the map's ENU frame: ``position`` (3,) m, ``covariance`` (3, 3) m^2.
+    Stored as 12 float64: position, then the covariance row-major."""
+
+    position: np.ndarray
+    covariance: np.ndarray
+
+    @classmethod
+    def from_fix(cls, fix: tuple[np.ndarray, np.ndarray] | None) -> KeyframeGps | None:
+        """The (ENU position, 3x3 covariance) pair the pipeline carries, or None."""
+        if fix is None:
+            return None
+        return cls(np.asarray(fix[0], dtype=np.float64).reshape(3),
+                   np.asarray(fix[1], dtype=np.float64).reshape(3, 3))
+
+    @property
+    def finite(self) -> bool:
+        return bool(np.all(np.isfinite(self.position)) and np.all(np.isfinite(self.covariance)))
+
+    def encode(self) -> np.ndarray:
+        return np.concatenate([np.ravel(self.position), np.ravel(self.covariance)]).astype(np.float64)
+
+    @classmethod
+    def decode(cls, blob: np.ndarray) -> KeyframeGps:
+        a = _floats(blob, 12, "keyframe GPS")
+        return cls(a[:3].copy(), a[3:].reshape(3, 3).copy())
+
+
+@dataclass(frozen=True)
+class PriorRecord:
+    """A prior on keyframe ``key1`` of the session: ``pose`` T_world_sensor, 6 ``sigmas`` (rad x3, m x3)."""
+
+    TYPE: ClassVar[str] = "prior"
+    pose: np.ndarray
+    sigmas: np.ndarray
+
+    def encode(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.ravel(self.pose).astype(np.float64), np.ravel(self.sigmas).astype(np.float64)
+
+    @classmethod
+    def decode(cls, measurement: np.ndarray | None, noise: np.ndarray | None) -> PriorRecord:
+        return cls(_floats(measurement, 16, "prior pose").reshape(4, 4), _floats(noise, 6, "prior sigmas"))
+
+
+@dataclass(frozen=True)
+class OdometryRecord:
+    """Odometry between keyframes ``key1`` and ``key2`` of the session: ``delta`` T_key1_key2 and its 6x6
+    ``covariance`` (gtsam Pose3 tangent order). Stored as 16 + 36 float64."""
+
+    TYPE: ClassVar[str] = "odometry"
+    delta: np.ndarray
+    covariance: np.ndarray
+
+    def encode(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.ravel(self.delta).astype(np.float64), np.ravel(self.covariance).astype(np.float64)
+
+    @classmethod
+    def decode(cls, measurement: np.ndarray | None, noise: np.ndarray | None) -> OdometryRecord:
+        return cls(_floats(measurement, 16, "odometry delta").reshape(4, 4),
+                   _floats(noise, 36, "odometry covariance").reshape(6, 6))
+
+
+@dataclass(frozen=True)
+class MapMatchRecord:
+    """A map match between gtsam keys ``key1`` (map keyframe) and ``key2`` (new keyframe): ``T_map_new``,
+    the match's PCL ``fitness`` (m^2; None in a record stored without it) and 6 ``sigmas``. Stored as
+    16 float64 (T row-major) + the fitness, and the sigmas."""
+
+    TYPE: ClassVar[str] = "map_match"
+    T_map_new: np.ndarray
+    fitness: float | None
+    sigmas: np.ndarray
+
+    def encode(self) -> tuple[np.ndarray, np.ndarray]:
+        m = np.ravel(self.T_map_new).astype(np.float64)
+        if self.fitness is not None:
+            m = np.append(m, float(self.fitness))
+        return m, np.ravel(self.sigmas).astype(np.float64)
+
+    @classmethod
+    def decode(cls, measurement: np.ndarray | None, noise: np.ndarray | None) -> MapMatchRecord:
+        m = _floats(measurement, (16, 17), "map match")
+        fitness = float(m[16]) if m.size > 16 else None
+        return cls(m[:16].reshape(4, 4), fitness, _floats(noise, 6, "map match"))
+
+
+FactorRecord = PriorRecord | OdometryRecord | MapMatchRecord
+#: factor type -> its record
+RECORDS: dict[str, type[PriorRecord] | type[OdometryRecord] | type[MapMatchRecord]] = {
+    r.TYPE: r for r in (PriorRecord, OdometryRecord, MapMatchRecord)}
+
+
 @dataclass
 class SessionInfo:
     id: int
@@ -110,16 +220,27 @@ class Keyframe:
     stamp: float
     pose: np.ndarray
     dgps: np.ndarray | None = None
-    gps: np.ndarray | None = None  # (12,) ENU position + row-major 3x3 covariance
+    gps: KeyframeGps | None = None
 
 
 @dataclass
 class Factor:
+    """A stored factor as on disk (``measurement`` / ``noise``: the raw float64 blobs); :attr:`record`
+    decodes it."""
+
     type: str
     key1: int
     key2: int | None
     measurement: np.ndarray | None
     noise: np.ndarray | None
+
+    @property
+    def record(self) -> FactorRecord:
+        """The typed record of this factor (:data:`RECORDS`); MapStoreError for an unknown type."""
+        kind = RECORDS.get(self.type)
+        if kind is None:
+            raise MapStoreError(f"factor type '{self.type}' is unknown (types: {', '.join(RECORDS)})")
+        return kind.decode(self.measurement, self.noise)
 
 
 class SessionWriter:
@@ -131,7 +252,7 @@ class SessionWriter:
         self._has_descriptors = False
 
     def add_keyframe(self, frame: int, stamp: float, pose: np.ndarray, clouds: dict[str, np.ndarray],
-                     dgps: np.ndarray | None = None, gps: np.ndarray | None = None,
+                     dgps: np.ndarray | None = None, gps: KeyframeGps | None = None,
                      descriptors: dict[str, np.ndarray] | None = None) -> int:
         """Store one keyframe (pose T_world_sensor) with its clouds (kind -> (N, 3) sensor frame) and
         place-recognition descriptors (kind -> float32 array); returns its index in the session."""
@@ -143,7 +264,7 @@ class SessionWriter:
             "INSERT INTO keyframes (session_id, idx, frame, stamp, pose, x, y, z, dgps, gps) "
             "VALUES (?,?,?,?,?,?,?,?,?,?)",
             (self.session_id, self.count, int(frame), float(stamp), _blob(pose), *map(float, pose[:3, 3]),
-             _blob(dgps), _blob(gps)))
+             _blob(dgps), None if gps is None else _blob(gps.encode())))
         kid = cur.lastrowid
         x, y = float(pose[0, 3]), float(pose[1, 3])
         con.execute("INSERT INTO keyframe_xy VALUES (?,?,?,?,?)", (kid, x, x, y, y))
@@ -162,13 +283,22 @@ class SessionWriter:
         self.count += 1
         return self.count - 1
 
-    def add_factor(self, type_: str, key1: int, key2: int | None, measurement: np.ndarray | None,
-                   noise: np.ndarray | None) -> None:
+    def add_factor(self, record: FactorRecord, key1: int, key2: int | None = None) -> None:
+        """Store a typed factor: keyframe indices of this session for a prior (``key1``) or odometry,
+        gtsam keys for a map match."""
+        measurement, noise = record.encode()
+        self._insert_factor(record.TYPE, key1, key2, measurement, noise)
+
+    def copy_factor(self, factor: Factor, key1: int, key2: int | None) -> None:
+        """Store ``factor`` as it was read (its blobs untouched) under new keys (a merge re-letters)."""
+        self._insert_factor(factor.type, key1, key2, factor.measurement, factor.noise)
+
+    def _insert_factor(self, type_: str, key1: int, key2: int | None, measurement: np.ndarray | None,
+                       noise: np.ndarray | None) -> None:
         self._store._con.execute(
             "INSERT INTO factors (session_id, type, key1, key2, measurement, noise) VALUES (?,?,?,?,?,?)",
             (self.session_id, type_, int(key1), None if key2 is None else int(key2), _blob(measurement),
              _blob(noise)))
-
 
     def update_pose(self, session_id: int, idx: int, pose: np.ndarray) -> None:
         """Replace the pose (T_world_sensor) of keyframe ``idx`` of an EARLIER session ``session_id`` in
@@ -308,7 +438,8 @@ class MapStore:
 
     def _kf(self, row: Sequence) -> Keyframe:
         return Keyframe(row[0], row[1], row[2], row[3], row[4], _unblob(row[5], (4, 4)),
-                        _unblob(row[6], (4, 4)), _unblob(row[7], (12,)))
+                        _unblob(row[6], (4, 4)), None if row[7] is None else KeyframeGps.decode(
+                            np.frombuffer(row[7], dtype=np.float64)))
 
     _KF_COLS = "k.id, k.session_id, k.idx, k.frame, k.stamp, k.pose, k.dgps, k.gps"
 

@@ -1,4 +1,4 @@
-"""Settings of the feature odometry and keyframe selection (``configs/odometry.yaml``)."""
+"""Settings of the feature odometry (``configs/odometry.yaml``); keyframes follow ``mapping.keyframe_*``."""
 
 from __future__ import annotations
 
@@ -32,11 +32,6 @@ class LocalMapConfig(Strict):
     add_rotation_rad: float  # ... or this much rotation since the last one that joined
     voxel_m: float  # voxel of the local map clouds
     max_range_m: float  # local map cropped around the current pose
-
-
-class KeyframeConfig(Strict):
-    min_translation_m: float
-    min_rotation_rad: float
 
 
 class YawSearchConfig(Strict):
@@ -89,4 +84,6 @@ class OdometryConfig(Strict):
     deskew: bool  # use per-point times (constant velocity) when present
     registration: RegistrationConfig
     local_map: LocalMapConfig
-    keyframes: KeyframeConfig
+    #: KD-tree query threads of the yaw search and the local-map matching (scipy ``workers``; -1: all
+    #: cores)
+    workers: int

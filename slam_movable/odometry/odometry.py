@@ -132,7 +132,7 @@ class Odometry:
         self._mid_prev = np.eye(4)  # pose at the middle of the previous sweep
         self._columns = cfg.sensor.columns
         self.frames = 0
-        self.workers = 1  # KD-tree query threads (-1: all cores)
+        self.workers = self.cfg.workers  # KD-tree query threads (-1: all cores)
         self.mode = "features"  # "gicp" once the run switched to scan-to-map GICP (any cloud)
         self.switch: dict | None = None  # frame and reason of that switch
         self.rescued: list[int] = []  # frames the feature registration rejected and GICP registered

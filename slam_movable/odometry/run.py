@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,41 +18,13 @@ import numpy as np
 
 from slam_movable.config import Config
 from slam_movable.errors import DataError
-from slam_movable.io.base import Dataset, DatasetInfo
+from slam_movable.io.base import Dataset
 from slam_movable.jsonio import write_json
 from slam_movable.outputs import atomic_folder
-from slam_movable.types import Frame, Trajectory, invert
+from slam_movable.types import Trajectory, invert
 from slam_movable.viz.recorder import NO_RECORDER, Recorder
 
 log = logging.getLogger("slam_movable.odometry")
-
-
-class FirstFrames:
-    """The first ``n`` frames of a dataset, as a dataset (random access, iteration, info)."""
-
-    def __init__(self, dataset: Dataset, n: int):
-        self.dataset = dataset
-        self.n = max(0, min(int(n), len(dataset)))
-        self.kind = dataset.kind
-        self.path = dataset.path
-        self.origin = dataset.origin
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __getitem__(self, index: int) -> Frame:
-        if not -self.n <= index < self.n:
-            raise IndexError(index)
-        return self.dataset[index % self.n]
-
-    def __iter__(self) -> Iterator[Frame]:
-        for i, frame in enumerate(self.dataset):
-            if i >= self.n:
-                return
-            yield frame
-
-    def info(self) -> DatasetInfo:
-        return self.dataset.info()
 
 
 @dataclass

@@ -23,7 +23,7 @@ def build_map_file(data: Path, sequence: str, filter_mode: str, path: Path, cfg:
                    frames: int | None = None) -> dict:
     """Build the GT-Map of ``sequence`` (its first ``frames`` frames) with ``filter_mode`` into ``path``
     as session ``seq<NN>``, unless ``path`` exists. Returns what was built (``built`` False: kept)."""
-    from slam_movable.mapping.extend import open_sequence
+    from slam_movable.io import open_sequence
     from slam_movable.mapping.store import MapStore
     from slam_movable.pipeline import FrontEnd, build_map
 
