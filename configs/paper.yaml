@@ -49,3 +49,10 @@ localization:
 
 mapping:
   drop_ground_features: true     # Sec. III-B "Ground Truth Map Building": ground-floor features removed
+
+table1:
+  # Sec. IV-B "Re-localization in Dynamic Environments", Table I: GT-Map 1 (from sequence 1) localizes
+  # sequences 2..7, GT-Map 2 (from sequence 3) localizes 1 and 4..7
+  pairs:
+    "01": ["02", "03", "04", "05", "06", "07"]
+    "03": ["01", "04", "05", "06", "07"]

@@ -114,6 +114,11 @@ class MappingPaper(Strict):
     drop_ground_features: bool
 
 
+class Table1Paper(Strict):
+    #: GT-Map sequence -> the sequences localized in it (Sec. IV-B, Table I)
+    pairs: dict[str, list[str]]
+
+
 class PaperConfig(Strict):
     front_view: FrontViewPaper
     birds_eye_view: BirdsEyePaper
@@ -121,6 +126,7 @@ class PaperConfig(Strict):
     fusion: FusionPaper
     localization: LocalizationPaper
     mapping: MappingPaper
+    table1: Table1Paper
 
 
 # ---------------------------------------------------------------- sensor.yaml

@@ -228,3 +228,74 @@ def test_export_and_graph_info_cli(tmp_path):
     assert sum(ln.startswith("EDGE_SE3") for ln in g2o) == 3
     r = run.invoke(app, ["graph-info", str(tmp_path / "nothere.db")])
     assert r.exit_code == 2 and "not found" in r.output
+
+
+# ---------------------------------------------------------------------------------- frames without a pose
+def _loop(n: int = 200) -> np.ndarray:
+    t = np.linspace(0, 2 * np.pi, n)
+    return np.c_[20 * np.cos(t), 10 * np.sin(2 * t), np.full_like(t, 1.7)]
+
+
+def test_extension_fitness_and_kabsch_leave_out_rows_without_a_pose():
+    """A frame or keyframe without a pose is NaN: it must never reach an SVD (whole-length
+    ``experiment map-extension`` failed with 'LinAlgError: SVD did not converge')."""
+    from slam_movable.odometry.odometry import rigid
+    from slam_movable.registration.align import finite_pairs, kabsch
+
+    gt = _loop()
+    est = gt + np.random.default_rng(0).normal(scale=0.05, size=gt.shape) + np.array([0.3, -0.2, 0.0])
+    holes = [0, 5, 50, 150]
+    est_nan, gt_nan = est.copy(), gt.copy()
+    est_nan[holes] = np.nan
+    gt_nan[7] = np.inf
+    f_nan, T_nan = extension_fitness(est_nan, gt_nan)
+    f_ref, T_ref = extension_fitness(np.delete(est, holes, axis=0), np.delete(gt, 7, axis=0))
+    assert np.isfinite(f_nan) and f_nan == pytest.approx(f_ref) and f_nan < 0.01
+    np.testing.assert_allclose(T_nan, T_ref)
+    _, _, dropped = finite_pairs(est_nan, gt_nan)
+    assert dropped == len(holes) + 1
+    keep = np.setdiff1d(np.arange(len(gt)), [*holes, 7])
+    np.testing.assert_allclose(kabsch(est_nan, gt_nan), kabsch(est[keep], gt[keep]))
+    assert np.isnan(extension_fitness(np.full((5, 3), np.nan), gt)[0])
+    with pytest.raises(ValueError, match="non-finite"):
+        rigid(np.full((4, 4), np.nan))
+
+
+def test_map_fitness_counts_keyframes_without_dgps_values(tmp_path):
+    from slam_movable.eval.extension import map_fitness
+
+    gt = _loop(40)
+    with MapStore(tmp_path / "m.db", create=True) as store, store.session_writer("d1", pose_source="x") as w:
+        for i, p in enumerate(gt):
+            T = make_pose(np.eye(3), p)
+            dgps = np.full((4, 4), np.nan) if i == 3 else T
+            w.add_keyframe(i, 0.1 * i, T, {}, dgps=dgps)
+    with MapStore(tmp_path / "m.db") as store:
+        fit = map_fitness(store)
+    assert fit["keyframes_non_finite"] == 1 and fit["keyframes"] == len(gt) - 1
+    assert fit["fitness"] == pytest.approx(0.0, abs=1e-12)
+    assert fit["mae_per_session"]["d1"] == pytest.approx(0.0)
+
+
+def test_extension_run_folder_leaves_out_frames_without_a_pose(tmp_path):
+    """A day whose first frames have no pose yet (no GPS fix, no map match: NaN): its TUM files hold
+    the frames with a pose (today's writer handed the NaN rotations to scipy: SVD did not converge)."""
+    from types import SimpleNamespace
+
+    from slam_movable.eval.extension import ExtensionResult, SessionMetrics
+    from slam_movable.eval.run_folder import write_extension_run
+    from slam_movable.types import Trajectory
+
+    poses = [make_pose(np.eye(3), p) for p in _loop(10)]
+    stamps = 0.1 * np.arange(10)
+    online = Trajectory.from_list(stamps, [np.full((4, 4), np.nan)] * 3 + poses[3:])
+    run = SimpleNamespace(online=online, final=online, groundtruth=Trajectory.from_list(stamps, poses),
+                          matches=[])
+    kf = Trajectory.from_list(stamps[3:], poses[3:])
+    result = ExtensionResult(0.01, [SessionMetrics("01", "seq01", "b", 7, 10, 0.01, "extended")],
+                             tmp_path / "m.db", "oracle", {"fitness": 0.01})
+    write_extension_run(tmp_path / "run", result, {"seq01": (kf, kf)}, {"seq01": run})
+    assert len(read_tum(tmp_path / "run" / "seq01_online.tum")) == 7
+    assert len(read_tum(tmp_path / "run" / "seq01_final.tum")) == 7
+    assert len(read_tum(tmp_path / "run" / "seq01_frames_gt.tum")) == 10
+    assert (tmp_path / "run" / "map_extension.png").stat().st_size > 0

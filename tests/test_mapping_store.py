@@ -148,3 +148,56 @@ def test_sigkill_mid_session_keeps_earlier_sessions(tmp_path):
         assert len(store.keyframes_near(0, 0, 100)) == 4
         add_session(store, "day2", 2)  # and it can be written again
         assert [s.keyframes for s in store.sessions()] == [4, 2]
+
+
+# ------------------------------------------------------------------------------------------ typed records
+def test_records_round_trip_and_read_the_old_layout(tmp_path):
+    """Every blob goes through a typed record; a map written before the records (the same layout, packed
+    by hand: 12 GPS floats, 16 + 36 odometry floats, 17 + 6 map-match floats) reads back as records."""
+    import gtsam
+
+    from slam_movable.mapping.store import KeyframeGps, MapMatchRecord, PriorRecord
+
+    pose = make_pose(t=[1.0, 2.0, 3.0])
+    cov6 = np.diag(np.arange(1.0, 7.0) * 1e-4)
+    gps = KeyframeGps(np.array([1.0, 2.0, 3.0]), np.diag([4.0, 4.0, 9.0]))
+    path = tmp_path / "map.db"
+    with MapStore(path, create=True) as store, store.session_writer("d1") as w:
+        w.add_keyframe(0, 0.0, pose, {}, gps=gps)
+        w.add_keyframe(1, 0.1, pose, {})
+        w.add_factor(PriorRecord(pose, np.full(6, 0.01)), 0)
+        w.add_factor(OdometryRecord(pose, cov6), 0, 1)
+        w.add_factor(MapMatchRecord(pose, 0.05, np.full(6, 0.02)), gtsam.symbol("a", 0), gtsam.symbol("a", 1))
+        sid = w.session_id
+    con = sqlite3.connect(path)  # the old writers' rows, packed by hand
+    old_gps = np.concatenate([[5.0, 6.0, 7.0], np.eye(3).ravel()])
+    con.execute("UPDATE keyframes SET gps=? WHERE idx=1", (old_gps.tobytes(),))
+    con.execute("INSERT INTO factors (session_id, type, key1, key2, measurement, noise) VALUES (?,?,?,?,?,?)",
+                (sid, "map_match", 0, 1, np.append(pose.ravel(), 0.07).tobytes(), np.full(6, 0.03).tobytes()))
+    con.commit()
+    con.close()
+    with MapStore(path) as store:
+        k0, k1 = store.keyframes(sid)
+        np.testing.assert_array_equal(k0.gps.position, gps.position)
+        np.testing.assert_array_equal(k0.gps.covariance, gps.covariance)
+        np.testing.assert_array_equal(k1.gps.position, [5.0, 6.0, 7.0])
+        np.testing.assert_array_equal(k1.gps.covariance, np.eye(3))
+        prior, odo, mm, old = (f.record for f in store.factors(sid))
+    np.testing.assert_array_equal(prior.pose, pose)
+    np.testing.assert_array_equal(prior.sigmas, np.full(6, 0.01))
+    np.testing.assert_array_equal(odo.delta, pose)
+    np.testing.assert_array_equal(odo.covariance, cov6)
+    assert mm.fitness == 0.05 and old.fitness == 0.07
+    np.testing.assert_array_equal(old.T_map_new, pose)
+    np.testing.assert_array_equal(old.sigmas, np.full(6, 0.03))
+
+
+def test_a_record_of_the_wrong_length_is_a_map_store_error():
+    from slam_movable.mapping.store import Factor, KeyframeGps
+
+    with pytest.raises(MapStoreError, match="odometry covariance: 6 stored floats, expected 36"):
+        _ = Factor("odometry", 0, 1, np.eye(4).ravel(), np.full(6, 0.01)).record
+    with pytest.raises(MapStoreError, match="keyframe GPS"):
+        KeyframeGps.decode(np.zeros(3))
+    with pytest.raises(MapStoreError, match="unknown"):
+        _ = Factor("loop", 0, 1, None, None).record

@@ -44,13 +44,13 @@ def table1_cmd(
     """Table I of the paper: 1st_r, #_r and MAE per GT-Map, sequence and method, and the MAE improvement
     of the filtered re-localization; writes table1.md/.json/.csv, table1_mae.png and every run folder."""
     from slam_movable.eval.executor import make_executor
-    from slam_movable.eval.experiments import METHODS, PAPER_PAIRS, parse_list, table1
+    from slam_movable.eval.experiments import METHODS, paper_pairs, parse_list, table1
     from slam_movable.outputs import check_folder
 
     try:
         check_folder(out, "--out", reuse=True)  # a workspace: maps cached, runs resumed
         cfg = load_config(config)
-        args = dict(maps=parse_list(maps, list(PAPER_PAIRS), "map"), sequences=parse_list(sequences),
+        args = dict(maps=parse_list(maps, list(paper_pairs(cfg)), "map"), sequences=parse_list(sequences),
                     methods=parse_list(methods, list(METHODS), "method"))
         with make_executor(1 if report_only else workers, ray_address, cfg) as executor:
             table = table1(data, out, cfg, **args, frames=frames, map_frames=map_frames, command=_command(),

@@ -37,10 +37,11 @@ from slam_movable.jsonio import clean, write_json
 
 log = logging.getLogger("slam_movable.eval.experiments")
 
-#: the paper's pairs (Sec. IV-B): GT-Map 1 from sequence 1 localizes 2..7, GT-Map 2 from sequence 3
-#: localizes 1 and 4..7
-PAPER_PAIRS: dict[str, list[str]] = {"01": ["02", "03", "04", "05", "06", "07"],
-                                     "03": ["01", "04", "05", "06", "07"]}
+
+def paper_pairs(cfg: Config) -> dict[str, list[str]]:
+    """The paper's Table I pairs, GT-Map sequence -> localized sequences (``paper.table1.pairs``, Sec.
+    IV-B: GT-Map 1 from sequence 1 localizes 2..7, GT-Map 2 from sequence 3 localizes 1 and 4..7)."""
+    return {m: list(seqs) for m, seqs in cfg.paper.table1.pairs.items()}
 
 
 @dataclass(frozen=True)
@@ -147,18 +148,19 @@ def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
     a dict (what ``table1.json`` holds)."""
     from slam_movable.io import open_dataset
 
-    maps = maps or list(PAPER_PAIRS)
+    pairs_of = paper_pairs(cfg)
+    maps = maps or list(pairs_of)
     methods = methods or list(METHODS)
     for m in maps:
-        if m not in PAPER_PAIRS:
-            raise ConfigError(f"--maps: the paper's GT-Maps are {', '.join(PAPER_PAIRS)}, not '{m}'")
+        if m not in pairs_of:
+            raise ConfigError(f"--maps: the paper's GT-Maps are {', '.join(pairs_of)}, not '{m}'")
     for k in methods:
         if k not in METHODS:
             raise ConfigError(f"--methods: unknown method '{k}' (known: {', '.join(METHODS)})")
     data = Path(data)
     if not data.exists():
         raise DataError(f"{data}: no such data set")
-    pairs = [(m, s) for m in maps for s in PAPER_PAIRS[m] if sequences is None or s in sequences]
+    pairs = [(m, s) for m in maps for s in pairs_of[m] if sequences is None or s in sequences]
     for m, s in pairs:  # fail before hours of work, not after
         open_dataset(data, sequence=m)
         open_dataset(data, sequence=s)

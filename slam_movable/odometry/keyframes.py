@@ -43,16 +43,16 @@ class KeyframeSelector:
 
     def __init__(self, cfg: Config | None = None):
         cfg = cfg or default_config()
-        self.min_translation_m = cfg.mapping.keyframe_distance_m
-        self.min_rotation_rad = cfg.mapping.keyframe_angle_rad
+        self.distance_m = cfg.mapping.keyframe_distance_m
+        self.angle_rad = cfg.mapping.keyframe_angle_rad
         self._key_pose: np.ndarray | None = None
         self.reset()
 
     def is_keyframe(self, delta: np.ndarray) -> bool:
         """The rule: ``delta`` (T_lastkey_frame) moved ``keyframe_distance_m`` or turned
         ``keyframe_angle_rad``."""
-        return bool(np.linalg.norm(delta[:3, 3]) >= self.min_translation_m
-                    or rotation_angle(delta) >= self.min_rotation_rad)
+        return bool(np.linalg.norm(delta[:3, 3]) >= self.distance_m
+                    or rotation_angle(delta) >= self.angle_rad)
 
     def update_pose(self, pose: np.ndarray) -> OdometryResult | None:
         """The rule on absolute poses (T_world_sensor, e.g. DGPS): the relative pose from the last

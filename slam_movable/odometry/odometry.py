@@ -52,7 +52,12 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
 
 def rigid(T: np.ndarray) -> np.ndarray:
     """``T`` with its rotation block projected back onto SO(3) (products of many poses drift off it,
-    and the rigid-inverse formula amplifies that drift)."""
+    and the rigid-inverse formula amplifies that drift). ValueError for a non-finite ``T`` (an SVD of it
+    would fail with an opaque ``LinAlgError``)."""
+    T = np.asarray(T, dtype=np.float64)
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"rigid: the pose holds non-finite values ({int(np.sum(~np.isfinite(T)))} of "
+                         f"{T.size} entries NaN or inf): it cannot be projected onto SE(3)")
     U, _, Vt = np.linalg.svd(T[:3, :3])
     R = U @ Vt
     if np.linalg.det(R) < 0:

@@ -86,6 +86,9 @@ class FrontViewNet(nn.Module):
     """Front-view net: input (B, 2, H, W) with H divisible by 4 and W by 8; outputs a list of logits
     [(B, 2, H, W), (B, 2, H, W/2), (B, 2, H/2, W/4)] (full resolution first)."""
 
+    DOWNSAMPLINGS = 2  # after the first layer's 1:2 stride (paper.front_view.downsamplings)
+    N_HEADS = 3  # one partial loss each (paper.front_view.n_losses)
+
     def __init__(self, channels: tuple[int, int, int] = (16, 24, 32), first_kernel: tuple[int, int] = (7, 15),
                  first_stride: tuple[int, int] = (1, 2), in_channels: int = FV_CHANNELS):
         super().__init__()
@@ -160,14 +163,40 @@ class BevNet(nn.Module):
 
 
 def build_net(view: str, cfg: Config) -> nn.Module:
-    """A fresh (He-initialised) net for ``view`` ("fv" or "bev") with the configured widths."""
+    """A fresh (He-initialised) net for ``view`` ("fv" or "bev") with the configured widths and the
+    paper's first layer and input channels; ConfigError when ``configs/paper.yaml`` asks for a structure
+    the net does not have (:func:`check_paper_structure`)."""
     if view == "fv":
         fv = cfg.paper.front_view
-        return FrontViewNet(tuple(cfg.segmentation.fv_channels), tuple(fv.first_kernel),
-                            tuple(fv.first_stride))
-    if view == "bev":
-        return BevNet(tuple(cfg.segmentation.bev_channels))
-    raise ConfigError(f"unknown view '{view}' (choose fv or bev)")
+        net: nn.Module = FrontViewNet(tuple(cfg.segmentation.fv_channels), tuple(fv.first_kernel),
+                                      tuple(fv.first_stride), fv.channels)
+    elif view == "bev":
+        net = BevNet(tuple(cfg.segmentation.bev_channels), cfg.paper.birds_eye_view.channels)
+    else:
+        raise ConfigError(f"unknown view '{view}' (choose fv or bev)")
+    check_paper_structure(view, net, cfg)
+    return net
+
+
+def check_paper_structure(view: str, net: nn.Module, cfg: Config) -> None:
+    """The paper's net constants (``paper.front_view`` / ``paper.birds_eye_view``: input channels, which
+    the projection makes, resolution decreases or levels, partial losses) against the net built and its
+    projection: a ConfigError names the key that disagrees, so that no constant of paper.yaml is
+    silently ignored."""
+    if view == "fv":
+        p, pre = cfg.paper.front_view, "paper.front_view"
+        got = {"channels": FV_CHANNELS, "downsamplings": FrontViewNet.DOWNSAMPLINGS,
+               "n_losses": FrontViewNet.N_HEADS}
+        want = {"channels": p.channels, "downsamplings": p.downsamplings, "n_losses": p.n_losses}
+        where = "the front-view net (and its projection)"
+    else:
+        p, pre = cfg.paper.birds_eye_view, "paper.birds_eye_view"
+        got = {"channels": BEV_CHANNELS, "levels": net.levels, "n_losses": len(net.heads)}
+        want = {"channels": p.channels, "levels": p.levels, "n_losses": p.n_losses}
+        where = "the BEV net (levels = len(segmentation.bev_channels); channels: its projection)"
+    bad = [f"{pre}.{k} = {want[k]} but {where} has {got[k]}" for k in want if want[k] != got[k]]
+    if bad:
+        raise ConfigError("; ".join(bad))
 
 
 def net_from_arch(view: str, arch: dict[str, Any]) -> nn.Module:
