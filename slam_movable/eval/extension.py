@@ -16,15 +16,16 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from slam_movable.config import Config
 from slam_movable.errors import DataError, OutputError, SlamMovableError
 from slam_movable.io import open_sequence
 from slam_movable.localization.checks import run_warnings
+from slam_movable.localization.config import IcpParams
 from slam_movable.mapping.store import MapStore
 from slam_movable.pipeline import FrontEnd, build_map, extend_session
 from slam_movable.registration.align import apply, finite_pairs, kabsch
+from slam_movable.registration.icp import Target, register
 from slam_movable.types import Trajectory, finite_rows
 from slam_movable.viz.recorder import NO_RECORDER, Recorder
 
@@ -68,26 +69,23 @@ class ExtensionResult:
 # ======================================================================================== fitness
 def extension_fitness(est: np.ndarray, gt: np.ndarray, iterations: int = 30) -> tuple[float, np.ndarray]:
     """The paper's map-extension fitness (m^2): ``est`` (N, 3) composed estimated positions aligned to the
-    ground-truth positions ``gt`` (M, 3) by point-to-point ICP (started from identity: the map is
-    georeferenced; :func:`slam_movable.registration.align.kabsch` per iteration), then the mean squared
-    nearest-neighbour distance (PCL's getFitnessScore, all points). Non-finite rows of either are left
-    out. Returns (fitness, T_gt_est); NaN with fewer than 3 finite rows."""
+    ground-truth positions ``gt`` (M, 3) by point-to-point ICP
+    (:func:`slam_movable.registration.icp.register`: every point, no correspondence limit, started from
+    identity: the map is georeferenced), then the mean squared nearest-neighbour distance (PCL's
+    getFitnessScore, all points). Non-finite rows of either are
+    left out. Returns (fitness, T_gt_est); NaN with fewer than 3 finite rows."""
     est, gt = np.asarray(est, dtype=np.float64), np.asarray(gt, dtype=np.float64)
     est, gt = est[finite_rows(est)], gt[finite_rows(gt)]
     if len(est) < 3 or len(gt) < 3:
         return float("nan"), np.eye(4)
-    tree = cKDTree(gt)
-    T = np.eye(4)
-    prev = np.inf
-    for _ in range(iterations):
-        d, j = tree.query(apply(T, est))
-        T = kabsch(est, gt[j])
-        err = float(np.mean(d ** 2))
-        if abs(prev - err) < 1e-10:
-            break
-        prev = err
-    d, _ = tree.query(apply(T, est))
-    return float(np.mean(d ** 2)), T
+    res = register(est, Target(gt, _ALL_POINTS_ICP), np.eye(4), fitness_range_m=np.inf,
+                   max_iterations=iterations)
+    return res.fitness, res.T
+
+
+#: point-to-point ICP over every point (no downsampling, no correspondence limit)
+_ALL_POINTS_ICP = IcpParams(backend="small_gicp", method="icp", max_correspondence_m=1e9, max_iterations=30,
+                            downsample_m=0.0, threads=1)
 
 
 def session_trajectories(store: MapStore) -> dict[str, tuple[Trajectory, Trajectory | None]]:

@@ -23,6 +23,12 @@ if TYPE_CHECKING:  # the ICP settings live in configs/localization.yaml
 _SMALL_GICP_TYPE = {"icp": "ICP", "plane_icp": "PLANE_ICP", "gicp": "GICP"}
 
 
+def min_points(method: str) -> int:
+    """Points a cloud needs for ``method``: point-to-point ICP 3 (a rigid fit); the plane / GICP
+    variants 10 (normals or covariances from 10 neighbours)."""
+    return 3 if method == "icp" else 10
+
+
 @dataclass
 class RegistrationResult:
     """``T`` = T_target_source after ICP; ``fitness`` = PCL fitness score (m^2) at ``T``."""
@@ -54,7 +60,7 @@ class Target:
         self.tree = small_gicp.KdTree(self.points, num_threads=params.threads) if len(self.points) else None
         self._sg_cloud: small_gicp.PointCloud | None = None
         self._o3d = None
-        if len(self.points) >= 10:
+        if len(self.points) >= min_points(params.method):
             if params.backend == "small_gicp":
                 self._sg_cloud = small_gicp.PointCloud(self.points)
                 if params.method == "gicp":
@@ -91,7 +97,7 @@ def register(source: np.ndarray, target: Target, init: np.ndarray, fitness_range
     iters = p.max_iterations if max_iterations is None else max_iterations
     src = voxel_downsample(source, p.downsample_m if downsample_m is None else downsample_m)
     init = np.asarray(init, dtype=np.float64)
-    if len(src) < 10 or len(target) < 10:
+    if len(src) < min_points(p.method) or len(target) < min_points(p.method):
         return RegistrationResult(init.copy(), float("inf"), 0.0, False, 0, (time.perf_counter() - t0) * 1e3)
     if p.backend == "small_gicp":
         sg_src = small_gicp.PointCloud(src)
