@@ -40,3 +40,29 @@ def test_the_count_sees_a_long_function(tmp_path):
     over = "".join(f"        y{i} = {i}\n" for i in range(MAX_LINES))  # def + 120 lines
     (pkg / "mod.py").write_text(f"def at_limit():\n{at_limit}\n\nclass C:\n    def over(self):\n{over}")
     assert long_functions(pkg, MAX_LINES) == [f"pkg/mod.py:{MAX_LINES + 4} over ({MAX_LINES + 1} lines)"]
+
+
+def upward_imports(package: Path, layer: str, above: tuple[str, ...]) -> list[str]:
+    """``path:line module`` of every import (top level or inside a function) in ``package/layer`` of a
+    module of a layer ``above`` it. A layer's config schema (``<layer>.config``, the pydantic model of
+    its configs/*.yaml section) is not a layer of code and may be named anywhere."""
+    found = []
+    for path in sorted((package / layer).rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else \
+                [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            for name in names:
+                if name.endswith(".config"):
+                    continue
+                if any(name == f"slam_movable.{a}" or name.startswith(f"slam_movable.{a}.") for a in above):
+                    found.append(f"{path.relative_to(package.parent)}:{node.lineno} {name}")
+    return found
+
+
+def test_mapping_and_graph_import_no_later_layer():
+    """Layers point one way (io/types -> features/odometry/segmentation/registration -> graph/mapping ->
+    localization -> pipeline -> eval -> cli): the map store and the graph never import the loops, the
+    evaluation or the commands."""
+    later = ("localization", "pipeline", "eval", "cli")
+    found = upward_imports(PACKAGE, "mapping", later) + upward_imports(PACKAGE, "graph", later)
+    assert not found, "imports against the layers:\n" + "\n".join(found)
