@@ -42,12 +42,13 @@ def test_serial_runs_in_order_and_reports_failures():
 
 def test_a_failure_says_where_in_the_project_it_was_raised(tmp_path):
     from slam_movable.eval.experiments import keep_traceback
-    from slam_movable.mapping.extend import kabsch
+    import numpy as np
 
-    nan = [[float("nan")] * 3] * 3
-    out = SerialExecutor().run([Task("run 01 02 full", kabsch, (nan, nan))])
+    from slam_movable.odometry.odometry import rigid
+
+    out = SerialExecutor().run([Task("run 01 02 full", rigid, (np.full((4, 4), np.nan),))])
     o = out["run 01 02 full"]
-    assert not o.ok and "at slam_movable/mapping/extend.py:" in o.error and "in kabsch" in o.error
+    assert not o.ok and "at slam_movable/odometry/odometry.py:" in o.error and "in rigid" in o.error
     path = keep_traceback(tmp_path, Task("run 01 02 full", abs), o)
     assert path == tmp_path / "failed" / "run_01_02_full.txt"
     assert "Traceback (most recent call last)" in path.read_text()

@@ -52,7 +52,12 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
 
 def rigid(T: np.ndarray) -> np.ndarray:
     """``T`` with its rotation block projected back onto SO(3) (products of many poses drift off it,
-    and the rigid-inverse formula amplifies that drift)."""
+    and the rigid-inverse formula amplifies that drift). ValueError for a non-finite ``T`` (an SVD of it
+    would fail with an opaque ``LinAlgError``)."""
+    T = np.asarray(T, dtype=np.float64)
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"rigid: the pose holds non-finite values ({int(np.sum(~np.isfinite(T)))} of "
+                         f"{T.size} entries NaN or inf): it cannot be projected onto SE(3)")
     U, _, Vt = np.linalg.svd(T[:3, :3])
     R = U @ Vt
     if np.linalg.det(R) < 0:
@@ -132,7 +137,7 @@ class Odometry:
         self._mid_prev = np.eye(4)  # pose at the middle of the previous sweep
         self._columns = cfg.sensor.columns
         self.frames = 0
-        self.workers = 1  # KD-tree query threads (-1: all cores)
+        self.workers = self.cfg.workers  # KD-tree query threads (-1: all cores)
         self.mode = "features"  # "gicp" once the run switched to scan-to-map GICP (any cloud)
         self.switch: dict | None = None  # frame and reason of that switch
         self.rescued: list[int] = []  # frames the feature registration rejected and GICP registered
