@@ -24,7 +24,7 @@ import sys
 from collections.abc import Callable
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import yaml
@@ -32,6 +32,17 @@ from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
 from slam_movable.config_rules import check_ranges
 from slam_movable.errors import ConfigError
+
+if TYPE_CHECKING:  # the later stages' models, for the typed sections of Config (imported lazily at run time)
+    from slam_movable.eval.config import ExecutionConfig
+    from slam_movable.features.config import FeaturesConfig
+    from slam_movable.graph.config import GraphConfig
+    from slam_movable.localization.config import LocalizationConfig
+    from slam_movable.mapping.config import MappingConfig
+    from slam_movable.odometry.config import OdometryConfig
+    from slam_movable.segmentation.config import SegmentationConfig
+    from slam_movable.sim.config import SimConfig
+    from slam_movable.viz.config import VizConfig
 
 _REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 # Where a wheel install puts the same files (pyproject.toml: [tool.setuptools.data-files]).
@@ -262,17 +273,70 @@ def _origin(default: Path, user: Path | None, user_keys: set[str]) -> Callable[[
 
 
 class Config:
-    """All sections, each a validated, frozen pydantic model: ``cfg.paper``, ``cfg.sensor``, ..."""
+    """All sections, each a validated, frozen pydantic model: ``cfg.paper``, ``cfg.sensor``, ...
+
+    Each section is a typed property (``cfg.graph`` is a :class:`~slam_movable.graph.config.GraphConfig`,
+    so ``cfg.graph.height.ground_sigma_m`` is a ``float`` to a type checker); :meth:`section` looks one
+    up by name."""
 
     def __init__(self, sections: dict[str, BaseModel], sources: dict[str, Path]):
         self._sections = sections
         self.sources = sources
 
-    def __getattr__(self, name: str) -> Any:
+    def section(self, name: str) -> BaseModel:
+        """The section called ``name`` (an :class:`AttributeError` naming the known ones when absent)."""
         sections = self.__dict__.get("_sections", {})
         if name in sections:
             return sections[name]
         raise AttributeError(f"config has no section '{name}' (have: {', '.join(sorted(sections))})")
+
+    if not TYPE_CHECKING:  # a misspelt section at run time gets the same message; a checker flags it
+        def __getattr__(self, name: str) -> BaseModel:
+            return self.section(name)
+
+    @property
+    def paper(self) -> PaperConfig:
+        return cast("PaperConfig", self.section("paper"))
+
+    @property
+    def sensor(self) -> SensorConfig:
+        return cast("SensorConfig", self.section("sensor"))
+
+    @property
+    def sim(self) -> SimConfig:
+        return cast("SimConfig", self.section("sim"))
+
+    @property
+    def segmentation(self) -> SegmentationConfig:
+        return cast("SegmentationConfig", self.section("segmentation"))
+
+    @property
+    def features(self) -> FeaturesConfig:
+        return cast("FeaturesConfig", self.section("features"))
+
+    @property
+    def odometry(self) -> OdometryConfig:
+        return cast("OdometryConfig", self.section("odometry"))
+
+    @property
+    def graph(self) -> GraphConfig:
+        return cast("GraphConfig", self.section("graph"))
+
+    @property
+    def localization(self) -> LocalizationConfig:
+        return cast("LocalizationConfig", self.section("localization"))
+
+    @property
+    def mapping(self) -> MappingConfig:
+        return cast("MappingConfig", self.section("mapping"))
+
+    @property
+    def execution(self) -> ExecutionConfig:
+        return cast("ExecutionConfig", self.section("execution"))
+
+    @property
+    def viz(self) -> VizConfig:
+        return cast("VizConfig", self.section("viz"))
 
     def sections(self) -> dict[str, BaseModel]:
         return dict(self._sections)
