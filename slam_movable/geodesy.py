@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 WGS84_A = 6378137.0
 WGS84_F = 1.0 / 298.257223563
@@ -18,7 +19,7 @@ WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 WGS84_EP2 = WGS84_E2 / (1.0 - WGS84_E2)
 
 
-def geodetic_to_ecef(lat_deg: np.ndarray, lon_deg: np.ndarray, alt: np.ndarray) -> np.ndarray:
+def geodetic_to_ecef(lat_deg: ArrayLike, lon_deg: ArrayLike, alt: ArrayLike) -> np.ndarray:
     lat, lon = np.radians(lat_deg), np.radians(lon_deg)
     alt = np.asarray(alt, dtype=np.float64)
     n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * np.sin(lat) ** 2)
@@ -56,7 +57,7 @@ class LocalENU:
         sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
         return np.array([[-so, co, 0.0], [-sl * co, -sl * so, cl], [cl * co, cl * so, sl]])
 
-    def to_enu(self, lat: np.ndarray, lon: np.ndarray, alt: np.ndarray) -> np.ndarray:
+    def to_enu(self, lat: ArrayLike, lon: ArrayLike, alt: ArrayLike) -> np.ndarray:
         """(..., 3) ENU metres of geodetic points."""
         origin = geodetic_to_ecef(self.lat0, self.lon0, self.alt0)
         d = geodetic_to_ecef(lat, lon, alt) - origin

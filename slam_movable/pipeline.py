@@ -16,6 +16,7 @@ from collections import Counter, defaultdict, deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -30,8 +31,20 @@ from slam_movable.localization.relocalize import GpsDeadReckoning, Match, Reloca
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import LETTERS, MapStore
 from slam_movable.registration.icp import voxel_downsample
-from slam_movable.types import FeatureSet, Frame, OdometryResult, Trajectory, invert, transform_points
+from slam_movable.stages import FeatureExtraction, FrameFilter, FrameOdometry, KeyframeRule
+from slam_movable.types import (
+    FeatureSet,
+    Frame,
+    OdometryResult,
+    Trajectory,
+    invert,
+    rotation_angle,
+    transform_points,
+)
 from slam_movable.viz.recorder import NO_RECORDER, Recorder
+
+if TYPE_CHECKING:
+    from slam_movable.localization.placerec import PlaceRecognizer
 
 log = logging.getLogger("slam_movable.pipeline")
 STAGES = ("filter", "features", "odometry", "matching", "graph")
@@ -59,10 +72,10 @@ class StageClock:
 class FrontEnd:
     """The per-frame stages built from the config: filter, feature extractor, odometry, keyframes."""
 
-    movable_filter: object
-    extractor: object
-    odometry: object
-    keyframes: object
+    movable_filter: FrameFilter
+    extractor: FeatureExtraction
+    odometry: FrameOdometry
+    keyframes: KeyframeRule
 
     @classmethod
     def build(cls, cfg: Config, filter_mode: str) -> FrontEnd:
@@ -109,7 +122,7 @@ def progress(dataset: Dataset, show: bool, what: str):
     return tqdm(dataset, total=len(dataset), unit=" frames", desc=what, disable=not show, dynamic_ncols=True)
 
 
-def filtered_frames(dataset: Dataset, movable_filter, clock: StageClock, show: bool, what: str,
+def filtered_frames(dataset: Dataset, movable_filter: FrameFilter, clock: StageClock, show: bool, what: str,
                     prefetch: int = 0) -> Iterator[tuple[Frame, Frame]]:
     """``(frame, static)`` for every frame of ``dataset`` in order: ``static`` is what the movable
     filter keeps.
@@ -144,8 +157,8 @@ def filtered_frames(dataset: Dataset, movable_filter, clock: StageClock, show: b
             frames = iter(dataset)
             while not stop.is_set():
                 t0 = time.perf_counter()
-                frame = next(frames, done)
-                if frame is done:
+                frame = next(frames, None)
+                if frame is None:
                     break
                 static = movable_filter(frame).static
                 if not put((frame, static, (time.perf_counter() - t0) * 1e3)):
@@ -227,7 +240,8 @@ def build_map(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, 
         keyframes.append((frame, step, map_clouds(features, static, cfg), gps_enu(frame, dataset)))
         last = frame
     with clock("graph"):
-        poses = builder.finish() if builder is not None else [k[0].gt_pose for k in keyframes]
+        poses = builder.finish() if builder is not None else [k[0].gt_pose for k in keyframes
+                                                              if k[0].gt_pose is not None]
     sigmas = np.asarray(cfg.graph.prior.map_sigmas)
     with store.session_writer(session, day=None, sensor=cfg.sensor.name, config_hash=config_hash(cfg),
                               pose_source=source, source=str(getattr(dataset, "path", ""))) as w:
@@ -250,10 +264,10 @@ def dgps_keyframe(frame: Frame, last: Frame | None, cfg: Config) -> OdometryResu
     if frame.gt_pose is None:
         raise ConfigError(f"{frame.source}: frame {frame.index} has no DGPS pose; build with "
                           f"mapping.pose_source: graph")
-    if last is None:
+    if last is None or last.gt_pose is None:  # (the last keyframe passed the check above)
         return OdometryResult(np.eye(4), np.zeros((6, 6)))
     d = invert(last.gt_pose) @ frame.gt_pose
-    angle = float(np.arccos(np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+    angle = rotation_angle(d)
     if np.linalg.norm(d[:3, 3]) < cfg.mapping.keyframe_distance_m and angle < cfg.mapping.keyframe_angle_rad:
         return None
     return OdometryResult(d, np.zeros((6, 6)))
@@ -355,7 +369,8 @@ class Localizer:
         self.cfg = cfg
         self.reloc = reloc
         self.use_gps = use_gps  # False: every GPS fix ignored (localize --no-gps)
-        self._placerec = None  # the Scan Context database, built on the first start without GPS
+        # the Scan Context database, built on the first start without GPS
+        self._placerec: PlaceRecognizer | None = None
         used = set(prior_map.letters.values())
         self.graph = GraphBackend(cfg.graph, next(c for c in LETTERS if c not in used))
         self.relocalizer = Relocalizer(cfg, prior_map)
@@ -501,10 +516,10 @@ class Localizer:
         thr = paper.reloc_fitness_max if self.suspended else paper.init_fitness_max
         if guess is None:  # no GPS consistency to check: the fitness carries its weight
             thr = min(thr, self.cfg.localization.hypotheses.no_gps_fitness_max)
-        m = self.relocalizer.initial(src, guess, thr, self.gps_chi2, seeds)
-        if m is not None and self.suspended:
-            m.kind = "reinit"
-        return m
+        start = self.relocalizer.initial(src, guess, thr, self.gps_chi2, seeds)
+        if start is not None and self.suspended:
+            start.kind = "reinit"
+        return start
 
     def height(self, T: np.ndarray, ground: np.ndarray | None) -> tuple[float, float, str] | None:
         """(z, 1-sigma, source) the map gives pose ``T`` (x/y, heading) whose scan's ground points are
@@ -732,7 +747,7 @@ def finish_localization(records: list[FrameRecord], matches: list[dict], loc: Lo
                                           for r in records])
     gt = None
     if records and all(r.gt is not None for r in records):
-        gt = Trajectory.from_list(stamps, [r.gt for r in records])
+        gt = Trajectory.from_list(stamps, [r.gt for r in records if r.gt is not None])
     overlap = None
     if gt is not None:
         overlap = prior_map.distance_to_map(gt.positions[:, :2]) <= prior_map_overlap_m(loc.cfg)

@@ -12,11 +12,16 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from slam_movable import labels as sk
+
+if TYPE_CHECKING:
+    import gtsam
 
 
 @dataclass(frozen=True)
@@ -219,14 +224,34 @@ def yaw_of(T: np.ndarray) -> float:
     return float(np.arctan2(T[1, 0], T[0, 0]))
 
 
-def pose_to_gtsam(T: np.ndarray):  # -> gtsam.Pose3
+def rotation_angle(T: np.ndarray) -> float:
+    """Rotation angle (rad, in [0, pi]) of the rotation block of ``T`` (a (4, 4) pose or a (3, 3)
+    rotation): ``acos((trace R - 1) / 2)``, the argument clipped to [-1, 1] against round-off."""
+    c = (np.trace(T[:3, :3]) - 1.0) / 2.0
+    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def pose_to_gtsam(T: ArrayLike) -> gtsam.Pose3:
+    """A ``gtsam.Pose3`` of a (4, 4) pose, or of its 16 values in row-major order (a flat array or a
+    stored record's first 16 floats, as :meth:`numpy.ndarray.ravel` writes them)."""
     import gtsam
 
-    return gtsam.Pose3(np.asarray(T, dtype=np.float64))
+    a = np.asarray(T, dtype=np.float64)
+    if a.shape != (4, 4):
+        if a.size != 16:
+            raise ValueError(f"pose_to_gtsam: expected a (4, 4) pose or 16 values, got shape {a.shape}")
+        a = a.reshape(4, 4)
+    return gtsam.Pose3(a)
 
 
-def pose_from_gtsam(pose) -> np.ndarray:
+def pose_from_gtsam(pose: gtsam.Pose3) -> np.ndarray:
     return np.asarray(pose.matrix(), dtype=np.float64)
+
+
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """6x6 adjoint of the pose ``T`` in gtsam's (rotation, translation) tangent order,
+    ``T Exp(xi) = Exp(Ad_T xi) T`` (``gtsam.Pose3.AdjointMap``)."""
+    return np.asarray(pose_to_gtsam(T).AdjointMap(), dtype=np.float64)
 
 
 @dataclass

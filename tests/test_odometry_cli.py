@@ -14,7 +14,7 @@ from scenes.synthetic import parking_lot, render
 from slam_movable.cli import main
 from slam_movable.config import default_config
 from slam_movable.io.writers import read_kitti_poses, read_tum, write_pcd
-from slam_movable.odometry.odometry import exp_se3
+from slam_movable.odometry.odometry import exp_so3_r3
 
 STEP = np.array([0.0, 0.0, 0.02, 0.6, 0.05, 0.0])  # per frame: 0.6 m forward, 1.1 deg yaw
 
@@ -28,7 +28,7 @@ def _poses(n: int) -> list[np.ndarray]:
     start[:3, 3] = [-12.0, 0.0, 1.73]
     out = [start]
     for _ in range(n - 1):
-        out.append(out[-1] @ exp_se3(STEP))
+        out.append(out[-1] @ exp_so3_r3(STEP))
     return out
 
 

@@ -11,7 +11,7 @@ from slam_movable.config import default_config
 from slam_movable.errors import ConfigError
 from slam_movable.features.extractor import FeatureExtractor
 from slam_movable.odometry.cloud import AdaptiveThreshold
-from slam_movable.odometry.odometry import Odometry, exp_se3, log_se3
+from slam_movable.odometry.odometry import Odometry, exp_so3_r3, log_so3_r3
 from slam_movable.types import Frame, invert
 
 STEP = np.array([0.0, 0.0, 0.03, 0.8, 0.0, 0.0])  # per frame: 0.8 m forward, 1.7 deg left
@@ -93,10 +93,10 @@ def test_thinned_shuffled_scans_are_registered_by_gicp(cfg, scene):
         assert res.covariance.shape == (6, 6) and np.all(np.isfinite(res.covariance))
         assert np.all(np.linalg.eigvalsh(res.covariance) > 0)
         if i >= 1:
-            err = log_se3(invert(exp_se3(STEP)) @ res.delta)
+            err = log_so3_r3(invert(exp_so3_r3(STEP)) @ res.delta)
             assert np.linalg.norm(err[3:]) < 0.03 and np.degrees(np.linalg.norm(err[:3])) < 0.15, (i, err)
             assert res.converged and len(res.degenerate_directions) == 0
-        pose = pose @ exp_se3(STEP)
+        pose = pose @ exp_so3_r3(STEP)
 
 
 def test_too_small_feature_set_switches_and_is_logged_once(cfg, scene, caplog):
@@ -107,7 +107,7 @@ def test_too_small_feature_set_switches_and_is_logged_once(cfg, scene, caplog):
     ex, odo = FeatureExtractor(cfg), Odometry(cfg)
     with caplog.at_level("INFO", logger="slam_movable.odometry"):
         for i in range(3):
-            frame = render(scene, cfg.sensor, _start() @ exp_se3(STEP * i), seed=i, stamp=0.1 * i, index=i)
+            frame = render(scene, cfg.sensor, _start() @ exp_so3_r3(STEP * i), seed=i, stamp=0.1 * i, index=i)
             feats = ex(odo.deskew(frame))
             assert feats.organised
             res = odo.register(feats)
@@ -140,18 +140,18 @@ def test_organised_scans_stay_on_the_features(cfg, scene):
     pose = _start()
     for i in range(3):
         odo.register(ex(odo.deskew(render(scene, cfg.sensor, pose, seed=i, stamp=0.1 * i, index=i))))
-        pose = pose @ exp_se3(STEP)
+        pose = pose @ exp_so3_r3(STEP)
     assert odo.mode == "features" and odo.switch is None and odo.rescued == []
 
 
 def test_adaptive_threshold_follows_the_model_deviation():
     th = AdaptiveThreshold(initial_m=2.0, min_motion_m=0.1, max_range_m=100.0)
     assert th.sigma == 2.0
-    small = exp_se3(np.array([0.0, 0.0, 0.0, 0.05, 0.0, 0.0]))
+    small = exp_so3_r3(np.array([0.0, 0.0, 0.0, 0.05, 0.0, 0.0]))
     th.update(small)  # below min_motion: not sampled
     assert th.sigma == 2.0
     for d in (0.3, 0.4):
-        th.update(exp_se3(np.array([0.0, 0.0, 0.0, d, 0.0, 0.0])))
+        th.update(exp_so3_r3(np.array([0.0, 0.0, 0.0, d, 0.0, 0.0])))
     assert th.sigma == pytest.approx(np.sqrt((0.3 ** 2 + 0.4 ** 2) / 2))
-    th.update(exp_se3(np.array([0.0, 0.0, 0.001, 0.0, 0.0, 0.0])))  # 1 mrad = 0.1 m at 100 m
+    th.update(exp_so3_r3(np.array([0.0, 0.0, 0.001, 0.0, 0.0, 0.0])))  # 1 mrad = 0.1 m at 100 m
     assert th.samples == 2  # 2 * 100 * sin(0.0005) = 0.1: not above min_motion

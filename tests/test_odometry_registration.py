@@ -9,7 +9,7 @@ from scenes.synthetic import Box, Scene, parking_lot, render
 from slam_movable.config import default_config
 from slam_movable.features.extractor import FeatureExtractor
 from slam_movable.odometry.keyframes import KeyframeSelector
-from slam_movable.odometry.odometry import Odometry, adjoint, exp_se3, log_se3
+from slam_movable.odometry.odometry import Odometry, adjoint, exp_so3_r3, log_so3_r3
 from slam_movable.types import FeatureSet, OdometryResult, invert, make_pose
 
 
@@ -22,7 +22,7 @@ def _drive(cfg, scene, velocity, frames, start):
     """Render ``frames`` sweeps of a sensor moving with a constant body twist per sweep (distorted),
     run deskew -> extract -> register, and return the per-frame (estimate, truth) deltas and results."""
     ex, odo = FeatureExtractor(cfg), Odometry(cfg)
-    step = exp_se3(np.asarray(velocity, dtype=float))
+    step = exp_so3_r3(np.asarray(velocity, dtype=float))
     pose = start.copy()
     out = []
     for i in range(frames):
@@ -38,7 +38,7 @@ def test_known_motion_is_recovered_per_frame(cfg):
     out, odo = _drive(cfg, parking_lot(seed=1), velocity, 6, make_pose(t=[-15, 0, 1.73]))
     assert np.allclose(out[0][0].delta, np.eye(4))
     for res, truth in out[1:]:
-        err = log_se3(invert(truth) @ res.delta)
+        err = log_so3_r3(invert(truth) @ res.delta)
         assert np.linalg.norm(err[3:]) < 0.02, err
         assert np.degrees(np.linalg.norm(err[:3])) < 0.1, err
         assert res.converged
@@ -47,7 +47,7 @@ def test_known_motion_is_recovered_per_frame(cfg):
         cov = res.covariance
         assert cov.shape == (6, 6) and np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0)
         assert np.all(np.sqrt(np.diag(cov))[3:] < 0.1)
-    truth_total = np.linalg.matrix_power(exp_se3(velocity), 5)
+    truth_total = np.linalg.matrix_power(exp_so3_r3(velocity), 5)
     assert np.linalg.norm((invert(truth_total) @ odo.pose)[:3, 3]) < 0.05
 
 
@@ -57,7 +57,7 @@ def test_deskew_undoes_the_sweep_motion(cfg):
     pose = make_pose(t=[0, 0, 1.73])
     moving = render(scene, cfg.sensor, pose, velocity=velocity, noise_m=0.0)
     odo = Odometry(cfg)
-    odo.frames, odo.velocity = 2, exp_se3(velocity)  # as after two registered frames
+    odo.frames, odo.velocity = 2, exp_so3_r3(velocity)  # as after two registered frames
     fixed = odo.deskew(moving)
     # the deskewed points are the world points seen from the sweep-start pose
     s = moving.times.astype(float) / cfg.sensor.period_s
@@ -82,7 +82,7 @@ def test_one_long_wall_reports_the_direction_along_it(cfg):
         weak = np.abs(res.degenerate_directions)
         assert weak[:, 3].max() > 0.9  # tx: along the wall
         # the other directions stay measured: y (to the wall) and z (ground)
-        err = log_se3(invert(truth) @ res.delta)
+        err = log_so3_r3(invert(truth) @ res.delta)
         assert abs(err[4]) < 0.02 and abs(err[5]) < 0.02
         # the covariance says so: x is far less certain than y
         sd = np.sqrt(np.diag(res.covariance))
@@ -108,7 +108,7 @@ def test_keyframes_compose_deltas_and_covariances(cfg):
 
     sel = KeyframeSelector(cfg)
     kcfg = cfg.odometry.keyframes
-    step = exp_se3(np.array([0.0, 0.0, 0.01, 0.3, 0.02, 0.0]))
+    step = exp_so3_r3(np.array([0.0, 0.0, 0.01, 0.3, 0.02, 0.0]))
     cov = np.diag([1e-4, 2e-4, 3e-4, 1e-3, 2e-3, 3e-3])
     first = sel.update(OdometryResult(np.eye(4), cov))
     assert first is not None and np.allclose(first.delta, np.eye(4))
@@ -132,7 +132,7 @@ def test_keyframes_compose_deltas_and_covariances(cfg):
     # a turn alone also makes a keyframe
     sel.reset()
     sel.update(OdometryResult(np.eye(4), cov))
-    turn = exp_se3(np.array([0.0, 0.0, kcfg.min_rotation_rad + 0.01, 0.0, 0.0, 0.0]))
+    turn = exp_so3_r3(np.array([0.0, 0.0, kcfg.min_rotation_rad + 0.01, 0.0, 0.0, 0.0]))
     assert sel.update(OdometryResult(turn, cov)) is not None
 
 
@@ -141,8 +141,8 @@ def test_sudden_turn_is_found_by_the_yaw_search(cfg, search):
     # constant velocity predicts straight on; the vehicle turned 20 deg between two sweeps
     cfg = cfg.replace("odometry", yaw_search={"enabled": search})
     ex, odo = FeatureExtractor(cfg), Odometry(cfg)
-    straight = exp_se3(np.array([0, 0, 0, 0.3, 0, 0]))
-    steps = [straight] * 3 + [exp_se3(np.array([0, 0, np.radians(20), 0.3, 0, 0]))]
+    straight = exp_so3_r3(np.array([0, 0, 0, 0.3, 0, 0]))
+    steps = [straight] * 3 + [exp_so3_r3(np.array([0, 0, np.radians(20), 0.3, 0, 0]))]
     pose = make_pose(t=[-15, 0, 1.73])
     scene = parking_lot(seed=1)
     res = None
@@ -150,7 +150,7 @@ def test_sudden_turn_is_found_by_the_yaw_search(cfg, search):
         res = odo.register(ex(render(scene, cfg.sensor, pose, seed=i, stamp=0.1 * i, index=i)))
         if i < len(steps):
             pose = pose @ steps[i]
-    err = log_se3(invert(steps[-1]) @ res.delta)
+    err = log_so3_r3(invert(steps[-1]) @ res.delta)
     if search:
         assert np.degrees(np.linalg.norm(err[:3])) < 0.1 and np.linalg.norm(err[3:]) < 0.02, err
     else:  # without it the registration does not reach the turn

@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 from slam_movable.config import default_config  # noqa: E402
 from slam_movable.features.extractor import FeatureExtractor  # noqa: E402
 from slam_movable.jsonio import write_json  # noqa: E402
-from slam_movable.odometry.odometry import Odometry, exp_se3, log_se3  # noqa: E402
+from slam_movable.odometry.odometry import Odometry, exp_so3_r3, log_so3_r3  # noqa: E402
 from slam_movable.types import Frame, invert  # noqa: E402
 
 
@@ -42,7 +42,7 @@ def thin(xyz: np.ndarray, voxel: float, offset: float, rng: np.random.Generator)
 
 
 def errors(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
-    e = log_se3(invert(T_true) @ T_est)
+    e = log_so3_r3(invert(T_true) @ T_est)
     return float(np.linalg.norm(e[3:])), float(np.degrees(np.linalg.norm(e[:3])))
 
 
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
 
     cfg = default_config()
     fwd, left, yaw = args.move
-    T = exp_se3(np.array([0.0, 0.0, np.radians(yaw), fwd, left, 0.0]))  # T_first_second
+    T = exp_so3_r3(np.array([0.0, 0.0, np.radians(yaw), fwd, left, 0.0]))  # T_first_second
     rows = []
     for path in args.scans:
         rng = np.random.default_rng(0)

@@ -22,7 +22,7 @@ from slam_movable.localization.relocalize import crop_range
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore
 from slam_movable.registration.icp import register
-from slam_movable.types import invert, make_pose
+from slam_movable.types import invert, make_pose, rotation_angle
 
 VARIANTS = [("small_gicp", "gicp"), ("small_gicp", "icp"), ("small_gicp", "plane_icp"),
             ("open3d", "gicp"), ("open3d", "icp"), ("open3d", "plane_icp")]
@@ -94,7 +94,7 @@ def main() -> None:
             e = invert(gt) @ r.T
             errs.append(float(np.linalg.norm(e[:3, 3])))
             errs_xy.append(float(np.linalg.norm(r.T[:2, 3] - gt[:2, 3])))
-            rots.append(float(np.degrees(np.arccos(np.clip((np.trace(e[:3, :3]) - 1) / 2, -1, 1)))))
+            rots.append(float(np.degrees(rotation_angle(e))))
             ms.append(r.time_ms)
             fits.append(r.fitness)
         name = f"{backend}/{method}"

@@ -11,14 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from slam_movable.types import invert
+from slam_movable.types import invert, rotation_angle
 
 KITTI_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
-
-
-def _rotation_angle(T: np.ndarray) -> float:
-    c = (np.trace(T[:3, :3]) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
 def path_distances(gt: np.ndarray) -> np.ndarray:
@@ -49,7 +44,7 @@ def kitti_errors(est: np.ndarray, gt: np.ndarray, lengths: list[float]) -> tuple
             j = last[i]
             e = invert(invert(gt[i]) @ gt[j]) @ (invert(est[i]) @ est[j])
             t_err.append(np.linalg.norm(e[:3, 3]) / length)
-            r_err.append(_rotation_angle(e) / length)
+            r_err.append(rotation_angle(e) / length)
     if not t_err:
         return float("nan"), float("nan")
     return 100.0 * float(np.mean(t_err)), float(np.degrees(np.mean(r_err)))

@@ -33,6 +33,7 @@ import numpy as np
 import small_gicp
 
 from slam_movable.odometry.config import CloudConfig
+from slam_movable.types import rotation_angle
 
 
 @dataclass
@@ -57,8 +58,7 @@ class AdaptiveThreshold:
 
     def update(self, deviation: np.ndarray) -> None:
         """``deviation`` = prediction^-1 @ result (4, 4)."""
-        c = (np.trace(deviation[:3, :3]) - 1.0) / 2.0
-        theta = float(np.arccos(np.clip(c, -1.0, 1.0)))
+        theta = rotation_angle(deviation)
         err = float(np.linalg.norm(deviation[:3, 3])) + 2.0 * self.max_range * np.sin(theta / 2.0)
         if err > self.min_motion and np.isfinite(err):
             self.sse += err * err

@@ -35,15 +35,29 @@ from slam_movable.features.extractor import voxel_centroids
 from slam_movable.features.range_image import columns_from_azimuth
 from slam_movable.odometry.cloud import CloudOdometry
 from slam_movable.odometry.config import OdometryConfig
-from slam_movable.types import FeatureSet, Frame, OdometryResult, finite_rows, invert, transform_points
+from slam_movable.types import (
+    FeatureSet,
+    Frame,
+    OdometryResult,
+    finite_rows,
+    invert,
+    rotation_angle,
+    transform_points,
+)
+from slam_movable.types import adjoint as adjoint  # re-exported: odometry.keyframes imports it from here
 
 log = logging.getLogger("slam_movable.odometry")
 
 
 # ------------------------------------------------------------------------------------ SE(3) helpers
-def exp_se3(xi: np.ndarray) -> np.ndarray:
-    """(4, 4) of the tangent vector (rx, ry, rz, tx, ty, tz) (rotation vector, translation; the
-    first-order retraction of gtsam's Pose3)."""
+# The odometry's increments live on SO(3) x R^3, not SE(3): a tangent vector (rx, ry, rz, tx, ty, tz)
+# is the rotation vector and the translation as they are. This is not SE(3)'s exponential
+# (``gtsam.Pose3.Expmap``, whose translation is V(w) t); the two agree to first order, so the Gauss-Newton
+# steps and the covariance keep gtsam's tangent order and meaning, but the odometry's results depend on
+# this chart (the constant-velocity prediction, the deskew, the yaw search): it is kept on purpose.
+def exp_so3_r3(xi: np.ndarray) -> np.ndarray:
+    """(4, 4) of the tangent vector (rx, ry, rz, tx, ty, tz) of SO(3) x R^3: the rotation of the
+    rotation vector, the translation as is (not SE(3)'s exponential; see above)."""
     T = np.eye(4)
     T[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
     T[:3, 3] = xi[3:]
@@ -64,27 +78,9 @@ def rigid(T: np.ndarray) -> np.ndarray:
     return out
 
 
-def log_se3(T: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`exp_se3`: (rx, ry, rz, tx, ty, tz)."""
+def log_so3_r3(T: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`exp_so3_r3`: (rotation vector, translation) = (rx, ry, rz, tx, ty, tz)."""
     return np.concatenate([Rotation.from_matrix(T[:3, :3]).as_rotvec(), T[:3, 3]])
-
-
-def adjoint(T: np.ndarray) -> np.ndarray:
-    """6x6 adjoint of ``T`` in gtsam's (rotation, translation) tangent order:
-    ``T Exp(xi) = Exp(Ad_T xi) T``."""
-    R, t = T[:3, :3], T[:3, 3]
-    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-    A = np.zeros((6, 6))
-    A[:3, :3] = R
-    A[3:, 3:] = R
-    A[3:, :3] = tx @ R
-    return A
-
-
-def rotation_angle(T: np.ndarray) -> float:
-    """Rotation angle of ``T`` in radians."""
-    c = (np.trace(T[:3, :3]) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
 # ------------------------------------------------------------------------------------ targets
@@ -151,7 +147,7 @@ class Odometry:
             # features once the motion is known (see _undistort_first_frames)
             self._learn_time_of_column(frame)
             return frame
-        xi = log_se3(self.velocity)
+        xi = log_so3_r3(self.velocity)
         if not np.all(np.isfinite(xi)):
             return frame
         s = frame.times.astype(np.float32) * np.float32(1.0 / self._last_dt)  # fraction of one step
@@ -210,7 +206,7 @@ class Odometry:
     def _undistort_first_frames(self) -> None:
         """After the second scan the motion is known: deskew the two scans already in the local map,
         so that they agree with the deskewed scans that follow."""
-        xi = log_se3(self.velocity)
+        xi = log_so3_r3(self.velocity)
         poses = [np.eye(4), self.pose]
         frames = list(self._map_frames)
         self._map_frames.clear()
@@ -222,7 +218,7 @@ class Odometry:
         if self._prev is not None:
             prev = self._prev
             self._prev = _Target(self._undistort(prev.edges, xi), self._undistort(prev.surfaces, xi))
-        self._mid_prev = self.pose @ exp_se3(0.5 * xi)
+        self._mid_prev = self.pose @ exp_so3_r3(0.5 * xi)
         self._rebuild_map()
 
     # -------------------------------------------------------------------------------- register
@@ -281,7 +277,7 @@ class Odometry:
 
     # -------------------------------------------------------------------------------- shared steps
     def _first_frame(self, features: FeatureSet, stamp: float) -> OdometryResult:
-        self._mid_prev = exp_se3(0.5 * self._deskew_xi)
+        self._mid_prev = exp_so3_r3(0.5 * self._deskew_xi)
         self._deskew_xi = np.zeros(6)
         self.frames = 1
         self._last_stamp = stamp
@@ -291,7 +287,9 @@ class Odometry:
     def _prediction(self, dt: float) -> np.ndarray:
         """Constant velocity, scaled to this frame's time step."""
         scale = dt / self._last_dt if self._last_dt > 0 else 1.0
-        return exp_se3(log_se3(self.velocity) * scale) if abs(scale - 1.0) > 1e-6 else self.velocity.copy()
+        if abs(scale - 1.0) <= 1e-6:
+            return self.velocity.copy()
+        return exp_so3_r3(log_so3_r3(self.velocity) * scale)
 
     def _sane(self, pred: np.ndarray, T: np.ndarray) -> bool:
         """``T`` (T_world_sensor) within ``max_jump_m`` / ``max_jump_rad`` of the prediction."""
@@ -312,7 +310,7 @@ class Odometry:
         # e/2 (its mean sweep time), so the pose at the stamp comes out e/2 off; feeding that pose's
         # delta back as the next velocity makes an oscillation that does not decay. The pose at mid
         # sweep, stamp pose * Exp(xi_used / 2), cancels the shift (KISS-ICP deskews to mid sweep).
-        mid = self.pose @ exp_se3(0.5 * self._deskew_xi)
+        mid = self.pose @ exp_so3_r3(0.5 * self._deskew_xi)
         self.velocity = rigid(invert(self._mid_prev) @ mid)
         self._mid_prev = mid
         self._deskew_xi = np.zeros(6)
@@ -412,7 +410,7 @@ class Odometry:
         if not self.cfg.deskew or self._time_of_column is None or self.frames < 2 or sol.rows < 6:
             return edges, surfs, sol
         for _ in range(rd.iterations):
-            xi = log_se3(invert(self.pose) @ sol.T)
+            xi = log_so3_r3(invert(self.pose) @ sol.T)
             corr = xi - self._deskew_xi
             small_turn = np.degrees(np.linalg.norm(corr[:3])) < rd.rotation_deg
             if small_turn and np.linalg.norm(corr[3:]) < rd.translation_m:
@@ -446,7 +444,7 @@ class Odometry:
         scores = np.empty(len(offsets))
         cands = []
         for k, yaw in enumerate(offsets):
-            T = T0 @ exp_se3(np.array([0.0, 0.0, yaw, 0.0, 0.0, 0.0]))
+            T = T0 @ exp_so3_r3(np.array([0.0, 0.0, yaw, 0.0, 0.0, 0.0]))
             q = p @ T[:3, :3].T + T[:3, 3]
             d, _ = tree.query(q, k=1, distance_upper_bound=trunc, workers=self.workers)
             scores[k] = np.mean(np.minimum(d, trunc) ** 2)
@@ -494,7 +492,7 @@ class Odometry:
             good = lam > rc.degeneracy_threshold
             degenerate = V[:, ~good].T
             dx = -(V[:, good] @ ((V[:, good].T @ g) / lam[good]))
-            T = rigid(T @ exp_se3(dx))
+            T = rigid(T @ exp_so3_r3(dx))
             rot_deg, trans_m = np.degrees(np.linalg.norm(dx[:3])), np.linalg.norm(dx[3:])
             small_step = rot_deg < 10 * rc.stop_rotation_deg and trans_m < 10 * rc.stop_translation_m
             if k2 <= rc.kernel_m ** 2 and rot_deg < rc.stop_rotation_deg and trans_m < rc.stop_translation_m:
