@@ -33,7 +33,12 @@ if TYPE_CHECKING:
 
 
 def voxel_centroids(xyz: np.ndarray, leaf_m: float) -> np.ndarray:
-    """Centroid of the points (N, 3) in each ``leaf_m`` voxel (PCL VoxelGrid), float32 (M, 3)."""
+    """Centroid of the points (N, 3) in each ``leaf_m`` voxel (PCL VoxelGrid), float32 (M, 3).
+
+    The same centroids as :func:`slam_movable.registration.icp.voxel_downsample` (small_gicp), but not
+    the same result: float32, in voxel-index order, and no limit on the coordinates (small_gicp packs
+    21 bits per axis). The feature odometry's local map and its k-d trees depend on this order and
+    type, so it keeps this grid; registration targets keep small_gicp's."""
     if len(xyz) == 0:
         return np.zeros((0, 3), dtype=np.float32)
     key = np.floor(xyz / leaf_m).astype(np.int64)

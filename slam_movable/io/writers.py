@@ -235,12 +235,42 @@ def write_pcd(path: Path | str, points: np.ndarray, fields: dict[str, np.ndarray
 
 
 def read_pcd(path: Path | str) -> dict[str, np.ndarray]:
-    """The fields of a PCD file (``DATA ascii`` or ``binary``; ``binary_compressed`` through Open3D)."""
+    """The fields of a PCD file by name, in the file's order, each with its own type.
+
+    ``DATA binary`` is read with numpy: a structured view of the bytes gives every field, PCL's ``_``
+    padding and multi-value (``COUNT > 1``) fields included. ``ascii`` and ``binary_compressed`` are read
+    by Open3D's tensor reader (``open3d.t.io.read_point_cloud``, which keeps every named field with its
+    type); an ascii file that reader cannot give back field by field (``COUNT > 1``, a repeated name,
+    packed ``rgb``/``rgba``) is parsed with numpy instead. A missing, truncated or unreadable body is a
+    DataError naming the file."""
     path = Path(path)
     try:
         raw = path.read_bytes()
     except OSError as exc:
         raise DataError(f"{path}: cannot read PCD file ({exc.strerror or exc})") from None
+    names, dt, n, data, pos = _pcd_header(raw, path)
+    if data == "binary":
+        dtype = np.dtype(dt)
+        need = n * dtype.itemsize
+        if len(raw) - pos < need:
+            raise DataError(f"{path}: PCD file truncated ({len(raw) - pos} of {need} bytes of points)")
+        rec = np.frombuffer(raw, dtype=dtype, count=n, offset=pos)
+        return {name: rec[name].copy() for name in rec.dtype.names}
+    if data not in ("ascii", "binary_compressed"):
+        raise DataError(f"{path}: unknown PCD DATA '{data}'")
+    if data == "ascii":
+        width = sum(shape[0] if shape else 1 for _, _, shape in dt)
+        tokens = raw[pos:].split()
+        if len(tokens) < n * width:
+            raise DataError(f"{path}: PCD file truncated ({len(tokens) // max(width, 1)} of {n} points)")
+        if not _open3d_reads(names, dt):
+            return _pcd_ascii_table(tokens, dt, n, width)
+    return _pcd_open3d(path, names, dt, n)
+
+
+def _pcd_header(raw: bytes, path: Path) -> tuple[list[str], list[tuple[str, str, tuple[int, ...]]], int, str,
+                                                 int]:
+    """(field names, numpy (name, type, shape) per field, points, DATA kind, offset of the body)."""
     header: dict[str, list[str]] = {}
     pos = 0
     while pos < len(raw):
@@ -261,40 +291,57 @@ def read_pcd(path: Path | str) -> dict[str, np.ndarray]:
     types = header.get("TYPE", ["F"] * len(names))
     counts = [int(c) for c in header.get("COUNT", ["1"] * len(names))]
     n = int(header.get("POINTS", [str(int(header["WIDTH"][0]) * int(header.get("HEIGHT", ["1"])[0]))])[0])
-    dt = []
+    dt: list[tuple[str, str, tuple[int, ...]]] = []
     for name, s, t, c in zip(names, sizes, types, counts, strict=True):
         if (t, s) not in _PCD_TYPES:
             raise DataError(f"{path}: unsupported PCD field '{name}' type {t}{s}")
         field_name = name if name != "_" else f"_pad{len(dt)}"
         dt.append((field_name, "<" + _PCD_TYPES[(t, s)], (c,) if c > 1 else ()))
-    dtype = np.dtype(dt)
-    data = header["DATA"][0].lower()
-    if data == "ascii":
-        text = raw[pos:].decode("ascii", errors="replace").split()
-        width = sum(counts)
-        table = np.array(text[: n * width], dtype=np.float64).reshape(n, width)
-        out, col = {}, 0
-        for (name, t, shape) in dt:
-            c = shape[0] if shape else 1
-            out[name] = table[:, col] if c == 1 else table[:, col:col + c]
-            out[name] = out[name].astype(t)
-            col += c
-        return out
-    if data == "binary":
-        need = n * dtype.itemsize
-        if len(raw) - pos < need:
-            raise DataError(f"{path}: PCD file truncated ({len(raw) - pos} of {need} bytes of points)")
-        rec = np.frombuffer(raw, dtype=dtype, count=n, offset=pos)
-        return {name: rec[name].copy() for name in rec.dtype.names}
-    if data == "binary_compressed":
-        import open3d as o3d
+    return names, dt, n, header["DATA"][0].lower(), pos
 
-        cloud = o3d.t.io.read_point_cloud(str(path))
-        out = {}
-        pos_arr = cloud.point.positions.numpy()
-        out["x"], out["y"], out["z"] = pos_arr[:, 0], pos_arr[:, 1], pos_arr[:, 2]
-        for key in ("intensity", "reflectivity"):
-            if key in cloud.point:
-                out[key] = cloud.point[key].numpy().reshape(-1)
-        return out
-    raise DataError(f"{path}: unknown PCD DATA '{data}'")
+
+def _open3d_reads(names: list[str], dt: list[tuple[str, str, tuple[int, ...]]]) -> bool:
+    """Whether Open3D's reader gives back every field: one value each, unique names, no packed colour
+    (Open3D turns ``rgb``/``rgba`` into colours), and x, y, z (without them it reads nothing)."""
+    return (all(not shape for _, _, shape in dt) and len(set(names)) == len(names)
+            and not {"rgb", "rgba"} & set(names) and {"x", "y", "z"} <= set(names))
+
+
+def _pcd_ascii_table(tokens: list[bytes], dt: list[tuple[str, str, tuple[int, ...]]], n: int, width: int
+                     ) -> dict[str, np.ndarray]:
+    """The fields of an ascii PCD body that Open3D cannot give back field by field."""
+    table = np.array(tokens[: n * width], dtype=np.float64).reshape(n, width)
+    out, col = {}, 0
+    for name, t, shape in dt:
+        c = shape[0] if shape else 1
+        out[name] = (table[:, col] if c == 1 else table[:, col:col + c]).astype(t)
+        col += c
+    return out
+
+
+def _pcd_open3d(path: Path, names: list[str], dt: list[tuple[str, str, tuple[int, ...]]], n: int
+                ) -> dict[str, np.ndarray]:
+    """An ascii / binary_compressed PCD through ``open3d.t.io.read_point_cloud``, field by field in the
+    file's order: x, y, z from its positions, normal_x/y/z from its normals, any other field as read (a
+    compressed file's packed colour, which Open3D turns into colours, is not given back)."""
+    import open3d as o3d
+
+    if not {"x", "y", "z"} <= set(names):
+        missing = next(a for a in ("x", "y", "z") if a not in names)
+        raise DataError(f"{path}: no '{missing}' field (fields: {', '.join(names)})")
+    cloud = o3d.t.io.read_point_cloud(str(path))
+    if "positions" not in cloud.point or len(cloud.point.positions) != n:
+        raise DataError(f"{path}: Open3D could not read the PCD body ({n} points in the header)")
+    columns = {"positions": ("x", "y", "z"), "normals": ("normal_x", "normal_y", "normal_z")}
+    remapped = {}
+    for key, axes in columns.items():
+        if key in cloud.point:
+            block = cloud.point[key].numpy()
+            remapped.update({a: block[:, i].copy() for i, a in enumerate(axes)})
+    out = {}
+    for (name, t, _), original in zip(dt, names, strict=True):
+        if name in remapped:
+            out[name] = remapped[name].astype(t, copy=False)
+        elif original in cloud.point:
+            out[name] = cloud.point[original].numpy().reshape(-1).astype(t, copy=False)
+    return out

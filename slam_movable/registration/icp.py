@@ -37,7 +37,10 @@ class RegistrationResult:
 
 def voxel_downsample(xyz: np.ndarray, voxel_m: float) -> np.ndarray:
     """Centroid per ``voxel_m`` cube (small_gicp, single thread: deterministic); (M, 3) float64 with
-    non-finite points dropped. ``voxel_m <= 0`` keeps every finite point."""
+    non-finite points dropped. ``voxel_m <= 0`` keeps every finite point.
+
+    The feature odometry uses :func:`slam_movable.features.extractor.voxel_centroids` instead: the same
+    centroids, in another order and type (see there), which its results depend on."""
     xyz = np.asarray(xyz, dtype=np.float64)[:, :3]
     xyz = xyz[finite_rows(xyz)]
     if voxel_m <= 0 or len(xyz) == 0:
