@@ -138,3 +138,42 @@ def test_label_round_trip(tmp_path: Path) -> None:
     path.write_bytes(b"\0" * 6)
     with pytest.raises(DataError, match=r"000000\.label: label file has 6 bytes, not a multiple of 4"):
         read_label(path)
+
+
+def test_pcd_compressed_keeps_every_field(tmp_path: Path) -> None:
+    import open3d as o3d
+
+    pts, extra = _cloud()
+    cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts[:, :3]))
+    cloud.point["intensity"] = o3d.core.Tensor(pts[:, 3:4])
+    cloud.point["ring"] = o3d.core.Tensor(extra["ring"][:, None])
+    cloud.point["time"] = o3d.core.Tensor(extra["time"].astype(np.float32)[:, None])
+    path = tmp_path / "c.pcd"
+    o3d.t.io.write_point_cloud(str(path), cloud, write_ascii=False, compressed=True)
+    assert b"DATA binary_compressed" in path.read_bytes()[:400]
+    fields = read_pcd(path)
+    assert set(fields) == {"x", "y", "z", "intensity", "ring", "time"}
+    np.testing.assert_array_equal(np.column_stack([fields[k] for k in "xyz"]), pts[:, :3])
+    np.testing.assert_array_equal(fields["ring"], extra["ring"])
+    assert fields["ring"].dtype == np.uint16
+    np.testing.assert_array_equal(fields["time"], extra["time"].astype(np.float32))
+    _, times, rings = read_scan_file(path)
+    np.testing.assert_array_equal(rings, extra["ring"])
+    assert times is not None and len(times) == len(pts)
+
+
+def test_pcd_ascii_bad_and_multi_value_fields(tmp_path: Path) -> None:
+    head = ("VERSION 0.7\nFIELDS x y z {extra}\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 {count}\nWIDTH 3\n"
+            "HEIGHT 1\nPOINTS 3\nDATA ascii\n")
+    path = tmp_path / "a.pcd"
+    path.write_text(head.format(extra="intensity", count=1) + "1 2 3 4\n5 6 7 8\n")
+    with pytest.raises(DataError, match=r"a\.pcd: PCD file truncated \(2 of 3 points\)"):
+        read_pcd(path)
+    path.write_text(head.format(extra="v", count=2) + "1 2 3 4 5\n6 7 8 9 10\n11 12 13 14 15\n")
+    fields = read_pcd(path)  # COUNT 2: Open3D would keep the first value only
+    np.testing.assert_array_equal(fields["v"], [[4, 5], [9, 10], [14, 15]])
+    np.testing.assert_array_equal(fields["z"], [3, 8, 13])
+    path.write_text(head.replace("x y z", "x y q").format(extra="intensity", count=1)
+                    + "1 2 3 4\n5 6 7 8\n9 1 2 3\n")
+    with pytest.raises(DataError, match=r"no 'z' field \(fields: x, y, q, intensity\)"):
+        read_scan_file(path)
