@@ -11,7 +11,7 @@ import typer
 
 from slam_movable.cli.app import app
 from slam_movable.config import load_config
-from slam_movable.errors import SlamMovableError
+from slam_movable.errors import ConfigError, SlamMovableError
 
 experiment = typer.Typer(help="The paper's experiments, one command each.", no_args_is_help=True)
 app.add_typer(experiment, name="experiment")
@@ -89,7 +89,10 @@ def map_extension_cmd(
         cfg = load_config(config)
         chosen = parse_list(filters, list(EXTENSION_METHODS), "filter")
         with make_executor(workers, ray_address, cfg) as executor:
-            table = map_extension(data, out, cfg, parse_list(sequences), frames=frames, filters=chosen,
+            days = parse_list(sequences)
+            if not days:
+                raise ConfigError("--sequences: name the days to extend the map with (e.g. 01,03,07)")
+            table = map_extension(data, out, cfg, days, frames=frames, filters=chosen,
                                   command=_command(), progress=not quiet, executor=executor)
     except SlamMovableError as exc:
         typer.echo(f"error: {exc}", err=True)

@@ -26,6 +26,7 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -206,9 +207,9 @@ def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
     tasks: list[Task] = []
     for map_seq, seq, method in jobs:
         run_dir = out / "runs" / f"map{map_seq}" / f"seq{seq}" / method.key
-        m = _cached(run_dir / "metrics.json", frames)
-        if m is not None:
-            results[(map_seq, seq, method.key)] = m
+        cached = _cached(run_dir / "metrics.json", frames)
+        if cached is not None:
+            results[(map_seq, seq, method.key)] = cached
         elif not report_only:
             tasks += _run_tasks(tasks, data, out, cfg, map_seq, seq, method, run_dir, frames, map_frames)
     runs = [t for t in tasks if t.key.startswith("run ")]
@@ -221,11 +222,11 @@ def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
             return
         map_seq, seq, key = task.key.split()[1:]
         bar.update(1)
-        if o.ok:
-            m = o.value
-            results[(map_seq, seq, key)] = m
-            bar.write(f"map {map_seq} seq {seq} {key:9s}: 1st_r {m['first_reloc']}, "
-                      f"#_r {m['n_reloc']}, MAE {_fmt(m['mae_online'])} m, {m['fps']:.1f} fps")
+        if o.error is None:  # o.ok
+            res = o.value
+            results[(map_seq, seq, key)] = res
+            bar.write(f"map {map_seq} seq {seq} {key:9s}: 1st_r {res['first_reloc']}, "
+                      f"#_r {res['n_reloc']}, MAE {_fmt(res['mae_online'])} m, {res['fps']:.1f} fps")
         else:
             errors[(map_seq, seq, key)] = o.error
             bar.write(f"map {map_seq} seq {seq} {key:9s}: FAILED: {o.error}")
@@ -283,9 +284,9 @@ def _integrity_row(m: dict) -> dict:
 def build_table(pairs: list[tuple[str, str]], methods: list[str], results: dict) -> dict:
     """Rows (one per GT-Map and sequence, each method's 1st_r, #_r, MAE, and the improvements) plus a
     mean row per map: mean MAE per method, and the mean of the per-sequence improvements."""
-    rows = []
+    rows: list[dict[str, Any]] = []
     for map_seq, seq in pairs:
-        r = {"map": map_seq, "sequence": seq}
+        r: dict[str, Any] = {"map": map_seq, "sequence": seq}
         for k in methods:
             r[k] = _row(results.get((map_seq, seq, k)))
         filt = r.get("filtered", {}).get("mae")
@@ -295,7 +296,7 @@ def build_table(pairs: list[tuple[str, str]], methods: list[str], results: dict)
     means = []
     for map_seq in dict.fromkeys(m for m, _ in pairs):
         mine = [r for r in rows if r["map"] == map_seq]
-        mean = {"map": map_seq, "sequences": [r["sequence"] for r in mine]}
+        mean: dict[str, Any] = {"map": map_seq, "sequences": [r["sequence"] for r in mine]}
         for k in methods:
             v = [r[k]["mae"] for r in mine if r[k].get("mae") is not None]
             mean[k] = {"mae": float(np.mean(v)) if v else None}

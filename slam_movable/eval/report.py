@@ -80,8 +80,8 @@ def targets(t: dict, ext: dict | None) -> list[str]:
     miss = [f"{r['map']}/{r['sequence']}" for r in done if r not in beats]
     out = [f"- Filtered beats Full: **{len(beats)} / {len(done)}** pairs with both runs (target 11 / 11)"
            + (f"; not on {', '.join(miss)}" if miss else "")]
-    after = [(r, (r.get("filtered") or {}).get("mae_after_first_reloc")) for r in rows]
-    after = [(r, v) for r, v in after if v is not None]
+    maes = [(r, (r.get("filtered") or {}).get("mae_after_first_reloc")) for r in rows]
+    after = [(r, v) for r, v in maes if v is not None]
     bad = [f"{r['map']}/{r['sequence']} ({v:.3f} m)" for r, v in after if v > TARGET_MAE_AFTER_M]
     out.append(f"- Filtered MAE after the initial pose <= {TARGET_MAE_AFTER_M:.2f} m: "
                f"**{len(after) - len(bad)} / {len(after)}** pairs"

@@ -33,7 +33,7 @@ class RangeImage:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.range.shape  # type: ignore[return-value]
+        return self.range.shape
 
 
 def rows_from_elevation(xyz: np.ndarray, elevations_deg: np.ndarray) -> np.ndarray:

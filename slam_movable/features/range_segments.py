@@ -64,8 +64,8 @@ def segment(range_img: np.ndarray, candidates: np.ndarray, elevations_deg: np.nd
     graph = coo_matrix((np.ones(len(src), dtype=np.int8), (src, dst)), shape=(n, n))
     # weak components of the one-way pair graph = components of the undirected one, without the
     # transpose that directed=False builds
-    _, comp = connected_components(graph.tocsr(), directed=True, connection="weak")
-    comp = comp.astype(np.int32).reshape(rows_n, cols_n)
+    _, flat = connected_components(graph.tocsr(), directed=True, connection="weak")
+    comp = flat.astype(np.int32).reshape(rows_n, cols_n)
 
     labels = np.where(candidates, comp, -1)
     lab = labels[candidates]

@@ -52,7 +52,8 @@ def graph_info(store: MapStore) -> dict:
             targets[c] = targets.get(c, 0) + 1
         dgps_err = None
         if kfs and all(k.dgps is not None for k in kfs):
-            dgps_err = float(np.mean([np.linalg.norm(k.pose[:3, 3] - k.dgps[:3, 3]) for k in kfs]))
+            dgps_err = float(np.mean([np.linalg.norm(k.pose[:3, 3] - k.dgps[:3, 3]) for k in kfs
+                                       if k.dgps is not None]))
         sessions.append({
             "name": s.name, "letter": s.letter, "keyframes": len(kfs), "pose_source": s.pose_source,
             "source": s.source, "factors": by_type,
@@ -112,6 +113,8 @@ def write_g2o(store: MapStore, cfg: Config, path: Path) -> int:
         model = f.noiseModel()
         if isinstance(model, gtsam.noiseModel.Robust):
             model = model.noise()
+        if not isinstance(model, gtsam.noiseModel.Gaussian):
+            raise TypeError(f"factor {j}: a {type(model).__name__} noise model has no covariance")
         cov = np.asarray(model.covariance())
         noise = gtsam.noiseModel.Gaussian.Covariance(cov)
         g.add(gtsam.BetweenFactorPose3(ids[k1], ids[k2], f.measured(), noise))

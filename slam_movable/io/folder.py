@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from slam_movable.errors import DataError
+from slam_movable.geodesy import LocalENU
 from slam_movable.io.base import DatasetInfo
 from slam_movable.io.common import (
     DEFAULT_PERIOD_S,
@@ -94,7 +95,7 @@ class ScanFolder:
         kinds = {p.suffix for p in self.files}
         if len(kinds) > 1:
             raise DataError(f"{path}: mixes scan formats ({', '.join(sorted(kinds))}); keep one per folder")
-        self.origin = None
+        self.origin: LocalENU | None = None
         times_file = path / "times.txt"
         if times_file.is_file():
             self.stamps = load_text_table(times_file, 1, "frame stamps")[:, 0].copy()

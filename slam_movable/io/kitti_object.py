@@ -25,6 +25,7 @@ import numpy as np
 
 from slam_movable import labels as sk
 from slam_movable.errors import DataError
+from slam_movable.geodesy import LocalENU
 from slam_movable.io.base import DatasetInfo
 from slam_movable.io.common import DEFAULT_PERIOD_S, finite_mask, frame_index, read_bin_scan
 from slam_movable.io.kitti_common import read_calib
@@ -122,7 +123,7 @@ class KittiObject:
     (``training``) or its parent."""
 
     kind = "kitti-object"
-    origin = None
+    origin: LocalENU | None = None  # frames without GPS: no world frame
 
     def __init__(self, path: Path | str):
         path = Path(path)
@@ -225,4 +226,4 @@ def _velo_box(obj: ObjectLabel, cls: int, T_velo_rect: np.ndarray) -> Box3D:
     centre = T_velo_rect[:3, :3] @ np.array([obj.x, obj.y - obj.h / 2.0, obj.z]) + T_velo_rect[:3, 3]
     heading = T_velo_rect[:3, :3] @ np.array([np.cos(obj.ry), 0.0, -np.sin(obj.ry)])
     yaw = float(np.arctan2(heading[1], heading[0]))
-    return Box3D(center=centre, size=[obj.length, obj.w, obj.h], yaw=yaw, label=cls)
+    return Box3D(center=centre, size=np.array([obj.length, obj.w, obj.h]), yaw=yaw, label=cls)

@@ -43,11 +43,12 @@ def read_tracklets(path: Path, n_frames: int) -> list[list[Box3D]]:
     for tid, item in enumerate(tracklets.findall("item")):
         try:
             kind = item.findtext("objectType", "").strip()
-            h, w, length = (float(item.findtext(k)) for k in ("h", "w", "l"))
-            first = int(item.findtext("first_frame"))
+            # a missing element reads as "": a ValueError like any value that is not a number
+            h, w, length = (float(item.findtext(k) or "") for k in ("h", "w", "l"))
+            first = int(item.findtext("first_frame") or "")
             poses = item.find("poses")
             entries = [] if poses is None else poses.findall("item")
-            values = [[float(p.findtext(k)) for k in ("tx", "ty", "tz", "rz")] for p in entries]
+            values = [[float(p.findtext(k) or "") for k in ("tx", "ty", "tz", "rz")] for p in entries]
         except (TypeError, ValueError):
             raise DataError(f"{path}: tracklet {tid} is malformed") from None
         label = KITTI_CLASSES.get(kind)
@@ -56,8 +57,8 @@ def read_tracklets(path: Path, n_frames: int) -> list[list[Box3D]]:
         for k, (tx, ty, tz, rz) in enumerate(values):
             f = first + k
             if 0 <= f < n_frames:
-                out[f].append(Box3D(center=[tx, ty, tz + h / 2.0], size=[length, w, h], yaw=rz, label=label,
-                                    track_id=tid))
+                out[f].append(Box3D(center=np.array([tx, ty, tz + h / 2.0]), size=np.array([length, w, h]),
+                                    yaw=rz, label=label, track_id=tid))
     return out
 
 

@@ -124,7 +124,7 @@ class KittiTracking(KittiSequenceBase):
             centre = T_velo_rect[:3, :3] @ np.array([x, y - h / 2.0, z]) + T_velo_rect[:3, 3]
             heading = R @ np.array([np.cos(ry), 0.0, -np.sin(ry)])
             yaw = float(np.arctan2(heading[1], heading[0]))
-            out[index[frame]].append(Box3D(center=centre, size=[length, w, h], yaw=yaw, label=label,
+            out[index[frame]].append(Box3D(center=centre, size=np.array([length, w, h]), yaw=yaw, label=label,
                                            track_id=track))
         return out
 

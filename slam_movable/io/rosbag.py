@@ -137,13 +137,13 @@ def decode_cloud(msg, stamp: float, layout: CloudLayout, source: str) -> tuple[n
     n = len(rec)
     points = np.empty((n, 4), dtype=np.float32)
     points[:, 0], points[:, 1], points[:, 2] = rec["x"], rec["y"], rec["z"]
-    if layout.reflectivity_field is not None and layout.reflectivity_field in rec.dtype.names:
+    if layout.reflectivity_field is not None and layout.reflectivity_field in (rec.dtype.names or ()):
         refl = rec[layout.reflectivity_field].astype(np.float64) / layout.reflectivity_scale
         points[:, 3] = np.clip(np.nan_to_num(refl, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
     else:
         points[:, 3] = 0.0
     times = None
-    if layout.time_field is not None and layout.time_field in rec.dtype.names:
+    if layout.time_field is not None and layout.time_field in (rec.dtype.names or ()):
         t = rec[layout.time_field]
         if t.dtype.kind in "iu":
             times = t.astype(np.float64) * 1e-9
@@ -153,7 +153,7 @@ def decode_cloud(msg, stamp: float, layout: CloudLayout, source: str) -> tuple[n
                 times = times - stamp
         times = times.astype(np.float32)
     rings = None
-    if layout.ring_field is not None and layout.ring_field in rec.dtype.names:
+    if layout.ring_field is not None and layout.ring_field in (rec.dtype.names or ()):
         r = rec[layout.ring_field].astype(np.int32)
         if layout.ring_flip is not None:
             r = np.clip(layout.ring_flip - 1 - r, 0, None)

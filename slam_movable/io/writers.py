@@ -130,7 +130,7 @@ def _fields(xyz: np.ndarray, fields: dict[str, np.ndarray] | None, path: Path) -
 def _write_ascii(fh, rec: np.ndarray) -> None:
     """One line per point, exact for every column type (integers as integers, floats round-trip)."""
     cols = []
-    for name in rec.dtype.names:
+    for name in rec.dtype.names or ():
         kind, size = rec.dtype[name].kind, rec.dtype[name].itemsize
         fmt = "%d" if kind in "iu" else ("%.9g" if size == 4 else "%.17g")
         cols.append(np.char.mod(fmt, rec[name]))
@@ -148,7 +148,7 @@ def write_ply(path: Path | str, points: np.ndarray, fields: dict[str, np.ndarray
     rec = _fields(points, fields, path)
     header = ["ply", "format binary_little_endian 1.0" if binary else "format ascii 1.0",
               "comment written by slam-movable", f"element vertex {len(rec)}"]
-    for name in rec.dtype.names:
+    for name in rec.dtype.names or ():
         header.append(f"property {_PLY_NAMES[rec.dtype[name].str[1:]]} {name}")
     header.append("end_header")
     _write_cloud(path, header, rec, binary)
@@ -212,7 +212,7 @@ def read_ply(path: Path | str) -> dict[str, np.ndarray]:
     if len(raw) - body_start < need:
         raise DataError(f"{path}: PLY file truncated ({len(raw) - body_start} of {need} bytes of vertices)")
     rec = np.frombuffer(raw, dtype=dtype, count=count, offset=body_start)
-    return {name: rec[name].astype(rec.dtype[name].newbyteorder("=")) for name in rec.dtype.names}
+    return {name: rec[name].astype(rec.dtype[name].newbyteorder("=")) for name in rec.dtype.names or ()}
 
 
 _PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4",
@@ -224,7 +224,7 @@ def write_pcd(path: Path | str, points: np.ndarray, fields: dict[str, np.ndarray
     """Write a PCD v0.7 cloud: x, y, z (+ reflectivity for a 4th column) + ``fields``."""
     path = _prepare(path)
     rec = _fields(points, fields, path)
-    names = list(rec.dtype.names)
+    names = list(rec.dtype.names or ())
     types = [rec.dtype[n].kind.upper() for n in names]
     sizes = [str(rec.dtype[n].itemsize) for n in names]
     header = ["# .PCD v0.7 - written by slam-movable", "VERSION 0.7", "FIELDS " + " ".join(names),
@@ -255,7 +255,7 @@ def read_pcd(path: Path | str) -> dict[str, np.ndarray]:
         if len(raw) - pos < need:
             raise DataError(f"{path}: PCD file truncated ({len(raw) - pos} of {need} bytes of points)")
         rec = np.frombuffer(raw, dtype=dtype, count=n, offset=pos)
-        return {name: rec[name].copy() for name in rec.dtype.names}
+        return {name: rec[name].copy() for name in rec.dtype.names or ()}
     if data not in ("ascii", "binary_compressed"):
         raise DataError(f"{path}: unknown PCD DATA '{data}'")
     if data == "ascii":
@@ -329,7 +329,7 @@ def _pcd_open3d(path: Path, names: list[str], dt: list[tuple[str, str, tuple[int
     if not {"x", "y", "z"} <= set(names):
         missing = next(a for a in ("x", "y", "z") if a not in names)
         raise DataError(f"{path}: no '{missing}' field (fields: {', '.join(names)})")
-    cloud = o3d.t.io.read_point_cloud(str(path))
+    cloud = o3d.t.io.read_point_cloud(path)
     if "positions" not in cloud.point or len(cloud.point.positions) != n:
         raise DataError(f"{path}: Open3D could not read the PCD body ({n} points in the header)")
     columns = {"positions": ("x", "y", "z"), "normals": ("normal_x", "normal_y", "normal_z")}

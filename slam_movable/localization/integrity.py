@@ -61,7 +61,7 @@ class IntegrityMonitor:
             return float("nan")
         self.window.append((r, C))
         self.gps_residual_m.append(float(np.hypot(*r)))
-        if len(self.window) < self.window.maxlen:
+        if len(self.window) < (self.window.maxlen or 0):
             return float("nan")
         chi2 = mahalanobis2(np.mean([w[0] for w in self.window], axis=0),
                             np.mean([w[1] for w in self.window], axis=0))

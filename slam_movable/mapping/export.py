@@ -87,7 +87,8 @@ def _export(store: MapStore, out: Path, infos: list, fmt: str) -> ExportResult:
         stamps = [k.stamp for k in kfs]
         trajs = {s.name: Trajectory.from_list(stamps, [k.pose for k in kfs])}
         if kfs and all(k.dgps is not None for k in kfs):
-            trajs[f"{s.name}_dgps"] = Trajectory.from_list(stamps, [k.dgps for k in kfs])
+            trajs[f"{s.name}_dgps"] = Trajectory.from_list(
+                stamps, [k.dgps for k in kfs if k.dgps is not None])
         for name, tr in trajs.items():
             if fmt == "tum":
                 path = out / f"{name}.tum"

@@ -60,9 +60,9 @@ def copy_sessions(src: MapStore, dst: MapStore, suffix: str, renamed: dict[str, 
         name = s.name
         if name in used:
             name = f"{s.name}@{suffix}"
-            k = 2
+            n = 2
             while name in used:
-                name, k = f"{s.name}@{suffix}{k}", k + 1
+                name, n = f"{s.name}@{suffix}{n}", n + 1
             renamed[f"{src.path}:{s.name}"] = name
         kfs = src.keyframes(s.id)
         clouds = src.clouds([k.id for k in kfs], CLOUD_KINDS)

@@ -95,7 +95,7 @@ class PriorMap:
 
     def distance_to_map(self, xy: np.ndarray) -> np.ndarray:
         """x/y distance (m) from each point (N, 2) to the nearest map keyframe."""
-        return self._kf_tree.query(np.asarray(xy, dtype=np.float64).reshape(-1, 2)[:, :2])[0]
+        return np.asarray(self._kf_tree.query(np.asarray(xy, dtype=np.float64).reshape(-1, 2)[:, :2])[0])
 
     def height_at(self, xy: np.ndarray, k: int = 3) -> tuple[float, float]:
         """(z, distance): inverse-distance mean z (m) of the ``k`` map keyframes nearest to ``xy`` and the

@@ -126,7 +126,8 @@ class CloudOdometry:
                 self.scans += 1
         pts = np.asarray(pc.points())[:, :3]
         length = float(np.sqrt(np.mean(np.einsum("ij,ij->i", pts, pts))))
-        return CloudSolution(T, 0.5 * (info + info.T), s, n, bool(res.converged) and ok, max(length, 1.0))
+        converged = bool(res.converged) and bool(ok)
+        return CloudSolution(T, 0.5 * (info + info.T), s, n, converged, max(length, 1.0))
 
     def covariance(self, sol: CloudSolution) -> tuple[np.ndarray, np.ndarray]:
         """(6, 6) covariance in gtsam Pose3 order and the degenerate directions (k, 6, unit).

@@ -180,6 +180,8 @@ class Odometry:
                      frame.labels, frame.boxes, frame.source)
 
     def _learn_time_of_column(self, frame: Frame) -> None:
+        if frame.times is None:
+            return
         ok = np.isfinite(frame.times) & finite_rows(frame.xyz)
         if not ok.any():
             return
@@ -342,6 +344,8 @@ class Odometry:
 
     def _register_cloud(self, features: FeatureSet, dt: float, stamp: float) -> OdometryResult:
         gicp = self._gicp
+        if gicp is None:
+            raise RuntimeError("odometry: scan-to-map GICP before the switch to it")
         cloud = features.cloud if features.cloud is not None else np.zeros((0, 3))
         if self.frames == 0 or gicp.scans == 0:
             gicp.seed(cloud, self.pose)
@@ -494,7 +498,7 @@ class Odometry:
             dx = -(V[:, good] @ ((V[:, good].T @ g) / lam[good]))
             T = rigid(T @ exp_so3_r3(dx))
             rot_deg, trans_m = np.degrees(np.linalg.norm(dx[:3])), np.linalg.norm(dx[3:])
-            small_step = rot_deg < 10 * rc.stop_rotation_deg and trans_m < 10 * rc.stop_translation_m
+            small_step = bool(rot_deg < 10 * rc.stop_rotation_deg and trans_m < 10 * rc.stop_translation_m)
             if k2 <= rc.kernel_m ** 2 and rot_deg < rc.stop_rotation_deg and trans_m < rc.stop_translation_m:
                 converged = True
                 break
@@ -542,7 +546,7 @@ class Odometry:
         k = min(rc.knn, len(cloud))
         d, idx = tree.query(q, k=k, distance_upper_bound=rc.max_correspondence_m,
                             workers=self.workers)
-        ok = np.isfinite(d[:, -1])
+        ok = np.isfinite(np.asarray(d)[:, -1])
         idx = np.where(ok[:, None], idx, 0)
         return cloud[idx], ok, p
 
@@ -595,16 +599,17 @@ def _null_vector(a: tuple[np.ndarray, ...], lam: np.ndarray) -> np.ndarray:
     r0 = (a00 - lam, a01, a02)
     r1 = (a01, a11 - lam, a12)
     r2 = (a02, a12, a22 - lam)
-    best, best_n = None, None
-    for u, v in ((r0, r1), (r0, r2), (r1, r2)):
+
+    def cross(u: tuple, v: tuple) -> tuple[np.ndarray, np.ndarray]:
         c = np.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]], 1)
-        n = np.einsum("ij,ij->i", c, c)
-        if best is None:
-            best, best_n = c, n
-        else:
-            take = n > best_n
-            best = np.where(take[:, None], c, best)
-            best_n = np.where(take, n, best_n)
+        return c, np.einsum("ij,ij->i", c, c)
+
+    best, best_n = cross(r0, r1)
+    for u, v in ((r0, r2), (r1, r2)):
+        c, n = cross(u, v)
+        take = n > best_n
+        best = np.where(take[:, None], c, best)
+        best_n = np.where(take, n, best_n)
     norm = np.sqrt(best_n)[:, None]
     return np.where(norm > 1e-30, best / np.maximum(norm, 1e-30), np.array([0.0, 0.0, 1.0]))
 

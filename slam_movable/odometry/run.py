@@ -79,7 +79,10 @@ def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_
     fe = FrontEnd.build(cfg, filter_mode)
     recorder.attach(fe, None, dataset)
     clock, t0 = StageClock(), time.perf_counter()
-    stamps, poses, gts, skipped = [], [], [], []
+    stamps: list[float] = []
+    poses: list[np.ndarray] = []
+    gts: list[np.ndarray | None] = []
+    skipped: list[int] = []
     for frame, static in filtered_frames(dataset, fe.movable_filter, clock, show_progress, "odometry",
                                          cfg.segmentation.prefetch_frames if filter_mode == "learned" else 0):
         stamps.append(frame.stamp)
@@ -104,7 +107,7 @@ def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_
     traj = Trajectory.from_list(stamps, poses)
     gt = None
     if all(g is not None for g in gts):
-        g = np.stack(gts)
+        g = np.stack([g for g in gts if g is not None])
         gt = Trajectory(traj.stamps.copy(), invert(g[0])[None] @ g)
     return OdometryRun(traj, gt, dict(clock.ms), seconds, fe.odometry.mode, fe.odometry.switch, skipped,
                        list(fe.odometry.rescued))

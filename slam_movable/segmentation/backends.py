@@ -179,4 +179,6 @@ def make_runner(backend: str, net: nn.Module, weights: Path | str, device: torch
 
 
 def _torch(net: nn.Module, device: torch.device, dtype: torch.dtype) -> TorchRunner:
-    return TorchRunner(net.to(device, dtype).to(memory_format=torch.channels_last), device, dtype)
+    # Module.to takes memory_format at run time (torch._C._nn._parse_to); torch's stubs leave it out
+    net = net.to(device, dtype).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    return TorchRunner(net, device, dtype)

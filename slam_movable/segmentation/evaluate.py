@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from slam_movable.errors import ConfigError
 from slam_movable.segmentation.filter import MovableFilter
 from slam_movable.segmentation.masks import ground_truth, scored, view_target
 from slam_movable.segmentation.train import iou_counts, iou_of
@@ -55,12 +56,16 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
         bev_map = np.full(bevp.image.shape[1:], 0.0, dtype=np.float32).reshape(-1)
         ok_f = fvp.index >= 0
         ok_b = bevp.index >= 0
-        fv_map[fvp.index[ok_f]] = res.p_fv[ok_f]
-        bev_map[bevp.index[ok_b]] = res.p_bev[ok_b]
+        if res.p_fv is None or res.p_bev is None:
+            raise ConfigError("segmentation evaluation: the filter gave no per-view probabilities "
+                              f"(mode '{res.mode}'; the learned mode gives them)")
+        p_fv, p_bev = res.p_fv, res.p_bev
+        fv_map[fvp.index[ok_f]] = p_fv[ok_f]
+        bev_map[bevp.index[ok_b]] = p_bev[ok_b]
         fv_c += iou_counts(fv_map.reshape(fvp.image.shape[1:]), view_target(fvp, gt, keep))
         bev_c += iou_counts(bev_map.reshape(bevp.image.shape[1:]), view_target(bevp, gt, keep))
         static = keep & ~gt
-        for j, p in enumerate((res.p_fv, res.p_bev)):
+        for j, p in enumerate((p_fv, p_bev)):
             seen = static & np.isfinite(p)
             fp_c[2 * j] += int(seen.sum())
             fp_c[2 * j + 1] += int((p[seen] >= 0.5).sum())

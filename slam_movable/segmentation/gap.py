@@ -12,7 +12,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from slam_movable.segmentation.filter import MovableFilter
+from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter
 from slam_movable.types import Frame
 
 if TYPE_CHECKING:
@@ -49,7 +49,8 @@ def evaluate_pair(cfg: Config, fv: Path | None, bev: Path | None, real: Path | N
     from slam_movable.io.detect import open_dataset
     from slam_movable.segmentation.evaluate import evaluate_frames
 
-    weights = None if fv is None else (fv, bev)
+    shipped = WEIGHTS_DIR / cfg.segmentation.fv_weights, WEIGHTS_DIR / cfg.segmentation.bev_weights
+    weights = None if fv is None and bev is None else (fv or shipped[0], bev or shipped[1])
     filt = MovableFilter.from_config(cfg, "learned", weights=weights)
     keys = ("fv_iou", "bev_iou", "fused_iou", "precision", "recall", "fv_static_fp", "bev_static_fp",
             "ms_per_frame", "frames", "movable_points", "points")

@@ -40,7 +40,7 @@ def multires_loss(outputs: list[torch.Tensor], target: torch.Tensor, omega: floa
     weight = torch.tensor([1.0, float(omega)], device=target.device)
     total = outputs[0].new_zeros(())
     for logits in outputs:
-        t = downsample_target(target, tuple(logits.shape[-2:]))
+        t = downsample_target(target, (int(logits.shape[-2]), int(logits.shape[-1])))
         if (t >= 0).any():
             total = total + lam * F.cross_entropy(logits, t, weight=weight, ignore_index=IGNORE)
     return total

@@ -20,9 +20,10 @@ two views side by side (``parallel_views``).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal, overload
 
 import numpy as np
 import torch
@@ -39,10 +40,16 @@ if TYPE_CHECKING:
 N_CLASSES = 2  # static, movable
 
 
+def _pair(v: Sequence[int]) -> tuple[int, int]:
+    """Two ints of a pair (a checkpoint's arch holds lists)."""
+    a, b = v
+    return int(a), int(b)
+
+
 def conv_bn(cin: int, cout: int, kernel: int | tuple[int, int] = 3,
             stride: int | tuple[int, int] = 1) -> nn.Sequential:
     """Convolution ('same' padding for odd kernels) + batch norm + ReLU."""
-    k = (kernel, kernel) if isinstance(kernel, int) else tuple(kernel)
+    k = (kernel, kernel) if isinstance(kernel, int) else _pair(kernel)
     pad = (k[0] // 2, k[1] // 2)
     return nn.Sequential(nn.Conv2d(cin, cout, k, stride=stride, padding=pad, bias=False),
                          nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
@@ -92,7 +99,7 @@ class FrontViewNet(nn.Module):
         c1, c2, c3 = channels
         self.arch = {"channels": list(channels), "first_kernel": list(first_kernel),
                      "first_stride": list(first_stride), "in_channels": in_channels}
-        self.stem = conv_bn(in_channels, c1, tuple(first_kernel), tuple(first_stride))  # H x W/2
+        self.stem = conv_bn(in_channels, c1, _pair(first_kernel), _pair(first_stride))  # H x W/2
         self.down1 = nn.Sequential(conv_bn(c1, c2, 3, 2), conv_bn(c2, c2))  # H/2 x W/4
         self.down2 = nn.Sequential(conv_bn(c2, c3, 3, 2), conv_bn(c3, c3))  # H/4 x W/8
         self.up2 = nn.ConvTranspose2d(c3, c2, 2, stride=2)
@@ -102,7 +109,7 @@ class FrontViewNet(nn.Module):
         self.head2 = nn.Conv2d(c2, N_CLASSES, 1)
         self.head1 = nn.Conv2d(c1, N_CLASSES, 1)
         # Recover the first layer's 1:2 stride: a transposed conv straight to the full-width logits.
-        self.head0 = nn.ConvTranspose2d(c1, N_CLASSES, tuple(first_stride), stride=tuple(first_stride))
+        self.head0 = nn.ConvTranspose2d(c1, N_CLASSES, _pair(first_stride), stride=_pair(first_stride))
         he_init(self)
 
     def forward(self, x: torch.Tensor, all_scales: bool = True) -> list[torch.Tensor]:
@@ -163,8 +170,7 @@ def build_net(view: str, cfg: Config) -> nn.Module:
     """A fresh (He-initialised) net for ``view`` ("fv" or "bev") with the configured widths."""
     if view == "fv":
         fv = cfg.paper.front_view
-        return FrontViewNet(tuple(cfg.segmentation.fv_channels), tuple(fv.first_kernel),
-                            tuple(fv.first_stride))
+        return FrontViewNet(cfg.segmentation.fv_channels, fv.first_kernel, fv.first_stride)
     if view == "bev":
         return BevNet(tuple(cfg.segmentation.bev_channels))
     raise ConfigError(f"unknown view '{view}' (choose fv or bev)")
@@ -191,10 +197,13 @@ def fold_batchnorm(net: nn.Module) -> nn.Module:
         for i in range(len(children) - 1):
             conv, bn = children[i], children[i + 1]
             if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
-                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                mean, var = bn.running_mean, bn.running_var
+                if mean is None or var is None:  # no running statistics (batch statistics): nothing to fold
+                    continue
+                scale = bn.weight / torch.sqrt(var + bn.eps)
                 with torch.no_grad():
                     conv.weight.mul_(scale.reshape(-1, 1, 1, 1))
-                    bias = bn.bias - bn.running_mean * scale
+                    bias = bn.bias - mean * scale
                     if conv.bias is None:
                         conv.bias = nn.Parameter(bias.clone())
                     else:
@@ -225,6 +234,21 @@ def load_checkpoint(path: Path | str) -> dict[str, Any]:
         raise ConfigError(f"{path}: weights file not found") from None
     except Exception as exc:  # a corrupt or foreign file
         raise ConfigError(f"{path}: not a slam-movable segmentation checkpoint ({exc})") from exc
+
+
+@overload
+def load_net(path: Path | str, view: Literal["fv"]) -> tuple[nn.Module, FrontViewGrid, dict]:
+    ...
+
+
+@overload
+def load_net(path: Path | str, view: Literal["bev"]) -> tuple[nn.Module, BevGrid, dict]:
+    ...
+
+
+@overload
+def load_net(path: Path | str, view: str | None = None) -> tuple[nn.Module, FrontViewGrid | BevGrid, dict]:
+    ...
 
 
 def load_net(path: Path | str, view: str | None = None) -> tuple[nn.Module, FrontViewGrid | BevGrid, dict]:

@@ -193,7 +193,7 @@ class PointSet:
         H, W = self.grid.height, self.grid.width
         ch, cw = crop if crop is not None else (H, W)
         ch, cw = min(ch, H), min(cw, W)
-        fv = isinstance(self.grid, FrontViewGrid)
+        grid = self.grid
         anchor: list[np.ndarray] = []
 
         def select(scan: PointScan) -> np.ndarray:
@@ -201,11 +201,11 @@ class PointSet:
                 return np.ones(len(scan.points), dtype=bool)
             p = scan.points[int(rng.integers(len(scan.points))), :3].astype(np.float64)
             anchor.append(p)
-            if fv:
+            if isinstance(grid, FrontViewGrid):
                 az = np.degrees(np.arctan2(scan.points[:, 1], scan.points[:, 0]))
                 half = cw / W * 180.0 + 10.0
                 return np.abs((az - np.degrees(np.arctan2(p[1], p[0])) + 180.0) % 360.0 - 180.0) <= half
-            half = max(ch, cw) * self.grid.cell_m / 2 + 3.0
+            half = max(ch, cw) * grid.cell_m / 2 + 3.0
             return (np.abs(scan.points[:, 0] - p[0]) <= half) & (np.abs(scan.points[:, 1] - p[1]) <= half)
 
         scan = augment(self.scan(k), self.aug, rng, self.n_beams, select=select, kitti=self.kitti)
@@ -214,26 +214,26 @@ class PointSet:
             return proj.image, y
         if anchor:
             p = anchor[0]
-            if fv:
-                r, c = H // 2, int((self.grid.half_fov_deg - np.degrees(np.arctan2(p[1], p[0])))
-                                   * W / (2 * self.grid.half_fov_deg)) % W
+            if isinstance(grid, FrontViewGrid):
+                r, c = H // 2, int((grid.half_fov_deg - np.degrees(np.arctan2(p[1], p[0])))
+                                   * W / (2 * grid.half_fov_deg)) % W
             else:
-                r = int((self.grid.x_max - p[0]) / self.grid.cell_m)
-                c = int((self.grid.y_max - p[1]) / self.grid.cell_m)
+                r = int((grid.x_max - p[0]) / grid.cell_m)
+                c = int((grid.y_max - p[1]) / grid.cell_m)
         else:
             r, c = H // 2, W // 2
         r0 = int(np.clip(r - ch // 2 + rng.integers(-(ch // 4), ch // 4 + 1), 0, H - ch))
         c0 = c - cw // 2 + int(rng.integers(-(cw // 4), cw // 4 + 1))
-        if not fv:  # project straight into the crop: a sub-grid whose cells are the full grid's
+        if isinstance(grid, BevGrid):  # project straight into the crop: a sub-grid of the full grid's cells
             c0 = int(np.clip(c0, 0, W - cw))
-            g = self.grid
+            g = grid
             sub = BevGrid(g.x_max - (r0 + ch) * g.cell_m, g.x_max - r0 * g.cell_m,
                           g.y_max - (c0 + cw) * g.cell_m, g.y_max - c0 * g.cell_m, g.cell_m, g.z_offset_m,
                           g.z_scale_m)
             proj = sub.project(Frame(0, 0.0, scan.points, source=f"{self.path} training scan"))
             return proj.image, view_target(proj, scan.obj >= 0, scan.obj != -2)
         proj, y = self.project(scan)
-        wrap = self.grid.half_fov_deg >= 180.0
+        wrap = grid.half_fov_deg >= 180.0
         cols = np.mod(np.arange(c0, c0 + cw), W) if wrap else np.arange(cw) + int(np.clip(c0, 0, W - cw))
         return proj.image[:, r0:r0 + ch][:, :, cols], y[r0:r0 + ch][:, cols]
 

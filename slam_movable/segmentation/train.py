@@ -57,7 +57,7 @@ def iou_of(counts: np.ndarray) -> float:
     return tp / (tp + fp + fn) if tp + fp + fn else float("nan")
 
 
-def evaluate_view(net: torch.nn.Module, data: CachedSet, indices: np.ndarray, device: torch.device,
+def evaluate_view(net: torch.nn.Module, data: CachedSet | PointSet, indices: np.ndarray, device: torch.device,
                   batch: int = 4) -> float:
     """Pixel IoU of the movable class on full images ``indices`` of ``data``."""
     net.eval()
@@ -175,8 +175,9 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
     net = build_net(view, cfg).to(dev)
     init_meta = None if init is None else _warm_start(net, view, init)
     omega, crop = _class_weight(cfg, view, data)
-    opt = torch.optim.Adam(net.parameters(), lr=tr.learning_rate, betas=tuple(tr.adam_betas))
-    start, best, history, elapsed0 = 0, -1.0, [], 0.0
+    opt = torch.optim.Adam(net.parameters(), lr=tr.learning_rate, betas=tr.adam_betas)
+    history: list[dict] = []
+    start, best, elapsed0 = 0, -1.0, 0.0
     if resume and ckpt_path.is_file():
         start, best, history, elapsed0 = _resume(ckpt_path, net, opt, rng)
         log(f"resumed {view} from {ckpt_path} at iteration {start}")

@@ -83,7 +83,7 @@ def write_bag(seq_dir: Path, bag_dir: Path, cfg=None, base_stamp: float | None =
     if bag_dir.exists():
         shutil.rmtree(bag_dir)
     bag_dir.parent.mkdir(parents=True, exist_ok=True)
-    events: list[tuple[int, int, object]] = []  # (ns, kind, payload)
+    events: list[tuple[int, int, int]] = []  # (ns, kind, frame or GPS row)
     for i, s in enumerate(stamps):
         events.append((stamp_msg(base + s)[1], 0, i))
     for k, row in enumerate(gps):

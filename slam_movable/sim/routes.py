@@ -64,7 +64,8 @@ def _graph(nodes: np.ndarray, edges: list[tuple[int, int]]) -> tuple[list[list[i
 
 def shortest_path(nodes: np.ndarray, edges: list[tuple[int, int]], a: int, b: int) -> list[int]:
     _, mat = _graph(nodes, edges)
-    _, pred = dijkstra(mat, indices=a, return_predecessors=True)
+    _, preds = dijkstra(mat, indices=np.array([a]), return_predecessors=True)
+    pred = preds[0]
     out = [b]
     while out[-1] != a and pred[out[-1]] >= 0:
         out.append(int(pred[out[-1]]))
@@ -195,11 +196,11 @@ def make_path(
     t_list, s_list = [], []
     offset = 0.0
     last = 0
-    for i in stops:
-        t_list.append(t_grid[last : i + 1] + offset)
-        s_list.append(grid_s[last : i + 1])
-        offset += dwell[i]
-        last = i
+    for stop in stops:
+        t_list.append(t_grid[last : stop + 1] + offset)
+        s_list.append(grid_s[last : stop + 1])
+        offset += dwell[stop]
+        last = int(stop)
     t_list.append(t_grid[last:] + offset)
     s_list.append(grid_s[last:])
     t = np.concatenate(t_list)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slam_movable import labels as sk
+from slam_movable.sim.config import DaySim
 from slam_movable.sim.mesh import Mesh, rot_z
 from slam_movable.sim.routes import Path, make_path, random_walk, shortest_path
 from slam_movable.sim.sensor import moving_label
@@ -137,7 +138,7 @@ def _moving_model(model: ObjectModel) -> ObjectModel:
 class SequencePlan:
     name: str
     index: int  # 0-based position in cfg.sim.sequences
-    day: object  # DaySim
+    day: DaySim
     frames: int
     route: Path
     parked: list[Placed]

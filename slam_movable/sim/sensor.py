@@ -105,7 +105,7 @@ class Lidar:
         """Cast one sweep; ``poses`` (cols, 4, 4) T_world_sensor at each column's firing time."""
         C, R = self.cols, self.rows
         Rw = poses[:, :3, :3].astype(np.float32)
-        rays = np.empty((C, R, 6), np.float32)
+        rays: np.ndarray = np.empty((C, R, 6), np.float32)
         rays[:, :, :3] = poses[:, None, :3, 3]
         np.matmul(self.dirs32, Rw.transpose(0, 2, 1), out=rays[:, :, 3:])
         rays = rays.reshape(-1, 6)

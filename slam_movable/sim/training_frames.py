@@ -19,13 +19,16 @@ from slam_movable.types import Frame
 
 if TYPE_CHECKING:
     from slam_movable.config import Config
+    from slam_movable.sim.scenario import SequencePlan
+    from slam_movable.sim.sequence import SequenceSim
+    from slam_movable.sim.world import World
 
 
 def plan_sim_frames(cfg: Config, seeds: Sequence[int], stride: int, per_sequence: int | None = None,
                     sequences: Sequence[str] | None = None) -> list[tuple[int, str, int]]:
     """(seed, sequence, frame index) of the frames to cast: every ``stride``-th frame of each planned
     sequence, at most ``per_sequence`` of them (spread evenly along the route)."""
-    out = []
+    out: list[tuple[int, str, int]] = []
     for seed in seeds:
         if int(seed) == cfg.sim.seed:
             raise ConfigError(f"seed {seed} is the benchmark seed (configs/sim.yaml): training never sees "
@@ -46,9 +49,12 @@ def sim_frames(cfg: Config, items: Sequence[tuple[int, str, int]]) -> Iterator[F
     from slam_movable.sim.sequence import SequenceSim
     from slam_movable.sim.world import build_world
 
-    cur_seed, world, plans, sims = None, None, {}, {}
+    cur_seed: int | None = None
+    world: World | None = None
+    plans: dict[str, SequencePlan] = {}
+    sims: dict[str, SequenceSim] = {}
     for seed, name, i in items:
-        if seed != cur_seed:
+        if seed != cur_seed or world is None:
             world = build_world(seed, cfg)
             plans = {p.name: p for p in plan(world, cfg, seed)}
             sims = {}

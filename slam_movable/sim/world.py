@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from slam_movable import labels as sk
 from slam_movable.sim.mesh import Mesh, box, concat, cylinder, ellipsoid, grid
@@ -89,7 +90,7 @@ class World:
     _raster_cell: float = 0.1
 
     # ------------------------------------------------------------------ ground
-    def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    def height(self, x: ArrayLike, y: ArrayLike) -> np.ndarray:
         """Smooth ground height (m) at world (x, y): slope + undulations + drains (no roughness)."""
         x = np.asarray(x, np.float64)
         y = np.asarray(y, np.float64)
@@ -235,8 +236,8 @@ class _Builder:
 
     def fence(
         self,
-        p0: np.ndarray,
-        p1: np.ndarray,
+        p0: ArrayLike,
+        p1: ArrayLike,
         spacing: float,
         height: float,
         rng: np.random.Generator,
@@ -767,7 +768,8 @@ def _drive_graph(lanes_y: list[float], lay: _Layout) -> tuple[np.ndarray, list[t
     """The drive graph: nodes (N, 2) at every lane x cross aisle crossing, the entrance road's gate on
     the street and two nodes each way along the street; its edges; the nodes outside the lot."""
     cross = lay.cross
-    nodes, idx = [], {}
+    nodes: list[tuple[float, float]] = []
+    idx: dict[tuple[int, int], int] = {}
     for li, ly in enumerate(lanes_y):
         for ci, cx in enumerate(cross):
             idx[(li, ci)] = len(nodes)

@@ -77,11 +77,11 @@ class RerunRecorder(Recorder):
     def __init__(self, cfg: Any, path: Path | None, spawn: bool = False, name: str = "slam-movable"):
         self.viz = cfg.viz
         self.path = None if path is None else Path(path)
-        self.part = None if path is None else self.path.with_name(self.path.name + ".part")
+        self.part = None if self.path is None else self.path.with_name(self.path.name + ".part")
         self.rec = rr.RecordingStream("slam-movable", make_default=False)
         self.rec.set_log_time_enabled(False)  # the frame timeline only: deterministic, smaller
         self.rec.set_log_tick_enabled(False)
-        sinks = []
+        sinks: list[Any] = []
         if spawn:
             self.rec.spawn(connect=False)
             sinks.append(rr.GrpcSink())
@@ -224,7 +224,7 @@ class RerunRecorder(Recorder):
         self.rec.flush()
         self.rec.disconnect()
         self.hook_s += time.perf_counter() - t0
-        if self.part is None or not self.part.exists():
+        if self.part is None or self.path is None or not self.part.exists():
             return
         if ok:
             os.replace(self.part, self.path)
