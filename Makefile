@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: setup test demo lint clean
+.PHONY: setup test demo lint typecheck clean
 
 setup: $(STAMP)
 
@@ -21,6 +21,7 @@ $(STAMP): pyproject.toml
 
 test: setup
 	$(BIN)/ruff check .
+	$(BIN)/mypy slam_movable/
 	$(BIN)/python -m pytest
 
 demo: setup
@@ -29,5 +30,8 @@ demo: setup
 lint: setup
 	$(BIN)/ruff check .
 
+typecheck: setup
+	$(BIN)/mypy slam_movable/
+
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .mypy_cache
