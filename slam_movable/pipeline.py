@@ -18,6 +18,7 @@ from collections import Counter, defaultdict, deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -40,8 +41,19 @@ from slam_movable.mapping.store import (
 )
 from slam_movable.odometry.keyframes import compose
 from slam_movable.registration.icp import voxel_downsample
-from slam_movable.types import FeatureSet, Frame, OdometryResult, Trajectory, invert, transform_points
+from slam_movable.stages import FeatureExtraction, FrameFilter, FrameOdometry, KeyframeRule
+from slam_movable.types import (
+    FeatureSet,
+    Frame,
+    OdometryResult,
+    Trajectory,
+    invert,
+    transform_points,
+)
 from slam_movable.viz.recorder import NO_RECORDER, Recorder
+
+if TYPE_CHECKING:
+    from slam_movable.localization.placerec import PlaceRecognizer
 
 log = logging.getLogger("slam_movable.pipeline")
 STAGES = ("filter", "features", "odometry", "matching", "graph")
@@ -69,10 +81,10 @@ class StageClock:
 class FrontEnd:
     """The per-frame stages built from the config: filter, feature extractor, odometry, keyframes."""
 
-    movable_filter: object
-    extractor: object
-    odometry: object
-    keyframes: object
+    movable_filter: FrameFilter
+    extractor: FeatureExtraction
+    odometry: FrameOdometry
+    keyframes: KeyframeRule
 
     @classmethod
     def build(cls, cfg: Config, filter_mode: str) -> FrontEnd:
@@ -119,7 +131,7 @@ def progress(dataset: Dataset, show: bool, what: str):
     return tqdm(dataset, total=len(dataset), unit=" frames", desc=what, disable=not show, dynamic_ncols=True)
 
 
-def filtered_frames(dataset: Dataset, movable_filter, clock: StageClock, show: bool, what: str,
+def filtered_frames(dataset: Dataset, movable_filter: FrameFilter, clock: StageClock, show: bool, what: str,
                     prefetch: int = 0) -> Iterator[tuple[Frame, Frame]]:
     """``(frame, static)`` for every frame of ``dataset`` in order: ``static`` is what the movable
     filter keeps.
@@ -154,8 +166,8 @@ def filtered_frames(dataset: Dataset, movable_filter, clock: StageClock, show: b
             frames = iter(dataset)
             while not stop.is_set():
                 t0 = time.perf_counter()
-                frame = next(frames, done)
-                if frame is done:
+                frame = next(frames, None)
+                if frame is None:
                     break
                 static = movable_filter(frame).static
                 if not put((frame, static, (time.perf_counter() - t0) * 1e3)):
@@ -237,7 +249,8 @@ def build_map(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: str, 
                 builder.add(step, fe.odometry.pose, gps_enu(frame, dataset))
         keyframes.append((frame, step, map_clouds(features, static, cfg), gps_enu(frame, dataset)))
     with clock("graph"):
-        poses = builder.finish() if builder is not None else [k[0].gt_pose for k in keyframes]
+        poses = builder.finish() if builder is not None else [k[0].gt_pose for k in keyframes
+                                                              if k[0].gt_pose is not None]
     sigmas = np.asarray(cfg.graph.prior.map_sigmas)
     with store.session_writer(session, day=None, sensor=cfg.sensor.name, config_hash=config_hash(cfg),
                               pose_source=source, source=str(getattr(dataset, "path", ""))) as w:
@@ -357,7 +370,8 @@ class Localizer:
         self.cfg = cfg
         self.reloc = reloc
         self.use_gps = use_gps  # False: every GPS fix ignored (localize --no-gps)
-        self._placerec = None  # the Scan Context database, built on the first start without GPS
+        # the Scan Context database, built on the first start without GPS
+        self._placerec: PlaceRecognizer | None = None
         used = set(prior_map.letters.values())
         self.graph = GraphBackend(cfg.graph, next(c for c in LETTERS if c not in used))
         self.relocalizer = Relocalizer(cfg, prior_map)
@@ -737,7 +751,7 @@ def finish_localization(records: list[FrameRecord], matches: list[dict], loc: Lo
                                           for r in records])
     gt = None
     if records and all(r.gt is not None for r in records):
-        gt = Trajectory.from_list(stamps, [r.gt for r in records])
+        gt = Trajectory.from_list(stamps, [r.gt for r in records if r.gt is not None])
     overlap = None
     if gt is not None:
         overlap = prior_map.distance_to_map(gt.positions[:, :2]) <= prior_map_overlap_m(loc.cfg)

@@ -41,9 +41,9 @@ def test_serial_runs_in_order_and_reports_failures():
 
 
 def test_a_failure_says_where_in_the_project_it_was_raised(tmp_path):
-    from slam_movable.eval.experiments import keep_traceback
     import numpy as np
 
+    from slam_movable.eval.experiments import keep_traceback
     from slam_movable.odometry.odometry import rigid
 
     out = SerialExecutor().run([Task("run 01 02 full", rigid, (np.full((4, 4), np.nan),))])

@@ -75,6 +75,7 @@ def test_imports_point_down():
 
 
 def test_the_check_sees_an_upward_import_in_a_function_body():
-    tree = ast.parse("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from slam_movable.cli import app\n"
+    tree = ast.parse("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                     "    from slam_movable.cli import app\n"
                      "def f():\n    from slam_movable.eval.report import x\n")
-    assert _runtime_imports(tree) == [("eval", 5)]
+    assert _runtime_imports(tree) == [("eval", 6)]

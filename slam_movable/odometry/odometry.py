@@ -35,15 +35,29 @@ from slam_movable.features.extractor import voxel_centroids
 from slam_movable.features.range_image import columns_from_azimuth
 from slam_movable.odometry.cloud import CloudOdometry
 from slam_movable.odometry.config import OdometryConfig
-from slam_movable.types import FeatureSet, Frame, OdometryResult, finite_rows, invert, transform_points
+from slam_movable.types import (
+    FeatureSet,
+    Frame,
+    OdometryResult,
+    finite_rows,
+    invert,
+    rotation_angle,
+    transform_points,
+)
+from slam_movable.types import adjoint as adjoint  # re-exported: odometry.keyframes imports it from here
 
 log = logging.getLogger("slam_movable.odometry")
 
 
 # ------------------------------------------------------------------------------------ SE(3) helpers
-def exp_se3(xi: np.ndarray) -> np.ndarray:
-    """(4, 4) of the tangent vector (rx, ry, rz, tx, ty, tz) (rotation vector, translation; the
-    first-order retraction of gtsam's Pose3)."""
+# The odometry's increments live on SO(3) x R^3, not SE(3): a tangent vector (rx, ry, rz, tx, ty, tz)
+# is the rotation vector and the translation as they are. This is not SE(3)'s exponential
+# (``gtsam.Pose3.Expmap``, whose translation is V(w) t); the two agree to first order, so the Gauss-Newton
+# steps and the covariance keep gtsam's tangent order and meaning, but the odometry's results depend on
+# this chart (the constant-velocity prediction, the deskew, the yaw search): it is kept on purpose.
+def exp_so3_r3(xi: np.ndarray) -> np.ndarray:
+    """(4, 4) of the tangent vector (rx, ry, rz, tx, ty, tz) of SO(3) x R^3: the rotation of the
+    rotation vector, the translation as is (not SE(3)'s exponential; see above)."""
     T = np.eye(4)
     T[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
     T[:3, 3] = xi[3:]
@@ -69,27 +83,9 @@ def rigid(T: np.ndarray) -> np.ndarray:
     return out
 
 
-def log_se3(T: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`exp_se3`: (rx, ry, rz, tx, ty, tz)."""
+def log_so3_r3(T: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`exp_so3_r3`: (rotation vector, translation) = (rx, ry, rz, tx, ty, tz)."""
     return np.concatenate([Rotation.from_matrix(T[:3, :3]).as_rotvec(), T[:3, 3]])
-
-
-def adjoint(T: np.ndarray) -> np.ndarray:
-    """6x6 adjoint of ``T`` in gtsam's (rotation, translation) tangent order:
-    ``T Exp(xi) = Exp(Ad_T xi) T``."""
-    R, t = T[:3, :3], T[:3, 3]
-    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-    A = np.zeros((6, 6))
-    A[:3, :3] = R
-    A[3:, 3:] = R
-    A[3:, :3] = tx @ R
-    return A
-
-
-def rotation_angle(T: np.ndarray) -> float:
-    """Rotation angle of ``T`` in radians."""
-    c = (np.trace(T[:3, :3]) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
 # ------------------------------------------------------------------------------------ targets
@@ -156,7 +152,7 @@ class Odometry:
             # features once the motion is known (see _undistort_first_frames)
             self._learn_time_of_column(frame)
             return frame
-        xi = log_se3(self.velocity)
+        xi = log_so3_r3(self.velocity)
         if not np.all(np.isfinite(xi)):
             return frame
         s = frame.times.astype(np.float32) * np.float32(1.0 / self._last_dt)  # fraction of one step
@@ -189,6 +185,8 @@ class Odometry:
                      frame.labels, frame.boxes, frame.source)
 
     def _learn_time_of_column(self, frame: Frame) -> None:
+        if frame.times is None:
+            return
         ok = np.isfinite(frame.times) & finite_rows(frame.xyz)
         if not ok.any():
             return
@@ -215,7 +213,7 @@ class Odometry:
     def _undistort_first_frames(self) -> None:
         """After the second scan the motion is known: deskew the two scans already in the local map,
         so that they agree with the deskewed scans that follow."""
-        xi = log_se3(self.velocity)
+        xi = log_so3_r3(self.velocity)
         poses = [np.eye(4), self.pose]
         frames = list(self._map_frames)
         self._map_frames.clear()
@@ -227,7 +225,7 @@ class Odometry:
         if self._prev is not None:
             prev = self._prev
             self._prev = _Target(self._undistort(prev.edges, xi), self._undistort(prev.surfaces, xi))
-        self._mid_prev = self.pose @ exp_se3(0.5 * xi)
+        self._mid_prev = self.pose @ exp_so3_r3(0.5 * xi)
         self._rebuild_map()
 
     # -------------------------------------------------------------------------------- register
@@ -286,7 +284,7 @@ class Odometry:
 
     # -------------------------------------------------------------------------------- shared steps
     def _first_frame(self, features: FeatureSet, stamp: float) -> OdometryResult:
-        self._mid_prev = exp_se3(0.5 * self._deskew_xi)
+        self._mid_prev = exp_so3_r3(0.5 * self._deskew_xi)
         self._deskew_xi = np.zeros(6)
         self.frames = 1
         self._last_stamp = stamp
@@ -296,7 +294,9 @@ class Odometry:
     def _prediction(self, dt: float) -> np.ndarray:
         """Constant velocity, scaled to this frame's time step."""
         scale = dt / self._last_dt if self._last_dt > 0 else 1.0
-        return exp_se3(log_se3(self.velocity) * scale) if abs(scale - 1.0) > 1e-6 else self.velocity.copy()
+        if abs(scale - 1.0) <= 1e-6:
+            return self.velocity.copy()
+        return exp_so3_r3(log_so3_r3(self.velocity) * scale)
 
     def _sane(self, pred: np.ndarray, T: np.ndarray) -> bool:
         """``T`` (T_world_sensor) within ``max_jump_m`` / ``max_jump_rad`` of the prediction."""
@@ -317,7 +317,7 @@ class Odometry:
         # e/2 (its mean sweep time), so the pose at the stamp comes out e/2 off; feeding that pose's
         # delta back as the next velocity makes an oscillation that does not decay. The pose at mid
         # sweep, stamp pose * Exp(xi_used / 2), cancels the shift (KISS-ICP deskews to mid sweep).
-        mid = self.pose @ exp_se3(0.5 * self._deskew_xi)
+        mid = self.pose @ exp_so3_r3(0.5 * self._deskew_xi)
         self.velocity = rigid(invert(self._mid_prev) @ mid)
         self._mid_prev = mid
         self._deskew_xi = np.zeros(6)
@@ -349,6 +349,8 @@ class Odometry:
 
     def _register_cloud(self, features: FeatureSet, dt: float, stamp: float) -> OdometryResult:
         gicp = self._gicp
+        if gicp is None:
+            raise RuntimeError("odometry: scan-to-map GICP before the switch to it")
         cloud = features.cloud if features.cloud is not None else np.zeros((0, 3))
         if self.frames == 0 or gicp.scans == 0:
             gicp.seed(cloud, self.pose)
@@ -417,7 +419,7 @@ class Odometry:
         if not self.cfg.deskew or self._time_of_column is None or self.frames < 2 or sol.rows < 6:
             return edges, surfs, sol
         for _ in range(rd.iterations):
-            xi = log_se3(invert(self.pose) @ sol.T)
+            xi = log_so3_r3(invert(self.pose) @ sol.T)
             corr = xi - self._deskew_xi
             small_turn = np.degrees(np.linalg.norm(corr[:3])) < rd.rotation_deg
             if small_turn and np.linalg.norm(corr[3:]) < rd.translation_m:
@@ -451,7 +453,7 @@ class Odometry:
         scores = np.empty(len(offsets))
         cands = []
         for k, yaw in enumerate(offsets):
-            T = T0 @ exp_se3(np.array([0.0, 0.0, yaw, 0.0, 0.0, 0.0]))
+            T = T0 @ exp_so3_r3(np.array([0.0, 0.0, yaw, 0.0, 0.0, 0.0]))
             q = p @ T[:3, :3].T + T[:3, 3]
             d, _ = tree.query(q, k=1, distance_upper_bound=trunc, workers=self.workers)
             scores[k] = np.mean(np.minimum(d, trunc) ** 2)
@@ -499,9 +501,9 @@ class Odometry:
             good = lam > rc.degeneracy_threshold
             degenerate = V[:, ~good].T
             dx = -(V[:, good] @ ((V[:, good].T @ g) / lam[good]))
-            T = rigid(T @ exp_se3(dx))
+            T = rigid(T @ exp_so3_r3(dx))
             rot_deg, trans_m = np.degrees(np.linalg.norm(dx[:3])), np.linalg.norm(dx[3:])
-            small_step = rot_deg < 10 * rc.stop_rotation_deg and trans_m < 10 * rc.stop_translation_m
+            small_step = bool(rot_deg < 10 * rc.stop_rotation_deg and trans_m < 10 * rc.stop_translation_m)
             if k2 <= rc.kernel_m ** 2 and rot_deg < rc.stop_rotation_deg and trans_m < rc.stop_translation_m:
                 converged = True
                 break
@@ -549,7 +551,7 @@ class Odometry:
         k = min(rc.knn, len(cloud))
         d, idx = tree.query(q, k=k, distance_upper_bound=rc.max_correspondence_m,
                             workers=self.workers)
-        ok = np.isfinite(d[:, -1])
+        ok = np.isfinite(np.asarray(d)[:, -1])
         idx = np.where(ok[:, None], idx, 0)
         return cloud[idx], ok, p
 
@@ -602,16 +604,17 @@ def _null_vector(a: tuple[np.ndarray, ...], lam: np.ndarray) -> np.ndarray:
     r0 = (a00 - lam, a01, a02)
     r1 = (a01, a11 - lam, a12)
     r2 = (a02, a12, a22 - lam)
-    best, best_n = None, None
-    for u, v in ((r0, r1), (r0, r2), (r1, r2)):
+
+    def cross(u: tuple, v: tuple) -> tuple[np.ndarray, np.ndarray]:
         c = np.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]], 1)
-        n = np.einsum("ij,ij->i", c, c)
-        if best is None:
-            best, best_n = c, n
-        else:
-            take = n > best_n
-            best = np.where(take[:, None], c, best)
-            best_n = np.where(take, n, best_n)
+        return c, np.einsum("ij,ij->i", c, c)
+
+    best, best_n = cross(r0, r1)
+    for u, v in ((r0, r2), (r1, r2)):
+        c, n = cross(u, v)
+        take = n > best_n
+        best = np.where(take[:, None], c, best)
+        best_n = np.where(take, n, best_n)
     norm = np.sqrt(best_n)[:, None]
     return np.where(norm > 1e-30, best / np.maximum(norm, 1e-30), np.array([0.0, 0.0, 1.0]))
 
