@@ -514,10 +514,10 @@ class Localizer:
             return None
         thr = self._bound(paper.reloc_fitness_max if self.suspended else paper.init_fitness_max,
                           gps=guess is not None)
-        m = self.relocalizer.initial(src, guess, thr, self.gps_chi2, seeds)
-        if m is not None and self.suspended:
-            m.kind = "reinit"
-        return m
+        start = self.relocalizer.initial(src, guess, thr, self.gps_chi2, seeds)
+        if start is not None and self.suspended:
+            start.kind = "reinit"
+        return start
 
     def _bound(self, threshold: float, gps: bool) -> float:
         """The fitness bound of an initial pose or re-initialisation: ``threshold`` (the paper's), and

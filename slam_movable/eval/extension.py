@@ -96,7 +96,7 @@ def session_trajectories(store: MapStore) -> dict[str, tuple[Trajectory, Traject
         est = Trajectory.from_list([k.stamp for k in kfs], [k.pose for k in kfs])
         gt = None
         if kfs and all(k.dgps is not None for k in kfs):
-            gt = Trajectory.from_list([k.stamp for k in kfs], [k.dgps for k in kfs])
+            gt = Trajectory.from_list([k.stamp for k in kfs], [k.dgps for k in kfs if k.dgps is not None])
         out[s.name] = (est, gt)
     return out
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from slam_movable.config import Config
 from slam_movable.errors import SlamMovableError
-from slam_movable.mapping.store import MapStore
+from slam_movable.mapping.store import MapMatchRecord, MapStore
 from slam_movable.outputs import atomic_file
 
 
@@ -44,7 +44,8 @@ def graph_info(store: MapStore) -> dict:
             by_type[f.type] = by_type.get(f.type, 0) + 1
             totals[f.type] = totals.get(f.type, 0) + 1
         mm = [f for f in facs if f.type == "map_match"]
-        fit = np.array([r.fitness for r in (f.record for f in mm) if r.fitness is not None])
+        fit = np.array([r.fitness for r in (f.record for f in mm)
+                        if isinstance(r, MapMatchRecord) and r.fitness is not None])
         targets: dict[str, int] = {}
         for f in mm:
             c = chr(gtsam.Symbol(f.key1).chr())

@@ -55,6 +55,7 @@ def map_session_factors(store: MapStore, cfg: Config, anchored: SessionInfo | No
         priors = [f for f in facs if f.type == PriorRecord.TYPE]
         for f in priors:
             rec = f.record
+            assert isinstance(rec, PriorRecord)
             graph.add(gtsam.PriorFactorPose3(gtsam.symbol(s.letter, f.key1), pose_to_gtsam(rec.pose),
                                              prior_noise(rec.sigmas)))
             counts["prior"] += 1
@@ -68,16 +69,16 @@ def map_session_factors(store: MapStore, cfg: Config, anchored: SessionInfo | No
         for f in facs:
             if f.key2 is None:
                 continue
-            rec = f.record if f.type in (OdometryRecord.TYPE, MapMatchRecord.TYPE) else None
-            if isinstance(rec, OdometryRecord):
+            edge = f.record if f.type in (OdometryRecord.TYPE, MapMatchRecord.TYPE) else None
+            if isinstance(edge, OdometryRecord):
                 k1, k2 = gtsam.symbol(s.letter, f.key1), gtsam.symbol(s.letter, f.key2)
-                noise = odometry_noise(g, rec.covariance)[0]
-                graph.add(gtsam.BetweenFactorPose3(k1, k2, pose_to_gtsam(rec.delta), noise))
+                noise = odometry_noise(g, edge.covariance)[0]
+                graph.add(gtsam.BetweenFactorPose3(k1, k2, pose_to_gtsam(edge.delta), noise))
                 have_odo.add(f.key2)
                 counts["odometry"] += 1
-            elif isinstance(rec, MapMatchRecord) and f.key1 in values and f.key2 in values:
-                graph.add(gtsam.BetweenFactorPose3(f.key1, f.key2, pose_to_gtsam(rec.T_map_new),
-                                                   match_noise(g, rec.sigmas)))
+            elif isinstance(edge, MapMatchRecord) and f.key1 in values and f.key2 in values:
+                graph.add(gtsam.BetweenFactorPose3(f.key1, f.key2, pose_to_gtsam(edge.T_map_new),
+                                                   match_noise(g, edge.sigmas)))
                 counts["map_match"] += 1
         counts["odometry"] += _chain_unlinked(graph, s, kfs, have_odo, g)
         counts["gps"] += _gps_factors(graph, s, kfs, g)

@@ -5,6 +5,8 @@ graph (:class:`slam_movable.graph.backend.GraphBackend`) and the stored map's fa
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import gtsam
 import numpy as np
 
@@ -74,6 +76,6 @@ def match_noise(cfg: GraphConfig, sigmas: np.ndarray, use_robust: bool = True) -
     return robust(m.robust if use_robust else "none", m.robust_k, gtsam.noiseModel.Diagonal.Sigmas(sigmas))
 
 
-def prior_noise(sigmas: np.ndarray) -> gtsam.noiseModel.Base:
+def prior_noise(sigmas: np.ndarray | Sequence[float]) -> gtsam.noiseModel.Base:
     """A diagonal prior of ``sigmas`` (6,)."""
     return gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=np.float64))

@@ -93,6 +93,14 @@ def _unblob(b: bytes | None, shape: tuple[int, ...]) -> np.ndarray | None:
     return None if b is None else np.frombuffer(b, dtype=np.float64).reshape(shape).copy()
 
 
+def _pose_blob(b: bytes | None, where: str) -> np.ndarray:
+    """A stored 4x4 pose that must be there (a NULL pose column is a broken map, named)."""
+    T = _unblob(b, (4, 4))
+    if T is None:
+        raise MapStoreError(f"{where}: a keyframe has no pose")
+    return T
+
+
 def _floats(blob: np.ndarray | None, n: int | tuple[int, ...], what: str) -> np.ndarray:
     """A stored float64 blob checked for length ``n`` (one of several lengths when a tuple)."""
     a = np.asarray(blob if blob is not None else [], dtype=np.float64).ravel()
@@ -416,6 +424,8 @@ class MapStore:
                 "INSERT INTO sessions (name, letter, day, sensor, config_hash, pose_source, source, created) "
                 "VALUES (?,?,?,?,?,?,?,?)", (name, free[0], day, sensor, config_hash, pose_source, source,
                                              time.time()))
+            if cur.lastrowid is None:
+                raise MapStoreError(f"{self.path}: the new session '{name}' got no id")
             writer = SessionWriter(self, int(cur.lastrowid), free[0], self.zlib_level)
             yield writer
             self._con.execute("COMMIT")
@@ -437,7 +447,8 @@ class MapStore:
         raise MapStoreError(f"{self.path}: no session named '{name}'")
 
     def _kf(self, row: Sequence) -> Keyframe:
-        return Keyframe(row[0], row[1], row[2], row[3], row[4], _unblob(row[5], (4, 4)),
+        pose = _pose_blob(row[5], f"{self.path}: keyframe {row[0]}")
+        return Keyframe(row[0], row[1], row[2], row[3], row[4], pose,
                         _unblob(row[6], (4, 4)), None if row[7] is None else KeyframeGps.decode(
                             np.frombuffer(row[7], dtype=np.float64)))
 

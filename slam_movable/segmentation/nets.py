@@ -175,8 +175,8 @@ def build_net(view: str, cfg: Config) -> nn.Module:
     the net does not have (:func:`check_paper_structure`)."""
     if view == "fv":
         fv = cfg.paper.front_view
-        net: nn.Module = FrontViewNet(tuple(cfg.segmentation.fv_channels), tuple(fv.first_kernel),
-                                      tuple(fv.first_stride), fv.channels)
+        net: nn.Module = FrontViewNet(cfg.segmentation.fv_channels, fv.first_kernel, fv.first_stride,
+                                      fv.channels)
     elif view == "bev":
         net = BevNet(tuple(cfg.segmentation.bev_channels), cfg.paper.birds_eye_view.channels)
     else:
@@ -190,16 +190,18 @@ def check_paper_structure(view: str, net: nn.Module, cfg: Config) -> None:
     the projection makes, resolution decreases or levels, partial losses) against the net built and its
     projection: a ConfigError names the key that disagrees, so that no constant of paper.yaml is
     silently ignored."""
+    got: dict[str, int]
     if view == "fv":
-        p, pre = cfg.paper.front_view, "paper.front_view"
+        fv, pre = cfg.paper.front_view, "paper.front_view"
         got = {"channels": FV_CHANNELS, "downsamplings": FrontViewNet.DOWNSAMPLINGS,
                "n_losses": FrontViewNet.N_HEADS}
-        want = {"channels": p.channels, "downsamplings": p.downsamplings, "n_losses": p.n_losses}
+        want = {"channels": fv.channels, "downsamplings": fv.downsamplings, "n_losses": fv.n_losses}
         where = "the front-view net (and its projection)"
     else:
-        p, pre = cfg.paper.birds_eye_view, "paper.birds_eye_view"
-        got = {"channels": BEV_CHANNELS, "levels": net.levels, "n_losses": len(net.heads)}
-        want = {"channels": p.channels, "levels": p.levels, "n_losses": p.n_losses}
+        bev, pre = cfg.paper.birds_eye_view, "paper.birds_eye_view"
+        assert isinstance(net, BevNet)
+        got = {"channels": BEV_CHANNELS, "levels": int(net.levels), "n_losses": len(net.heads)}
+        want = {"channels": bev.channels, "levels": bev.levels, "n_losses": bev.n_losses}
         where = "the BEV net (levels = len(segmentation.bev_channels); channels: its projection)"
     bad = [f"{pre}.{k} = {want[k]} but {where} has {got[k]}" for k in want if want[k] != got[k]]
     if bad:
