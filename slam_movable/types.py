@@ -285,11 +285,13 @@ class Trajectory:
 
     # TUM: t tx ty tz qx qy qz qw
     def to_tum(self) -> np.ndarray:
-        """(N, 8) array: t, tx, ty, tz, qx, qy, qz, qw (scalar-last quaternion, as TUM and evo)."""
-        if len(self) == 0:
+        """(N, 8) array: t, tx, ty, tz, qx, qy, qz, qw (scalar-last quaternion, as TUM and evo). Poses that
+        are not finite (a frame never localized is NaN) have no row: a TUM file lists the poses there are."""
+        ok = np.isfinite(self.poses.reshape(len(self), 16)).all(axis=1) & np.isfinite(self.stamps)
+        if not ok.any():
             return np.zeros((0, 8))
-        q = Rotation.from_matrix(self.poses[:, :3, :3]).as_quat()  # x, y, z, w
-        return np.column_stack([self.stamps, self.poses[:, :3, 3], q])
+        q = Rotation.from_matrix(self.poses[ok, :3, :3]).as_quat()  # x, y, z, w
+        return np.column_stack([self.stamps[ok], self.poses[ok, :3, 3], q])
 
     @classmethod
     def from_tum(cls, rows: np.ndarray) -> Trajectory:

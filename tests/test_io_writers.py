@@ -177,3 +177,15 @@ def test_pcd_ascii_bad_and_multi_value_fields(tmp_path: Path) -> None:
                     + "1 2 3 4\n5 6 7 8\n9 1 2 3\n")
     with pytest.raises(DataError, match=r"no 'z' field \(fields: x, y, q, intensity\)"):
         read_scan_file(path)
+
+
+def test_tum_leaves_out_frames_without_a_pose(tmp_path: Path) -> None:
+    """An online trajectory holds NaN poses for the frames never localized (the whole-length map
+    extension crashed here: scipy's rotation SVD does not converge on NaN)."""
+    poses = np.tile(np.eye(4), (4, 1, 1))
+    poses[:, 0, 3] = [0.0, 1.0, 2.0, 3.0]
+    poses[1] = np.nan
+    write_tum(tmp_path / "online.tum", Trajectory(np.arange(4.0), poses))
+    back = read_tum(tmp_path / "online.tum")
+    np.testing.assert_allclose(back.stamps, [0.0, 2.0, 3.0])
+    np.testing.assert_allclose(back.positions[:, 0], [0.0, 2.0, 3.0])
