@@ -42,8 +42,9 @@ def odometry_cmd(
         raise typer.BadParameter(f"--filter must be one of {', '.join(FILTERS)}, not '{filter_mode}'")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     try:
+        from slam_movable.eval.run_folder import write_odometry_run
         from slam_movable.io import FirstFrames, open_dataset
-        from slam_movable.odometry.run import run_odometry, write_odometry_run
+        from slam_movable.odometry.run import run_odometry
         from slam_movable.outputs import check_folder
         from slam_movable.viz.recorder import check_rerun_options, recording
 

@@ -1,8 +1,8 @@
-"""Run folders: of a localization (trajectories (TUM), relocalization.csv, metrics.json and plots) and
-of a map extension (:func:`write_extension_run`).
+"""Run folders: of a localization (trajectories (TUM), relocalization.csv, metrics.json and plots), of a
+map extension (:func:`write_extension_run`) and of the odometry alone (:func:`write_odometry_run`).
 
-One writer for ``slam-movable localize``, ``extend-map``, the demo, the experiment runners and the
-benchmarks. Frames without a pose (NaN: before any GPS fix or map match) are left out of every TUM
+One writer for ``slam-movable localize``, ``extend-map``, ``odometry``, the demo, the experiment runners
+and the benchmarks. Frames without a pose (NaN: before any GPS fix or map match) are left out of every TUM
 file (:func:`finite`).
 """
 
@@ -10,12 +10,19 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from slam_movable.config import Config
 from slam_movable.jsonio import write_json
+from slam_movable.odometry.run import OdometryRun
 from slam_movable.outputs import atomic_folder
+
+if TYPE_CHECKING:
+    from slam_movable.eval.extension import ExtensionResult
+    from slam_movable.pipeline import LocalizationResult
+    from slam_movable.types import Trajectory
 
 
 def write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
@@ -89,7 +96,9 @@ def write_matches(path: Path, rows: list[dict]) -> None:
         w.writerows(rows)
 
 
-def write_extension_run(out: Path, result, trajs: dict, runs: dict) -> None:
+def write_extension_run(out: Path, result: ExtensionResult,
+                        trajs: dict[str, tuple[Trajectory, Trajectory | None]],
+                        runs: dict[str, LocalizationResult]) -> None:
     """The run folder of a map extension (complete, or not there at all): ``metrics.json``,
     ``<session>.tum`` / ``<session>_gt.tum`` (stored keyframes), for each added day
     ``<session>_online.tum`` / ``_final.tum`` / ``_frames_gt.tum`` (every frame with a pose) and
@@ -164,3 +173,54 @@ def write_graph_diagnostics(out: Path, res, prior_map) -> dict | None:
     write_json(out / "graph_diagnostics.json", diag)
     plot_graph(out / "graph.png", graph, values, diag, prior_map.cloud, title="Run graph over the map")
     return diag
+
+
+# ------------------------------------------------------------------ odometry alone
+def odometry_metrics(run: OdometryRun) -> dict:
+    """metrics.json of a run: fps, per-stage ms per frame, mode, drift against ground truth."""
+    from slam_movable.eval.odometry_metrics import drift_metrics
+
+    n = max(len(run.trajectory), 1)
+    ms = run.stage_ms
+    stages = ("filter", "features", "odometry", *(("filter_wait",) if "filter_wait" in ms else ()))
+    m: dict = {
+        "frames": len(run.trajectory),
+        "fps": len(run.trajectory) / run.seconds if run.seconds > 0 else None,
+        "seconds": run.seconds,
+        # with the learned filter in its worker thread, "filter" is its own time and "filter_wait" what
+        # the loop waited for it
+        "stage_ms_per_frame": {k: ms.get(k, 0.0) / n for k in stages},
+        "registration": run.mode,
+        "switch_to_gicp": run.switch,
+        "rescued_frames": run.rescued,
+        "skipped_frames": run.skipped,
+    }
+    if run.groundtruth is not None and len(run.trajectory) >= 2:
+        m["drift"] = drift_metrics(run.trajectory.poses, run.groundtruth.poses)
+    else:
+        m["drift"] = None
+    return m
+
+
+def write_odometry_run(out: Path, run: OdometryRun, extra: dict) -> dict:
+    """The run folder of ``slam-movable odometry`` (:mod:`slam_movable.odometry.run`: odometry.tum,
+    odometry.kitti, groundtruth.tum, metrics.json, trajectory.png); returns the metrics."""
+    with atomic_folder(out) as tmp:  # complete under a temporary name, then renamed to ``out``
+        return _write_odometry_run(tmp, run, extra)
+
+
+def _write_odometry_run(out: Path, run: OdometryRun, extra: dict) -> dict:
+    from slam_movable.eval.plots import plot_trajectory_map
+    from slam_movable.io.writers import write_kitti_poses, write_tum
+
+    m = {**odometry_metrics(run), **extra}
+    write_tum(out / "odometry.tum", run.trajectory)
+    write_kitti_poses(out / "odometry.kitti", run.trajectory)
+    trajs = {"odometry": run.trajectory}
+    if run.groundtruth is not None:
+        write_tum(out / "groundtruth.tum", run.groundtruth)
+        trajs = {"ground truth": run.groundtruth, **trajs}
+    write_json(out / "metrics.json", m)
+    plot_trajectory_map(out / "trajectory.png", np.zeros((0, 3)), trajs,
+                        title=f"Odometry ({run.mode}), world = first scan's sensor frame")
+    return m

@@ -1,5 +1,5 @@
-"""Odometry alone over a dataset (``slam-movable odometry``): filter, features, registration per frame,
-and the run folder it writes.
+"""Odometry alone over a dataset (``slam-movable odometry``): filter, features, registration per frame.
+Its run folder is written by :func:`slam_movable.eval.run_folder.write_odometry_run`.
 
 The run folder holds ``odometry.tum`` (T_world_sensor, world = the first scan's sensor frame, one pose
 per frame), ``odometry.kitti`` (the same poses as KITTI 3x4 rows), ``groundtruth.tum`` (when every
@@ -12,15 +12,12 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from slam_movable.config import Config
 from slam_movable.errors import DataError
 from slam_movable.io.base import Dataset
-from slam_movable.jsonio import write_json
-from slam_movable.outputs import atomic_folder
 from slam_movable.types import Trajectory, invert
 from slam_movable.viz.recorder import NO_RECORDER, Recorder
 
@@ -79,52 +76,3 @@ def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_
         gt = Trajectory(traj.stamps.copy(), invert(g[0])[None] @ g)
     return OdometryRun(traj, gt, dict(clock.ms), seconds, fe.odometry.mode, fe.odometry.switch, skipped,
                        list(fe.odometry.rescued))
-
-
-def odometry_metrics(run: OdometryRun) -> dict:
-    """metrics.json of a run: fps, per-stage ms per frame, mode, drift against ground truth."""
-    from slam_movable.eval.odometry_metrics import drift_metrics
-
-    n = max(len(run.trajectory), 1)
-    ms = run.stage_ms
-    stages = ("filter", "features", "odometry", *(("filter_wait",) if "filter_wait" in ms else ()))
-    m: dict = {
-        "frames": len(run.trajectory),
-        "fps": len(run.trajectory) / run.seconds if run.seconds > 0 else None,
-        "seconds": run.seconds,
-        # with the learned filter in its worker thread, "filter" is its own time and "filter_wait" what
-        # the loop waited for it
-        "stage_ms_per_frame": {k: ms.get(k, 0.0) / n for k in stages},
-        "registration": run.mode,
-        "switch_to_gicp": run.switch,
-        "rescued_frames": run.rescued,
-        "skipped_frames": run.skipped,
-    }
-    if run.groundtruth is not None and len(run.trajectory) >= 2:
-        m["drift"] = drift_metrics(run.trajectory.poses, run.groundtruth.poses)
-    else:
-        m["drift"] = None
-    return m
-
-
-def write_odometry_run(out: Path, run: OdometryRun, extra: dict) -> dict:
-    """Write the run folder (see the module docstring); returns the metrics."""
-    with atomic_folder(out) as tmp:  # complete under a temporary name, then renamed to ``out``
-        return _write_odometry_run(tmp, run, extra)
-
-
-def _write_odometry_run(out: Path, run: OdometryRun, extra: dict) -> dict:
-    from slam_movable.eval.plots import plot_trajectory_map
-    from slam_movable.io.writers import write_kitti_poses, write_tum
-
-    m = {**odometry_metrics(run), **extra}
-    write_tum(out / "odometry.tum", run.trajectory)
-    write_kitti_poses(out / "odometry.kitti", run.trajectory)
-    trajs = {"odometry": run.trajectory}
-    if run.groundtruth is not None:
-        write_tum(out / "groundtruth.tum", run.groundtruth)
-        trajs = {"ground truth": run.groundtruth, **trajs}
-    write_json(out / "metrics.json", m)
-    plot_trajectory_map(out / "trajectory.png", np.zeros((0, 3)), trajs,
-                        title=f"Odometry ({run.mode}), world = first scan's sensor frame")
-    return m
