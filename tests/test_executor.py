@@ -40,6 +40,21 @@ def test_serial_runs_in_order_and_reports_failures():
         SerialExecutor().run([Task("x", abs, (1,), after=("y",))])
 
 
+def test_a_failure_says_where_in_the_project_it_was_raised(tmp_path):
+    import numpy as np
+
+    from slam_movable.eval.experiments import keep_traceback
+    from slam_movable.odometry.odometry import rigid
+
+    nan = np.full((4, 4), np.nan)  # a pose without a value: rigid() refuses it (Kabsch now drops NaN rows)
+    out = SerialExecutor().run([Task("run 01 02 full", rigid, (nan,))])
+    o = out["run 01 02 full"]
+    assert not o.ok and "at slam_movable/odometry/odometry.py:" in o.error and "in rigid" in o.error
+    path = keep_traceback(tmp_path, Task("run 01 02 full", abs), o)
+    assert path == tmp_path / "failed" / "run_01_02_full.txt"
+    assert "Traceback (most recent call last)" in path.read_text()
+
+
 def test_one_worker_is_serial_without_ray(slow_start_cfg):
     ex = make_executor(1, None, slow_start_cfg)
     assert isinstance(ex, SerialExecutor) and ex.engine == "serial" and ex.workers == 1
