@@ -33,15 +33,17 @@ if TYPE_CHECKING:
 
 
 def voxel_centroids(xyz: np.ndarray, leaf_m: float) -> np.ndarray:
-    """Centroid of the points (N, 3) in each ``leaf_m`` voxel (PCL VoxelGrid), float32 (M, 3)."""
+    """Centroid of the points (N, 3) in each ``leaf_m`` voxel (PCL VoxelGrid), float32 (M, 3), the
+    voxels in the order of their (x, y, z) cell index."""
     if len(xyz) == 0:
         return np.zeros((0, 3), dtype=np.float32)
-    key = np.floor(xyz / leaf_m).astype(np.int64)
-    key -= key.min(axis=0)
-    dims = key.max(axis=0) + 1
-    flat = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+    # one coordinate at a time: reductions over axis 0 of an (N, 3) array are several times slower
+    keys = [np.floor(xyz[:, d] / leaf_m).astype(np.int64) for d in range(3)]
+    lo = [int(k.min()) for k in keys]
+    dims = [int(k.max()) - m + 1 for k, m in zip(keys, lo, strict=True)]
+    flat = ((keys[0] - lo[0]) * dims[1] + (keys[1] - lo[1])) * dims[2] + (keys[2] - lo[2])
     _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
-    out = np.zeros((len(counts), 3), dtype=np.float64)
+    out = np.empty((len(counts), 3), dtype=np.float64)
     for d in range(3):
         out[:, d] = np.bincount(inv, weights=xyz[:, d], minlength=len(counts))
     return (out / counts[:, None]).astype(np.float32)
@@ -147,7 +149,8 @@ class FeatureExtractor:
         row = (pix // cols_n).astype(np.int32)
         col = (pix % cols_n).astype(np.int32)
         r = img.range.reshape(-1)[pix].astype(np.float64)
-        xyz = img.xyz.reshape(-1, 3)[pix]
+        flat_xyz = img.xyz.reshape(-1, 3)
+        xyz = np.stack([flat_xyz[:, d][pix] for d in range(3)], axis=1)  # 2x faster than a row gather
         is_ground = ground.reshape(-1)[pix]
 
         # position of each point inside its row

@@ -75,7 +75,7 @@ def check_layout(xyz: np.ndarray, rings: np.ndarray | None, valid: np.ndarray, s
         ok = (r >= 0) & (r < sensor.n_lasers)
         on = float(np.mean(ok)) if len(r) else 0.0
         # a 16-beam unit's rings 0..15 are valid row numbers of a 64-row image, but fill a quarter of it
-        used = len(np.unique(r[ok])) if ok.any() else 0
+        used = int(np.count_nonzero(np.bincount(r[ok], minlength=sensor.n_lasers))) if ok.any() else 0
         if used < min_on_table * sensor.n_lasers:
             return Layout(False, f"rings use {used} of the {sensor.n_lasers} rows of {sensor.name}", on, cont)
     else:

@@ -65,16 +65,23 @@ def project(xyz: np.ndarray, rings: np.ndarray | None, sensor: SensorConfig, min
     if rings is not None:
         row = np.asarray(rings).astype(np.int32)
         ok &= (row >= 0) & (row < rows_n)
-    idx = np.flatnonzero(ok)
-    p = xyz[idx]
-    row = row[idx] if rings is not None else rows_from_elevation(p, sensor.elevations_deg)
+    if ok.all():  # the usual organised scan: no gather
+        idx = np.arange(len(xyz), dtype=np.int64)
+        p = xyz
+        if rings is None:
+            row = rows_from_elevation(p, sensor.elevations_deg)
+    else:
+        idx = np.flatnonzero(ok)
+        p = xyz[idx]
+        row = row[idx] if rings is not None else rows_from_elevation(p, sensor.elevations_deg)
     col = columns_from_azimuth(p, cols_n)
     flat = row * cols_n + col
     range_img = np.full(rows_n * cols_n, np.inf, dtype=np.float32)
     index_img = np.full(rows_n * cols_n, -1, dtype=np.int32)
     xyz_img = np.zeros((rows_n * cols_n, 3), dtype=np.float32)
-    range_img[flat] = rng[idx]
+    range_img[flat] = rng if len(idx) == len(rng) else rng[idx]
     index_img[flat] = idx
-    xyz_img[flat] = p
+    for d in range(3):  # one coordinate at a time: 2x faster than scattering rows of 3
+        xyz_img[flat, d] = p[:, d]
     return RangeImage(range_img.reshape(rows_n, cols_n), index_img.reshape(rows_n, cols_n),
                       xyz_img.reshape(rows_n, cols_n, 3))

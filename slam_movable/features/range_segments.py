@@ -19,7 +19,7 @@ block, 0.52 deg in the lower, 0.54 deg across the gap), where LeGO-LOAM uses one
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
 from slam_movable.features.config import SegmentConfig
@@ -42,46 +42,65 @@ def segment(range_img: np.ndarray, candidates: np.ndarray, elevations_deg: np.nd
 
     Returns ``labels`` (rows, cols) int32, -1 where not a candidate, and ``kept`` (rows, cols) bool:
     pixels of clusters that pass LeGO-LOAM's size test (the rest are LeGO-LOAM's outliers, label
-    999999)."""
+    999999). Labels are numbered as the components of the whole-image graph (every other pixel a
+    component of its own), in the order of their first pixel; the graph itself holds only the
+    candidates, and the pair tests run on the candidates' ranges only."""
     rows_n, cols_n = range_img.shape
+    labels = np.full((rows_n, cols_n), -1, dtype=np.int32)
+    kept = np.zeros((rows_n, cols_n), dtype=bool)
+    pix = np.flatnonzero(candidates)  # row-major
+    nc = len(pix)
+    if nc == 0:
+        return labels, kept
     tan_t = float(np.tan(np.radians(cfg.theta_deg)))
-    r = np.where(candidates, range_img, np.nan).astype(np.float32)
-    node = np.arange(rows_n * cols_n, dtype=np.int32).reshape(rows_n, cols_n)
+    r = range_img.reshape(-1)[pix].astype(np.float32)
+    cid = np.full(rows_n * cols_n, -1, dtype=np.int32)  # candidate number of each pixel
+    cid[pix] = np.arange(nc, dtype=np.int32)
+    row = pix // cols_n
+    col = pix - row * cols_n
 
     # horizontal pairs (j, j+1), wrapping the azimuth
     ah = np.radians(azimuth_step_deg)
-    rr = np.roll(r, -1, axis=1)
-    with np.errstate(invalid="ignore"):
-        h_ok = candidates & np.roll(candidates, -1, axis=1) & _beta_ok(r, rr, np.sin(ah), np.cos(ah), tan_t)
+    right = cid[np.where(col == cols_n - 1, pix + 1 - cols_n, pix + 1)]
+    h = np.flatnonzero(right >= 0)
+    h_ok = np.zeros(nc, dtype=bool)
+    h_ok[h] = _beta_ok(r[h], r[right[h]], np.sin(ah), np.cos(ah), tan_t)
     # vertical pairs (i, i+1) with the real elevation step of each pair of rows
-    av = np.radians(np.abs(np.diff(elevations_deg)))[:, None]
-    with np.errstate(invalid="ignore"):
-        v_ok = candidates[:-1] & candidates[1:] & _beta_ok(r[:-1], r[1:], np.sin(av), np.cos(av), tan_t)
+    av = np.radians(np.abs(np.diff(elevations_deg)))
+    down = np.full(nc, -1, dtype=np.int32)
+    up_rows = np.flatnonzero(row < rows_n - 1)
+    down[up_rows] = cid[pix[up_rows] + cols_n]
+    v = np.flatnonzero(down >= 0)
+    v_ok = np.zeros(nc, dtype=bool)
+    rv = row[v]
+    v_ok[v] = _beta_ok(r[v], r[down[v]], np.sin(av)[rv], np.cos(av)[rv], tan_t)
 
-    src = np.concatenate([node[h_ok], node[:-1][v_ok]])
-    dst = np.concatenate([np.roll(node, -1, axis=1)[h_ok], node[1:][v_ok]])
-    n = rows_n * cols_n
-    graph = coo_matrix((np.ones(len(src), dtype=np.int8), (src, dst)), shape=(n, n))
-    # weak components of the one-way pair graph = components of the undirected one, without the
-    # transpose that directed=False builds
-    _, comp = connected_components(graph.tocsr(), directed=True, connection="weak")
-    comp = comp.astype(np.int32).reshape(rows_n, cols_n)
+    # CSR of the one-way pair graph over the candidates: each has a right and a down neighbour or not
+    nbr = np.stack([np.where(h_ok, right, -1), np.where(v_ok, down, -1)], axis=1)
+    has = nbr >= 0
+    indptr = np.zeros(nc + 1, dtype=np.int32)
+    np.cumsum(has[:, 0].astype(np.int32) + has[:, 1], out=indptr[1:])
+    indices = nbr[has]
+    graph = csr_matrix((np.ones(len(indices), dtype=np.int8), indices, indptr), shape=(nc, nc))
+    # weak components of the one-way graph = components of the undirected one, without the transpose
+    # that directed=False builds; scipy numbers them in the order of their first candidate
+    ncomp, lab = connected_components(graph, directed=True, connection="weak")
+    lab = lab.astype(np.int32)
+    seen = np.maximum.accumulate(lab)
+    first = np.flatnonzero(np.concatenate([[True], seen[1:] > seen[:-1]]))  # (ncomp,) in label order
+    # the whole-image numbering counts the non-candidate pixels before that first candidate too
+    offset = (pix[first] - first).astype(np.int32)
+    labels.reshape(-1)[pix] = lab + offset[lab]
 
-    labels = np.where(candidates, comp, -1)
-    lab = labels[candidates]
-    size = np.bincount(lab, minlength=n)
+    size = np.bincount(lab, minlength=ncomp)
     keep_label = size >= cfg.min_points
-    # the row span only matters for clusters between valid_points and min_points points
+    # the row span only matters for clusters between valid_points and min_points points; rows grow
+    # along the candidates, so a cluster's first candidate is on its top row
     mid = (size >= cfg.valid_points) & ~keep_label
     if mid.any():
-        rows = np.broadcast_to(np.arange(rows_n, dtype=np.int32)[:, None], (rows_n, cols_n))[candidates]
-        sel = mid[lab]
-        lab_m, rows_m = lab[sel], rows[sel]
-        top = np.full(n, rows_n, dtype=np.int32)
-        bottom = np.full(n, -1, dtype=np.int32)
-        np.minimum.at(top, lab_m, rows_m)
-        np.maximum.at(bottom, lab_m, rows_m)
-        keep_label |= mid & (bottom - top + 1 >= cfg.valid_rows)
-    kept = np.zeros((rows_n, cols_n), dtype=bool)
-    kept[candidates] = keep_label[lab]
+        sel = np.flatnonzero(mid[lab])
+        bottom = np.full(ncomp, -1, dtype=np.int64)
+        np.maximum.at(bottom, lab[sel], row[sel])
+        keep_label |= mid & (bottom - row[first] + 1 >= cfg.valid_rows)
+    kept.reshape(-1)[pix] = keep_label[lab]
     return labels, kept
