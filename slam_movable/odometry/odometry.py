@@ -27,7 +27,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+import small_gicp
 from scipy.spatial.transform import Rotation
 
 from slam_movable.config import Config, default_config
@@ -88,17 +88,46 @@ def rotation_angle(T: np.ndarray) -> float:
 
 
 # ------------------------------------------------------------------------------------ targets
+class KdTree:
+    """Exact k nearest neighbours of (N, 3) float64 points: small_gicp's C++ k-d tree (nanoflann), one
+    thread. Its 5-NN queries take about half the CPU time of scipy's ``cKDTree`` on our feature clouds
+    and return the same neighbours in the same (ascending distance) order."""
+
+    def __init__(self, points: np.ndarray):
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self._tree = small_gicp.KdTree(self.points, num_threads=1)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def query(self, q: np.ndarray, k: int, distance_upper_bound: float = np.inf
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """As ``cKDTree.query`` for k >= 1 (always 2-D results): distances (M, k), ``inf`` where a
+        neighbour is not strictly closer than ``distance_upper_bound``, and indices (M, k) int64,
+        ``len(self)`` there."""
+        idx, sq = self._tree.batch_knn_search(np.ascontiguousarray(q, dtype=np.float64), k, num_threads=1)
+        idx = np.asarray(idx).astype(np.int64)
+        d = np.sqrt(np.asarray(sq))
+        far = ~(sq < distance_upper_bound * distance_upper_bound)
+        if far.any():
+            d[far] = np.inf
+            idx[far] = len(self.points)
+        return d, idx
+
+
 @dataclass
 class _Target:
-    """Edge and surface clouds (float64 (N, 3)) with their KD-trees."""
+    """Edge and surface clouds (float64 (N, 3)) with their k-d trees."""
 
     edges: np.ndarray
     surfaces: np.ndarray
 
     def __post_init__(self) -> None:
-        # sliding-midpoint trees build ~2x faster than balanced ones and query as fast on scans
-        self.edge_tree = cKDTree(self.edges, balanced_tree=False) if len(self.edges) >= 5 else None
-        self.surf_tree = cKDTree(self.surfaces, balanced_tree=False) if len(self.surfaces) >= 5 else None
+        self.edge_tree = KdTree(self.edges) if len(self.edges) >= 5 else None
+        self.surf_tree = KdTree(self.surfaces) if len(self.surfaces) >= 5 else None
+        # x, y, z as separate contiguous arrays: neighbourhoods are gathered one coordinate at a time
+        self.edge_xyz = tuple(np.ascontiguousarray(self.edges[:, d], dtype=np.float64) for d in range(3))
+        self.surf_xyz = tuple(np.ascontiguousarray(self.surfaces[:, d], dtype=np.float64) for d in range(3))
 
 
 @dataclass
@@ -132,7 +161,6 @@ class Odometry:
         self._mid_prev = np.eye(4)  # pose at the middle of the previous sweep
         self._columns = cfg.sensor.columns
         self.frames = 0
-        self.workers = 1  # KD-tree query threads (-1: all cores)
         self.mode = "features"  # "gicp" once the run switched to scan-to-map GICP (any cloud)
         self.switch: dict | None = None  # frame and reason of that switch
         self.rescued: list[int] = []  # frames the feature registration rejected and GICP registered
@@ -158,8 +186,16 @@ class Odometry:
         s[~np.isfinite(s)] = 0.0
         w = xi[:3]
         theta = float(np.linalg.norm(w))
-        p = frame.points[:, :3]
-        out = p + s[:, None] * xi[None, 3:].astype(np.float32)
+        src = frame.points
+        x, y, z = src[:, 0], src[:, 1], src[:, 2]
+        t = xi[3:].astype(np.float32)
+        # column by column into the output (no (N, 3) temporaries, no BLAS: its threads spin on a
+        # shared machine)
+        pts = np.empty_like(src)
+        pts[:, 3] = src[:, 3]
+        out = [pts[:, d] for d in range(3)]
+        for d, c in enumerate((x, y, z)):
+            np.add(c, s * t[d], out=out[d])
         if theta > 1e-12:
             k = (w / theta).astype(np.float32)
             ang = s * np.float32(theta)
@@ -169,17 +205,13 @@ class Odometry:
                 omc = a2 * (0.5 - a2 / 24.0)
             else:
                 sn, omc = np.sin(ang), 1.0 - np.cos(ang)
-            # Rodrigues: R p = p + sin(a) k x p + (1 - cos(a)) (k (k.p) - p), column by column (no BLAS:
-            # its threads spin on a shared machine)
-            x, y, z = p[:, 0], p[:, 1], p[:, 2]
+            # Rodrigues: R p = p + sin(a) k x p + (1 - cos(a)) (k (k.p) - p)
             kdp = x * k[0] + y * k[1] + z * k[2]
-            out[:, 0] += sn * (k[1] * z - k[2] * y) + omc * (k[0] * kdp - x)
-            out[:, 1] += sn * (k[2] * x - k[0] * z) + omc * (k[1] * kdp - y)
-            out[:, 2] += sn * (k[0] * y - k[1] * x) + omc * (k[2] * kdp - z)
+            out[0] += sn * (k[1] * z - k[2] * y) + omc * (k[0] * kdp - x)
+            out[1] += sn * (k[2] * x - k[0] * z) + omc * (k[1] * kdp - y)
+            out[2] += sn * (k[0] * y - k[1] * x) + omc * (k[2] * kdp - z)
         # the motion assumed over one inter-frame step: register() needs it (see _mid_sweep)
         self._deskew_xi = xi
-        pts = frame.points.copy()
-        pts[:, :3] = out
         return Frame(frame.index, frame.stamp, pts, frame.times, frame.rings, frame.gps, frame.gt_pose,
                      frame.labels, frame.boxes, frame.source)
 
@@ -448,8 +480,8 @@ class Odometry:
         for k, yaw in enumerate(offsets):
             T = T0 @ exp_se3(np.array([0.0, 0.0, yaw, 0.0, 0.0, 0.0]))
             q = p @ T[:3, :3].T + T[:3, 3]
-            d, _ = tree.query(q, k=1, distance_upper_bound=trunc, workers=self.workers)
-            scores[k] = np.mean(np.minimum(d, trunc) ** 2)
+            d, _ = tree.query(q, k=1, distance_upper_bound=trunc)
+            scores[k] = np.mean(np.minimum(d[:, 0], trunc) ** 2)
             cands.append(T)
             if k == 0 and scores[0] <= ys.trigger_score_m2:
                 return T0  # the prediction fits: no search
@@ -509,24 +541,23 @@ class Odometry:
         rc = self.cfg.registration
         ns, cs, ps = [], [], []
         if target.edge_tree is not None and len(src_edges):
-            nb, ok, p = self._neighbours(target.edge_tree, target.edges, src_edges, T)
+            nb, ok, p = self._neighbours(target.edge_tree, target.edge_xyz, src_edges, T)
             if ok.any():
-                nb, p = nb[ok], p[ok]
-                mean, lam, _, direction = _pca(nb)
-                d = nb - mean[:, None, :]
-                along = np.einsum("nkj,nj->nk", d, direction)
-                off = np.sqrt(np.maximum(np.einsum("nkj,nkj->nk", d, d) - along ** 2, 0.0)).max(axis=1)
+                p = p[ok]
+                mean, lam, _, direction, d = _pca(*(c[ok] for c in nb))
+                along = _dot3(d, [u[:, None] for u in direction.T])
+                off = np.sqrt(np.maximum(_dot3(d, d) - along ** 2, 0.0)).max(axis=1)
                 line = (lam[:, 1] < rc.line_max_ratio * lam[:, 2]) & (off < rc.line_max_distance_m)
                 for across in _perpendiculars(direction[line]):  # two directions across the line
                     ns.append(across)
                     cs.append(mean[line])
                     ps.append(p[line])
         if target.surf_tree is not None and len(src_surfs):
-            nb, ok, p = self._neighbours(target.surf_tree, target.surfaces, src_surfs, T)
+            nb, ok, p = self._neighbours(target.surf_tree, target.surf_xyz, src_surfs, T)
             if ok.any():
-                nb, p = nb[ok], p[ok]
-                mean, lam, normal, _ = _pca(nb)
-                thick = np.abs(np.einsum("nkj,nj->nk", nb - mean[:, None, :], normal)).max(axis=1)
+                p = p[ok]
+                mean, lam, normal, _, d = _pca(*(c[ok] for c in nb))
+                thick = np.abs(_dot3(d, [u[:, None] for u in normal.T])).max(axis=1)
                 plane = (lam[:, 0] < rc.plane_max_ratio * lam[:, 1]) & (thick < rc.plane_max_thickness_m)
                 ns.append(normal[plane])
                 cs.append(mean[plane])
@@ -536,17 +567,19 @@ class Odometry:
             return z, z, z
         return np.vstack(ns), np.vstack(cs), np.vstack(ps)
 
-    def _neighbours(self, tree: cKDTree, cloud: np.ndarray, src: np.ndarray, T: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _neighbours(self, tree: KdTree, cloud: tuple[np.ndarray, ...], src: np.ndarray, T: np.ndarray
+                    ) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
+        """The ``knn`` nearest target points of each source point moved by ``T``, as x, y, z arrays
+        (M, k) gathered from ``cloud`` (the target's coordinates); ``ok``: all k within
+        ``max_correspondence_m``."""
         rc = self.cfg.registration
         p = src.astype(np.float64)
         q = p @ T[:3, :3].T + T[:3, 3]
-        k = min(rc.knn, len(cloud))
-        d, idx = tree.query(q, k=k, distance_upper_bound=rc.max_correspondence_m,
-                            workers=self.workers)
+        k = min(rc.knn, len(tree))
+        d, idx = tree.query(q, k=k, distance_upper_bound=rc.max_correspondence_m)
         ok = np.isfinite(d[:, -1])
         idx = np.where(ok[:, None], idx, 0)
-        return cloud[idx], ok, p
+        return tuple(np.take(c, idx) for c in cloud), ok, p  # np.take: several times faster than c[idx]
 
     def _covariance(self, sol: _Solution) -> np.ndarray:
         rc = self.cfg.registration
@@ -578,16 +611,25 @@ def _stride(xyz: np.ndarray, n_max: int) -> np.ndarray:
     return xyz[:: int(np.ceil(len(xyz) / n_max))]
 
 
-def _pca(nb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Mean (M, 3), eigenvalues ascending (M, 3), smallest and largest eigenvector (M, 3) each of the
-    neighbourhoods ``nb`` (M, k, 3)."""
-    mean = nb.mean(axis=1)
-    d = nb - mean[:, None, :]
-    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+def _pca(nx: np.ndarray, ny: np.ndarray, nz: np.ndarray
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """Mean (M, 3), eigenvalues ascending (M, 3), smallest and largest eigenvector (M, 3) each, and the
+    deviations from the mean (x, y, z, (M, k) each) of the neighbourhoods given by their coordinates
+    ``nx``, ``ny``, ``nz`` (M, k) each."""
+    m = [c.mean(axis=1) for c in (nx, ny, nz)]
+    x, y, z = (c - mc[:, None] for c, mc in zip((nx, ny, nz), m, strict=True))
     cov = ((x * x).mean(1), (y * y).mean(1), (z * z).mean(1), (x * y).mean(1), (x * z).mean(1),
            (y * z).mean(1))
     lam, v_small, v_large = sym3_eig(cov)
-    return mean, lam, v_small, v_large
+    return np.stack(m, axis=1), lam, v_small, v_large, (x, y, z)
+
+
+def _dot3(a: tuple[np.ndarray, ...] | list[np.ndarray], b: tuple[np.ndarray, ...] | list[np.ndarray]
+          ) -> np.ndarray:
+    """Dot products of 3-vectors given by their components, summed as ``(x + z) + y``: the order
+    ``np.einsum`` sums three products in (its pairwise SIMD loop), so the results are bit-identical
+    to the einsum on (..., 3) arrays this replaces."""
+    return (a[0] * b[0] + a[2] * b[2]) + a[1] * b[1]
 
 
 def _null_vector(a: tuple[np.ndarray, ...], lam: np.ndarray) -> np.ndarray:
@@ -599,16 +641,19 @@ def _null_vector(a: tuple[np.ndarray, ...], lam: np.ndarray) -> np.ndarray:
     r2 = (a02, a12, a22 - lam)
     best, best_n = None, None
     for u, v in ((r0, r1), (r0, r2), (r1, r2)):
-        c = np.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]], 1)
-        n = np.einsum("ij,ij->i", c, c)
+        c = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+        n = _dot3(c, c)
         if best is None:
             best, best_n = c, n
         else:
             take = n > best_n
-            best = np.where(take[:, None], c, best)
+            best = tuple(np.where(take, ci, bi) for ci, bi in zip(c, best, strict=True))
             best_n = np.where(take, n, best_n)
-    norm = np.sqrt(best_n)[:, None]
-    return np.where(norm > 1e-30, best / np.maximum(norm, 1e-30), np.array([0.0, 0.0, 1.0]))
+    norm = np.sqrt(best_n)
+    ok = norm > 1e-30
+    div = np.maximum(norm, 1e-30)
+    return np.stack([np.where(ok, b / div, fill) for b, fill in zip(best, (0.0, 0.0, 1.0), strict=True)],
+                    axis=1)
 
 
 def sym3_eig(A: np.ndarray | tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
