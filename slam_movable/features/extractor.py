@@ -149,8 +149,7 @@ class FeatureExtractor:
         row = (pix // cols_n).astype(np.int32)
         col = (pix % cols_n).astype(np.int32)
         r = img.range.reshape(-1)[pix].astype(np.float64)
-        flat_xyz = img.xyz.reshape(-1, 3)
-        xyz = np.stack([flat_xyz[:, d][pix] for d in range(3)], axis=1)  # 2x faster than a row gather
+        xyz = np.take(img.xyz.reshape(-1, 3), pix, axis=0)  # np.take: several times faster than [pix]
         is_ground = ground.reshape(-1)[pix]
 
         # position of each point inside its row

@@ -58,8 +58,7 @@ def mark_ground(img: RangeImage, cfg: GroundConfig, mount_height_m: float) -> np
     if not ground.any():
         return ground
     where = np.flatnonzero(ground)
-    flat_xyz = img.xyz.reshape(-1, 3)
-    pts = np.stack([flat_xyz[:, k][where] for k in range(3)], axis=1)  # 2x faster than a row gather
+    pts = np.take(img.xyz.reshape(-1, 3), where, axis=0)  # np.take: several times faster than [where]
     a, b, c = fit_ground_plane(pts[::4], mount_height_m, cfg.plane_tolerance_m)  # a quarter fits as well
     resid = pts[:, 2] - (a * pts[:, 0] + b * pts[:, 1] + c)
     ground.reshape(-1)[where[np.abs(resid) >= cfg.plane_tolerance_m]] = False

@@ -50,7 +50,10 @@ def columns_from_azimuth(xyz: np.ndarray, columns: int) -> np.ndarray:
     """Column of each point: 0 looking backwards, growing clockwise seen from above."""
     az = np.arctan2(xyz[:, 1], xyz[:, 0])  # (-pi, pi], counter-clockwise from +x
     col = ((np.pi - az) * (columns / (2.0 * np.pi))).astype(np.int32)
-    return np.mod(col, columns)
+    out = (col < 0) | (col >= columns)  # only az = -pi rounded to 2 pi (or garbage from NaN)
+    if out.any():  # np.mod on the few: the integer modulo of every point costs more than the test
+        col[out] = np.mod(col[out], columns)
+    return col
 
 
 def project(xyz: np.ndarray, rings: np.ndarray | None, sensor: SensorConfig, min_range_m: float = 0.0
