@@ -98,7 +98,7 @@ local_map:
   voxel_m: 0.3
   max_range_m: 80.0
 
-# KD-tree query threads (scipy cKDTree.query workers) of the yaw search and the local-map matching;
+# KD-tree query threads (small_gicp batch_knn_search) of the yaw search and the local-map matching;
 # -1: all cores. 1: the shared 2-core machine runs the filter thread beside it.
 workers: 1
 # keyframes: mapping.keyframe_distance_m / keyframe_angle_rad (configs/mapping.yaml), one rule for

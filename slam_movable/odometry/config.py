@@ -84,6 +84,6 @@ class OdometryConfig(Strict):
     deskew: bool  # use per-point times (constant velocity) when present
     registration: RegistrationConfig
     local_map: LocalMapConfig
-    #: KD-tree query threads of the yaw search and the local-map matching (scipy ``workers``; -1: all
+    #: KD-tree query threads of the yaw search and the local-map matching (small_gicp; -1: all
     #: cores)
     workers: int
