@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     paths = {"fv": WEIGHTS_DIR / seg.fv_weights, "bev": WEIGHTS_DIR / seg.bev_weights}
     native_bf16 = inference_dtype("auto", torch.device("cpu")) == torch.bfloat16
     out: dict = {"uptime": os.popen("uptime").read().strip(), "frames": len(frames),
-                 "native_bf16": native_bf16, "nets": {}, "filter": {}}
+                 "native_bf16": native_bf16, "nets": {}, "filter": {}, "filter_cpu": {}}
     ref: dict[str, list[np.ndarray]] = {}
     for rep in range(args.reps):
         for backend, prec in VARIANTS:
@@ -71,10 +71,12 @@ def main(argv: list[str] | None = None) -> int:
                     break
                 run(images[view][0])  # export / compile / warm up
                 ms, probs = [], []
+                cpu = []
                 for im in images[view]:
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     probs.append(run(im))
                     ms.append((time.perf_counter() - t0) * 1e3)
+                    cpu.append((time.process_time() - c0) * 1e3)
                 if name == "torch/float32" and view not in ref:
                     ref[view] = probs
                 diff = max(float(np.max(np.abs(p - r))) for p, r in zip(probs, ref[view], strict=True))
@@ -83,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
                 rec = out["nets"].setdefault(f"{name}/{view}",
                                              {"ms": [], "max_abs_diff": diff, "flip_share": flips})
                 rec["ms"].append(float(np.median(ms)))
+                rec.setdefault("cpu_ms", []).append(float(np.median(cpu)))
             if backend == "torch" and prec == "bfloat16" and not native_bf16:
                 continue
             fcfg = cfg.replace("segmentation", inference_backend=backend,
@@ -91,21 +94,24 @@ def main(argv: list[str] | None = None) -> int:
             if set(filt.predictor.backend.values()) != {backend}:
                 continue
             filt(frames[0])
-            ms = []
+            ms, cpu = [], []
             for f in frames:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 filt(f)
                 ms.append((time.perf_counter() - t0) * 1e3)
+                cpu.append((time.process_time() - c0) * 1e3)  # both views' threads together
             out["filter"].setdefault(name, []).append(float(np.mean(ms)))
+            out["filter_cpu"].setdefault(name, []).append(float(np.mean(cpu)))
         print(f"rep {rep + 1}/{args.reps} done")
     print(out["uptime"])
-    print(f"{'variant/net':<28} {'ms (range)':>16} {'max|dp|':>9} {'flips':>8}")
+    print(f"{'variant/net':<28} {'wall ms (range)':>16} {'CPU ms (range)':>16} {'max|dp|':>9} {'flips':>8}")
     for k, r in out["nets"].items():
-        print(f"{k:<28} {min(r['ms']):>7.1f}-{max(r['ms']):<8.1f} {r['max_abs_diff']:>9.2e} "
-              f"{r['flip_share']:>8.2e}")
-    print(f"{'whole filter':<28} {'ms per frame (range)':>22}")
+        print(f"{k:<28} {min(r['ms']):>7.1f}-{max(r['ms']):<8.1f} {min(r['cpu_ms']):>7.1f}-"
+              f"{max(r['cpu_ms']):<8.1f} {r['max_abs_diff']:>9.2e} {r['flip_share']:>8.2e}")
+    print(f"{'whole filter, per frame':<28} {'wall ms (range)':>16} {'CPU ms (range)':>16}")
     for k, v in out["filter"].items():
-        print(f"{k:<28} {min(v):>7.1f}-{max(v):<8.1f}")
+        c = out["filter_cpu"][k]
+        print(f"{k:<28} {min(v):>7.1f}-{max(v):<8.1f} {min(c):>7.1f}-{max(c):<8.1f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         write_json(args.json, out)

@@ -30,6 +30,8 @@ from torch import nn
 log = logging.getLogger("slam_movable.segmentation")
 BACKENDS = ("torch", "onnxruntime", "openvino")
 OPSET = 17
+#: Version of the exported graph's rewrites (part of the cache file name): 1 = split_concat_convs.
+GRAPH_VERSION = 1
 _EXPORT_LOCK = threading.Lock()  # torch.onnx.export keeps global state: one export at a time
 
 
@@ -59,10 +61,83 @@ class _Probability(nn.Module):
         return torch.sigmoid(logits[:, 1] - logits[:, 0])
 
 
+def _conv_kernel_area(node: Any, weight: np.ndarray) -> int:
+    for attr in node.attribute:
+        if attr.name == "kernel_shape":
+            return int(np.prod(attr.ints))
+    return int(np.prod(weight.shape[2:]))
+
+
+def split_concat_convs(path: Path | str) -> int:
+    """Rewrite the ONNX file ``path`` in place: every ``Conv(Concat(a, b, ...))`` over channels whose
+    concatenation feeds nothing else and whose kernel is larger than 1 x 1 becomes
+    ``Conv(a, W_a) + Conv(b, W_b) + ...`` (the weight split along its input channels, the bias on the
+    first part). The same sums in another order (outputs within ~1e-6); the runtime neither copies the
+    concatenation (OpenVINO: a reference copy kernel in channels-last layout) nor reads it back.
+    Measured on the front-view net: OpenVINO's layer time -16 %; on the BEV net's 1 x 1 fire squeezes
+    the two small convolutions cost what the copy saved, hence the kernel rule. Returns the number of
+    convolutions rewritten."""
+    try:
+        import onnx
+        from onnx import helper, numpy_helper, shape_inference
+    except ImportError:  # the graph runs as exported
+        return 0
+    model = shape_inference.infer_shapes(onnx.load(str(path)))
+    graph = model.graph
+    channels = {vi.name: vi.type.tensor_type.shape.dim[1].dim_value
+                for vi in [*graph.value_info, *graph.input] if len(vi.type.tensor_type.shape.dim) > 1}
+    inits = {i.name: i for i in graph.initializer}
+    producer = {o: n for n in graph.node for o in n.output}
+    uses: dict[str, int] = {}
+    for n in graph.node:
+        for i in n.input:
+            uses[i] = uses.get(i, 0) + 1
+    nodes, dropped = [], set()
+    for n in graph.node:
+        cat = producer.get(n.input[0]) if n.op_type == "Conv" and n.input else None
+        axis = next((a.i for a in cat.attribute if a.name == "axis"), None) if cat is not None else None
+        if (cat is None or cat.op_type != "Concat" or axis != 1 or len(cat.input) < 2
+                or uses.get(cat.output[0]) != 1
+                or n.input[1] not in inits or any(channels.get(i, 0) <= 0 for i in cat.input)):
+            nodes.append(n)
+            continue
+        weight = numpy_helper.to_array(inits[n.input[1]])
+        if _conv_kernel_area(n, weight) <= 1:
+            nodes.append(n)
+            continue
+        start, acc = 0, ""
+        for k, src in enumerate(cat.input):
+            c = channels[src]
+            wname = f"{n.input[1]}__part{k}"
+            graph.initializer.append(numpy_helper.from_array(np.ascontiguousarray(weight[:, start:start + c]),
+                                                             wname))
+            start += c
+            part = f"{n.output[0]}__part{k}"
+            inputs = [src, wname] + ([n.input[2]] if k == 0 and len(n.input) > 2 else [])
+            conv = helper.make_node("Conv", inputs, [part], name=f"{n.name}__part{k}")
+            conv.attribute.extend(n.attribute)
+            nodes.append(conv)
+            if k:
+                out = n.output[0] if k == len(cat.input) - 1 else f"{n.output[0]}__sum{k}"
+                nodes.append(helper.make_node("Add", [acc, part], [out], name=f"{n.name}__add{k}"))
+                part = out
+            acc = part
+        dropped.add(cat.output[0])
+    if not dropped:
+        return 0
+    del graph.node[:]
+    graph.node.extend(n for n in nodes if not (n.op_type == "Concat" and n.output[0] in dropped))
+    del graph.value_info[:]
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return len(dropped)
+
+
 def export_onnx(net: nn.Module, shape: tuple[int, ...], key: str) -> Path:
     """The ONNX file of ``net`` (float32, eval) for inputs (1, *shape); exported once per ``key`` and
     shape, written atomically."""
-    name = f"{key}-torch{torch.__version__.split('+')[0]}-{'x'.join(map(str, shape))}.onnx"
+    name = (f"{key}-torch{torch.__version__.split('+')[0]}-g{GRAPH_VERSION}-"
+            f"{'x'.join(map(str, shape))}.onnx")
     for folder in (cache_dir(), Path(tempfile.gettempdir()) / "slam-movable-nets"):
         path = folder / name
         if path.is_file():
@@ -75,6 +150,7 @@ def export_onnx(net: nn.Module, shape: tuple[int, ...], key: str) -> Path:
                 warnings.simplefilter("ignore")  # tracer notes on the static padding of a fixed shape
                 torch.onnx.export(model, (torch.zeros((1, *shape)),), str(tmp), dynamo=False,
                                   input_names=["image"], output_names=["p_movable"], opset_version=OPSET)
+            split_concat_convs(tmp)
             tmp.replace(path)
             return path
         except OSError as exc:  # not writable: try the next folder
@@ -155,7 +231,8 @@ class OpenVinoRunner(_ExportedRunner):
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         req = self._get(tuple(image.shape))
-        req.infer({0: np.ascontiguousarray(image, dtype=np.float32)[None]})
+        # share_inputs: the request reads the caller's array in place (no copy into its own tensor)
+        req.infer({0: np.ascontiguousarray(image, dtype=np.float32)[None]}, share_inputs=True)
         return np.asarray(req.get_output_tensor(0).data[0], dtype=np.float32).copy()
 
 

@@ -24,7 +24,7 @@ Points with non-finite coordinates are never removed (and never projected).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -65,16 +65,16 @@ class FilterResult:
 def fuse_scores(p_fv: np.ndarray, p_bev: np.ndarray, w_fv: float, w_bev: float) -> np.ndarray:
     """Per-point weighted score ``w_bev * p_bev + w_fv * p_fv``; NaN = view does not see the point,
     then the other view's probability is scaled by ``w_fv + w_bev`` (0 when neither sees it)."""
-    has_fv = np.isfinite(p_fv)
-    has_bev = np.isfinite(p_bev)
-    total = w_fv + w_bev
-    score = (np.where(has_fv, w_fv * np.nan_to_num(p_fv), 0.0)
-             + np.where(has_bev, w_bev * np.nan_to_num(p_bev), 0.0))
-    only_fv = has_fv & ~has_bev
-    only_bev = has_bev & ~has_fv
-    score[only_fv] = total * p_fv[only_fv]
-    score[only_bev] = total * p_bev[only_bev]
-    return score.astype(np.float32)
+    p_fv = np.asarray(p_fv, dtype=np.float32)
+    p_bev = np.asarray(p_bev, dtype=np.float32)
+    score = np.multiply(p_fv, np.float32(w_fv))
+    score += np.multiply(p_bev, np.float32(w_bev))
+    miss = np.flatnonzero(~np.isfinite(score))  # seen by at most one view: few points
+    if len(miss):
+        total = np.float32(w_fv + w_bev)
+        fv, bev = p_fv[miss], p_bev[miss]
+        score[miss] = np.where(np.isfinite(fv), total * fv, np.where(np.isfinite(bev), total * bev, 0.0))
+    return score
 
 
 def euclidean_clusters(xyz: np.ndarray, tolerance: float) -> np.ndarray:
@@ -205,6 +205,14 @@ def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float,
     return out
 
 
+def keep_points(frame: Frame, keep: np.ndarray) -> Frame:
+    """``frame.select`` by the sorted indices ``keep``: the same frame, gathered with ``take`` (a
+    boolean mask over an (N, 4) array costs numpy several times more)."""
+    per_point = {name: np.asarray(a).take(keep, axis=0) for name in ("times", "rings", "labels", "ignore")
+                 if (a := getattr(frame, name)) is not None}
+    return replace(frame, points=frame.points.take(keep, axis=0), **per_point)
+
+
 class MovableFilter:
     """Remove movable objects from frames. Build with :meth:`from_config`; call on a :class:`Frame`."""
 
@@ -281,6 +289,9 @@ class MovableFilter:
                                  min_points=fus.cluster_min_points, threshold=fus.cluster_threshold,
                                  radius=fus.removal_radius_m)
         removed &= finite
-        timings["fusion"] = (time.perf_counter() - t1) * 1e3
+        t2 = time.perf_counter()
+        timings["fusion"] = (t2 - t1) * 1e3
+        static = keep_points(frame, np.flatnonzero(~removed))
+        timings["removal"] = (time.perf_counter() - t2) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return FilterResult(frame.select(~removed), removed, "learned", timings, pred.p_fv, pred.p_bev, score)
+        return FilterResult(static, removed, "learned", timings, pred.p_fv, pred.p_bev, score)
