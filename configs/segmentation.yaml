@@ -18,7 +18,8 @@ ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of point
 
 # Nets: small widths for the CPU. After 2000 iterations the first pair (FV 16/24/32, BEV 8/12/16/24/32)
 # reached validation fused IoU 0.84, these 0.88, at about 2x the inference cost; after the second phase
-# these reach 0.928. Shipped filter: 30-37 ms per crowded scan on 2 cores (docs/segmentation.md).
+# these reach 0.928. Shipped filter: 30-37 ms per crowded scan on 2 cores with native bf16; float32 on
+# the AVX2-only 2-core machine: 105-160 ms of CPU per scan, the nets ~75-80 of it (docs/segmentation.md).
 fv_channels: [24, 32, 48]
 bev_channels: [12, 16, 24, 32, 48]
 
