@@ -208,9 +208,11 @@ def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float,
 def keep_points(frame: Frame, keep: np.ndarray) -> Frame:
     """``frame.select`` by the sorted indices ``keep``: the same frame, gathered with ``take`` (a
     boolean mask over an (N, 4) array costs numpy several times more)."""
-    per_point = {name: np.asarray(a).take(keep, axis=0) for name in ("times", "rings", "labels", "ignore")
-                 if (a := getattr(frame, name)) is not None}
-    return replace(frame, points=frame.points.take(keep, axis=0), **per_point)
+    def take(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else np.asarray(a).take(keep, axis=0)
+
+    return replace(frame, points=frame.points.take(keep, axis=0), times=take(frame.times),
+                   rings=take(frame.rings), labels=take(frame.labels), ignore=take(frame.ignore))
 
 
 class MovableFilter:
