@@ -52,7 +52,9 @@ class Names:
                     parts = [re.escape(v.value) if isinstance(v, ast.Constant) else r"\w+"
                              for v in node.values]
                     patterns.add("".join(parts))
-        self.patterns = [re.compile(p) for p in patterns if re.search(r"\w\\w|\\w\+\w", p)]
+        # only patterns with a literal word of 3 characters or more: f"{a}_{b}" would match any key
+        self.patterns = [re.compile(p) for p in patterns
+                         if re.search(r"[A-Za-z0-9]{3}", p.replace(r"\w+", " "))]
 
     def __contains__(self, name: str) -> bool:
         return name in self.names or any(p.fullmatch(name) for p in self.patterns)
