@@ -14,7 +14,8 @@ ROOT = Path(slam_movable.__file__).parent
 
 #: lowest first; a module may import from its own layer and from any layer below it
 LAYERS: list[set[str]] = [
-    {"__init__", "errors", "outputs", "jsonio", "geodesy", "labels", "types", "config_rules", "config"},
+    {"__init__", "errors", "outputs", "jsonio", "geodesy", "labels", "types", "config_rules", "config",
+     "stages"},
     {"io"},
     {"features", "segmentation", "registration", "sim"},
     {"odometry"},
@@ -78,4 +79,4 @@ def test_the_check_sees_an_upward_import_in_a_function_body():
     tree = ast.parse("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
                      "    from slam_movable.cli import app\n"
                      "def f():\n    from slam_movable.eval.report import x\n")
-    assert _runtime_imports(tree) == [("eval", 6)]
+    assert _runtime_imports(tree) == [("eval", 5)]

@@ -1,7 +1,7 @@
 """``slam-movable odometry``: the front-end alone on any dataset (what a KISS-ICP user runs first).
 
 Writes ``odometry.tum``, ``odometry.kitti``, ``groundtruth.tum`` (when the data has it),
-``metrics.json`` and ``trajectory.png`` to ``--out`` (slam_movable/odometry/run.py).
+``metrics.json`` and ``trajectory.png`` to ``--out`` (slam_movable/eval/odometry_run.py).
 """
 
 from __future__ import annotations
@@ -42,9 +42,9 @@ def odometry_cmd(
         raise typer.BadParameter(f"--filter must be one of {', '.join(FILTERS)}, not '{filter_mode}'")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     try:
+        from slam_movable.eval.odometry_run import run_odometry
         from slam_movable.eval.run_folder import write_odometry_run
         from slam_movable.io import FirstFrames, open_dataset
-        from slam_movable.odometry.run import run_odometry
         from slam_movable.outputs import check_folder
         from slam_movable.viz.recorder import check_rerun_options, recording
 

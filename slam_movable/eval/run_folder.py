@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from slam_movable.config import Config
+from slam_movable.eval.odometry_run import OdometryRun
 from slam_movable.jsonio import write_json
-from slam_movable.odometry.run import OdometryRun
 from slam_movable.outputs import atomic_folder
 
 if TYPE_CHECKING:
@@ -203,7 +203,7 @@ def odometry_metrics(run: OdometryRun) -> dict:
 
 
 def write_odometry_run(out: Path, run: OdometryRun, extra: dict) -> dict:
-    """The run folder of ``slam-movable odometry`` (:mod:`slam_movable.odometry.run`: odometry.tum,
+    """The run folder of ``slam-movable odometry`` (:mod:`slam_movable.eval.odometry_run`: odometry.tum,
     odometry.kitti, groundtruth.tum, metrics.json, trajectory.png); returns the metrics."""
     with atomic_folder(out) as tmp:  # complete under a temporary name, then renamed to ``out``
         return _write_odometry_run(tmp, run, extra)
