@@ -113,7 +113,6 @@ def main(argv: list[str] | None = None) -> int:
         c = out["filter_cpu"][k]
         print(f"{k:<28} {min(v):>7.1f}-{max(v):<8.1f} {min(c):>7.1f}-{max(c):<8.1f}")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         write_json(args.json, out)
     return 0
 

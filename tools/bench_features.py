@@ -107,7 +107,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'total (cpu)':<14} {out['cpu_ms_total']['mean']:>8.2f} {out['cpu_ms_total']['median']:>8.2f}")
     print("features per scan: " + ", ".join(f"{k} {v:.0f}" for k, v in per.items() if k != "points"))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         write_json(args.json, out)
     return 0
 

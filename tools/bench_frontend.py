@@ -106,7 +106,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.save:
         np.savez(args.save, **saved)
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         write_json(args.json, out)
     return 0
 

@@ -163,7 +163,6 @@ def main(argv: list[str] | None = None) -> int:
         r = out["ratio_ours_over_kiss"]
         print("ours/kiss  " + "  ".join(f"{k}={v:.2f}" for k, v in r.items()))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         write_json(args.json, out)
     if args.trajectories:
         np.savez(args.trajectories, ours=np.stack(ours), gt=gt,

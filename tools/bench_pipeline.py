@@ -102,7 +102,6 @@ def main(argv: list[str] | None = None) -> int:
            "backend": cfg.segmentation.inference_backend}
     print(f"ratio loop / KISS-ICP: {min(ratios):.2f} - {max(ratios):.2f} (target >= 1.0)")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         write_json(args.json, out)
     return 0
 

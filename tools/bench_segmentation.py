@@ -267,7 +267,6 @@ def main(argv: list[str] | None = None) -> int:
     res["note"] = "2-core machine shared with the rest of the team while measuring"
     print(json.dumps(res, indent=1))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         write_json(args.json, res)
     return 0
 

@@ -3,7 +3,7 @@ map extension (:func:`write_extension_run`) and of the odometry alone (:func:`wr
 
 One writer for ``slam-movable localize``, ``extend-map``, ``odometry``, the demo, the experiment runners
 and the benchmarks. Frames without a pose (NaN: before any GPS fix or map match) are left out of every TUM
-file (:func:`finite`).
+file (:meth:`slam_movable.types.Trajectory.to_tum` drops them).
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
     from slam_movable.eval.plots import plot_error, plot_trajectory_map
     from slam_movable.io.writers import write_tum
 
-    write_tum(out / "trajectory_online.tum", finite(res.online))  # frames without a pose are left out
-    write_tum(out / "trajectory_final.tum", finite(res.final))
+    write_tum(out / "trajectory_online.tum", res.online)  # frames without a pose are left out
+    write_tum(out / "trajectory_final.tum", res.final)
     if res.groundtruth is not None:
         write_tum(out / "groundtruth.tum", res.groundtruth)
     write_matches(out / "relocalization.csv", res.matches)
@@ -110,26 +110,18 @@ def write_extension_run(out: Path, result: ExtensionResult,
 
     with atomic_folder(out) as tmp:
         for name, (est, gt) in trajs.items():
-            write_tum(tmp / f"{name}.tum", finite(est))
+            write_tum(tmp / f"{name}.tum", est)
             if gt is not None:
-                write_tum(tmp / f"{name}_gt.tum", finite(gt))
+                write_tum(tmp / f"{name}_gt.tum", gt)
         for name, res in runs.items():
-            write_tum(tmp / f"{name}_online.tum", finite(res.online))
-            write_tum(tmp / f"{name}_final.tum", finite(res.final))
+            write_tum(tmp / f"{name}_online.tum", res.online)
+            write_tum(tmp / f"{name}_final.tum", res.final)
             if res.groundtruth is not None:
                 write_tum(tmp / f"{name}_frames_gt.tum", res.groundtruth)
             write_matches(tmp / f"{name}_relocalization.csv", res.matches)
         write_json(tmp / "metrics.json", result.metrics)
         maes = {s.session: s.mae for s in result.sessions}
         plot_extension(tmp / "map_extension.png", trajs, maes, result.filter_mode, result.fitness)
-
-
-def finite(traj):
-    """The trajectory without its non-finite poses (frames before any pose)."""
-    from slam_movable.types import Trajectory
-
-    ok = np.all(np.isfinite(traj.poses.reshape(len(traj), -1)), axis=1)
-    return traj if ok.all() else Trajectory(traj.stamps[ok], traj.poses[ok])
 
 
 def localized_counts(res) -> dict:
