@@ -43,6 +43,11 @@ hypotheses:                     # initial pose and re-initialisation (ours; the 
   fitness_ratio: 1.5            # a distinct rival must fit 1.5x worse ...
   tie_ratio: 1.25               # ... or fit at most 1.25x better and be >= 6 chi2 less consistent with GPS
   gps_margin: 6.0               # (likelihood ratio e^3 = 20 under the fix covariance)
+  # Rank by the truncated cost over ALL scan points (a point without a map point within
+  # fitness.max_range_m costs max_range_m^2), not by PCL's fitness over the inliers: whole-length seq 05
+  # in GT-Map 03, 50 m from the map's keyframes, the aisle 6 m north fitted 0.049 at 69 % overlap and the
+  # true pose 0.129 at 99 % (costs 1.27 vs 0.17). The ratios above apply to fitness or to cost.
+  rank_with_outliers: true
   accumulate_scans: 5
   # A start without GPS (no recent fix, or localize --no-gps) has no GPS consistency to check: its
   # fitness must carry that weight. Whole-length seq 07 in GT-Map 03 (no fix for 9 s) accepted a Scan

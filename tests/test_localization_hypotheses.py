@@ -112,6 +112,29 @@ def test_decide_rules():
     assert decide([], thr, ov, p).reason == "no_hypothesis"
 
 
+def test_a_pose_that_explains_less_of_the_scan_does_not_win_by_fitting_its_part_better():
+    """The figures of whole-length seq 05 in GT-Map 03, 50 m from the map's keyframes: the aisle 6 m
+    north fits its 69 % of the scan better than the true pose fits 99 % of it."""
+    p = default_config().localization.hypotheses
+    thr, ov = 0.4, 0.3
+
+    def h(x, fitness, overlap, out_m2):
+        return Hypothesis(yaw_pose(0.0, [0.0, x, 0.0]), fitness, overlap, "gps", outlier_m2=out_m2)
+
+    # by PCL's fitness alone the wrong aisle is accepted, 1.5x clear of the truth ...
+    v = decide([h(0.0, 0.129, 0.99, 0.0), h(6.0, 0.049, 0.69, 0.0)], thr, ov, p)
+    assert v.accepted and v.best.T[1, 3] == 6.0
+    # ... with the points it leaves unexplained counted, the truth is (cost 0.17 vs 1.27)
+    v = decide([h(0.0, 0.129, 0.99, 4.0), h(6.0, 0.049, 0.69, 4.0)], thr, ov, p)
+    assert v.accepted and v.best.T[1, 3] == 0.0 and v.margin > 7
+    # better fit but less overlap on one side, worse fit but more on the other: neither is clear, wait
+    v = decide([h(0.0, 0.127, 0.84, 4.0), h(6.0, 0.078, 0.79, 4.0)], thr, ov, p)
+    assert not v.accepted and v.reason == "ambiguous"
+    # the paper's 0.4 on the fitness stays necessary, whatever the cost
+    v = decide([h(0.0, 0.45, 1.0, 4.0)], thr, ov, p)
+    assert not v.accepted and v.reason == "fitness"
+
+
 def test_gps_window_moves_the_hypothesis_back_by_odometry():
     w = GpsWindow(5, 10.0)
     T_w_odo = yaw_pose(90.0, [10.0, 5.0, 0.0])

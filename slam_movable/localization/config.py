@@ -73,6 +73,9 @@ class HypothesisParams(Strict):
     #: ... or the rival's fitness is >= the best's / tie_ratio and its GPS chi2 >= the best's + gps_margin
     tie_ratio: float
     gps_margin: float
+    #: rank hypotheses by the truncated cost over all scan points (points without a map point within
+    #: fitness.max_range_m cost max_range_m^2), not by PCL's fitness over the inliers alone
+    rank_with_outliers: bool
     #: after an ambiguous attempt, match the last N keyframes' scans merged by odometry (1 = this scan)
     accumulate_scans: int
     #: an initial pose without a recent GPS fix must fit below this (m^2; no GPS consistency to check) ...

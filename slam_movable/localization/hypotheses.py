@@ -20,7 +20,8 @@ from slam_movable.localization.config import HypothesisParams
 class Hypothesis:
     """One candidate pose: ICP result ``T`` with its PCL ``fitness`` (m^2) and ``overlap``; ``gps_chi2``
     = squared Mahalanobis distance of its track to the recent GPS fixes (NaN without fixes); ``source``
-    = how it was seeded (``gps`` sweep, ``placerec`` candidate, ``prediction``)."""
+    = how it was seeded (``gps`` sweep, ``placerec`` candidate, ``prediction``); ``outlier_m2`` = what
+    a scan point without a map point in range costs in :attr:`cost` (0: rank by fitness alone)."""
 
     T: np.ndarray
     fitness: float
@@ -29,6 +30,17 @@ class Hypothesis:
     rotation_deg: float = 0.0
     gps_chi2: float = float("nan")
     time_ms: float = 0.0
+    outlier_m2: float = 0.0
+
+    @property
+    def cost(self) -> float:
+        """The truncated squared error over ALL scan points: inliers at their mean (the fitness), the
+        rest at ``outlier_m2``. PCL's fitness averages the inliers only, so a pose that explains less
+        of the scan can fit better: the wrong aisle seen from 50 m (0.05 m^2 at 69 % overlap) beat the
+        true pose (0.13 m^2 at 99 %) in whole-length seq 05 / GT-Map 03 (docs/backend.md)."""
+        if self.outlier_m2 <= 0 or not np.isfinite(self.fitness):
+            return self.fitness
+        return float(self.overlap * self.fitness + (1.0 - self.overlap) * self.outlier_m2)
 
     @property
     def yaw_deg(self) -> float:
@@ -48,10 +60,10 @@ class Verdict:
 
     @property
     def margin(self) -> float:
-        """Fitness ratio rival / best (inf without a rival)."""
-        if self.best is None or self.rival is None or not self.best.fitness > 0:
+        """Cost ratio rival / best (inf without a rival; the fitness ratio when ranked by fitness)."""
+        if self.best is None or self.rival is None or not self.best.cost > 0:
             return float("inf")
-        return float(self.rival.fitness / self.best.fitness)
+        return float(self.rival.cost / self.best.cost)
 
 
 def yaw_difference_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -113,19 +125,22 @@ def _gps_ok(h: Hypothesis, p: HypothesisParams) -> bool:
 
 
 def clearly_better(a: Hypothesis, b: Hypothesis, p: HypothesisParams) -> bool:
-    """``a`` is clearly better than ``b``: ``b`` fits ``fitness_ratio`` times worse, or fits at most
-    ``tie_ratio`` times better and is ``gps_margin`` (chi2) less consistent with GPS."""
-    if b.fitness >= p.fitness_ratio * a.fitness:
+    """``a`` is clearly better than ``b``: ``b`` costs no less (:attr:`Hypothesis.cost`) and fits
+    ``fitness_ratio`` times worse or costs ``fitness_ratio`` times more; or ``b`` fits and costs at most
+    ``tie_ratio`` times better and is ``gps_margin`` (chi2) less consistent with GPS. By fitness alone
+    (``outlier_m2`` = 0) the first rule is the rival fitting ``fitness_ratio`` times worse."""
+    if b.cost >= a.cost and (b.fitness >= p.fitness_ratio * a.fitness or b.cost >= p.fitness_ratio * a.cost):
         return True
     if np.isnan(a.gps_chi2) or np.isnan(b.gps_chi2):
         return False
-    return bool(b.fitness * p.tie_ratio >= a.fitness and b.gps_chi2 >= a.gps_chi2 + p.gps_margin)
+    return bool(b.fitness * p.tie_ratio >= a.fitness and b.cost * p.tie_ratio >= a.cost
+                and b.gps_chi2 >= a.gps_chi2 + p.gps_margin)
 
 
 def decide(hyps: list[Hypothesis], threshold: float, min_overlap: float, p: HypothesisParams) -> Verdict:
     """The ambiguity check. Candidates: hypotheses below the paper's ``threshold`` (and ``min_overlap``)
     and inside the GPS gate. One is accepted when it is clearly better (:func:`clearly_better`) than
-    every candidate DISTINCT from it; otherwise the best-fitting candidate and the rival that spoils it
+    every candidate DISTINCT from it; otherwise the lowest-cost candidate and the rival that spoils it
     are returned, not accepted."""
     if not hyps:
         return Verdict(False, "no_hypothesis")
@@ -135,21 +150,21 @@ def decide(hyps: list[Hypothesis], threshold: float, min_overlap: float, p: Hypo
     cands = [h for h in fit if _gps_ok(h, p)]
     if not cands:
         return Verdict(False, "gps", min(fit, key=lambda h: h.fitness))
-    cands.sort(key=lambda h: h.fitness)
+    cands.sort(key=lambda h: h.cost)
     for a in cands:
         rivals = [b for b in cands if b is not a and distinct(a.T, b.T, p)]
         if all(clearly_better(a, b, p) for b in rivals):
-            rival = min(rivals, key=lambda b: b.fitness) if rivals else None
+            rival = min(rivals, key=lambda b: b.cost) if rivals else None
             return Verdict(True, "accepted", a, rival)
     best = cands[0]
-    rival = min((b for b in cands if b is not best and distinct(best.T, b.T, p)), key=lambda b: b.fitness)
+    rival = min((b for b in cands if b is not best and distinct(best.T, b.T, p)), key=lambda b: b.cost)
     return Verdict(False, "ambiguous", best, rival)
 
 
 def unique(hyps: list[Hypothesis], p: HypothesisParams, k: int | None = None) -> list[Hypothesis]:
-    """The best-fitting hypothesis of each group of non-distinct ones, best first (at most ``k``)."""
+    """The lowest-cost hypothesis of each group of non-distinct ones, best first (at most ``k``)."""
     out: list[Hypothesis] = []
-    for h in sorted(hyps, key=lambda h: h.fitness):
+    for h in sorted(hyps, key=lambda h: h.cost):
         if all(distinct(h.T, o.T, p) for o in out):
             out.append(h)
             if k is not None and len(out) >= k:

@@ -126,6 +126,7 @@ class Relocalizer:
         """Coarse ICP from every start, the best distinct results refined by the fine pass (against the
         submap of their start: it reaches ``submap_radius_m`` - ``source_range_m`` beyond the seeds)."""
         ini, fr = self.cfg.initial, self.cfg.fitness
+        out_m2 = fr.max_range_m ** 2 if self.hyp.rank_with_outliers else 0.0
         coarse: list[Hypothesis] = []
         centre_of: dict[int, np.ndarray] = {}
         ms = 0.0
@@ -135,7 +136,7 @@ class Relocalizer:
                          ini.coarse_iterations, ini.coarse_downsample_m)
             ms += c.time_ms
             if c.overlap >= fr.min_overlap and np.isfinite(c.fitness):
-                h = Hypothesis(c.T, c.fitness, c.overlap, name, deg)
+                h = Hypothesis(c.T, c.fitness, c.overlap, name, deg, outlier_m2=out_m2)
                 centre_of[id(h)] = centre
                 coarse.append(h)
         out = []
@@ -143,7 +144,8 @@ class Relocalizer:
             sm = self._target(centre_of[id(h)], ini.submap_radius_m)
             f = register(src, sm.target, h.T, fr.max_range_m)
             ms += f.time_ms
-            out.append(Hypothesis(f.T, f.fitness, f.overlap, h.source, h.rotation_deg, time_ms=f.time_ms))
+            out.append(Hypothesis(f.T, f.fitness, f.overlap, h.source, h.rotation_deg, time_ms=f.time_ms,
+                                  outlier_m2=out_m2))
         return unique(out, self.hyp), ms
 
     def _from_verdict(self, v: Verdict, hyps: list[Hypothesis], thr: float, ms: float,
