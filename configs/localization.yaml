@@ -66,6 +66,20 @@ placerec:                       # Scan Context (Kim & Kim, IROS 2018) when no GP
   ring_candidates: 10           # ring-key first pass (Scan Context: 10)
   candidates: 4                 # re-ranked candidates verified by ICP and the ambiguity check
   max_distance: 0.5
+  # Global correlative scan matching (Olson, ICRA 2009) beside Scan Context: the scan's bird's-eye
+  # occupancy correlated with the whole map's at every heading step (one FFT product each). It needs no
+  # keyframe viewpoint: whole-length seq 07 starts 10 m beside GT-Map 03's nearest keyframe, where every
+  # Scan Context candidate lay 22-47 m away (docs/backend.md).
+  correlative:
+    use: true
+    cell_m: 1.0
+    rotation_step_deg: 5.0        # the coarse ICP (5 m correspondences) closes the last 2.5 deg
+    blur_cells: 1.0
+    band_m: [0.4, 3.0]            # over the ground under the sensor: poles, walls, kerbs' tops, trees
+    candidates: 6
+    min_score: 0.2
+    min_cells: 30
+    suppress_m: 3.0
 dead_reckoning:                 # the pose before the initial map match (paper: "until then from GPS")
   min_span_m: 5.0               # fit odometry to the GPS track (yaw + x/y) once the fixes span 5 m
 source: map_points

@@ -53,6 +53,7 @@ from slam_movable.types import (
 from slam_movable.viz.recorder import NO_RECORDER, Recorder
 
 if TYPE_CHECKING:
+    from slam_movable.localization.correlative import CorrelativeMatcher
     from slam_movable.localization.placerec import PlaceRecognizer
 
 log = logging.getLogger("slam_movable.pipeline")
@@ -372,6 +373,7 @@ class Localizer:
         self.use_gps = use_gps  # False: every GPS fix ignored (localize --no-gps)
         # the Scan Context database, built on the first start without GPS
         self._placerec: PlaceRecognizer | None = None
+        self._correlative: CorrelativeMatcher | None = None
         used = set(prior_map.letters.values())
         self.graph = GraphBackend(cfg.graph, next(c for c in LETTERS if c not in used))
         self.relocalizer = Relocalizer(cfg, prior_map)
@@ -458,15 +460,25 @@ class Localizer:
         return self.window.chi2(T, self.T_odo_key, self.stamp)
 
     def placerec_seeds(self, source: np.ndarray) -> list[tuple[np.ndarray, str]]:
-        """Pose hypotheses from place recognition (Scan Context against the map keyframes)."""
+        """Pose hypotheses from place recognition: global correlative scan matching of the scan's
+        occupancy against the map's, and Scan Context against the map keyframes."""
         p = self.cfg.localization.placerec
         if not p.use:
             return []
+        seeds: list[tuple[np.ndarray, str]] = []
+        if p.correlative.use:
+            if self._correlative is None:
+                from slam_movable.localization.correlative import matcher_for
+
+                self._correlative = matcher_for(self.relocalizer.map, p.correlative,
+                                                self.cfg.sensor.mount_height_m,
+                                                self.cfg.localization.fitness.source_range_m)
+            seeds += [(c.T, "correlative") for c in self._correlative.query(source)]
         if self._placerec is None:
             from slam_movable.localization.placerec import recognizer_for
 
             self._placerec = recognizer_for(self.relocalizer.map, p, self.cfg.sensor.mount_height_m)
-        return [(c.T, "placerec") for c in self._placerec.query(source)]
+        return seeds + [(c.T, "placerec") for c in self._placerec.query(source)]
 
     def _source(self, source: np.ndarray, gps: bool = True) -> np.ndarray:
         """This scan, or after an ambiguous attempt (or for a start without GPS, with

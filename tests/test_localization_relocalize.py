@@ -80,3 +80,30 @@ def test_gps_dead_reckoning_fits_heading():
     assert dead.aligned
     T_odo = yaw_pose(0.1, [12.0, 1.0, 0.0])
     np.testing.assert_allclose(dead.pose(T_odo), T_w_odo @ T_odo, atol=1e-6)
+
+
+def test_correlative_matching_finds_a_start_far_from_every_keyframe_without_gps(lot):
+    """No GPS and 14 m beside the map's keyframes (whose viewpoints Scan Context would need): the
+    correlation of the scan's occupancy with the map's finds the place, ICP and the ambiguity check
+    accept it."""
+    from slam_movable.localization.correlative import matcher_for
+
+    world, prior = lot
+    cfg = default_config()
+    p = cfg.localization.placerec.correlative
+    cm = matcher_for(prior, p, 1.7, cfg.localization.fitness.source_range_m)
+    for yaw, t in ((120.0, [3.0, 4.0, 1.7]), (62.0, [-8.0, 2.0, 1.7])):  # 62 deg: between two steps
+        T_true = yaw_pose(yaw, t)
+        src = visible(world, T_true)
+        cands = cm.query(src)
+        assert 0 < len(cands) <= p.candidates
+        best = cands[0]
+        assert np.hypot(*(best.T[:2, 3] - T_true[:2, 3])) < 1.5
+        assert abs((np.degrees(np.arctan2(best.T[1, 0], best.T[0, 0])) - yaw + 180) % 360 - 180) <= 5.0
+        assert all(a.score >= b.score for a, b in zip(cands, cands[1:], strict=False))
+        m = Relocalizer(cfg, prior).initial(src, None, cfg.localization.hypotheses.no_gps_fitness_max,
+                                            seeds=[(c.T, "correlative") for c in cands])
+        assert m is not None and m.accepted, m
+        assert np.hypot(*(m.T[:2, 3] - T_true[:2, 3])) < 0.2
+    assert cm.query(np.zeros((0, 3))) == []
+    assert cm.query(np.array([[5.0, 0.0, 0.0]])) == []  # one cell: too little to place

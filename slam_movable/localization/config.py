@@ -95,6 +95,20 @@ class IntegrityParams(Strict):
     match_residual_m: float
 
 
+class CorrelativeParams(Strict):
+    """Global correlative scan matching beside Scan Context (:mod:`slam_movable.localization.correlative`)."""
+
+    use: bool
+    cell_m: float  # occupancy cell (m)
+    rotation_step_deg: float  # heading steps of the search
+    blur_cells: float  # Gaussian blur of the map occupancy (cells; 0 = none)
+    band_m: tuple[float, float]  # points this high over the ground under the sensor (m) make occupancy
+    candidates: int  # best distinct peaks handed to the ICP and the ambiguity check
+    min_score: float  # share of the scan's occupied cells on map occupancy below which no peak counts
+    min_cells: int  # a scan with fewer occupied cells gives no candidate
+    suppress_m: float  # peaks closer than this (m) to a better one are the same place
+
+
 class PlaceRecParams(Strict):
     """Scan Context place recognition for a start without GPS (docs/backend.md)."""
 
@@ -105,6 +119,7 @@ class PlaceRecParams(Strict):
     ring_candidates: int  # nearest ring keys of the first pass
     candidates: int  # best re-ranked candidates handed to the ICP and the ambiguity check
     max_distance: float  # Scan Context distance (1 - cosine similarity) above which no candidate
+    correlative: CorrelativeParams
 
 
 class DeadReckoningParams(Strict):
