@@ -71,6 +71,23 @@ def test_continuous_relocalization_corrects_drift_and_rejects_elsewhere(lot):
     assert not reloc.match(other, T_true).accepted
 
 
+def test_recovery_after_a_lost_track_is_ambiguity_checked(lot):
+    world, prior = lot
+    cfg = default_config()
+    T_true = yaw_pose(4.0, [-6.0, -9.0, 1.7])
+    src = visible(world, T_true)
+    reloc = Relocalizer(cfg, prior)
+    m = reloc.recover(src, T_true @ yaw_pose(3.0, [2.5, -1.5, 0.0]))  # the wide pass closes 2.9 m, 3 deg
+    assert m.kind == "recover" and m.accepted and m.reason == "accepted" and m.hypotheses == 2
+    assert np.linalg.norm(m.T[:2, 3] - T_true[:2, 3]) < 0.1
+    # far from the GPS fixes: refused by the consistency gate, whatever the fit
+    m = reloc.recover(src, T_true @ yaw_pose(0.0, [1.0, 0.0, 0.0]), gps_chi2=lambda T: 50.0)
+    assert not m.accepted and m.reason == "gps"
+    # a scan of another place fits nowhere near the prediction
+    m = reloc.recover(visible(scene(seed=11, n=30000), T_true), T_true)
+    assert not m.accepted
+
+
 def test_gps_dead_reckoning_fits_heading():
     dead = GpsDeadReckoning(min_span_m=5.0)
     T_w_odo = yaw_pose(np.radians(70.0), [100.0, 50.0, 0.0])

@@ -164,21 +164,32 @@ class Relocalizer:
 
     def recover(self, source: np.ndarray, T_pred: np.ndarray,
                 gps_chi2: Callable[[np.ndarray], float] | None = None) -> Match:
-        """Re-localization after the track was lost: the initial pose's wide coarse pass, but from the
-        predicted pose (no rotation sweep), accepted below ``reloc_fitness_max`` AND inside the GPS
-        consistency gate (``hypotheses.gps_gate`` on ``gps_chi2(T)``, when a fix is recent)."""
+        """Re-localization after the track was lost: the initial pose's wide coarse pass from the
+        predicted pose (no rotation sweep), then the fine pass, beside the fine pass from the prediction
+        itself. Both are hypotheses of the ambiguity check (below ``reloc_fitness_max``, inside the GPS
+        consistency gate ``hypotheses.gps_gate`` on ``gps_chi2(T)`` when a fix is recent): a wide pass
+        that jumped to a distinct place must be clearly better than where the prediction converges."""
         src = crop_range(source, self.cfg.fitness.source_range_m)
         sm = self._target(T_pred[:3, 3], self.cfg.reloc.submap_radius_m)
         ini, fr = self.cfg.initial, self.cfg.fitness
+        out_m2 = fr.max_range_m ** 2 if self.hyp.rank_with_outliers else 0.0
         coarse = register(src, sm.target, T_pred, fr.max_range_m, ini.coarse_max_correspondence_m,
                           ini.coarse_iterations, ini.coarse_downsample_m)
-        fine = register(src, sm.target, coarse.T, fr.max_range_m)
-        m = self._finish(fine.T, fine.fitness, fine.overlap, self.paper.reloc_fitness_max, 0.0,
-                         coarse.time_ms + fine.time_ms, "recover")
-        m.gps_chi2 = float("nan") if gps_chi2 is None else float(gps_chi2(m.T))
-        m.reason = "accepted" if m.accepted else "fitness"
-        if m.accepted and m.gps_chi2 > self.hyp.gps_gate:  # NaN (no recent fix) passes
-            m.accepted, m.reason = False, "gps"
+        wide = register(src, sm.target, coarse.T, fr.max_range_m)
+        near = register(src, sm.target, T_pred, fr.max_range_m)
+        ms = coarse.time_ms + wide.time_ms + near.time_ms
+        hyps = [Hypothesis(r.T, r.fitness, r.overlap, name, outlier_m2=out_m2)
+                for r, name in ((wide, "recover"), (near, "prediction"))]
+        for h in hyps:
+            h.gps_chi2 = float("nan") if gps_chi2 is None else float(gps_chi2(h.T))
+        thr = self.paper.reloc_fitness_max
+        v = decide(unique(hyps, self.hyp), thr, self.cfg.fitness.min_overlap, self.hyp)
+        h = v.best or min(hyps, key=lambda x: x.cost)
+        m = self._finish(h.T, h.fitness, h.overlap, thr, 0.0, ms, "recover")
+        m.accepted = bool(m.accepted and v.accepted)
+        m.reason, m.gps_chi2 = v.reason, h.gps_chi2
+        m.rival_fitness = float("nan") if v.rival is None else v.rival.fitness
+        m.hypotheses = len(hyps)
         return m
 
     def match(self, source: np.ndarray, T_pred: np.ndarray) -> Match:
