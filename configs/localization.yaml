@@ -48,6 +48,9 @@ hypotheses:                     # initial pose and re-initialisation (ours; the 
   # in GT-Map 03, 50 m from the map's keyframes, the aisle 6 m north fitted 0.049 at 69 % overlap and the
   # true pose 0.129 at 99 % (costs 1.27 vs 0.17). The ratios above apply to fitness or to cost.
   rank_with_outliers: true
+  # The best must also be clear of distinct hypotheses fitting ABOVE the paper's threshold: a pose at
+  # 0.395 is not clear of one at 0.41 (unfiltered seq 07 in GT-Map 03, frame 100: accepted 2.4 m off).
+  rivals_above_threshold: true
   accumulate_scans: 5
   # A start without GPS (no recent fix, or localize --no-gps) has no GPS consistency to check: its
   # fitness must carry that weight. Whole-length seq 07 in GT-Map 03 (no fix for 9 s) accepted a Scan

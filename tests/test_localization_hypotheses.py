@@ -130,6 +130,11 @@ def test_a_pose_that_explains_less_of_the_scan_does_not_win_by_fitting_its_part_
     # better fit but less overlap on one side, worse fit but more on the other: neither is clear, wait
     v = decide([h(0.0, 0.127, 0.84, 4.0), h(6.0, 0.078, 0.79, 4.0)], thr, ov, p)
     assert not v.accepted and v.reason == "ambiguous"
+    # a pose just below the paper's 0.4 is not clear of a distinct one just above it
+    v = decide([h(0.0, 0.39, 0.85, 4.0), h(6.0, 0.41, 0.85, 4.0)], thr, ov, p)
+    assert not v.accepted and v.reason == "ambiguous" and v.rival is not None and v.rival.fitness == 0.41
+    v = decide([h(0.0, 0.05, 0.95, 4.0), h(6.0, 0.41, 0.85, 4.0)], thr, ov, p)
+    assert v.accepted and v.best.T[1, 3] == 0.0
     # the paper's 0.4 on the fitness stays necessary, whatever the cost
     v = decide([h(0.0, 0.45, 1.0, 4.0)], thr, ov, p)
     assert not v.accepted and v.reason == "fitness"

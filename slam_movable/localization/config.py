@@ -76,6 +76,8 @@ class HypothesisParams(Strict):
     #: rank hypotheses by the truncated cost over all scan points (points without a map point within
     #: fitness.max_range_m cost max_range_m^2), not by PCL's fitness over the inliers alone
     rank_with_outliers: bool
+    #: the best must also be clear of distinct hypotheses that fit above the paper's threshold
+    rivals_above_threshold: bool
     #: after an ambiguous attempt, match the last N keyframes' scans merged by odometry (1 = this scan)
     accumulate_scans: int
     #: an initial pose without a recent GPS fix must fit below this (m^2; no GPS consistency to check) ...

@@ -140,8 +140,10 @@ def clearly_better(a: Hypothesis, b: Hypothesis, p: HypothesisParams) -> bool:
 def decide(hyps: list[Hypothesis], threshold: float, min_overlap: float, p: HypothesisParams) -> Verdict:
     """The ambiguity check. Candidates: hypotheses below the paper's ``threshold`` (and ``min_overlap``)
     and inside the GPS gate. One is accepted when it is clearly better (:func:`clearly_better`) than
-    every candidate DISTINCT from it; otherwise the lowest-cost candidate and the rival that spoils it
-    are returned, not accepted."""
+    every candidate DISTINCT from it, and with ``p.rivals_above_threshold`` also than every distinct
+    hypothesis with the overlap inside the GPS gate that fits above the threshold (a pose at 0.39 is
+    not clear of a distinct one at 0.41); otherwise the lowest-cost candidate and the rival that spoils
+    it are returned, not accepted."""
     if not hyps:
         return Verdict(False, "no_hypothesis")
     fit = [h for h in hyps if _usable(h, threshold, min_overlap)]
@@ -151,13 +153,16 @@ def decide(hyps: list[Hypothesis], threshold: float, min_overlap: float, p: Hypo
     if not cands:
         return Verdict(False, "gps", min(fit, key=lambda h: h.fitness))
     cands.sort(key=lambda h: h.cost)
+    pool = cands
+    if p.rivals_above_threshold:
+        pool = [h for h in hyps if np.isfinite(h.fitness) and h.overlap >= min_overlap and _gps_ok(h, p)]
     for a in cands:
-        rivals = [b for b in cands if b is not a and distinct(a.T, b.T, p)]
+        rivals = [b for b in pool if b is not a and distinct(a.T, b.T, p)]
         if all(clearly_better(a, b, p) for b in rivals):
             rival = min(rivals, key=lambda b: b.cost) if rivals else None
             return Verdict(True, "accepted", a, rival)
     best = cands[0]
-    rival = min((b for b in cands if b is not best and distinct(best.T, b.T, p)), key=lambda b: b.cost)
+    rival = min((b for b in pool if b is not best and distinct(best.T, b.T, p)), key=lambda b: b.cost)
     return Verdict(False, "ambiguous", best, rival)
 
 
