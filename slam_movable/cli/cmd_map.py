@@ -161,7 +161,8 @@ def localize_cmd(
     rerun: Path | None = typer.Option(None, "--rerun", help=RERUN_HELP),
     rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help=SPAWN_HELP),
     no_gps: bool = typer.Option(False, "--no-gps", help="Ignore every GPS fix: the initial pose from place "
-                                "recognition (Scan Context) against the map's keyframes."),
+                                "recognition (correlative scan matching against the whole map, Scan "
+                                "Context against its keyframes)."),
 ) -> None:
     """Localize a sequence in a map: initial pose (GPS + 45 deg rotation sweep + ICP, fitness < 0.4),
     then continuous re-localization (fitness < 0.3) as factors of one iSAM2 graph."""
