@@ -3,6 +3,8 @@ map store built from a synthetic lot; the fitness thresholds come from cfg.paper
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from test_registration_icp import scene, yaw_pose
@@ -117,7 +119,7 @@ def test_correlative_matching_finds_a_start_far_from_every_keyframe_without_gps(
         best = cands[0]
         assert np.hypot(*(best.T[:2, 3] - T_true[:2, 3])) < 1.5
         assert abs((np.degrees(np.arctan2(best.T[1, 0], best.T[0, 0])) - yaw + 180) % 360 - 180) <= 5.0
-        assert all(a.score >= b.score for a, b in zip(cands, cands[1:], strict=False))
+        assert all(a.score >= b.score for a, b in itertools.pairwise(cands))
         m = Relocalizer(cfg, prior).initial(src, None, cfg.localization.hypotheses.no_gps_fitness_max,
                                             seeds=[(c.T, "correlative") for c in cands])
         assert m is not None and m.accepted, m

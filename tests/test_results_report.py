@@ -51,6 +51,22 @@ def test_report_states_the_targets_from_the_data(tmp_path):
     assert md == render(tmp_path / "results")  # deterministic
 
 
+def test_report_adds_the_worlds_of_other_seeds(tmp_path):
+    write_results(tmp_path / "results")
+    results = {("01", "02", "full"): run(0.5, 0.4), ("01", "02", "filtered"): run(0.6, 0.3, off=2)}
+    table = build_table([("01", "02")], ["full", "filtered"], results)
+    table.update(command="slam-movable experiment table1 BENCH7 --out T7", date_utc="2026-12-17 17:00 UTC",
+                 data="BENCH7", frames=None, map_frames=None, missing=[])
+    (tmp_path / "results" / "table1_seed7.json").write_text(json.dumps(table))
+    notes = json.loads((tmp_path / "results" / "notes.json").read_text()) | {"_seed7": "A world never seen."}
+    (tmp_path / "results" / "notes.json").write_text(json.dumps(notes))
+    md = render(tmp_path / "results")
+    sec = md[md.index("## Table I on the world of seed 7"):md.index("## Multi-day map extension")]
+    assert "A world never seen." in sec and "`slam-movable experiment table1 BENCH7 --out T7`" in sec
+    assert "Filtered beats Full: **0 / 1** pairs with both runs (target 11 / 11); not on 01/02" in sec
+    assert "off in 01/02 filtered (2 frames, max 2.10 m)" in sec and "Map extension" not in sec
+
+
 def test_report_says_what_happened_to_a_missing_map_extension(tmp_path):
     write_results(tmp_path / "results")
     (tmp_path / "results" / "map_extension.json").unlink()

@@ -2,6 +2,8 @@
 (as ``slam-movable experiment table1`` / ``map-extension`` write them) in a results folder, with their
 PNGs and an optional ``notes.json`` (``{"01/06": "what made the difference ..."}``, written by hand
 after reading the run folders; ``"_context"``: a paragraph on how and when the data was made).
+``table1_seed<N>.json``: Table I on a world of another seed (a benchmark simulated with ``--seed N``,
+never tuned on), each with its table, its targets and the note ``"_seed<N>"``.
 Deterministic: the same files give the same Markdown (a test checks
 that the committed RESULTS.md matches the committed data).
 """
@@ -71,7 +73,7 @@ def _pct(v) -> str:
     return "–" if v is None else f"{v:.1f} %"
 
 
-def targets(t: dict, ext: dict | None) -> list[str]:
+def targets(t: dict, ext: dict | None, extension: bool = True) -> list[str]:
     """The issue's targets, each with what the data says and the pairs / runs that miss it."""
     rows = t["rows"]
     done = [r for r in rows if (r.get("filtered") or {}).get("mae") is not None
@@ -99,6 +101,8 @@ def targets(t: dict, ext: dict | None) -> list[str]:
     out.append(f"- 1st_r <= {TARGET_FIRST_RELOC} where the start overlaps the map: "
                f"**{len(starts) - len(late)} / {len(starts)}** runs"
                + (f"; late in {'; '.join(late)}" if late else ""))
+    if not extension:
+        return out
     if ext is not None:
         res = ext.get("results", {})
         fit = (res.get("learned") or {}).get("fitness")
@@ -181,6 +185,17 @@ def render(results: Path) -> str:
               "Run folders are under the table's output folder (the command above); each holds "
               "`metrics.json` (with `integrity`), `relocalization.csv` (every hypothesis test and integrity "
               "event), `graph_diagnostics.json`, `error.png`, `graph.png`.", "", *pair_lines(t, notes)]
+    for other in sorted(results.glob("table1_seed*.json")):
+        seed = other.stem.removeprefix("table1_seed")
+        o = _load(other) or {}
+        lines += ["", f"## Table I on the world of seed {seed} (never tuned on)", "",
+                  *([notes[f"_seed{seed}"], ""] if notes.get(f"_seed{seed}") else []),
+                  f"Command: `{o.get('command', '')}`", "",
+                  f"Date: {o.get('date_utc', '')}; data `{o.get('data', '')}`; frames per sequence: "
+                  f"{o.get('frames') or 'all'}.", "", *table_markdown(o)]
+        if o.get("missing"):
+            lines += ["", "Not run (yet): " + ", ".join(f"{m}/{s} {k}" for m, s, k in o["missing"])]
+        lines += ["", "Targets:", "", *targets(o, None, extension=False)]
     lines += ["", "## Multi-day map extension (Sec. IV-C)", ""]
     if notes.get("_map_extension"):  # what happened to the run, written by hand like the pair notes
         lines += [notes["_map_extension"], ""]
