@@ -143,6 +143,10 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("sim.route.stop_s", POSITIVE.as_pair()),
     ("sim.gps.outage_s", POSITIVE.as_pair()),
     ("sim.world.building_height_m", POSITIVE.as_pair()),
+    ("localization.placerec.correlative.min_score", UNIT),  # share of the scan's occupied cells
+    ("localization.placerec.correlative.blur_cells", NONNEG),  # 0: no blur
+    ("localization.placerec.correlative.band_m",
+     Range(-5.0, 10.0, what="height over the ground (m)").as_pair()),
     # ---- by name
     ("*probability", UNIT),
     ("*dropout", UNIT),
