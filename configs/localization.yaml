@@ -43,6 +43,14 @@ hypotheses:                     # initial pose and re-initialisation (ours; the 
   fitness_ratio: 1.5            # a distinct rival must fit 1.5x worse ...
   tie_ratio: 1.25               # ... or fit at most 1.25x better and be >= 6 chi2 less consistent with GPS
   gps_margin: 6.0               # (likelihood ratio e^3 = 20 under the fix covariance)
+  # Rank by the truncated cost over ALL scan points (a point without a map point within
+  # fitness.max_range_m costs max_range_m^2), not by PCL's fitness over the inliers: whole-length seq 05
+  # in GT-Map 03, 50 m from the map's keyframes, the aisle 6 m north fitted 0.049 at 69 % overlap and the
+  # true pose 0.129 at 99 % (costs 1.27 vs 0.17). The ratios above apply to fitness or to cost.
+  rank_with_outliers: true
+  # The best must also be clear of distinct hypotheses fitting ABOVE the paper's threshold: a pose at
+  # 0.395 is not clear of one at 0.41 (unfiltered seq 07 in GT-Map 03, frame 100: accepted 2.4 m off).
+  rivals_above_threshold: true
   accumulate_scans: 5
   # A start without GPS (no recent fix, or localize --no-gps) has no GPS consistency to check: its
   # fitness must carry that weight. Whole-length seq 07 in GT-Map 03 (no fix for 9 s) accepted a Scan
@@ -61,6 +69,20 @@ placerec:                       # Scan Context (Kim & Kim, IROS 2018) when no GP
   ring_candidates: 10           # ring-key first pass (Scan Context: 10)
   candidates: 4                 # re-ranked candidates verified by ICP and the ambiguity check
   max_distance: 0.5
+  # Global correlative scan matching (Olson, ICRA 2009) beside Scan Context: the scan's bird's-eye
+  # occupancy correlated with the whole map's at every heading step (one FFT product each). It needs no
+  # keyframe viewpoint: whole-length seq 07 starts 10 m beside GT-Map 03's nearest keyframe, where every
+  # Scan Context candidate lay 22-47 m away (docs/backend.md).
+  correlative:
+    use: true
+    cell_m: 1.0
+    rotation_step_deg: 5.0        # the coarse ICP (5 m correspondences) closes the last 2.5 deg
+    blur_cells: 1.0
+    band_m: [0.4, 3.0]            # over the ground under the sensor: poles, walls, kerbs' tops, trees
+    candidates: 6
+    min_score: 0.2
+    min_cells: 30
+    suppress_m: 3.0
 dead_reckoning:                 # the pose before the initial map match (paper: "until then from GPS")
   min_span_m: 5.0               # fit odometry to the GPS track (yaw + x/y) once the fixes span 5 m
 source: map_points

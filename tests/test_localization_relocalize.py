@@ -3,6 +3,8 @@ map store built from a synthetic lot; the fitness thresholds come from cfg.paper
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from test_registration_icp import scene, yaw_pose
@@ -71,6 +73,23 @@ def test_continuous_relocalization_corrects_drift_and_rejects_elsewhere(lot):
     assert not reloc.match(other, T_true).accepted
 
 
+def test_recovery_after_a_lost_track_is_ambiguity_checked(lot):
+    world, prior = lot
+    cfg = default_config()
+    T_true = yaw_pose(4.0, [-6.0, -9.0, 1.7])
+    src = visible(world, T_true)
+    reloc = Relocalizer(cfg, prior)
+    m = reloc.recover(src, T_true @ yaw_pose(3.0, [2.5, -1.5, 0.0]))  # the wide pass closes 2.9 m, 3 deg
+    assert m.kind == "recover" and m.accepted and m.reason == "accepted" and m.hypotheses == 2
+    assert np.linalg.norm(m.T[:2, 3] - T_true[:2, 3]) < 0.1
+    # far from the GPS fixes: refused by the consistency gate, whatever the fit
+    m = reloc.recover(src, T_true @ yaw_pose(0.0, [1.0, 0.0, 0.0]), gps_chi2=lambda T: 50.0)
+    assert not m.accepted and m.reason == "gps"
+    # a scan of another place fits nowhere near the prediction
+    m = reloc.recover(visible(scene(seed=11, n=30000), T_true), T_true)
+    assert not m.accepted
+
+
 def test_gps_dead_reckoning_fits_heading():
     dead = GpsDeadReckoning(min_span_m=5.0)
     T_w_odo = yaw_pose(np.radians(70.0), [100.0, 50.0, 0.0])
@@ -80,3 +99,30 @@ def test_gps_dead_reckoning_fits_heading():
     assert dead.aligned
     T_odo = yaw_pose(0.1, [12.0, 1.0, 0.0])
     np.testing.assert_allclose(dead.pose(T_odo), T_w_odo @ T_odo, atol=1e-6)
+
+
+def test_correlative_matching_finds_a_start_far_from_every_keyframe_without_gps(lot):
+    """No GPS and 14 m beside the map's keyframes (whose viewpoints Scan Context would need): the
+    correlation of the scan's occupancy with the map's finds the place, ICP and the ambiguity check
+    accept it."""
+    from slam_movable.localization.correlative import matcher_for
+
+    world, prior = lot
+    cfg = default_config()
+    p = cfg.localization.placerec.correlative
+    cm = matcher_for(prior, p, 1.7, cfg.localization.fitness.source_range_m)
+    for yaw, t in ((120.0, [3.0, 4.0, 1.7]), (62.0, [-8.0, 2.0, 1.7])):  # 62 deg: between two steps
+        T_true = yaw_pose(yaw, t)
+        src = visible(world, T_true)
+        cands = cm.query(src)
+        assert 0 < len(cands) <= p.candidates
+        best = cands[0]
+        assert np.hypot(*(best.T[:2, 3] - T_true[:2, 3])) < 1.5
+        assert abs((np.degrees(np.arctan2(best.T[1, 0], best.T[0, 0])) - yaw + 180) % 360 - 180) <= 5.0
+        assert all(a.score >= b.score for a, b in itertools.pairwise(cands))
+        m = Relocalizer(cfg, prior).initial(src, None, cfg.localization.hypotheses.no_gps_fitness_max,
+                                            seeds=[(c.T, "correlative") for c in cands])
+        assert m is not None and m.accepted, m
+        assert np.hypot(*(m.T[:2, 3] - T_true[:2, 3])) < 0.2
+    assert cm.query(np.zeros((0, 3))) == []
+    assert cm.query(np.array([[5.0, 0.0, 0.0]])) == []  # one cell: too little to place

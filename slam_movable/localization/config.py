@@ -73,6 +73,11 @@ class HypothesisParams(Strict):
     #: ... or the rival's fitness is >= the best's / tie_ratio and its GPS chi2 >= the best's + gps_margin
     tie_ratio: float
     gps_margin: float
+    #: rank hypotheses by the truncated cost over all scan points (points without a map point within
+    #: fitness.max_range_m cost max_range_m^2), not by PCL's fitness over the inliers alone
+    rank_with_outliers: bool
+    #: the best must also be clear of distinct hypotheses that fit above the paper's threshold
+    rivals_above_threshold: bool
     #: after an ambiguous attempt, match the last N keyframes' scans merged by odometry (1 = this scan)
     accumulate_scans: int
     #: an initial pose without a recent GPS fix must fit below this (m^2; no GPS consistency to check) ...
@@ -92,6 +97,20 @@ class IntegrityParams(Strict):
     match_residual_m: float
 
 
+class CorrelativeParams(Strict):
+    """Global correlative scan matching beside Scan Context (:mod:`slam_movable.localization.correlative`)."""
+
+    use: bool
+    cell_m: float  # occupancy cell (m)
+    rotation_step_deg: float  # heading steps of the search
+    blur_cells: float  # Gaussian blur of the map occupancy (cells; 0 = none)
+    band_m: tuple[float, float]  # points this high over the ground under the sensor (m) make occupancy
+    candidates: int  # best distinct peaks handed to the ICP and the ambiguity check
+    min_score: float  # share of the scan's occupied cells on map occupancy below which no peak counts
+    min_cells: int  # a scan with fewer occupied cells gives no candidate
+    suppress_m: float  # peaks closer than this (m) to a better one are the same place
+
+
 class PlaceRecParams(Strict):
     """Scan Context place recognition for a start without GPS (docs/backend.md)."""
 
@@ -102,6 +121,7 @@ class PlaceRecParams(Strict):
     ring_candidates: int  # nearest ring keys of the first pass
     candidates: int  # best re-ranked candidates handed to the ICP and the ambiguity check
     max_distance: float  # Scan Context distance (1 - cosine similarity) above which no candidate
+    correlative: CorrelativeParams
 
 
 class DeadReckoningParams(Strict):
