@@ -31,6 +31,10 @@ fitness:
   max_range_m: 2.0
   min_overlap: 0.3
   source_range_m: 60.0
+  # Scan points a map match needs (after the 0.25 m downsampling): scans of the lot hold 1100-2700, a
+  # correct match in its open corner 594; the open start of seq 05 in the world of seed 2020 held 57-197,
+  # and GICP "fitted" them (0.01-0.34 m^2 at 100 % overlap) while the track slid 80 m off.
+  min_points: 300
 hypotheses:                     # initial pose and re-initialisation (ours; the paper's 0.4 stays necessary)
   seed_rings_m: [0.0, 7.0]      # ICP seeds: the fix and 6 points 7 m around it (GPS sigma 3.5 m; coarse pass 5 m)
   seeds_per_ring: 6

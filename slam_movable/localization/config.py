@@ -49,6 +49,8 @@ class FitnessParams(Strict):
     #: a match needs at least this fraction of source points within max_range_m of the map
     min_overlap: float
     source_range_m: float  # only source points within this range (m) of the sensor are matched
+    #: a match needs at least this many scan points (after the ICP's downsampling)
+    min_points: int
 
 
 class HypothesisParams(Strict):

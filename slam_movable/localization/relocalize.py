@@ -73,10 +73,13 @@ class Relocalizer:
         return sm
 
     def _finish(self, T: np.ndarray, fitness: float, overlap: float, threshold: float, rot: float,
-                ms: float, kind: str) -> Match:
+                ms: float, kind: str, n_source: int | None = None) -> Match:
         letter, kf, _ = self.map.nearest_keyframe(T[:2, 3])
         ok = bool(np.isfinite(fitness) and fitness < threshold and overlap >= self.cfg.fitness.min_overlap)
-        return Match(T, fitness, overlap, ok, letter, kf.idx, kf.pose, rot, ms, kind)
+        m = Match(T, fitness, overlap, ok, letter, kf.idx, kf.pose, rot, ms, kind)
+        if n_source is not None and n_source < self.cfg.fitness.min_points:
+            m.accepted, m.reason = False, "few_points"
+        return m
 
     def initial(self, source: np.ndarray, gps_xyz: np.ndarray | None, threshold: float | None = None,
                 gps_chi2: Callable[[np.ndarray], float] | None = None,
@@ -144,6 +147,8 @@ class Relocalizer:
             sm = self._target(centre_of[id(h)], ini.submap_radius_m)
             f = register(src, sm.target, h.T, fr.max_range_m)
             ms += f.time_ms
+            if f.n_source < fr.min_points:  # too sparse a scan to tell a place by
+                continue
             out.append(Hypothesis(f.T, f.fitness, f.overlap, h.source, h.rotation_deg, time_ms=f.time_ms,
                                   outlier_m2=out_m2))
         return unique(out, self.hyp), ms
@@ -185,9 +190,10 @@ class Relocalizer:
         thr = self.paper.reloc_fitness_max
         v = decide(unique(hyps, self.hyp), thr, self.cfg.fitness.min_overlap, self.hyp)
         h = v.best or min(hyps, key=lambda x: x.cost)
-        m = self._finish(h.T, h.fitness, h.overlap, thr, 0.0, ms, "recover")
+        m = self._finish(h.T, h.fitness, h.overlap, thr, 0.0, ms, "recover", near.n_source)
         m.accepted = bool(m.accepted and v.accepted)
-        m.reason, m.gps_chi2 = v.reason, h.gps_chi2
+        m.reason = v.reason if m.reason != "few_points" else m.reason
+        m.gps_chi2 = h.gps_chi2
         m.rival_fitness = float("nan") if v.rival is None else v.rival.fitness
         m.hypotheses = len(hyps)
         return m
@@ -207,7 +213,8 @@ class Relocalizer:
                 ms += alt.time_ms
                 if alt.fitness < res.fitness and alt.overlap >= self.cfg.fitness.min_overlap:
                     res = alt
-        return self._finish(res.T, res.fitness, res.overlap, self.paper.reloc_fitness_max, 0.0, ms, "reloc")
+        return self._finish(res.T, res.fitness, res.overlap, self.paper.reloc_fitness_max, 0.0, ms, "reloc",
+                            res.n_source)
 
 
 class GpsDeadReckoning:

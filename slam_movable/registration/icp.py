@@ -39,6 +39,7 @@ class RegistrationResult:
     converged: bool
     iterations: int
     time_ms: float
+    n_source: int = 0  # source points registered (after the downsampling)
 
 
 def voxel_downsample(xyz: np.ndarray, voxel_m: float) -> np.ndarray:
@@ -101,7 +102,8 @@ def register(source: np.ndarray, target: Target, init: np.ndarray, fitness_range
     src = voxel_downsample(source, p.downsample_m if downsample_m is None else downsample_m)
     init = np.asarray(init, dtype=np.float64)
     if len(src) < min_points(p.method) or len(target) < min_points(p.method):
-        return RegistrationResult(init.copy(), float("inf"), 0.0, False, 0, (time.perf_counter() - t0) * 1e3)
+        return RegistrationResult(init.copy(), float("inf"), 0.0, False, 0, (time.perf_counter() - t0) * 1e3,
+                                  len(src))
     if p.backend == "small_gicp":
         sg_src = small_gicp.PointCloud(src)
         if p.method == "gicp":
@@ -125,4 +127,5 @@ def register(source: np.ndarray, target: Target, init: np.ndarray, fitness_range
             res = reg.registration_icp(pc, target._o3d, corr, init, est, crit)
         T, converged, n_iter = np.asarray(res.transformation).copy(), True, iters
     fit = target.fitness(src, T, fitness_range_m)
-    return RegistrationResult(T, fit.score, fit.overlap, converged, n_iter, (time.perf_counter() - t0) * 1e3)
+    return RegistrationResult(T, fit.score, fit.overlap, converged, n_iter, (time.perf_counter() - t0) * 1e3,
+                              len(src))
