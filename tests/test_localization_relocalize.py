@@ -90,6 +90,23 @@ def test_recovery_after_a_lost_track_is_ambiguity_checked(lot):
     assert not m.accepted
 
 
+def test_a_scan_too_sparse_to_tell_a_place_is_never_matched(lot):
+    """An open place leaves a few dozen points after the filter: GICP 'fits' them anywhere."""
+    world, prior = lot
+    cfg = default_config()
+    T_true = yaw_pose(0.0, [-6.0, -9.0, 1.7])
+    dense = visible(world, T_true)
+    sparse = dense[np.random.default_rng(1).choice(len(dense), 150, replace=False)]
+    reloc = Relocalizer(cfg, prior)
+    assert reloc.match(dense, T_true).accepted
+    m = reloc.match(sparse, T_true)
+    assert not m.accepted and m.reason == "few_points"
+    m = reloc.recover(sparse, T_true)
+    assert not m.accepted and m.reason == "few_points"
+    m = reloc.initial(sparse, T_true[:3, 3])
+    assert m is not None and not m.accepted and m.reason == "no_hypothesis"
+
+
 def test_gps_dead_reckoning_fits_heading():
     dead = GpsDeadReckoning(min_span_m=5.0)
     T_w_odo = yaw_pose(np.radians(70.0), [100.0, 50.0, 0.0])
