@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slam_movable.config import Config
-from slam_movable.localization.hypotheses import Hypothesis, Verdict, decide, unique
+from slam_movable.localization.hypotheses import Hypothesis, decide, unique
 from slam_movable.mapping.prior_map import PriorMap, Submap
 from slam_movable.registration.icp import register
 from slam_movable.types import make_pose
@@ -105,10 +105,7 @@ class Relocalizer:
         if not starts:
             return None
         hyps, ms = self._hypotheses(src, starts)
-        for h in hyps:
-            h.gps_chi2 = float("nan") if gps_chi2 is None else float(gps_chi2(h.T))
-        verdict = decide(hyps, thr, self.cfg.fitness.min_overlap, self.hyp)
-        return self._from_verdict(verdict, hyps, thr, ms, starts[0][0])
+        return self._judge(hyps, thr, ms, starts[0][0], gps_chi2, "initial")
 
     def _gps_starts(self, gps: np.ndarray, z: float) -> list[tuple[np.ndarray, str, float, np.ndarray]]:
         hp, step = self.hyp, self.paper.init_rotation_step_deg
@@ -129,7 +126,7 @@ class Relocalizer:
         """Coarse ICP from every start, the best distinct results refined by the fine pass (against the
         submap of their start: it reaches ``submap_radius_m`` - ``source_range_m`` beyond the seeds)."""
         ini, fr = self.cfg.initial, self.cfg.fitness
-        out_m2 = fr.max_range_m ** 2 if self.hyp.rank_with_outliers else 0.0
+        out_m2 = self._outlier_m2
         coarse: list[Hypothesis] = []
         centre_of: dict[int, np.ndarray] = {}
         ms = 0.0
@@ -153,15 +150,26 @@ class Relocalizer:
                                   outlier_m2=out_m2))
         return unique(out, self.hyp), ms
 
-    def _from_verdict(self, v: Verdict, hyps: list[Hypothesis], thr: float, ms: float,
-                      T_fallback: np.ndarray) -> Match:
+    @property
+    def _outlier_m2(self) -> float:
+        """What a scan point without a map point in range costs a hypothesis (0: rank by fitness)."""
+        return self.cfg.fitness.max_range_m ** 2 if self.hyp.rank_with_outliers else 0.0
+
+    def _judge(self, hyps: list[Hypothesis], thr: float, ms: float, T_fallback: np.ndarray,
+               gps_chi2: Callable[[np.ndarray], float] | None, kind: str,
+               n_source: int | None = None) -> Match:
+        """Score ``hyps`` against GPS, run the ambiguity check and turn its verdict into a Match."""
+        for one in hyps:
+            one.gps_chi2 = float("nan") if gps_chi2 is None else float(gps_chi2(one.T))
+        v = decide(unique(hyps, self.hyp), thr, self.cfg.fitness.min_overlap, self.hyp)
         h = v.best
         if h is None:
-            return Match(T_fallback, float("inf"), 0.0, False, "", -1, T_fallback, 0.0, ms, "initial",
+            return Match(T_fallback, float("inf"), 0.0, False, "", -1, T_fallback, 0.0, ms, kind,
                          v.reason, hypotheses=len(hyps))
-        m = self._finish(h.T, h.fitness, h.overlap, thr, h.rotation_deg, ms, "initial")
+        m = self._finish(h.T, h.fitness, h.overlap, thr, h.rotation_deg, ms, kind, n_source)
         m.accepted = bool(m.accepted and v.accepted)
-        m.reason = v.reason
+        if m.reason != "few_points":
+            m.reason = v.reason
         m.gps_chi2 = h.gps_chi2
         m.rival_fitness = float("nan") if v.rival is None else v.rival.fitness
         m.hypotheses = len(hyps)
@@ -177,26 +185,14 @@ class Relocalizer:
         src = crop_range(source, self.cfg.fitness.source_range_m)
         sm = self._target(T_pred[:3, 3], self.cfg.reloc.submap_radius_m)
         ini, fr = self.cfg.initial, self.cfg.fitness
-        out_m2 = fr.max_range_m ** 2 if self.hyp.rank_with_outliers else 0.0
         coarse = register(src, sm.target, T_pred, fr.max_range_m, ini.coarse_max_correspondence_m,
                           ini.coarse_iterations, ini.coarse_downsample_m)
         wide = register(src, sm.target, coarse.T, fr.max_range_m)
         near = register(src, sm.target, T_pred, fr.max_range_m)
         ms = coarse.time_ms + wide.time_ms + near.time_ms
-        hyps = [Hypothesis(r.T, r.fitness, r.overlap, name, outlier_m2=out_m2)
+        hyps = [Hypothesis(r.T, r.fitness, r.overlap, name, outlier_m2=self._outlier_m2)
                 for r, name in ((wide, "recover"), (near, "prediction"))]
-        for h in hyps:
-            h.gps_chi2 = float("nan") if gps_chi2 is None else float(gps_chi2(h.T))
-        thr = self.paper.reloc_fitness_max
-        v = decide(unique(hyps, self.hyp), thr, self.cfg.fitness.min_overlap, self.hyp)
-        h = v.best or min(hyps, key=lambda x: x.cost)
-        m = self._finish(h.T, h.fitness, h.overlap, thr, 0.0, ms, "recover", near.n_source)
-        m.accepted = bool(m.accepted and v.accepted)
-        m.reason = v.reason if m.reason != "few_points" else m.reason
-        m.gps_chi2 = h.gps_chi2
-        m.rival_fitness = float("nan") if v.rival is None else v.rival.fitness
-        m.hypotheses = len(hyps)
-        return m
+        return self._judge(hyps, self.paper.reloc_fitness_max, ms, T_pred, gps_chi2, "recover", near.n_source)
 
     def match(self, source: np.ndarray, T_pred: np.ndarray) -> Match:
         """Continuous re-localization: ICP from the predicted pose T_c, T_reloc = T_ICP * T_c, accepted
