@@ -94,6 +94,12 @@ inference_dtype: auto
 # `tools/bench_backends.py` (docs/segmentation.md "Backends", float32, 2026-12-16, load ~18): whole
 # filter openvino 576-1007 ms, torch 694-1413, onnxruntime 1003-1376; outputs within 1e-7 / 3e-6 of torch.
 inference_backend: openvino
+# int8: the exported nets (openvino / onnxruntime; torch ignores it) quantized statically to int8, weights
+# per channel, activations calibrated on scans of the simulator (segmentation/quantize.py; the head stays
+# float32). docs/segmentation.md "int8" gives its speed and its IoU against float32.
+inference_int8: []            # views: [], [fv] or [fv, bev]
+int8_calibration_seed: 101     # a training world (train_seeds), never the benchmark's
+int8_calibration_frames: 8     # scans of its sequence 01, spread along the route
 # The map-building and localization loops read and filter the next frame in a worker thread while the
 # current one goes through features, odometry, matching and the graph (0 = one after the other).
 prefetch_frames: 1

@@ -128,6 +128,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("segmentation.num_threads", COUNT0),  # 0: torch's default
     ("odometry.workers", Range(-1.0, what="KD-tree query threads; -1: all cores")),
     ("segmentation.prefetch_frames", COUNT0),  # 0: no filter thread
+    ("segmentation.int8_calibration_frames", COUNT),
     ("graph.isam2.extra_updates", COUNT0),
     ("odometry.redeskew.iterations", COUNT0),
     ("localization.reloc.lost_after", COUNT0),

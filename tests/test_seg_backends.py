@@ -59,3 +59,63 @@ def test_missing_backend_falls_back_to_torch(frame, tmp_path, monkeypatch, caplo
     assert "onnxruntime" in caplog.text and "using torch" in caplog.text
     ref = _filter("torch")(frame)
     np.testing.assert_array_equal(got.removed, ref.removed)
+
+
+# The front-view net in int8 against float32 (segmentation/quantize.py, 2 calibration scans): on the toy
+# frame p moves by 0.006 on average (at most 0.28 on single points) and 0.5 % of its p >= 0.5 decisions
+# flip; the bounds below leave room for the calibration scans of another simulator version.
+INT8_MEAN_DP = 0.015
+INT8_MASK_DIFF = 0.01
+
+
+def _int8_filter(backend: str, views: tuple[str, ...] = ("fv",)) -> MovableFilter:
+    cfg = default_config().replace("segmentation", inference_backend=backend, inference_dtype="float32",
+                                   inference_int8=views, int8_calibration_frames=2)
+    return MovableFilter.from_config(cfg, "learned")
+
+
+def test_int8_nets_agree_with_float32_and_are_cached(frame, tmp_path, monkeypatch):
+    pytest.importorskip("openvino")
+    pytest.importorskip("onnxruntime.quantization")
+    monkeypatch.setenv("SLAM_MOVABLE_CACHE", str(tmp_path))
+    ref = _filter("openvino")(frame)
+    filt = _int8_filter("openvino")
+    got = filt(frame)
+    assert filt.predictor.precision == {"fv": "int8", "bev": "float32"}
+    assert filt.predictor.backend == {"fv": "openvino", "bev": "openvino"}
+    seen = np.isfinite(ref.p_fv)
+    assert np.array_equal(np.isfinite(got.p_fv), seen)
+    dp = np.abs(got.p_fv[seen] - ref.p_fv[seen])
+    assert dp.max() > 0 and dp.mean() <= INT8_MEAN_DP  # quantized (not the float graph), and close
+    np.testing.assert_array_equal(got.p_bev, ref.p_bev)  # the BEV net left in float32
+    assert np.mean(got.removed != ref.removed) <= INT8_MASK_DIFF
+    int8_files = sorted(p.name for p in (tmp_path / "nets").glob("*int8*.onnx"))
+    assert len(int8_files) == 1
+    # a second load finds the int8 graphs in the cache: no calibration scans are cast
+    import slam_movable.segmentation.quantize as quantize
+
+    def no_cast(cfg):
+        raise AssertionError("calibration scans cast although the int8 graphs are cached")
+
+    monkeypatch.setattr(quantize, "calibration_frames", no_cast)
+    again = _int8_filter("openvino")(frame)
+    np.testing.assert_array_equal(again.removed, got.removed)
+
+
+def test_int8_falls_back_to_float32_when_quantization_fails(frame, tmp_path, monkeypatch, caplog):
+    pytest.importorskip("openvino")
+    monkeypatch.setenv("SLAM_MOVABLE_CACHE", str(tmp_path))
+    monkeypatch.setitem(sys.modules, "onnxruntime.quantization", None)  # the quantizer "not installed"
+    with caplog.at_level(logging.WARNING, logger="slam_movable.segmentation"):
+        filt = _int8_filter("openvino")
+        got = filt(frame)
+    assert filt.predictor.precision == {"fv": "float32", "bev": "float32"}
+    assert "int8 quantization" in caplog.text and "float32" in caplog.text
+    np.testing.assert_array_equal(got.removed, _filter("openvino")(frame).removed)
+
+
+def test_int8_on_torch_is_float32_and_says_so(frame, caplog):
+    with caplog.at_level(logging.WARNING, logger="slam_movable.segmentation"):
+        filt = _int8_filter("torch")
+    assert filt.predictor.precision == {"fv": "float32", "bev": "float32"}
+    assert "int8 inference needs the onnxruntime or openvino backend" in caplog.text

@@ -4,12 +4,13 @@
     .venv/bin/python tools/bench_backends.py --data /work/data/bench --sequence 04 --frames 10 \\
         [--reps 3] [--json PATH]
 
-For each backend and precision: per-net forward ms (median over the frames, one thread, the image of
-the shipped projection), the largest |p - p_torch_float32| over all pixels, the share of pixels whose
-p >= 0.5 decision differs from torch float32, and the whole filter's ms per frame (both views side by
-side as configured, fusion included). Repeated ``--reps`` times one after the other in one process;
-the table gives each figure's range. The first call of an exported backend (export + compile, cached
-per weight hash) is excluded.
+For each backend and precision (int8: segmentation/quantize.py, both nets per net; the whole filter with
+the front-view net in int8, and with both): per-net forward ms (median over the frames, one thread, the
+image of the shipped projection), the largest |p - p_torch_float32| over all pixels, the share of pixels
+whose p >= 0.5 decision differs from torch float32, and the whole filter's ms per frame (both views side
+by side as configured, fusion included). Repeated ``--reps`` times one after the other in one process;
+the table gives each figure's range. The first call of an exported backend (export + compile, cached per
+weight hash) is excluded.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter  # noqa:
 from slam_movable.segmentation.nets import fold_batchnorm, inference_dtype, load_net  # noqa: E402
 
 VARIANTS = (("torch", "float32"), ("torch", "bfloat16"), ("onnxruntime", "float32"),
-            ("openvino", "float32"), ("openvino", "bfloat16"))
+            ("openvino", "float32"), ("openvino", "bfloat16"), ("onnxruntime", "int8"), ("openvino", "int8"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,9 +64,15 @@ def main(argv: list[str] | None = None) -> int:
         for backend, prec in VARIANTS:
             dtype = torch.bfloat16 if prec == "bfloat16" else torch.float32
             name = f"{backend}/{prec}"
+            int8_views: dict[str, object] = {}
+            if prec == "int8":  # both nets quantized (segmentation/quantize.py), calibrated as configured
+                qcfg = cfg.replace("segmentation", inference_backend=backend, inference_dtype="float32",
+                                   inference_int8=("fv", "bev"))
+                int8_views = dict(MovableFilter.from_config(qcfg, "learned").predictor.runners)
             for view in ("fv", "bev"):
                 net = fold_batchnorm(load_net(paths[view], view)[0].eval())
-                run = make_runner(backend, net, paths[view], torch.device("cpu"), dtype)
+                run = int8_views.get(view) or make_runner(backend, net, paths[view], torch.device("cpu"),
+                                                          dtype)
                 if run.name != backend:
                     print(f"{name}: not available, skipped")
                     break
@@ -88,20 +95,22 @@ def main(argv: list[str] | None = None) -> int:
                 rec.setdefault("cpu_ms", []).append(float(np.median(cpu)))
             if backend == "torch" and prec == "bfloat16" and not native_bf16:
                 continue
-            fcfg = cfg.replace("segmentation", inference_backend=backend,
-                               inference_dtype="bfloat16" if prec == "bfloat16" else "float32")
-            filt = MovableFilter.from_config(fcfg, "learned")
-            if set(filt.predictor.backend.values()) != {backend}:
-                continue
-            filt(frames[0])
-            ms, cpu = [], []
-            for f in frames:
-                t0, c0 = time.perf_counter(), time.process_time()
-                filt(f)
-                ms.append((time.perf_counter() - t0) * 1e3)
-                cpu.append((time.process_time() - c0) * 1e3)  # both views' threads together
-            out["filter"].setdefault(name, []).append(float(np.mean(ms)))
-            out["filter_cpu"].setdefault(name, []).append(float(np.mean(cpu)))
+            for views in ((("fv",), ("fv", "bev")) if prec == "int8" else ((),)):
+                fcfg = cfg.replace("segmentation", inference_backend=backend, inference_int8=views,
+                                   inference_dtype="bfloat16" if prec == "bfloat16" else "float32")
+                filt = MovableFilter.from_config(fcfg, "learned")
+                if set(filt.predictor.backend.values()) != {backend}:
+                    continue
+                filt(frames[0])
+                ms, cpu = [], []
+                for f in frames:
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    filt(f)
+                    ms.append((time.perf_counter() - t0) * 1e3)
+                    cpu.append((time.process_time() - c0) * 1e3)  # both views' threads together
+                fname = f"{name} ({'+'.join(views)})" if views else name
+                out["filter"].setdefault(fname, []).append(float(np.mean(ms)))
+                out["filter_cpu"].setdefault(fname, []).append(float(np.mean(cpu)))
         print(f"rep {rep + 1}/{args.reps} done")
     print(out["uptime"])
     print(f"{'variant/net':<28} {'wall ms (range)':>16} {'CPU ms (range)':>16} {'max|dp|':>9} {'flips':>8}")

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slam_movable.config import default_config
+from slam_movable.config import load_config
 from slam_movable.jsonio import write_json
 from slam_movable.segmentation.masks import ground_truth
 from slam_movable.segmentation.nets import BevNet, build_net, fold_batchnorm, parameter_count
@@ -258,8 +258,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--serial", action="store_true",
                     help="latency: run the views one after the other on --threads torch threads")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--config", type=Path, default=None, help="a user config file over configs/ (e.g. int8)")
     args = ap.parse_args(argv)
-    cfg = default_config()
+    cfg = load_config(args.config)
     args.threads = args.threads or cfg.segmentation.num_threads
     torch.set_num_threads(args.threads)
     benches = {"latency": bench_latency, "grid": bench_grid, "fusion": bench_fusion, "real": bench_real}

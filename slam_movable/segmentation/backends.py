@@ -20,6 +20,7 @@ import tempfile
 import threading
 import warnings
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -158,8 +159,16 @@ def export_onnx(net: nn.Module, shape: tuple[int, ...], key: str) -> Path:
     raise OSError(f"no writable folder for the ONNX export of {name}")
 
 
+#: int8 inference of an exported net: (calibration images for an input shape, the calibration's tag).
+Int8 = tuple[Callable[[tuple[int, ...]], Sequence[np.ndarray]], str]
+
+
 class TorchRunner:
     name = "torch"
+
+    @property
+    def precision(self) -> str:
+        return str(self.dtype).removeprefix("torch.")
 
     def __init__(self, net: nn.Module, device: torch.device, dtype: torch.dtype):
         self.net, self.device, self.dtype = net, device, dtype
@@ -178,18 +187,39 @@ class _ExportedRunner(ABC):
 
     name = ""
 
-    def __init__(self, net: nn.Module, key: str, bf16: bool):
+    def __init__(self, net: nn.Module, key: str, bf16: bool, int8: Int8 | None = None):
         self.net = net  # float32 copy, eval, batch norms folded
         self.key = key
         self.bf16 = bf16
+        self.int8 = int8
         self._compiled: dict[tuple[int, ...], Any] = {}
         self._lock = threading.Lock()
+
+    @property
+    def precision(self) -> str:
+        return "int8" if self.int8 is not None else "bfloat16" if self.bf16 else "float32"
 
     def _get(self, shape: tuple[int, ...]) -> Any:
         with self._lock:
             if shape not in self._compiled:
-                self._compiled[shape] = self._compile(export_onnx(self.net, shape, self.key))
+                path = export_onnx(self.net, shape, self.key)
+                if self.int8 is not None:
+                    path = self._quantized(path, shape)
+                self._compiled[shape] = self._compile(path)
             return self._compiled[shape]
+
+    def _quantized(self, path: Path, shape: tuple[int, ...]) -> Path:
+        """The int8 graph of ``path``; the float32 one (logged, once) when quantization fails."""
+        from slam_movable.segmentation.quantize import quantize_onnx
+
+        images, tag = self.int8  # type: ignore[misc]
+        try:
+            return quantize_onnx(path, lambda: images(shape), tag)
+        except Exception as exc:  # quantizer missing or failing: the float32 graph goes on
+            log.warning("movable filter: int8 quantization of %s failed (%s: %s); running it in float32",
+                        path.name, type(exc).__name__, exc)
+            self.int8 = None
+            return path
 
     @abstractmethod
     def _compile(self, path: Path) -> Any:
@@ -225,8 +255,9 @@ class OpenVinoRunner(_ExportedRunner):
         import openvino as ov
 
         core = ov.Core()
-        conf = {"INFERENCE_NUM_THREADS": 1, "PERFORMANCE_HINT": "LATENCY",
-                "INFERENCE_PRECISION_HINT": "bf16" if self.bf16 else "f32"}
+        conf: dict[str, Any] = {"INFERENCE_NUM_THREADS": 1, "PERFORMANCE_HINT": "LATENCY"}
+        if self.int8 is None:  # a float hint would also run an int8 graph's convolutions in float (measured)
+            conf["INFERENCE_PRECISION_HINT"] = "bf16" if self.bf16 else "f32"
         return core.compile_model(core.read_model(str(path)), "CPU", conf).create_infer_request()
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
@@ -237,15 +268,20 @@ class OpenVinoRunner(_ExportedRunner):
 
 
 def make_runner(backend: str, net: nn.Module, weights: Path | str, device: torch.device,
-                dtype: torch.dtype, shape: tuple[int, ...] | None = None):
+                dtype: torch.dtype, shape: tuple[int, ...] | None = None, int8: Int8 | None = None):
     """The runner of ``backend`` for ``net`` (float32, eval, folded) loaded from ``weights``; torch on
-    a GPU, or when the backend is missing or fails (logged). ``shape`` (C, H, W): compile for it now."""
+    a GPU, or when the backend is missing or fails (logged). ``shape`` (C, H, W): compile for it now.
+    ``int8``: run the exported graph quantized to int8 (segmentation/quantize.py; torch ignores it)."""
     if backend == "torch" or device.type != "cpu":
+        if int8 is not None:
+            log.warning("movable filter: int8 inference needs the onnxruntime or openvino backend; "
+                        "torch runs in %s", str(dtype).removeprefix("torch."))
         return _torch(net, device, dtype)
     try:
         key = file_digest(weights)
-        bf16 = dtype == torch.bfloat16
-        runner = OrtRunner(net, key, bf16) if backend == "onnxruntime" else OpenVinoRunner(net, key, bf16)
+        bf16 = dtype == torch.bfloat16 and int8 is None
+        cls = OrtRunner if backend == "onnxruntime" else OpenVinoRunner
+        runner = cls(net, key, bf16, int8)
         if shape is not None:
             runner.prepare(tuple(shape))
         return runner

@@ -46,6 +46,9 @@ class SegmentationConfig(Strict):
     parallel_views: bool  # inference: the two views' branches run concurrently, one torch thread each
     inference_dtype: Literal["auto", "float32", "bfloat16"]  # the nets' precision at inference
     inference_backend: Literal["torch", "onnxruntime", "openvino"]  # falls back to torch (logged)
+    inference_int8: tuple[Literal["fv", "bev"], ...]  # views whose exported net runs in int8 (quantize.py)
+    int8_calibration_seed: int  # simulator world the int8 activation ranges are calibrated on
+    int8_calibration_frames: int  # scans of its sequence 01 used for the calibration
     # --- fusion
     candidate_score: float  # a point joins clustering when its fused score w_bev p_bev + w_fv p_fv >= this
     cluster_tolerance_m: float  # Euclidean clustering distance, metres

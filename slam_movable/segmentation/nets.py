@@ -19,9 +19,13 @@ two views side by side (``parallel_views``).
 
 from __future__ import annotations
 
+import hashlib
+import json
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, overload
 
@@ -337,6 +341,11 @@ def inference_dtype(setting: str, device: torch.device) -> torch.dtype:
     return torch.bfloat16 if native else torch.float32
 
 
+def _grid_digest(grid: FrontViewGrid | BevGrid) -> str:
+    """A short hash of a projection grid (the int8 calibration's images depend on it)."""
+    return hashlib.sha256(json.dumps(grid.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
+
+
 class DualViewPredictor:
     """Both nets with their projections: ``predict(frame)`` gives per-point probabilities.
 
@@ -349,20 +358,33 @@ class DualViewPredictor:
     def __init__(self, fv_net: nn.Module, fv_grid: FrontViewGrid, bev_net: nn.Module, bev_grid: BevGrid,
                  device: torch.device | None = None, meta: dict[str, Any] | None = None,
                  parallel: bool = False, dtype: torch.dtype = torch.float32, backend: str = "torch",
-                 weights: tuple[Path | str, Path | str] | None = None):
+                 weights: tuple[Path | str, Path | str] | None = None,
+                 int8: tuple[Callable[[], Sequence[Frame]], str, Sequence[str]] | None = None):
+        """``int8``: (the calibration scans, the calibration's tag, the views) to run those views'
+        exported nets in int8 (``segmentation.inference_int8``; segmentation/quantize.py); the scans are
+        cast only when a net's int8 graph is not cached yet, once for both views."""
         from slam_movable.segmentation.backends import make_runner
 
         self.device = device or torch.device("cpu")
         self.dtype = dtype
         self.fv_net = fold_batchnorm(fv_net.eval())
         self.bev_net = fold_batchnorm(bev_net.eval())
+        self.fv_grid = fv_grid
+        self.bev_grid = bev_grid
         if weights is None:  # nets not from files: nothing to key an export by
             backend = "torch"
         w = weights or ("", "")
-        self.runners = {"fv": make_runner(backend, self.fv_net, w[0], self.device, dtype),
-                        "bev": make_runner(backend, self.bev_net, w[1], self.device, dtype)}
-        self.fv_grid = fv_grid
-        self.bev_grid = bev_grid
+        self._calib: list[Frame] | None = None
+        self._calib_lock = threading.Lock()
+        q: dict[str, Any] = {"fv": None, "bev": None}
+        if int8 is not None:
+            frames, tag, views = int8
+            for view, grid in (("fv", fv_grid), ("bev", bev_grid)):
+                if view in views:
+                    q[view] = (partial(self._calibration_images, view, frames),
+                               f"{tag}-{_grid_digest(grid)}")
+        self.runners = {"fv": make_runner(backend, self.fv_net, w[0], self.device, dtype, int8=q["fv"]),
+                        "bev": make_runner(backend, self.bev_net, w[1], self.device, dtype, int8=q["bev"])}
         self.meta = meta or {}
         self.parallel = parallel
         self._pool = None
@@ -390,13 +412,32 @@ class DualViewPredictor:
         if r and bev_grid.x_min < 0:  # full mode: square around the sensor
             run_grid = replace(bev_grid, x_min=-r, x_max=r, y_min=-r, y_max=r)
         dtype = inference_dtype(seg.inference_dtype, device)
+        int8 = None
+        if seg.inference_int8:
+            from slam_movable.segmentation.quantize import calibration_frames, calibration_tag
+
+            int8 = (partial(calibration_frames, cfg), calibration_tag(cfg), seg.inference_int8)
         return cls(fv_net, fv_grid, bev_net, run_grid, device, {"fv": fv_meta, "bev": bev_meta}, parallel,
-                   dtype, seg.inference_backend, (fv_path, bev_path))
+                   dtype, seg.inference_backend, (fv_path, bev_path), int8)
 
     @property
     def backend(self) -> dict[str, str]:
         """The backend each view runs on (after any fallback)."""
         return {v: r.name for v, r in self.runners.items()}
+
+    @property
+    def precision(self) -> dict[str, str]:
+        """The precision each view runs in: float32, bfloat16 or int8 (after any fallback)."""
+        return {v: r.precision for v, r in self.runners.items()}
+
+    def _calibration_images(self, view: str, frames: Callable[[], Sequence[Frame]],
+                            shape: tuple[int, ...]) -> list[np.ndarray]:
+        """The calibration scans projected into ``view`` (cast once, shared by both views)."""
+        with self._calib_lock:
+            if self._calib is None:
+                self._calib = list(frames())
+        grid = self.fv_grid if view == "fv" else self.bev_grid
+        return [grid.project(f).image for f in self._calib]
 
     def _run(self, view: str, image: np.ndarray) -> np.ndarray:
         runner = self.runners[view]
