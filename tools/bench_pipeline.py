@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     ratios = [r["ratio_loop_over_kiss"] for r in reps]
     out = {"data": str(args.data), "map_seq": args.map_seq, "seq": args.seq, "frames": len(frames),
            "filter": args.filter, "reps": reps, "ratio_range": [min(ratios), max(ratios)],
-           "backend": cfg.segmentation.inference_backend}
+           "backend": cfg.segmentation.inference_backend, "int8_views": list(cfg.segmentation.inference_int8)}
     print(f"ratio loop / KISS-ICP: {min(ratios):.2f} - {max(ratios):.2f} (target >= 1.0)")
     if args.json:
         write_json(args.json, out)
