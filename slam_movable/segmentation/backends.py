@@ -255,7 +255,11 @@ class OpenVinoRunner(_ExportedRunner):
         import openvino as ov
 
         core = ov.Core()
-        conf: dict[str, Any] = {"INFERENCE_NUM_THREADS": 1, "PERFORMANCE_HINT": "LATENCY"}
+        # no CPU pinning: OpenVINO pins each model's single inference thread, and on this 2-core machine
+        # it pinned both views' nets to the same core, so the two ran one after the other (parallel wall
+        # 85 ms = the sum of the nets; unpinned 46-60 ms, docs/segmentation.md "Backends")
+        conf: dict[str, Any] = {"INFERENCE_NUM_THREADS": 1, "PERFORMANCE_HINT": "LATENCY",
+                                "ENABLE_CPU_PINNING": False}
         if self.int8 is None:  # a float hint would also run an int8 graph's convolutions in float (measured)
             conf["INFERENCE_PRECISION_HINT"] = "bf16" if self.bf16 else "f32"
         return core.compile_model(core.read_model(str(path)), "CPU", conf).create_infer_request()
