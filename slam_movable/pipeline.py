@@ -559,12 +559,15 @@ class Localizer:
         ``ground``: the scan's ground points (sensor frame). Map matching without ground features
         barely sees z (from far off, an initial ICP went 2 m up along walls), so an accepted match
         takes its z from the map's height (:meth:`height`), and every keyframe gets that height as a
-        prior."""
+        prior. Where the map gives no height (far from every keyframe, its ground not under the scan),
+        a match while localized keeps the predicted z (odometry, whose ground features see z) rather
+        than the ICP's: on the world of seed 2020 the ICP's z crept 2 m up over 90 such frames."""
         if match is not None and match.accepted:
             fix = self.height(match.T, ground)
-            if fix is not None:
+            z = fix[0] if fix is not None else self.graph.predicted_pose()[2, 3] if self.localized else None
+            if z is not None:
                 match.T = match.T.copy()
-                match.T[2, 3] = fix[0]
+                match.T[2, 3] = z
         if match is not None and match.reason == "ambiguous":
             self.ambiguous += 1
             self._event(IntegrityEvent("ambiguous", self.stamp, chi2=match.gps_chi2,

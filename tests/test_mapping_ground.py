@@ -109,3 +109,32 @@ def test_an_accepted_match_too_high_is_put_on_the_ground_and_the_graph_follows(s
     assert match.T[2, 3] == pytest.approx(T_true[2, 3], abs=0.05)
     assert loc.graph.predicted_pose()[2, 3] == pytest.approx(T_true[2, 3], abs=0.05)
     assert loc.height_sources["ground"] == 1 and loc.height_sources["keyframes"] == 0
+
+
+def test_without_a_map_height_a_match_keeps_the_predicted_z(sloped_lot):
+    """75 m beyond the last keyframe, no scan ground: the map has no height to give, and a match whose
+    ICP put the scan 1 m too high keeps the height the odometry predicts (not the ICP's)."""
+    _, _, prior, _ = sloped_lot
+    cfg = default_config()
+    T0 = yaw_pose(0.0, [0.0, -10.0, 1.7 + ground_z(0.0)])
+    loc = Localizer(cfg, prior)
+    loc.add_odometry(OdometryResult(np.eye(4), np.eye(6) * 1e-6), np.eye(4))
+    letter, kf, _ = prior.nearest_keyframe(T0[:2, 3])
+    assert loc.add_map_match(Match(T0, 0.05, 0.9, True, letter, kf.idx, kf.pose, kind="initial",
+                                   reason="accepted"))
+    loc.update()
+    T_true = yaw_pose(0.0, [95.0, -10.0, 1.7 + ground_z(95.0)])
+    step = invert(T0) @ T_true
+    loc.add_odometry(OdometryResult(step, np.eye(6) * 1e-4), step)
+    loc.update()
+    assert loc.height(T_true, None) is None  # beyond graph.height.max_distance_m of every keyframe
+    predicted_z = loc.graph.predicted_pose()[2, 3]
+    assert predicted_z == pytest.approx(T_true[2, 3], abs=0.02)
+    T_match = T_true.copy()
+    T_match[2, 3] += 1.0  # map matching left z 1 m too high
+    letter, kf, _ = prior.nearest_keyframe(T_match[:2, 3])
+    match = Match(T_match, 0.05, 0.9, True, letter, kf.idx, kf.pose, kind="reloc", reason="accepted")
+    assert loc.add_map_match(match, None)
+    loc.update()
+    assert match.T[2, 3] == pytest.approx(predicted_z, abs=1e-9)
+    assert loc.graph.predicted_pose()[2, 3] == pytest.approx(T_true[2, 3], abs=0.05)
