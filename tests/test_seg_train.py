@@ -36,7 +36,7 @@ def test_net_shapes_and_he_init():
     assert [tuple(o.shape[-2:]) for o in outs] == [(600, 500), (300, 250), (150, 125), (75, 63), (38, 32)]
     w = bev.stem[0].weight
     fan_out = w.shape[0] * w.shape[2] * w.shape[3]
-    assert float(w.std()) == pytest.approx(np.sqrt(2.0 / fan_out), rel=0.3)
+    assert float(w.detach().std()) == pytest.approx(np.sqrt(2.0 / fan_out), rel=0.3)
     assert parameter_count(fv) > 0
 
 
