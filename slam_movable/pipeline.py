@@ -55,6 +55,7 @@ from slam_movable.viz.recorder import NO_RECORDER, Recorder
 if TYPE_CHECKING:
     from slam_movable.localization.correlative import CorrelativeMatcher
     from slam_movable.localization.placerec import PlaceRecognizer
+    from slam_movable.localization.worker import MatchWorker, PendingMatch
 
 log = logging.getLogger("slam_movable.pipeline")
 STAGES = ("filter", "features", "odometry", "matching", "graph")
@@ -490,18 +491,34 @@ class Localizer:
         parts = [source] + [transform_points(inv @ T, pts) for T, pts in list(self.scans)[:-1]]
         return np.vstack(parts)
 
-    def match(self, source: np.ndarray, stamp: float) -> Match | None:
+    def _reloc_due(self) -> bool:
+        """This keyframe gets a continuous re-localization (localized, integrity kept, its turn)."""
+        every = self.cfg.localization.reloc.every_n_keyframes
+        return self.localized and not self.suspended and self.reloc and not (self.n_keys - 1) % every
+
+    def prefetch_match(self, source: np.ndarray) -> PendingMatch | None:
+        """With a :class:`~slam_movable.localization.worker.MatchWorker`: hand it the registration that
+        :meth:`match` of ``source`` starts with (the continuous re-localization at the prediction), and
+        return at once; pass the result to :meth:`match` as ``early``. None when there is no worker or
+        no such registration is due. The Localizer must not change in between."""
+        reg = self.relocalizer.registrar
+        if reg is self.relocalizer or not self._reloc_due():
+            return None
+        return reg.submit_match(source, self.graph.predicted_pose())
+
+    def match(self, source: np.ndarray, stamp: float, early: PendingMatch | None = None) -> Match | None:
         """Initial pose until it is found, then continuous re-localization; when the track is lost,
         the wide coarse pass from the prediction (GPS-gated), and the initial-pose sweep every few
-        keyframes; after an integrity loss, only the ambiguity-checked sweep."""
+        keyframes; after an integrity loss, only the ambiguity-checked sweep. ``early``: the
+        :meth:`prefetch_match` of this ``source``."""
         self.scans.append((self.T_odo_key.copy(), np.asarray(source, dtype=np.float64)))
         rc = self.cfg.localization.reloc
         paper = self.cfg.paper.localization
         if self.localized and not self.suspended:
-            if not self.reloc or (self.n_keys - 1) % rc.every_n_keyframes:
+            if not self._reloc_due():
                 return None
             pred = self.graph.predicted_pose()
-            m = self.relocalizer.match(source, pred)
+            m = early.result() if early is not None else self.relocalizer.match(source, pred)
             if m.accepted or self.lost < rc.lost_after:
                 return m
             m = self.relocalizer.recover(source, pred, self.gps_chi2)
@@ -666,11 +683,39 @@ def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: st
     records: list[FrameRecord] = []
     matches: list[dict] = []
     recorder.attach(fe, prior_map, dataset)
-    for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress, "localize"):
-        recorder.localized(lf, records[-1], loc, clock)
+    with match_worker(loc, dataset, recorder):
+        for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress, "localize"):
+            recorder.localized(lf, records[-1], loc, clock)
     res = finish_localization(records, matches, loc, prior_map, clock, time.perf_counter() - t0)
     recorder.finished(res)
     return res
+
+
+@contextmanager
+def match_worker(loc: Localizer, dataset: Dataset, recorder: Recorder = NO_RECORDER
+                 ) -> Iterator[MatchWorker | None]:
+    """The map registrations of ``loc`` in a :class:`~slam_movable.localization.worker.MatchWorker`
+    process for the ``with`` block, per ``localization.worker`` (``auto``: runs of at least
+    ``min_frames`` frames without a viewer, which shows the submap of this process); the worker is
+    stopped at the end. Yields the worker or None."""
+    w = loc.cfg.localization.worker
+    try:
+        n = len(dataset)
+    except TypeError:  # a stream without a length
+        n = w.min_frames
+    use = w.use == "on" or (w.use == "auto" and n >= w.min_frames and not recorder.enabled)
+    if not use or not loc.reloc:
+        yield None
+        return
+    from slam_movable.localization.worker import MatchWorker
+
+    worker = MatchWorker(loc.cfg, loc.relocalizer.map)
+    loc.relocalizer.registrar = worker
+    try:
+        yield worker
+    finally:
+        loc.relocalizer.registrar = loc.relocalizer
+        worker.close()
 
 
 @dataclass
@@ -691,10 +736,19 @@ def localization_steps(dataset: Dataset, fe: FrontEnd, loc: Localizer, clock: St
                        label: str) -> Iterator[LocalizedFrame]:
     """The per-frame loop of the paper's localization (filter, features, odometry, GPS, map match,
     graph update). Appends one :class:`FrameRecord` per frame to ``records`` and one row per match
-    attempt to ``matches``; yields every frame that was not emptied by the filter."""
+    attempt to ``matches``; yields every frame that was not emptied by the filter.
+
+    With a match worker (:meth:`Localizer.prefetch_match`), frame k's map registration runs in the
+    worker process while frame k+1's features and odometry are computed here; frame k is finished
+    (match, graph update, record, yield) before frame k+1 touches the Localizer, so the graph sees the
+    same calls in the same order as without the worker."""
+    pending: _Pending | None = None
     for frame, static in filtered_frames(dataset, fe.movable_filter, clock, show_progress, label,
                                          loc.cfg.segmentation.prefetch_frames):
         if len(static) == 0:
+            if pending is not None:
+                yield _finish_frame(pending, loc, clock, records, matches)
+                pending = None
             warn_empty(frame)
             records.append(skipped_record(frame, records, loc))
             continue
@@ -702,25 +756,55 @@ def localization_steps(dataset: Dataset, fe: FrontEnd, loc: Localizer, clock: St
             features = fe.extractor(fe.odometry.deskew(static))
         with clock("odometry"):
             step = fe.odometry.register(features)
+        T_odo = fe.odometry.pose.copy()
+        if pending is not None:  # the previous frame's match ran in the worker meanwhile
+            yield _finish_frame(pending, loc, clock, records, matches)
         fix = gps_enu(frame, dataset) if loc.use_gps else None
         with clock("graph"):
-            loc.add_odometry(step, fe.odometry.pose)
-            loc.add_gps(frame.stamp, fix, fe.odometry.pose)
-        with clock("matching"):
-            match = loc.match(match_source(features, loc.cfg), frame.stamp)
-        with clock("graph"):
-            accepted = loc.add_map_match(match, features.surfaces[features.ground])
-            loc.update()
-        online, key, offset = loc.pose(fe.odometry.pose)
-        records.append(FrameRecord(frame.index, frame.stamp, online, key, offset, frame.gt_pose, accepted,
-                                   localized=loc.map_localized))
-        if match is not None:
-            matches.append(match_row(frame.index, match, accepted))
-        for ev in loc.take_events():
-            ev.frame = frame.index
-            if ev.kind != "ambiguous":  # an ambiguous attempt is its own match row already
-                matches.append(event_row(ev))
-        yield LocalizedFrame(frame, static, features, step, fix, match, accepted)
+            loc.add_odometry(step, T_odo)
+            loc.add_gps(frame.stamp, fix, T_odo)
+        source = match_source(features, loc.cfg)
+        pending = _Pending(frame, static, features, step, fix, T_odo, source, loc.prefetch_match(source))
+        if pending.early is None:  # nothing runs in the worker: finish the frame now
+            yield _finish_frame(pending, loc, clock, records, matches)
+            pending = None
+    if pending is not None:
+        yield _finish_frame(pending, loc, clock, records, matches)
+
+
+@dataclass
+class _Pending:
+    """A frame of :func:`localization_steps` between its odometry and its map match."""
+
+    frame: Frame
+    static: Frame
+    features: FeatureSet
+    step: OdometryResult
+    fix: tuple[np.ndarray, np.ndarray] | None
+    T_odo: np.ndarray
+    source: np.ndarray
+    early: PendingMatch | None
+
+
+def _finish_frame(p: _Pending, loc: Localizer, clock: StageClock, records: list[FrameRecord],
+                  matches: list[dict]) -> LocalizedFrame:
+    """Map match, graph update and the frame's record (the second half of one loop step)."""
+    frame, features = p.frame, p.features
+    with clock("matching"):
+        match = loc.match(p.source, frame.stamp, p.early)
+    with clock("graph"):
+        accepted = loc.add_map_match(match, features.surfaces[features.ground])
+        loc.update()
+    online, key, offset = loc.pose(p.T_odo)
+    records.append(FrameRecord(frame.index, frame.stamp, online, key, offset, frame.gt_pose, accepted,
+                               localized=loc.map_localized))
+    if match is not None:
+        matches.append(match_row(frame.index, match, accepted))
+    for ev in loc.take_events():
+        ev.frame = frame.index
+        if ev.kind != "ambiguous":  # an ambiguous attempt is its own match row already
+            matches.append(event_row(ev))
+    return LocalizedFrame(frame, p.static, features, p.step, p.fix, match, accepted)
 
 
 def match_source(features: FeatureSet, cfg: Config) -> np.ndarray:
@@ -833,15 +917,16 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
     kept: list[_Kept] = []
     recorder.scope(session)
     recorder.attach(fe, prior, dataset)
-    for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress,
-                                 f"extend {session}"):
-        recorder.localized(lf, records[-1], loc, clock)
-        step = fe.keyframes.update(lf.step)
-        if step is not None:
-            clouds = map_clouds(lf.features, lf.static, cfg)
-            kept.append(_Kept(len(records) - 1, lf.frame.index, lf.frame.stamp, clouds,
-                              KeyframeGps.from_fix(lf.gps), lf.frame.gt_pose, step,
-                              lf.match if lf.accepted else None))
+    with match_worker(loc, dataset, recorder):
+        for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress,
+                                     f"extend {session}"):
+            recorder.localized(lf, records[-1], loc, clock)
+            step = fe.keyframes.update(lf.step)
+            if step is not None:
+                clouds = map_clouds(lf.features, lf.static, cfg)
+                kept.append(_Kept(len(records) - 1, lf.frame.index, lf.frame.stamp, clouds,
+                                  KeyframeGps.from_fix(lf.gps), lf.frame.gt_pose, step,
+                                  lf.match if lf.accepted else None))
     res = finish_localization(records, matches, loc, prior, clock, time.perf_counter() - t0)
     recorder.finished(res)
     where = getattr(dataset, "path", "")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -58,6 +59,10 @@ class Relocalizer:
         self.hyp = cfg.localization.hypotheses
         self.map = prior_map
         self._submap: Submap | None = None
+        #: who runs the registrations (:meth:`initial_hypotheses`, :meth:`recover_hypotheses`,
+        #: :meth:`match`): this object, or a :class:`~slam_movable.localization.worker.MatchWorker`
+        #: process holding a copy of it (the submap cache lives there, the checks stay here)
+        self.registrar: Relocalizer | Any = self
 
     @property
     def submap(self) -> Submap | None:
@@ -93,8 +98,19 @@ class Relocalizer:
         better than the best DISTINCT one; the paper's ``init_fitness_max`` (or ``threshold``) stays
         necessary. T_init = T_GPS * T_ICP * T_Rot (the height of T_GPS is the nearest map keyframe's,
         consumer GPS altitude being poor). None when neither a fix near the map nor a seed is given."""
-        src = crop_range(source, self.cfg.fitness.source_range_m)
         thr = self.paper.init_fitness_max if threshold is None else threshold
+        found = self.registrar.initial_hypotheses(source, gps_xyz, seeds)
+        if found is None:
+            return None
+        hyps, ms, T_fallback = found
+        return self._judge(hyps, thr, ms, T_fallback, gps_chi2, "initial")
+
+    def initial_hypotheses(self, source: np.ndarray, gps_xyz: np.ndarray | None,
+                           seeds: list[tuple[np.ndarray, str]] | None = None
+                           ) -> tuple[list[Hypothesis], float, np.ndarray] | None:
+        """The registrations of :meth:`initial` (hypotheses, ICP ms, the first start), before any GPS
+        consistency or ambiguity check; None without a start."""
+        src = crop_range(source, self.cfg.fitness.source_range_m)
         starts: list[tuple[np.ndarray, str, float, np.ndarray]] = []  # (T0, source, rotation, centre)
         if gps_xyz is not None:
             _, kf, dist = self.map.nearest_keyframe(gps_xyz)
@@ -105,7 +121,7 @@ class Relocalizer:
         if not starts:
             return None
         hyps, ms = self._hypotheses(src, starts)
-        return self._judge(hyps, thr, ms, starts[0][0], gps_chi2, "initial")
+        return hyps, ms, starts[0][0]
 
     def _gps_starts(self, gps: np.ndarray, z: float) -> list[tuple[np.ndarray, str, float, np.ndarray]]:
         hp, step = self.hyp, self.paper.init_rotation_step_deg
@@ -182,6 +198,13 @@ class Relocalizer:
         itself. Both are hypotheses of the ambiguity check (below ``reloc_fitness_max``, inside the GPS
         consistency gate ``hypotheses.gps_gate`` on ``gps_chi2(T)`` when a fix is recent): a wide pass
         that jumped to a distinct place must be clearly better than where the prediction converges."""
+        hyps, ms, n_source = self.registrar.recover_hypotheses(source, T_pred)
+        return self._judge(hyps, self.paper.reloc_fitness_max, ms, T_pred, gps_chi2, "recover", n_source)
+
+    def recover_hypotheses(self, source: np.ndarray, T_pred: np.ndarray
+                           ) -> tuple[list[Hypothesis], float, int]:
+        """The registrations of :meth:`recover`: (hypotheses "recover" and "prediction", ICP ms, scan
+        points of the fine pass from the prediction)."""
         src = crop_range(source, self.cfg.fitness.source_range_m)
         sm = self._target(T_pred[:3, 3], self.cfg.reloc.submap_radius_m)
         ini, fr = self.cfg.initial, self.cfg.fitness
@@ -192,12 +215,14 @@ class Relocalizer:
         ms = coarse.time_ms + wide.time_ms + near.time_ms
         hyps = [Hypothesis(r.T, r.fitness, r.overlap, name, outlier_m2=self._outlier_m2)
                 for r, name in ((wide, "recover"), (near, "prediction"))]
-        return self._judge(hyps, self.paper.reloc_fitness_max, ms, T_pred, gps_chi2, "recover", near.n_source)
+        return hyps, ms, near.n_source
 
     def match(self, source: np.ndarray, T_pred: np.ndarray) -> Match:
         """Continuous re-localization: ICP from the predicted pose T_c, T_reloc = T_ICP * T_c, accepted
         below ``reloc_fitness_max``. A fit worse than ``reloc.refine_above`` is retried from headings
         ``reloc.refine_yaw_deg`` about the prediction and the best fitness kept."""
+        if self.registrar is not self:
+            return self.registrar.match(source, T_pred)
         src = crop_range(source, self.cfg.fitness.source_range_m)
         rc = self.cfg.reloc
         sm = self._target(T_pred[:3, 3], rc.submap_radius_m)
