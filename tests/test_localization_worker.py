@@ -65,9 +65,9 @@ def test_the_worker_gives_the_in_process_results_bit_for_bit(scene, monkeypatch)
     sent: list[str] = []
     real_call = MatchWorker._call
 
-    def spy(self, name, *args):
+    def spy(self, name, *args, **kw):
         sent.append(name)
-        return real_call(self, name, *args)
+        return real_call(self, name, *args, **kw)
 
     monkeypatch.setattr(MatchWorker, "_call", spy)
     worked = localize(ds, prior, base.replace("localization", worker={"use": "on"}), "oracle",

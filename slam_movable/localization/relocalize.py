@@ -62,7 +62,7 @@ class Relocalizer:
         #: who runs the registrations (:meth:`initial_hypotheses`, :meth:`recover_hypotheses`,
         #: :meth:`match`): this object, or a :class:`~slam_movable.localization.worker.MatchWorker`
         #: process holding a copy of it (the submap cache lives there, the checks stay here)
-        self.registrar: Relocalizer | Any = self
+        self.registrar: Any = self
 
     @property
     def submap(self) -> Submap | None:

@@ -43,19 +43,26 @@ class WorkerError(SlamMovableError):
     """The map-matching worker process failed or exited."""
 
 
-class PendingMatch:
-    """A continuous re-localization handed to the worker; :meth:`result` waits for its Match."""
+class Pending:
+    """A request handed to the worker; :meth:`result` waits for its reply."""
 
     def __init__(self, worker: MatchWorker):
         self._worker = worker
         self._done = False
         self._value: Any = None
 
-    def result(self) -> Match:
+    def result(self) -> Any:
         if not self._done:
             self._value = self._worker._reply(self)
             self._done = True
         return self._value
+
+
+class PendingMatch(Pending):
+    """A continuous re-localization handed to the worker; :meth:`result` waits for its Match."""
+
+    def result(self) -> Match:
+        return super().result()
 
 
 class MatchWorker:
@@ -80,14 +87,16 @@ class MatchWorker:
         os.close(from_child_w)
         self._send = Connection(to_child_w, readable=False)
         self._recv = Connection(from_child_r, writable=False)
-        self._pending: PendingMatch | None = None
+        self._pending: Pending | None = None
         self._closed = False
         self._call("init", cfg, prior_map)  # sent now; the child loads while the loop starts
 
     # ------------------------------------------------------------------ the Relocalizer's registrations
     def submit_match(self, source: np.ndarray, T_pred: np.ndarray) -> PendingMatch:
         """Start :meth:`Relocalizer.match` of ``source`` at ``T_pred`` in the worker; returns at once."""
-        return self._call("match", np.asarray(source), np.asarray(T_pred))  # as they are: dtypes decide crops
+        pending = PendingMatch(self)
+        self._call("match", np.asarray(source), np.asarray(T_pred), pending=pending)  # dtypes as they are
+        return pending
 
     def match(self, source: np.ndarray, T_pred: np.ndarray) -> Match:
         return self.submit_match(source, T_pred).result()
@@ -102,12 +111,12 @@ class MatchWorker:
         return self._call("recover_hypotheses", np.asarray(source), T_pred).result()
 
     # ------------------------------------------------------------------ plumbing
-    def _call(self, name: str, *args: Any) -> PendingMatch:
+    def _call(self, name: str, *args: Any, pending: Pending | None = None) -> Pending:
         if self._closed:
             raise WorkerError("the map-matching worker is closed")
         if self._pending is not None:
             self._pending.result()
-        pending = PendingMatch(self)
+        pending = pending or Pending(self)
         try:
             self._send.send((name, args))
         except (BrokenPipeError, OSError) as exc:
@@ -115,7 +124,7 @@ class MatchWorker:
         self._pending = pending
         return pending
 
-    def _reply(self, pending: PendingMatch) -> Any:
+    def _reply(self, pending: Pending) -> Any:
         if pending is not self._pending:
             raise WorkerError("the map-matching worker's replies were taken out of order")
         self._pending = None
