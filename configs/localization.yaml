@@ -89,13 +89,6 @@ placerec:                       # Scan Context (Kim & Kim, IROS 2018) when no GP
     suppress_m: 3.0
 dead_reckoning:                 # the pose before the initial map match (paper: "until then from GPS")
   min_span_m: 5.0               # fit odometry to the GPS track (yaw + x/y) once the fixes span 5 m
-# ours (issue 11, docs/backend.md "The match worker"): the map registrations run in a child process, frame
-# k's ICP beside frame k+1's features and odometry (small_gicp holds Python's GIL, so a thread cannot
-# overlap them). The results are the same bit for bit with and without it. auto: runs of at least
-# min_frames frames (the child takes ~1 s to start) without a viewer (it shows this process's submap).
-worker:
-  use: auto                     # auto | on | off
-  min_frames: 50
 source: map_points
 map_voxel_m: 0.2
 overlap_m: 10.0                 # n_reloc target counts frames within 10 m of a map keyframe

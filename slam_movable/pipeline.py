@@ -53,9 +53,10 @@ from slam_movable.types import (
 from slam_movable.viz.recorder import NO_RECORDER, Recorder
 
 if TYPE_CHECKING:
+    from slam_movable.child import Child
     from slam_movable.localization.correlative import CorrelativeMatcher
     from slam_movable.localization.placerec import PlaceRecognizer
-    from slam_movable.localization.worker import MatchWorker, PendingMatch
+    from slam_movable.localization.worker import PendingMatch
 
 log = logging.getLogger("slam_movable.pipeline")
 STAGES = ("filter", "features", "odometry", "matching", "graph")
@@ -683,7 +684,7 @@ def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: st
     records: list[FrameRecord] = []
     matches: list[dict] = []
     recorder.attach(fe, prior_map, dataset)
-    with match_worker(loc, dataset, recorder):
+    with loop_processes(fe, loc, dataset, recorder):
         for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress, "localize"):
             recorder.localized(lf, records[-1], loc, clock)
     res = finish_localization(records, matches, loc, prior_map, clock, time.perf_counter() - t0)
@@ -692,30 +693,45 @@ def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: st
 
 
 @contextmanager
-def match_worker(loc: Localizer, dataset: Dataset, recorder: Recorder = NO_RECORDER
-                 ) -> Iterator[MatchWorker | None]:
-    """The map registrations of ``loc`` in a :class:`~slam_movable.localization.worker.MatchWorker`
-    process for the ``with`` block, per ``localization.worker`` (``auto``: runs of at least
-    ``min_frames`` frames without a viewer, which shows the submap of this process); the worker is
-    stopped at the end. Yields the worker or None."""
-    w = loc.cfg.localization.worker
+def loop_processes(fe: FrontEnd, loc: Localizer, dataset: Dataset, recorder: Recorder = NO_RECORDER
+                   ) -> Iterator[None]:
+    """For the ``with`` block, the learned filter of ``fe`` and the map registrations of ``loc`` in
+    child processes, per ``execution.processes`` (``auto``: runs of at least ``min_frames`` frames
+    without a viewer); they are stopped at the end and the in-process stages put back. The filter goes
+    to a child only when it reads ahead (``segmentation.prefetch_frames`` > 0: the worker thread then
+    waits on the child) and is a learned :class:`MovableFilter` built by ``from_config``."""
+    from slam_movable.segmentation.filter import MovableFilter
+
+    p = loc.cfg.execution.processes
     try:
         n = len(dataset)
     except TypeError:  # a stream without a length
-        n = w.min_frames
-    use = w.use == "on" or (w.use == "auto" and n >= w.min_frames and not recorder.enabled)
-    if not use or not loc.reloc:
-        yield None
-        return
-    from slam_movable.localization.worker import MatchWorker
+        n = p.min_frames
 
-    worker = MatchWorker(loc.cfg, loc.relocalizer.map)
-    loc.relocalizer.registrar = worker
+    def wanted(setting: str) -> bool:
+        return setting == "on" or (setting == "auto" and n >= p.min_frames and not recorder.enabled)
+
+    inline_filter = fe.movable_filter
+    children: list[Child] = []
     try:
-        yield worker
+        if (wanted(p.filter) and loc.cfg.segmentation.prefetch_frames > 0
+                and isinstance(inline_filter, MovableFilter) and inline_filter.mode == "learned"
+                and inline_filter.weights is not None):
+            from slam_movable.segmentation.process import FilterProcess
+
+            fe.movable_filter = FilterProcess.like(inline_filter)
+            children.append(fe.movable_filter)
+        if wanted(p.matching) and loc.reloc:
+            from slam_movable.localization.worker import MatchWorker
+
+            loc.relocalizer.registrar = MatchWorker(loc.cfg, loc.relocalizer.map)
+            children.append(loc.relocalizer.registrar)
+        yield
     finally:
+        fe.movable_filter = inline_filter
         loc.relocalizer.registrar = loc.relocalizer
-        worker.close()
+        for c in children:
+            c.close()
 
 
 @dataclass
@@ -917,7 +933,7 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
     kept: list[_Kept] = []
     recorder.scope(session)
     recorder.attach(fe, prior, dataset)
-    with match_worker(loc, dataset, recorder):
+    with loop_processes(fe, loc, dataset, recorder):
         for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress,
                                      f"extend {session}"):
             recorder.localized(lf, records[-1], loc, clock)

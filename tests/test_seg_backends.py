@@ -25,7 +25,8 @@ def frame():
 
 
 def _filter(backend: str) -> MovableFilter:
-    cfg = default_config().replace("segmentation", inference_backend=backend, inference_dtype="float32")
+    cfg = default_config().replace("segmentation", inference_backend=backend, inference_dtype="float32",
+                                   inference_int8=[])
     return MovableFilter.from_config(cfg, "learned")
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -36,6 +37,13 @@ from slam_movable.jsonio import write_json  # noqa: E402
 from slam_movable.mapping.prior_map import PriorMap  # noqa: E402
 from slam_movable.mapping.store import MapStore  # noqa: E402
 from slam_movable.pipeline import build_map, localize  # noqa: E402
+
+
+def children_cpu_s() -> float:
+    """CPU seconds (user + system) of this process's children that have exited (the loop's filter and
+    matching processes, once the run closed them)."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
 
 
 def kiss_fps(frames: list, period: float) -> tuple[float, float]:
@@ -81,19 +89,22 @@ def main(argv: list[str] | None = None) -> int:
     reps = []
     for rep in range(args.reps):
         up = os.popen("uptime").read().strip()
-        c0 = time.process_time()
+        c0, k0 = time.process_time(), children_cpu_s()
         res = localize(ds, prior, cfg, args.filter, show_progress=False)
         loop_cpu = 1e3 * (time.process_time() - c0) / len(res.records)
+        child_cpu = 1e3 * (children_cpu_s() - k0) / len(res.records)  # the filter / matching children
         loop_fps = len(res.records) / res.seconds
         k_fps, k_cpu = kiss_fps(frames, cfg.sensor.period_s)
         n = max(len(res.records), 1)
         stage = {k: v / n for k, v in res.stage_ms.items()}
-        r = {"uptime": up, "loop_fps": loop_fps, "loop_cpu_ms_per_frame": loop_cpu, "kiss_fps": k_fps,
+        r = {"uptime": up, "loop_fps": loop_fps, "loop_cpu_ms_per_frame": loop_cpu,
+             "children_cpu_ms_per_frame": child_cpu, "kiss_fps": k_fps,
              "kiss_cpu_ms_per_frame": k_cpu, "ratio_loop_over_kiss": loop_fps / k_fps,
              "stage_ms_per_frame": stage}
         reps.append(r)
         print(f"rep {rep + 1}: {up}")
-        print(f"  loop ({args.filter} filter) {loop_fps:6.2f} fps ({loop_cpu:.0f} ms CPU/frame) | KISS-ICP "
+        print(f"  loop ({args.filter} filter) {loop_fps:6.2f} fps ({loop_cpu:.0f} + {child_cpu:.0f} ms CPU/frame "
+              "in the loop's process + its children) | KISS-ICP "
               f"{k_fps:6.2f} fps ({k_cpu:.0f} ms CPU/frame) | ratio {loop_fps / k_fps:.2f}")
         print("  stages ms/frame: " + ", ".join(f"{k} {v:.1f}" for k, v in stage.items()))
     ratios = [r["ratio_loop_over_kiss"] for r in reps]

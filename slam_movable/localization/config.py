@@ -134,14 +134,6 @@ class DeadReckoningParams(Strict):
     min_span_m: float
 
 
-class WorkerParams(Strict):
-    """The map registrations in a process of their own (:mod:`slam_movable.localization.worker`)."""
-
-    #: on | off | auto (on for runs of at least ``min_frames`` frames without a viewer)
-    use: Literal["auto", "on", "off"]
-    min_frames: int
-
-
 class LocalizationConfig(Strict):
     icp: IcpParams
     initial: InitialPoseParams
@@ -151,7 +143,6 @@ class LocalizationConfig(Strict):
     integrity: IntegrityParams
     placerec: PlaceRecParams
     dead_reckoning: DeadReckoningParams
-    worker: WorkerParams
     source: Literal["map_points", "edges"]  # which features of the current scan are matched
     map_voxel_m: float  # voxel size (m) of the submap target
     #: evaluation: a frame "overlaps the map" when a map keyframe lies within this x/y distance (m)

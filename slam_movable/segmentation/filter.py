@@ -226,6 +226,8 @@ class MovableFilter:
         self.cfg = cfg
         self.mode = mode
         self.predictor = predictor
+        #: the (fv, bev) weight files :meth:`from_config` loaded (a child process loads them again)
+        self.weights: tuple[Path, Path] | None = None
 
     @classmethod
     def from_config(cls, cfg: Config | None = None, mode: str = "learned",
@@ -256,6 +258,9 @@ class MovableFilter:
             from slam_movable.segmentation.nets import DualViewPredictor
 
             predictor = DualViewPredictor.load(cfg, fv_path, bev_path)
+            filt = cls(cfg, mode, predictor)
+            filt.weights = (fv_path, bev_path)
+            return filt
         return cls(cfg, mode, predictor)
 
     def __call__(self, frame: Frame) -> FilterResult:
