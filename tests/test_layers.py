@@ -15,7 +15,7 @@ ROOT = Path(slam_movable.__file__).parent
 #: lowest first; a module may import from its own layer and from any layer below it
 LAYERS: list[set[str]] = [
     {"__init__", "errors", "outputs", "jsonio", "geodesy", "labels", "types", "config_rules", "config",
-     "stages"},
+     "stages", "child"},
     {"io"},
     {"features", "segmentation", "registration", "sim"},
     {"odometry"},
