@@ -97,7 +97,8 @@ def test_the_filter_child_keeps_the_points_the_filter_keeps(scene):
             a, b = filt(ds[i]), child(ds[i])
             assert b.removed.any() and np.array_equal(a.removed, b.removed)
             assert np.array_equal(a.static.points, b.static.points)
-            assert np.array_equal(a.static.times, b.static.times) and np.array_equal(a.static.rings, b.static.rings)
+            assert np.array_equal(a.static.times, b.static.times)
+            assert np.array_equal(a.static.rings, b.static.rings)
             assert b.timings_ms["fv_net"] > 0
 
 

@@ -103,8 +103,8 @@ def main(argv: list[str] | None = None) -> int:
              "stage_ms_per_frame": stage}
         reps.append(r)
         print(f"rep {rep + 1}: {up}")
-        print(f"  loop ({args.filter} filter) {loop_fps:6.2f} fps ({loop_cpu:.0f} + {child_cpu:.0f} ms CPU/frame "
-              "in the loop's process + its children) | KISS-ICP "
+        print(f"  loop ({args.filter} filter) {loop_fps:6.2f} fps ({loop_cpu:.0f} + {child_cpu:.0f} ms "
+              "CPU/frame in the loop's process + its children) | KISS-ICP "
               f"{k_fps:6.2f} fps ({k_cpu:.0f} ms CPU/frame) | ratio {loop_fps / k_fps:.2f}")
         print("  stages ms/frame: " + ", ".join(f"{k} {v:.1f}" for k, v in stage.items()))
     ratios = [r["ratio_loop_over_kiss"] for r in reps]
