@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 import queue
 import threading
 import time
@@ -708,8 +709,9 @@ def loop_processes(fe: FrontEnd, loc: Localizer, dataset: Dataset, recorder: Rec
     except TypeError:  # a stream without a length
         n = p.min_frames
 
-    def wanted(setting: str) -> bool:
-        return setting == "on" or (setting == "auto" and n >= p.min_frames and not recorder.enabled)
+    def wanted(setting: str) -> bool:  # the children's pipes are POSIX file descriptors
+        auto = setting == "auto" and n >= p.min_frames and not recorder.enabled
+        return (setting == "on" or auto) and os.name == "posix"
 
     inline_filter = fe.movable_filter
     children: list[Child] = []

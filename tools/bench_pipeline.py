@@ -11,8 +11,9 @@ one after the other in one process (not a test; the figures are printed).
    its worker thread, features, odometry, matching, graph: the loop's wall clock, fps), then KISS-ICP
    (default config, deskew on with our per-point times) registers the same frames, already in memory
    (its reading is not timed: in its favour);
-3. printed: both fps, their ratio loop / KISS-ICP (target >= 1.0), the loop's per-stage ms per frame
-   and ``uptime`` before each repetition.
+3. printed: both fps, their ratio loop / KISS-ICP (target >= 1.0), the loop's per-stage ms per frame,
+   the CPU per frame of the loop's process and of its children (the map-matching worker, and the
+   filter when ``execution.processes.filter`` is on) and ``uptime`` before each repetition.
 """
 
 from __future__ import annotations
