@@ -141,10 +141,12 @@ def filtered_frames(dataset: Dataset, movable_filter: FrameFilter, clock: StageC
     filter keeps.
 
     With ``prefetch > 0`` a worker thread reads and filters up to ``prefetch`` frames ahead (a
-    bounded queue) while the caller processes the current one (the filter's torch and numpy kernels
+    bounded queue) while the caller processes the current one (the filter's inference and numpy kernels
     release the GIL), so on two cores the loop costs about max(filter, rest) per frame, not the sum.
-    ``clock`` then gets the filter's own time under "filter" and the time the loop waited for it
-    under "filter_wait". A reader or filter error is raised here, for the frame it names.
+    A learned filter (:meth:`MovableFilter.stages`) runs as two threads one frame apart: the views
+    (projections, nets) of frame k+1 beside the fusion of frame k. ``clock`` then gets the filter's own
+    time under "filter" (its stages' times added) and the time the loop waited for it under
+    "filter_wait". A reader or filter error is raised here, for the frame it names.
     """
     if prefetch <= 0:
         for frame in progress(dataset, show, what):
@@ -153,19 +155,22 @@ def filtered_frames(dataset: Dataset, movable_filter: FrameFilter, clock: StageC
             yield frame, static
         return
     done = object()
-    results: queue.Queue = queue.Queue(maxsize=prefetch)
     stop = threading.Event()
+    split = movable_filter.stages() if hasattr(movable_filter, "stages") else None
+    results: queue.Queue = queue.Queue(maxsize=prefetch)
+    handoff: queue.Queue = queue.Queue(maxsize=1)  # views -> fusion (two-stage filter only)
 
-    def put(item) -> bool:
+    def put(q: queue.Queue, item) -> bool:
         while not stop.is_set():
             try:
-                results.put(item, timeout=0.05)
+                q.put(item, timeout=0.05)
                 return True
             except queue.Full:
                 continue
         return False
 
-    def produce() -> None:  # the worker: iterate the dataset (any iterable) and filter, in order
+    def produce() -> None:  # read and filter (or the first stage), in order
+        out = results if split is None else handoff
         try:
             frames = iter(dataset)
             while not stop.is_set():
@@ -173,17 +178,44 @@ def filtered_frames(dataset: Dataset, movable_filter: FrameFilter, clock: StageC
                 frame = next(frames, None)
                 if frame is None:
                     break
-                static = movable_filter(frame).static
-                if not put((frame, static, (time.perf_counter() - t0) * 1e3)):
+                if split is None:
+                    item = (frame, movable_filter(frame).static, (time.perf_counter() - t0) * 1e3)
+                else:
+                    item = (frame, split[0](frame), (time.perf_counter() - t0) * 1e3)
+                if not put(out, item):
                     return
         except BaseException as exc:  # handed to the caller, raised there
-            put(exc)
+            put(out, exc)
             return
-        put(done)
+        put(out, done)
 
-    worker = threading.Thread(target=produce, name="filter", daemon=True)
+    def fuse() -> None:  # the second stage of a two-stage filter, in order
+        assert split is not None
+        while not stop.is_set():
+            try:
+                item = handoff.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            if item is done or isinstance(item, BaseException):
+                put(results, item)
+                return
+            frame, pred, ms = item
+            try:
+                t0 = time.perf_counter()
+                static = split[1](frame, pred).static
+                item = (frame, static, ms + (time.perf_counter() - t0) * 1e3)
+            except BaseException as exc:
+                put(results, exc)
+                return
+            if not put(results, item):
+                return
+
+    workers = [threading.Thread(target=produce, name="filter", daemon=True)]
+    if split is not None:
+        workers.append(threading.Thread(target=fuse, name="filter-fusion", daemon=True))
     bar = tqdm(total=len(dataset), unit=" frames", desc=what, disable=not show, dynamic_ncols=True)
-    worker.start()
+    for w in workers:
+        w.start()
     try:
         while True:
             with clock("filter_wait"):
@@ -198,7 +230,8 @@ def filtered_frames(dataset: Dataset, movable_filter: FrameFilter, clock: StageC
             yield frame, static
     finally:
         stop.set()
-        worker.join()
+        for w in workers:
+            w.join()
         bar.close()
 
 

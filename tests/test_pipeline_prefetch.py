@@ -59,3 +59,39 @@ def test_prefetch_raises_the_bad_frame_and_stops_reading():
             seen.append(f.index)
     assert seen == [0, 1, 2, 3]
     assert max(ds.reads) <= 4 + 2  # nothing read far past the failure
+
+
+def test_the_learned_filter_in_two_threads_keeps_what_it_keeps_inline(simulated):
+    """Views of frame k+1 beside the fusion of frame k (MovableFilter.stages): the same kept points."""
+    from slam_movable.io import open_dataset
+
+    filt = MovableFilter.from_config(default_config(), "learned")
+    assert filt.stages() is not None
+    ds = open_dataset(simulated(["01", "03"], 30), sequence="01")
+    inline = [s.points for _, s in filtered_frames(ds, filt, StageClock(), False, "t", 0)]
+    clock = StageClock()
+    ahead = [s.points for _, s in filtered_frames(ds, filt, clock, False, "t", 1)]
+    assert len(ahead) == len(inline) == 30
+    assert all(np.array_equal(a, b) for a, b in zip(ahead, inline, strict=True))
+    assert any(len(a) < len(f) for a, f in zip(ahead, ds, strict=True))  # it removed points
+    assert clock.ms["filter"] > 0
+
+
+def test_a_fusion_error_reaches_the_caller():
+    class Broken(MovableFilter):
+        def stages(self):
+            def predict(frame):
+                return frame.index
+
+            def fuse(frame, pred):
+                if pred == 3:
+                    raise DataError(f"{frame.source}: fusion failed")
+                return MovableFilter.from_config(default_config(), "none")(frame)
+            return predict, fuse
+
+    filt = Broken(default_config(), "none")
+    seen = []
+    with pytest.raises(DataError, match=r"scan_003\.bin: fusion failed"):
+        for f, _ in filtered_frames(ListDataset(8), filt, StageClock(), False, "t", 1):
+            seen.append(f.index)
+    assert seen == [0, 1, 2]

@@ -24,6 +24,7 @@ Points with non-finite coordinates are never removed (and never projected).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -279,11 +280,26 @@ class MovableFilter:
         return self._learned(frame, t0)
 
     def _learned(self, frame: Frame, t0: float) -> FilterResult:
+        return self.fuse(frame, self.predictor.predict(frame), t0)
+
+    def stages(self) -> tuple[Callable[[Frame], Any], Callable[[Frame, Any], FilterResult]] | None:
+        """The learned filter as two stages, ``predict(frame) -> prediction`` (both views: projections and
+        nets) and ``fuse(frame, prediction) -> FilterResult`` (fusion, clusters, removal), for a loop
+        that runs them in two threads one frame apart; ``fuse(frame, predict(frame))`` is ``self(frame)``
+        but for the ``total`` timing. None in the other modes (one cheap stage)."""
+        if self.mode != "learned":
+            return None
+        return self.predictor.predict, self.fuse
+
+    def fuse(self, frame: Frame, pred: Any, t0: float | None = None) -> FilterResult:
+        """The second stage: the views' prediction ``pred`` of ``frame`` fused back to its points,
+        clustered, and the movable clusters removed (``t0``: when the frame's filtering began, for the
+        ``total`` timing; default: this stage's start)."""
         fus = self.cfg.paper.fusion
         seg = self.cfg.segmentation
-        pred = self.predictor.predict(frame)
         timings = dict(pred.timings_ms)
         t1 = time.perf_counter()
+        t0 = t1 if t0 is None else t0
         score = fuse_scores(pred.p_fv, pred.p_bev, fus.fv_weight, fus.bev_weight)
         candidate = score >= seg.candidate_score
         finite = finite_rows(frame.xyz)
