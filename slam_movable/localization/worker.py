@@ -7,7 +7,7 @@ odometry. :class:`MatchWorker` runs a copy of the :class:`~slam_movable.localiza
 it frame k's registration, extracts frame k+1's features and odometry meanwhile, and only then takes
 the match (``pipeline.localization_steps``). Every registration of a run goes to the worker, in the
 loop's order, so its submap cache evolves as in-process and the results are the same, bit for bit
-(``tests/test_localization_worker.py``). The GPS consistency and ambiguity checks stay in the loop's
+(``tests/test_loop_processes.py``). The GPS consistency and ambiguity checks stay in the loop's
 process.
 """
 
@@ -22,7 +22,7 @@ from slam_movable.child import Child, ChildError, Pending, serve
 if TYPE_CHECKING:
     from slam_movable.config import Config
     from slam_movable.localization.hypotheses import Hypothesis
-    from slam_movable.localization.relocalize import Match
+    from slam_movable.localization.relocalize import Match, Relocalizer
     from slam_movable.mapping.prior_map import PriorMap
 
 WorkerError = ChildError  # what a failing worker raises
@@ -63,7 +63,7 @@ class MatchWorker(Child):
         return self.call("recover_hypotheses", np.asarray(source), T_pred).result()
 
 
-def _relocalizer(cfg: Config, prior_map: PriorMap):  # the child's object
+def _relocalizer(cfg: Config, prior_map: PriorMap) -> Relocalizer:  # the child's object
     from slam_movable.localization.relocalize import Relocalizer
 
     return Relocalizer(cfg, prior_map)
