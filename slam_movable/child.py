@@ -140,7 +140,7 @@ def _widen(fd: int, size: int = 1 << 20) -> None:
 
 def serve(factory: Callable[..., Any], argv: list[str] | None = None) -> None:
     """The child's loop (its module's ``__main__``): ``init`` builds ``factory(*args)``, then each
-    request is a method of it; returns on ``stop`` or when the parent is gone."""
+    request is a method of it; returns when the parent closes its end (:meth:`Child.close`)."""
     argv = sys.argv if argv is None else argv
     inbox, outbox = Connection(int(argv[1]), writable=False), Connection(int(argv[2]), readable=False)
     obj: Any = None
@@ -148,8 +148,6 @@ def serve(factory: Callable[..., Any], argv: list[str] | None = None) -> None:
         try:
             name, args = inbox.recv()
         except EOFError:
-            return
-        if name == "stop":
             return
         try:
             if name == "init":

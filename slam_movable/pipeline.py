@@ -170,7 +170,7 @@ def filtered_frames(dataset: Dataset, movable_filter: FrameFilter, clock: StageC
         return False
 
     def produce() -> None:  # read and filter (or the first stage), in order
-        out = results if split is None else handoff
+        out, first = (results, lambda f: movable_filter(f).static) if split is None else (handoff, split[0])
         try:
             frames = iter(dataset)
             while not stop.is_set():
@@ -178,11 +178,7 @@ def filtered_frames(dataset: Dataset, movable_filter: FrameFilter, clock: StageC
                 frame = next(frames, None)
                 if frame is None:
                     break
-                if split is None:
-                    item = (frame, movable_filter(frame).static, (time.perf_counter() - t0) * 1e3)
-                else:
-                    item = (frame, split[0](frame), (time.perf_counter() - t0) * 1e3)
-                if not put(out, item):
+                if not put(out, (frame, first(frame), (time.perf_counter() - t0) * 1e3)):
                     return
         except BaseException as exc:  # handed to the caller, raised there
             put(out, exc)

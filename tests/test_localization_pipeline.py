@@ -8,6 +8,7 @@ import logging
 
 import numpy as np
 import pytest
+from scenes.wrappers import EmptiedScan
 from typer.testing import CliRunner
 
 from slam_movable.config import default_config
@@ -33,29 +34,6 @@ def map_db(data, tmp_path_factory, slow_start_cfg):
         res = build_map(open_dataset(data, sequence="03"), store, cfg, "oracle", "seq03", show_progress=False)
         assert res.pose_source == "dgps" and res.keyframes >= 2 and res.letter == "a"
     return path
-
-
-class EmptiedScan:
-    """The sequence with one scan emptied (what a filter that removes everything would leave)."""
-
-    def __init__(self, ds, index: int):
-        self.ds, self.index = ds, index
-        self.kind, self.path, self.origin = ds.kind, ds.path, ds.origin
-
-    def __len__(self) -> int:
-        return len(self.ds)
-
-    def __getitem__(self, i: int) -> Frame:
-        f = self.ds[i]
-        if i == self.index:
-            f = f.select(np.zeros(len(f), dtype=bool))
-        return f
-
-    def __iter__(self):
-        return (self[i] for i in range(len(self)))
-
-    def info(self):
-        return self.ds.info()
 
 
 def test_map_store_holds_filtered_features(map_db):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scenes.wrappers import EmptiedScan
 
 from slam_movable.child import Child
 from slam_movable.config import default_config
@@ -16,7 +17,6 @@ from slam_movable.mapping.store import MapStore
 from slam_movable.pipeline import FrontEnd, Localizer, build_map, localize, loop_processes
 from slam_movable.segmentation.filter import MovableFilter
 from slam_movable.segmentation.process import FilterProcess
-from slam_movable.types import Frame
 from slam_movable.viz.recorder import Recorder
 
 FRAMES = 30
@@ -32,27 +32,6 @@ def scene(simulated, tmp_path_factory, slow_start_cfg):
     with MapStore(path) as store:
         prior = PriorMap(store, voxel_m=slow_start_cfg.localization.map_voxel_m)
     return data, prior
-
-
-class EmptiedScan:
-    """The sequence with scan ``index`` emptied (the loop skips it and finishes the frame before)."""
-
-    def __init__(self, ds, index: int):
-        self.ds, self.index = ds, index
-        self.kind, self.path, self.origin = ds.kind, ds.path, ds.origin
-
-    def __len__(self) -> int:
-        return len(self.ds)
-
-    def __getitem__(self, i: int) -> Frame:
-        f = self.ds[i]
-        return f.select(np.zeros(len(f), dtype=bool)) if i == self.index else f
-
-    def __iter__(self):
-        return (self[i] for i in range(len(self)))
-
-    def info(self):
-        return self.ds.info()
 
 
 def _rows(res) -> list[dict]:
