@@ -96,12 +96,12 @@ inference_dtype: auto
 inference_backend: openvino
 # int8: the exported nets (openvino / onnxruntime; torch ignores it) quantized statically to int8, weights
 # per channel, activations calibrated on scans of the simulator (segmentation/quantize.py; the head stays
-# float32). docs/segmentation.md "int8 nets" gives its speed and its IoU against float32: the FV net in int8
-# takes 35 % less time (the whole filter 41 instead of 58 ms, 2026-12-19), simulator fused IoU 0.913 as
-# float32, real 0.244 against 0.251; the BEV net does not survive int8 on real scans (0.215 -> 0.189).
-# [fv] raises the loop's ratio to KISS-ICP to 1.04-1.26 (float32: 0.97-1.16, docs/frontend.md
-# "Processes"), but Table I with it (2026-12-19) was worse on three pairs of the seed-2020 world, so the
-# default stays float32.
+# float32). docs/segmentation.md "int8 nets" gives its speed and its IoU against float32: simulator fused
+# IoU 0.913 as float32, real 0.244 against 0.251; the BEV net does not survive int8 on real scans
+# (0.215 -> 0.189). On the 2026-12-19 machine (AVX512-BF16: inference_dtype auto = bfloat16) the whole
+# filter took 28-36 ms with [fv] against 37-46 ms with bfloat16 nets (tools/bench_backends.py), and [fv]
+# raised the loop's ratio to KISS-ICP to 1.04-1.26 (bfloat16 nets: 0.97-1.16, docs/frontend.md
+# "Processes"), but Table I with it was worse on three pairs of the seed-2020 world, so it stays opt-in.
 inference_int8: []            # views: [], [fv] or [fv, bev]
 int8_calibration_seed: 101     # a training world (train_seeds), never the benchmark's
 int8_calibration_frames: 8     # scans of its sequence 01, spread along the route
