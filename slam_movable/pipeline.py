@@ -381,9 +381,12 @@ class LocalizationResult:
     stage_ms: dict[str, float]
     update_ms: list[float]
     diagnostics: dict
-    seconds: float
+    seconds: float  # the whole call: building the front-end and the children, the loop, stopping them
     overlap: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+    #: the per-frame loop alone, from the first frame read to the last frame finished (``seconds`` less
+    #: the start-up -- the nets' compilation, the child processes -- and their shutdown)
+    loop_seconds: float = 0.0
 
 
 class Localizer:
@@ -715,9 +718,11 @@ def localize(dataset: Dataset, prior_map: PriorMap, cfg: Config, filter_mode: st
     matches: list[dict] = []
     recorder.attach(fe, prior_map, dataset)
     with loop_processes(fe, loc, dataset, recorder):
+        t_loop = time.perf_counter()
         for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress, "localize"):
             recorder.localized(lf, records[-1], loc, clock)
-    res = finish_localization(records, matches, loc, prior_map, clock, time.perf_counter() - t0)
+        loop_s = time.perf_counter() - t_loop
+    res = finish_localization(records, matches, loc, prior_map, clock, time.perf_counter() - t0, loop_s)
     recorder.finished(res)
     return res
 
@@ -889,7 +894,8 @@ def event_row(ev: IntegrityEvent) -> dict:
 
 
 def finish_localization(records: list[FrameRecord], matches: list[dict], loc: Localizer,
-                        prior_map: PriorMap, clock: StageClock, seconds: float) -> LocalizationResult:
+                        prior_map: PriorMap, clock: StageClock, seconds: float, loop_seconds: float = 0.0
+                        ) -> LocalizationResult:
     stamps = np.array([r.stamp for r in records])
     online = Trajectory.from_list(stamps, [r.online for r in records])
     est = loc.graph.estimates() if loc.localized else {}
@@ -904,7 +910,7 @@ def finish_localization(records: list[FrameRecord], matches: list[dict], loc: Lo
     return LocalizationResult(online, final, gt, records, matches, dict(clock.ms),
                               list(loc.graph.diag.update_ms), loc.graph.diag.to_dict(), seconds, overlap,
                               {"integrity": loc.integrity_report(), "graph": run_graph(loc, prior_map),
-                               "height_priors": dict(loc.height_sources)})
+                               "height_priors": dict(loc.height_sources)}, loop_seconds or seconds)
 
 
 def run_graph(loc: Localizer, prior_map: PriorMap) -> tuple | None:
@@ -965,6 +971,7 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
     recorder.scope(session)
     recorder.attach(fe, prior, dataset)
     with loop_processes(fe, loc, dataset, recorder):
+        t_loop = time.perf_counter()
         for lf in localization_steps(dataset, fe, loc, clock, records, matches, show_progress,
                                      f"extend {session}"):
             recorder.localized(lf, records[-1], loc, clock)
@@ -974,7 +981,8 @@ def extend_session(dataset: Dataset, store: MapStore, cfg: Config, filter_mode: 
                 kept.append(_Kept(len(records) - 1, lf.frame.index, lf.frame.stamp, clouds,
                                   KeyframeGps.from_fix(lf.gps), lf.frame.gt_pose, step,
                                   lf.match if lf.accepted else None))
-    res = finish_localization(records, matches, loc, prior, clock, time.perf_counter() - t0)
+        loop_s = time.perf_counter() - t_loop
+    res = finish_localization(records, matches, loc, prior, clock, time.perf_counter() - t0, loop_s)
     recorder.finished(res)
     where = getattr(dataset, "path", "")
     if not kept:

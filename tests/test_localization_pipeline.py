@@ -125,6 +125,8 @@ def test_cli_run_folder_matches_evo(data, map_db, tmp_path):
     for key in ("first_reloc", "n_reloc", "mae_online", "mae_final", "frames", "fps", "stage_ms_per_frame",
                 "isam2_update_ms"):
         assert key in m
+    # the loop alone is timed beside the whole call (start-up and shutdown of the nets and children)
+    assert 0 < m["loop_seconds"] <= m["seconds"] and m["loop_fps"] >= m["fps"]
     # the default config filters one frame ahead: the loop's wait for the filter is reported too
     assert set(m["stage_ms_per_frame"]) == {"filter", "features", "odometry", "matching", "graph",
                                             "filter_wait"}

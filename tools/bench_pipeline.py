@@ -8,7 +8,10 @@ one after the other in one process (not a test; the figures are printed).
 1. a map is built from the first ``--map-frames`` frames of ``--map-seq`` (DGPS poses, the given
    filter) into a temporary file -- not timed;
 2. per repetition: ``localize`` runs on the first ``--frames`` frames of ``--seq`` (reading, filter in
-   its worker thread, features, odometry, matching, graph: the loop's wall clock, fps), then KISS-ICP
+   its worker threads, features, odometry, matching, graph: the loop's wall clock from its first frame
+   read to its last frame finished, fps; the whole call's fps, with the start-up -- building the
+   front-end, compiling the nets, starting the children -- and their shutdown, is printed beside it:
+   KISS-ICP's construction is not timed either), then KISS-ICP
    (default config, deskew on with our per-point times) registers the same frames, already in memory
    (its reading is not timed: in its favour);
 3. printed: both fps, their ratio loop / KISS-ICP (target >= 1.0), the loop's per-stage ms per frame,
@@ -94,11 +97,13 @@ def main(argv: list[str] | None = None) -> int:
         res = localize(ds, prior, cfg, args.filter, show_progress=False)
         loop_cpu = 1e3 * (time.process_time() - c0) / len(res.records)
         child_cpu = 1e3 * (children_cpu_s() - k0) / len(res.records)  # the filter / matching children
-        loop_fps = len(res.records) / res.seconds
+        loop_fps = len(res.records) / res.loop_seconds  # the loop, as KISS-ICP's (no construction)
+        run_fps = len(res.records) / res.seconds  # and the start-up (nets, children) and shutdown
         k_fps, k_cpu = kiss_fps(frames, cfg.sensor.period_s)
         n = max(len(res.records), 1)
         stage = {k: v / n for k, v in res.stage_ms.items()}
-        r = {"uptime": up, "loop_fps": loop_fps, "loop_cpu_ms_per_frame": loop_cpu,
+        r = {"uptime": up, "loop_fps": loop_fps, "run_fps": run_fps,
+             "startup_and_shutdown_s": res.seconds - res.loop_seconds, "loop_cpu_ms_per_frame": loop_cpu,
              "children_cpu_ms_per_frame": child_cpu, "kiss_fps": k_fps,
              "kiss_cpu_ms_per_frame": k_cpu, "ratio_loop_over_kiss": loop_fps / k_fps,
              "stage_ms_per_frame": stage}
@@ -107,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  loop ({args.filter} filter) {loop_fps:6.2f} fps ({loop_cpu:.0f} + {child_cpu:.0f} ms "
               "CPU/frame in the loop's process + its children) | KISS-ICP "
               f"{k_fps:6.2f} fps ({k_cpu:.0f} ms CPU/frame) | ratio {loop_fps / k_fps:.2f}")
+        print(f"  whole call {run_fps:6.2f} fps (start-up and shutdown "
+              f"{res.seconds - res.loop_seconds:.2f} s)")
         print("  stages ms/frame: " + ", ".join(f"{k} {v:.1f}" for k, v in stage.items()))
     ratios = [r["ratio_loop_over_kiss"] for r in reps]
     out = {"data": str(args.data), "map_seq": args.map_seq, "seq": args.seq, "frames": len(frames),

@@ -53,6 +53,9 @@ def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
     m.update({
         "fps": len(res.records) / res.seconds if res.seconds > 0 else None,
         "seconds": res.seconds,
+        # the per-frame loop alone (without the start-up: the nets' compilation, the child processes)
+        "loop_fps": len(res.records) / res.loop_seconds if res.loop_seconds > 0 else None,
+        "loop_seconds": res.loop_seconds,
         "skipped_frames": [r.index for r in res.records if r.skipped],
         # With prefetch_frames > 0 the filter runs beside the other stages: "filter" is its own time,
         # "filter_wait" what the loop waited for it.
