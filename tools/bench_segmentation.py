@@ -4,6 +4,7 @@
     .venv/bin/python tools/bench_segmentation.py grid --data DIR --sequence NN
     .venv/bin/python tools/bench_segmentation.py fusion --val-of /work/data/segtrain/cache --weights DIR
     .venv/bin/python tools/bench_segmentation.py real [--weights DIR | --fv F --bev B] [--real DIR]
+    .venv/bin/python tools/bench_segmentation.py objects [--weights DIR | --fv F --bev B] [--real DIR]
 
 ``latency``: per-stage milliseconds of the learned filter (projection, FV net, BEV net, fusion) on
 real scans (``--data``) or cast toy scenes; the two views run concurrently as in the config
@@ -22,6 +23,11 @@ and recall for each setting.
 KITTI object frames (``--real``, default ``../shared/real/kitti-object-dev`` beside the checkout;
 skipped with a note when absent), on ``--frames`` scans of sequence 03 (day 2) of the unseen world
 ``--seed`` (default 555) as cast, and the same with reflectivity 0.
+``objects``: where the filter goes wrong on the real frames: per frame the removed, true-positive,
+false-positive and missed points, then per ground-truth object (Euclidean clusters of its movable
+points at 0.5 m) and per false-positive cluster of >= ``--min-cluster`` points: position, extent,
+range, mean p_FV / p_BEV / fused score (NaN: the view does not see it, e.g. beyond the BEV's extent)
+and mean reflectivity.
 """
 
 from __future__ import annotations
@@ -234,9 +240,73 @@ def bench_real(args, cfg) -> dict:
     return res
 
 
+def bench_objects(args, cfg) -> dict:
+    from slam_movable.io import open_dataset
+    from slam_movable.segmentation.filter import MovableFilter, euclidean_clusters
+    from slam_movable.segmentation.gap import default_real
+
+    real = args.real or default_real()
+    if real is None or not Path(real).is_dir():
+        print(f"real KITTI frames not found ({real or '../shared/real/kitti-object-dev'}): skipped")
+        return {"frames": []}
+    fv, bev = args.fv, args.bev
+    if fv is None and args.weights:
+        wdir = Path(args.weights)
+        fv, bev = wdir / cfg.segmentation.fv_weights, wdir / cfg.segmentation.bev_weights
+    filt = MovableFilter.from_config(cfg, "learned", weights=(fv, bev) if fv is not None else None)
+    ds = open_dataset(real)
+
+    def group(frame, res, idx: np.ndarray) -> dict:
+        xyz = frame.xyz[idx].astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            return {"points": len(idx), "centre_m": np.round(xyz.mean(0), 2).tolist(),
+                    "extent_m": np.round(xyz.max(0) - xyz.min(0), 2).tolist(),
+                    "z_min_m": round(float(xyz[:, 2].min()), 2),
+                    "range_m": round(float(np.hypot(xyz[:, 0], xyz[:, 1]).mean()), 1),
+                    "p_fv": float(np.nanmean(res.p_fv[idx])) if np.isfinite(res.p_fv[idx]).any() else None,
+                    "p_bev": float(np.nanmean(res.p_bev[idx])) if np.isfinite(res.p_bev[idx]).any() else None,
+                    "score": float(np.mean(res.score[idx])), "removed": float(res.removed[idx].mean()),
+                    "reflectivity": float(frame.points[idx, 3].mean())}
+
+    def clusters(frame, mask: np.ndarray, min_points: int) -> list[np.ndarray]:
+        idx = np.flatnonzero(mask)
+        if len(idx) == 0:
+            return []
+        lab = euclidean_clusters(frame.xyz[idx], 0.5)
+        return [idx[lab == c] for c in np.unique(lab) if (lab == c).sum() >= min_points]
+
+    frames = []
+    for i in range(len(ds)):
+        frame = ds[i]
+        res = filt(frame)
+        gt = np.asarray(frame.movable_mask(), dtype=bool)
+        scored = ~frame.ignore if frame.ignore is not None else np.ones(len(frame), dtype=bool)
+        rem = res.removed & scored
+        tp, fp, fn = int((rem & gt).sum()), int((rem & ~gt).sum()), int((~rem & gt & scored).sum())
+        static = ~gt & scored
+        row = {"frame": frame.source or str(i), "points": len(frame), "movable": int((gt & scored).sum()),
+               "removed": int(rem.sum()), "tp": tp, "fp": fp, "fn": fn, "iou": tp / max(tp + fp + fn, 1),
+               "fv_static_fp": float(np.mean(res.p_fv[static] >= 0.5)),
+               "objects": [group(frame, res, m) for m in clusters(frame, gt & scored, 20)],
+               "false_positives": [group(frame, res, m)
+                                   for m in clusters(frame, rem & ~gt, args.min_cluster)]}
+        frames.append(row)
+        print(f"{row['frame']}: {row['movable']} movable, {row['removed']} removed: TP {tp} FP {fp} FN {fn} "
+              f"IoU {row['iou']:.2f}; FV calls {row['fv_static_fp']:.0%} of the static points movable")
+        for kind, items in (("object", row["objects"]), ("false positive", row["false_positives"])):
+            for g in items:
+                p = " ".join(f"{k} {g[k]:.2f}" if g[k] is not None else f"{k} -"
+                             for k in ("p_fv", "p_bev", "score"))
+                print(f"  {kind:14s} {g['points']:5d} pts at {g['centre_m']} ({g['range_m']} m), extent "
+                      f"{g['extent_m']}, z_min {g['z_min_m']}: {p}, removed {g['removed']:.0%}")
+    return {"real": str(real), "fv": str(fv) if fv else "shipped", "bev": str(bev) if bev else "shipped",
+            "frames": frames}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["latency", "grid", "fusion", "real"])
+    ap.add_argument("what", choices=["latency", "grid", "fusion", "real", "objects"])
+    ap.add_argument("--min-cluster", type=int, default=30, help="objects: smallest false-positive cluster")
     ap.add_argument("--real", type=Path, default=None, help="real: KITTI object folder")
     ap.add_argument("--val-of", type=Path, default=Path("/work/data/segtrain/cache"))
     ap.add_argument("--candidates", type=float, nargs="+", default=[0.1, 0.15, 0.2, 0.22, 0.25])
@@ -263,7 +333,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(args.config)
     args.threads = args.threads or cfg.segmentation.num_threads
     torch.set_num_threads(args.threads)
-    benches = {"latency": bench_latency, "grid": bench_grid, "fusion": bench_fusion, "real": bench_real}
+    benches = {"latency": bench_latency, "grid": bench_grid, "fusion": bench_fusion, "real": bench_real,
+               "objects": bench_objects}
     res = benches[args.what](args, cfg)
     res["note"] = "2-core machine shared with the rest of the team while measuring"
     print(json.dumps(res, indent=1))
