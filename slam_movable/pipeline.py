@@ -382,11 +382,11 @@ class LocalizationResult:
     update_ms: list[float]
     diagnostics: dict
     seconds: float  # the whole call: building the front-end and the children, the loop, stopping them
-    overlap: np.ndarray | None = None
-    extra: dict = field(default_factory=dict)
     #: the per-frame loop alone, from the first frame read to the last frame finished (``seconds`` less
     #: the start-up -- the nets' compilation, the child processes -- and their shutdown)
-    loop_seconds: float = 0.0
+    loop_seconds: float
+    overlap: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
 
 
 class Localizer:
@@ -894,7 +894,7 @@ def event_row(ev: IntegrityEvent) -> dict:
 
 
 def finish_localization(records: list[FrameRecord], matches: list[dict], loc: Localizer,
-                        prior_map: PriorMap, clock: StageClock, seconds: float, loop_seconds: float = 0.0
+                        prior_map: PriorMap, clock: StageClock, seconds: float, loop_seconds: float
                         ) -> LocalizationResult:
     stamps = np.array([r.stamp for r in records])
     online = Trajectory.from_list(stamps, [r.online for r in records])
@@ -907,10 +907,11 @@ def finish_localization(records: list[FrameRecord], matches: list[dict], loc: Lo
     overlap = None
     if gt is not None:
         overlap = prior_map.distance_to_map(gt.positions[:, :2]) <= prior_map_overlap_m(loc.cfg)
+    extra = {"integrity": loc.integrity_report(), "graph": run_graph(loc, prior_map),
+             "height_priors": dict(loc.height_sources)}
     return LocalizationResult(online, final, gt, records, matches, dict(clock.ms),
-                              list(loc.graph.diag.update_ms), loc.graph.diag.to_dict(), seconds, overlap,
-                              {"integrity": loc.integrity_report(), "graph": run_graph(loc, prior_map),
-                               "height_priors": dict(loc.height_sources)}, loop_seconds or seconds)
+                              list(loc.graph.diag.update_ms), loc.graph.diag.to_dict(), seconds, loop_seconds,
+                              overlap, extra)
 
 
 def run_graph(loc: Localizer, prior_map: PriorMap) -> tuple | None:

@@ -99,11 +99,12 @@ def main(argv: list[str] | None = None) -> int:
         child_cpu = 1e3 * (children_cpu_s() - k0) / len(res.records)  # the filter / matching children
         loop_fps = len(res.records) / res.loop_seconds  # the loop, as KISS-ICP's (no construction)
         run_fps = len(res.records) / res.seconds  # and the start-up (nets, children) and shutdown
+        startup_s = res.seconds - res.loop_seconds
         k_fps, k_cpu = kiss_fps(frames, cfg.sensor.period_s)
         n = max(len(res.records), 1)
         stage = {k: v / n for k, v in res.stage_ms.items()}
         r = {"uptime": up, "loop_fps": loop_fps, "run_fps": run_fps,
-             "startup_and_shutdown_s": res.seconds - res.loop_seconds, "loop_cpu_ms_per_frame": loop_cpu,
+             "startup_and_shutdown_s": startup_s, "loop_cpu_ms_per_frame": loop_cpu,
              "children_cpu_ms_per_frame": child_cpu, "kiss_fps": k_fps,
              "kiss_cpu_ms_per_frame": k_cpu, "ratio_loop_over_kiss": loop_fps / k_fps,
              "stage_ms_per_frame": stage}
@@ -112,8 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  loop ({args.filter} filter) {loop_fps:6.2f} fps ({loop_cpu:.0f} + {child_cpu:.0f} ms "
               "CPU/frame in the loop's process + its children) | KISS-ICP "
               f"{k_fps:6.2f} fps ({k_cpu:.0f} ms CPU/frame) | ratio {loop_fps / k_fps:.2f}")
-        print(f"  whole call {run_fps:6.2f} fps (start-up and shutdown "
-              f"{res.seconds - res.loop_seconds:.2f} s)")
+        print(f"  whole call {run_fps:6.2f} fps (start-up and shutdown {startup_s:.2f} s)")
         print("  stages ms/frame: " + ", ".join(f"{k} {v:.1f}" for k, v in stage.items()))
     ratios = [r["ratio_loop_over_kiss"] for r in reps]
     out = {"data": str(args.data), "map_seq": args.map_seq, "seq": args.seq, "frames": len(frames),

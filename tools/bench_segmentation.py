@@ -212,28 +212,38 @@ def bench_fusion(args, cfg) -> dict:
             "bev": str(bev_file), "rows": rows}
 
 
-def bench_real(args, cfg) -> dict:
-    from slam_movable.segmentation.gap import (
-        EVAL_SEED,
-        EVAL_SEQUENCE,
-        default_real,
-        evaluate_pair,
-        print_table,
-    )
-    from slam_movable.sim.training_frames import spread_frames
+def _real_folder(args) -> Path | None:
+    """The real KITTI object folder (``--real``, default ``../shared/real/kitti-object-dev``), or None
+    with a note when it is absent."""
+    from slam_movable.segmentation.gap import default_real
 
     real = args.real or default_real()
     if real is None or not Path(real).is_dir():
         where = real or "../shared/real/kitti-object-dev"
         print(f"real KITTI frames not found ({where}): real figures skipped")
-        real = None
-    fv, bev = args.fv, args.bev
-    if fv is None and args.weights:
-        wdir = Path(args.weights)
-        fv, bev = wdir / cfg.segmentation.fv_weights, wdir / cfg.segmentation.bev_weights
+        return None
+    return Path(real)
+
+
+def _weight_files(args, cfg) -> tuple[Path | None, Path | None]:
+    """(fv, bev) weight files from ``--fv`` / ``--bev`` / ``--weights``; (None, None): the shipped ones."""
+    if args.fv is None and args.bev is None and not args.weights:
+        return None, None
+    from slam_movable.segmentation.filter import WEIGHTS_DIR
+
+    wdir = Path(args.weights) if args.weights else WEIGHTS_DIR
+    return (args.fv or wdir / cfg.segmentation.fv_weights), (args.bev or wdir / cfg.segmentation.bev_weights)
+
+
+def bench_real(args, cfg) -> dict:
+    from slam_movable.segmentation.gap import EVAL_SEED, EVAL_SEQUENCE, evaluate_pair, print_table
+    from slam_movable.sim.training_frames import spread_frames
+
+    real = _real_folder(args)
+    fv, bev = _weight_files(args, cfg)
     seed = EVAL_SEED if args.seed is None else args.seed
     sim = spread_frames(cfg, seed, EVAL_SEQUENCE, args.frames)
-    res = evaluate_pair(cfg, fv, bev, Path(real) if real else None, sim,
+    res = evaluate_pair(cfg, fv, bev, real, sim,
                         {"seed": seed, "sequence": EVAL_SEQUENCE})
     res["utc"] = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())
     print_table(res)
@@ -243,16 +253,11 @@ def bench_real(args, cfg) -> dict:
 def bench_objects(args, cfg) -> dict:
     from slam_movable.io import open_dataset
     from slam_movable.segmentation.filter import MovableFilter, euclidean_clusters
-    from slam_movable.segmentation.gap import default_real
 
-    real = args.real or default_real()
-    if real is None or not Path(real).is_dir():
-        print(f"real KITTI frames not found ({real or '../shared/real/kitti-object-dev'}): skipped")
+    real = _real_folder(args)
+    if real is None:
         return {"frames": []}
-    fv, bev = args.fv, args.bev
-    if fv is None and args.weights:
-        wdir = Path(args.weights)
-        fv, bev = wdir / cfg.segmentation.fv_weights, wdir / cfg.segmentation.bev_weights
+    fv, bev = _weight_files(args, cfg)
     filt = MovableFilter.from_config(cfg, "learned", weights=(fv, bev) if fv is not None else None)
     ds = open_dataset(real)
 
