@@ -98,3 +98,30 @@ def test_route_overlaps_and_speeds(world, routes):
         assert np.ptp(h) > np.radians(60), n  # at least one turn
     all_v = np.concatenate([routes[n].speed(np.arange(5, seqs[n].frames / rate, 0.1)) for n in routes])
     assert (all_v < 0.05).any()  # somebody stops
+
+
+def test_street_clutter_is_static_and_leaves_the_rest_of_the_world_alone(world):
+    """``sim.clutter`` (training worlds): hedges, walls, fences and small static objects along the
+    islands, nothing movable; the world without it is the one built before clutter existed."""
+    from collections import Counter
+
+    from slam_movable import labels as sk
+
+    assert not CFG.sim.clutter.enabled  # the benchmark world has none
+    cfg = CFG.replace("sim", clutter=CFG.sim.clutter.model_copy(update={"enabled": True}))
+    cluttered = build_world(SEED, cfg)
+    n = len(world.static.vertices)
+    # the clutter is appended: every other static part, the ground and the slots are unchanged
+    assert np.array_equal(cluttered.ground.vertices, world.ground.vertices)
+    assert [(s.x, s.y) for s in cluttered.slots] == [(s.x, s.y) for s in world.slots]
+    assert len(cluttered.static.vertices) > n + 500
+    added = Counter(k for k, _ in cluttered.footprints) - Counter(k for k, _ in world.footprints)
+    assert {"hedge", "cabinet", "post", "fence"} <= set(added)
+    assert set(added) <= {"hedge", "cabinet", "post", "planter", "fence"}  # nothing else came or went:
+    assert not Counter(k for k, _ in world.footprints) - Counter(k for k, _ in cluttered.footprints)
+    assert not np.isin(cluttered.static.sem, list(sk.MOVABLE_CLASSES)).any()
+    # barriers stand on the islands between the slot rows, within reach of the parked cars
+    hedges = np.array([fp.mean(axis=0) for k, fp in cluttered.footprints if k == "hedge"])
+    slots = np.array([(s.x, s.y) for s in world.slots])
+    d = np.linalg.norm(hedges[:, None, :] - slots[None, :, :], axis=2).min(axis=1)
+    assert (d < 5.0).all()

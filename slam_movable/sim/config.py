@@ -42,6 +42,24 @@ class WorldSim(Strict):
     outside_houses: int  # buildings along the street south of the lot (structure for outside starts)
 
 
+class ClutterSim(Strict):
+    """Street clutter of training worlds (docs/simulator.md, "Street clutter"): what a real street shows
+    right behind and between parked cars and the parking lot rarely does. Off in the benchmark world;
+    ``tools/train_robust.py --clutter`` turns it on for the training worlds. Its random draws come from
+    a stream of their own, so a world without clutter is bit-identical to one built before it existed."""
+
+    enabled: bool  # False: the benchmark world (the documented figures)
+    barrier_probability: float  # per island block and kerb strip: a hedge, wall or fence along it
+    hedge_share: float  # of the barriers: trimmed hedges; the rest walls (60 %) and fences
+    barrier_height_m: tuple[float, float]
+    hedge_thickness_m: tuple[float, float]
+    segment_m: tuple[float, float]  # barriers come in segments of this length ...
+    gap_m: tuple[float, float]  # ... with gaps of this width between them
+    objects_per_block: tuple[int, int]  # small static objects per island block: cabinets, posts, planters
+    cabinet_size_m: tuple[float, float]  # footprint side, height of utility cabinets: drawn per side
+    post_height_m: tuple[float, float]
+
+
 class DaySim(Strict):
     """One recording day: occupancy of the slots and how the constellation changes between sequences."""
 
@@ -160,6 +178,7 @@ class SimConfig(Strict):
     route: RouteSim
     lidar: LidarSim
     kitti: KittiProfileSim
+    clutter: ClutterSim
     gps: GpsSim
     dgps: DgpsSim
     bench: BenchSim
