@@ -90,24 +90,62 @@ class Target:
         return fitness_score(source, self.tree, T, max_range_m, self.params.threads)
 
 
-def register(source: np.ndarray, target: Target, init: np.ndarray, fitness_range_m: float,
+class Source:
+    """A source cloud prepared once for many registrations against targets of the same params (the
+    re-localization's heading retries, the initial pose's hypotheses): downsampled, and for small_gicp
+    its point cloud with covariances. :func:`register` prepares one itself when given points; the
+    results are the same either way (every step is deterministic)."""
+
+    def __init__(self, xyz: np.ndarray, params: IcpParams, voxel_m: float):
+        t0 = time.perf_counter()
+        self.params = params
+        self.voxel_m = voxel_m
+        self.points = voxel_downsample(xyz, voxel_m)
+        self._sg: small_gicp.PointCloud | None = None
+        self.prep_ms = (time.perf_counter() - t0) * 1e3  # the downsampling (and the covariances, once made)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def small_gicp_cloud(self) -> small_gicp.PointCloud:
+        if self._sg is None:
+            t0 = time.perf_counter()
+            self._sg = small_gicp.PointCloud(self.points)
+            if self.params.method == "gicp":
+                small_gicp.estimate_covariances(self._sg, num_neighbors=10, num_threads=self.params.threads)
+            self.prep_ms += (time.perf_counter() - t0) * 1e3
+        return self._sg
+
+
+def prepare_source(source: np.ndarray, target: Target, downsample_m: float | None = None) -> Source:
+    """``source`` (N, 3) prepared for :func:`register` against targets with ``target``'s params, at
+    their ``downsample_m`` unless given."""
+    p = target.params
+    return Source(source, p, p.downsample_m if downsample_m is None else downsample_m)
+
+
+def register(source: np.ndarray | Source, target: Target, init: np.ndarray, fitness_range_m: float,
              max_correspondence_m: float | None = None, max_iterations: int | None = None,
              downsample_m: float | None = None) -> RegistrationResult:
-    """ICP of ``source`` (N, 3, source frame) onto ``target`` starting at ``init`` (T_target_source);
-    ``fitness_range_m`` is PCL's fitness max range; the other arguments override the target's params."""
+    """ICP of ``source`` (N, 3, source frame; or a :class:`Source` prepared by :func:`prepare_source`,
+    whose downsampling then holds) onto ``target`` starting at ``init`` (T_target_source);
+    ``fitness_range_m`` is PCL's fitness max range; the other arguments override the target's params.
+    ``time_ms`` includes the source's preparation when this call made it, not a prepared one's."""
     p = target.params
     t0 = time.perf_counter()
     corr = p.max_correspondence_m if max_correspondence_m is None else max_correspondence_m
     iters = p.max_iterations if max_iterations is None else max_iterations
-    src = voxel_downsample(source, p.downsample_m if downsample_m is None else downsample_m)
+    if not isinstance(source, Source):
+        source = prepare_source(source, target, downsample_m)
+    elif downsample_m is not None and downsample_m != source.voxel_m:
+        raise ValueError(f"register: source prepared at {source.voxel_m} m, asked for {downsample_m} m")
+    src = source.points
     init = np.asarray(init, dtype=np.float64)
     if len(src) < min_points(p.method) or len(target) < min_points(p.method):
         return RegistrationResult(init.copy(), float("inf"), 0.0, False, 0, (time.perf_counter() - t0) * 1e3,
                                   len(src))
     if p.backend == "small_gicp":
-        sg_src = small_gicp.PointCloud(src)
-        if p.method == "gicp":
-            small_gicp.estimate_covariances(sg_src, num_neighbors=10, num_threads=p.threads)
+        sg_src = source.small_gicp_cloud()
         res = small_gicp.align(target._sg_cloud, sg_src, target.tree, init_T_target_source=init,
                                registration_type=_SMALL_GICP_TYPE[p.method], max_correspondence_distance=corr,
                                num_threads=p.threads, max_iterations=iters)
