@@ -64,7 +64,7 @@ lidar:
   reflectivity_noise: 0.03
   incidence_floor: 0.35
   box_margin_m: 0.05
-clutter:                   # street clutter of training worlds (docs/simulator.md); off for the benchmark
+street:                    # a real street's clutter and people, training worlds only (docs/simulator.md); off for the benchmark
   enabled: false
   barrier_probability: 0.75          # per island block / kerb strip: a hedge, low wall or fence
   hedge_share: 0.5                   # the rest: walls (60 %) and fences
@@ -75,6 +75,11 @@ clutter:                   # street clutter of training worlds (docs/simulator.m
   objects_per_block: [1, 5]          # utility cabinets, posts, planters on the islands
   cabinet_size_m: [0.4, 1.6]
   post_height_m: [0.6, 2.4]
+  people_factor: 3.0                 # KITTI's pedestrian walks 9 m ahead; the lot has 2-10 walkers a sequence
+  stride_deg: [12.0, 28.0]           # KITTI Pedestrian boxes are 0.5-1.2 m long: a walking stride
+  standing_stride_deg: [0.0, 8.0]
+  arm_swing_deg: [5.0, 30.0]
+  bag_probability: 0.3
 kitti:                     # profile "kitti" only (opt-in); matched to ../shared/real/kitti-object-dev, docs/simulator.md
   ground_reflectivity: [2.13, 0.073]   # sim ground q25/q75 0.055/0.116 -> real 0.19/0.32 (median 0.27)
   static_reflectivity: [1.1, 0.02]     # sim other static q25/median 0.17/0.26 -> real 0.18/0.30

@@ -144,11 +144,13 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("sim.route.stop_s", POSITIVE.as_pair()),
     ("sim.gps.outage_s", POSITIVE.as_pair()),
     ("sim.world.building_height_m", POSITIVE.as_pair()),
-    ("sim.clutter.*_probability", UNIT),
-    ("sim.clutter.hedge_share", UNIT),
-    ("sim.clutter.gap_m", NONNEG.as_pair()),
-    ("sim.clutter.*_m", POSITIVE.as_pair()),
-    ("sim.clutter.objects_per_block", COUNT0.as_pair()),
+    ("sim.street.*_probability", UNIT),
+    ("sim.street.people_factor", NONNEG),
+    ("sim.street.*_deg", Range(0.0, 60.0, what="an angle from the vertical (deg)").as_pair()),
+    ("sim.street.hedge_share", UNIT),
+    ("sim.street.gap_m", NONNEG.as_pair()),
+    ("sim.street.*_m", POSITIVE.as_pair()),
+    ("sim.street.objects_per_block", COUNT0.as_pair()),
     ("localization.placerec.correlative.min_score", UNIT),  # share of the scan's occupied cells
     ("localization.placerec.correlative.blur_cells", NONNEG),  # 0: no blur
     ("localization.placerec.correlative.band_m",

@@ -101,14 +101,14 @@ def test_route_overlaps_and_speeds(world, routes):
 
 
 def test_street_clutter_is_static_and_leaves_the_rest_of_the_world_alone(world):
-    """``sim.clutter`` (training worlds): hedges, walls, fences and small static objects along the
+    """``sim.street`` (training worlds): hedges, walls, fences and small static objects along the
     islands, nothing movable; the world without it is the one built before clutter existed."""
     from collections import Counter
 
     from slam_movable import labels as sk
 
-    assert not CFG.sim.clutter.enabled  # the benchmark world has none
-    cfg = CFG.replace("sim", clutter=CFG.sim.clutter.model_copy(update={"enabled": True}))
+    assert not CFG.sim.street.enabled  # the benchmark world has none
+    cfg = CFG.replace("sim", street=CFG.sim.street.model_copy(update={"enabled": True}))
     cluttered = build_world(SEED, cfg)
     n = len(world.static.vertices)
     # the clutter is appended: every other static part, the ground and the slots are unchanged

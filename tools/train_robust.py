@@ -1,6 +1,6 @@
 """Train the movable filter so that it holds on real LiDAR (docs/segmentation.md, "Simulator to real"):
 
-    .venv/bin/python tools/train_robust.py --work DIR --stage data [--profile kitti] [--clutter] [--seeds ...]
+    .venv/bin/python tools/train_robust.py --work DIR --stage data [--profile kitti] [--street] [--seeds ...]
     .venv/bin/python tools/train_robust.py --work DIR --stage fv  --iterations N [--init shipped]
     .venv/bin/python tools/train_robust.py --work DIR --stage bev --iterations N [--init shipped]
     .venv/bin/python tools/train_robust.py --work DIR --stage eval --fv FILE --bev FILE [--json PATH]
@@ -9,7 +9,8 @@
 worlds ``--seeds`` (never the benchmark seed, never ``--eval-seed``) into a *point* cache
 (``segmentation/pointdata.py``): each training batch is then augmented in 3D (``augment`` in
 configs/segmentation.yaml) and projected afresh. ``--profile`` picks a simulator profile
-(``sim.profile``, docs/simulator.md); ``--clutter`` builds them with street clutter (``sim.clutter``).
+(``sim.profile``, docs/simulator.md); ``--street`` builds them with a real street's clutter and people
+(``sim.street``).
 ``fv`` / ``bev``: warm start from ``--init`` (default: the shipped weights) with a fresh Adam at
 ``finetune_learning_rate``; the weights with the best validation IoU go to ``WORK/VIEW.pt``, a
 snapshot every ``--snapshot-every`` iterations to ``WORK/VIEW_itNNNNNN.pt``.
@@ -62,7 +63,7 @@ def stage_data(cfg: Config, work: Path, seeds: list[int], stride: int, per_seque
 
     cache_point_frames(frames(), cfg, out, total=len(items),
                        extra={"seeds": seeds, "stride": stride, "per_sequence": per_sequence,
-                              "profile": cfg.sim.profile, "clutter": cfg.sim.clutter.enabled,
+                              "profile": cfg.sim.profile, "street": cfg.sim.street.enabled,
                               "benchmark_seed": cfg.sim.seed,
                               "eval_seed": eval_seed})
     print(f"cached {len(items)} frames in {time.perf_counter() - t0:.0f} s: {out}", flush=True)
@@ -107,7 +108,7 @@ def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, base
                               "batch (segmentation/pointdata.py, augment.py)",
                     "seeds": index.get("seeds"), "benchmark_seed_excluded": index.get("benchmark_seed"),
                     "eval_seed_excluded": index.get("eval_seed"), "profile": index.get("profile"),
-                    "clutter": index.get("clutter", False),
+                    "street": index.get("street", False),
                     "stride": index.get("stride"), "per_sequence": index.get("per_sequence"),
                     "frames": len(index["frames"]),
                     "train_frames": sum(f["split"] == "train" for f in index["frames"]),
@@ -150,8 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stage", choices=("data", "fv", "bev", "eval", "ship"), required=True)
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--profile", default=None, help="simulator profile for the training worlds (sim.profile)")
-    ap.add_argument("--clutter", action="store_true",
-                    help="data: training worlds with street clutter (sim.clutter, docs/simulator.md)")
+    ap.add_argument("--street", action="store_true",
+                    help="data: training worlds with a real street's clutter and people (sim.street)")
     ap.add_argument("--seeds", type=int, nargs="+", default=None, help="default: segmentation.train_seeds")
     ap.add_argument("--stride", type=int, default=5)
     ap.add_argument("--per-sequence", type=int, default=20)
@@ -171,8 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(args.config)
     if args.profile is not None:
         cfg = cfg.replace("sim", profile=args.profile)
-    if args.clutter:
-        cfg = cfg.replace("sim", clutter=cfg.sim.clutter.model_copy(update={"enabled": True}))
+    if args.street:
+        cfg = cfg.replace("sim", street=cfg.sim.street.model_copy(update={"enabled": True}))
     args.work.mkdir(parents=True, exist_ok=True)
     print(f"=== stage {args.stage} ({time.strftime('%H:%M:%S')})", flush=True)
     if args.stage == "data":

@@ -42,11 +42,12 @@ class WorldSim(Strict):
     outside_houses: int  # buildings along the street south of the lot (structure for outside starts)
 
 
-class ClutterSim(Strict):
-    """Street clutter of training worlds (docs/simulator.md, "Street clutter"): what a real street shows
-    right behind and between parked cars and the parking lot rarely does. Off in the benchmark world;
-    ``tools/train_robust.py --clutter`` turns it on for the training worlds. Its random draws come from
-    a stream of their own, so a world without clutter is bit-identical to one built before it existed."""
+class StreetSim(Strict):
+    """What a real street shows and the parking lot rarely does, for training worlds (docs/simulator.md,
+    "Street realism"): clutter right behind and between parked cars, people who walk with a stride and
+    swing their arms, more of them, walking along the slot rows too. Off in the benchmark world;
+    ``tools/train_robust.py --street`` turns it on for the training worlds. With it off nothing draws
+    from its random streams, so the simulator is bit-identical to the one before it existed."""
 
     enabled: bool  # False: the benchmark world (the documented figures)
     barrier_probability: float  # per island block and kerb strip: a hedge, wall or fence along it
@@ -58,6 +59,11 @@ class ClutterSim(Strict):
     objects_per_block: tuple[int, int]  # small static objects per island block: cabinets, posts, planters
     cabinet_size_m: tuple[float, float]  # footprint side, height of utility cabinets: drawn per side
     post_height_m: tuple[float, float]
+    people_factor: float  # pedestrians and standing people per sequence: the day's counts times this
+    stride_deg: tuple[float, float]  # walkers' legs swing this far from the vertical (each way) ...
+    standing_stride_deg: tuple[float, float]  # ... standing people's stance
+    arm_swing_deg: tuple[float, float]
+    bag_probability: float  # a person carries a bag or a backpack
 
 
 class DaySim(Strict):
@@ -178,7 +184,7 @@ class SimConfig(Strict):
     route: RouteSim
     lidar: LidarSim
     kitti: KittiProfileSim
-    clutter: ClutterSim
+    street: StreetSim
     gps: GpsSim
     dgps: DgpsSim
     bench: BenchSim

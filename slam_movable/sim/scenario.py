@@ -154,12 +154,38 @@ def _day_of(cfg, day: int):
     raise ConfigError(f"configs/sim.yaml: sequence refers to day {day}, which is not in 'days'")
 
 
+def street_pose(cfg, rng: np.random.Generator, standing: bool) -> tuple[float, float, float] | None:
+    """A person's pose under street realism (``cfg.sim.street``): (stride deg, arm swing deg, bag
+    probability); None without it (legs and arms straight, no random draw)."""
+    st = cfg.sim.street
+    if not st.enabled:
+        return None
+    stride = rng.uniform(*(st.standing_stride_deg if standing else st.stride_deg))
+    swing = rng.uniform(0.0, st.arm_swing_deg[0]) if standing else rng.uniform(*st.arm_swing_deg)
+    return float(stride), float(swing), st.bag_probability
+
+
+def standing_people(cfg, day) -> int:
+    """People standing still in each sequence of ``day`` (times ``street.people_factor`` under street
+    realism)."""
+    return round(day.standing_people * cfg.sim.street.people_factor) if cfg.sim.street.enabled \
+        else day.standing_people
+
+
+def walking_people(cfg, day) -> int:
+    """Pedestrians walking in each sequence of ``day`` (times ``street.people_factor`` under street
+    realism)."""
+    return round(day.pedestrians * cfg.sim.street.people_factor) if cfg.sim.street.enabled \
+        else day.pedestrians
+
+
 def constellations(world: World, cfg, seed: int) -> dict[str, list[Placed]]:
     """Parked vehicles and standing people of every sequence."""
     out: dict[str, list[Placed]] = {}
     n_slots = len(world.slots)
     for dcfg in cfg.sim.days:
         rng = rng_for(seed, 3, dcfg.day)
+        street_rng = rng_for(seed, 21, dcfg.day)  # drawn from only with cfg.sim.street on
         seqs = [s for s in cfg.sim.sequences if s.day == dcfg.day]
         n_occ = round(dcfg.occupancy * n_slots)
         next_id = dcfg.day * 10000 + 1
@@ -200,10 +226,12 @@ def constellations(world: World, cfg, seed: int) -> dict[str, list[Placed]]:
                     parked[int(slot)] = park(int(slot))
             people = []
             spots = world.day_spots["people"]
-            for i in rng.choice(len(spots), size=min(len(spots), dcfg.standing_people), replace=False):
+            n_standing = standing_people(cfg, dcfg)
+            for i in rng.choice(len(spots), size=min(len(spots), n_standing), replace=False):
                 x, y, yaw = spots[int(i)]
                 x += rng.uniform(-0.3, 0.3)
-                people.append(Placed(next_id, person(rng), x, y, float(world.walk_z(x, y)), yaw))
+                people.append(Placed(next_id, person(rng, street_pose(cfg, street_rng, standing=True)), x, y,
+                                     float(world.walk_z(x, y)), yaw))
                 next_id += 1
             bikes = world.day_spots["bicycles"]
             for i in rng.choice(len(bikes), size=min(len(bikes), dcfg.bicycles), replace=False):
@@ -347,8 +375,9 @@ def movers(world: World, cfg, seed: int, seq_index: int, seq, ego: Path) -> list
 
     for _ in range(day.moving_cars):
         add(random_vehicle(rng, allow_trailer=False), drive(rc.mover_speed_mps, 1.5), rc.mover_clearance_m)
-    for _ in range(day.pedestrians):
-        add(person(rng), walk, rc.mover_clearance_m / 2)
+    street_rng = rng_for(seed, 22, seq_index)  # drawn from only with cfg.sim.street on
+    for _ in range(walking_people(cfg, day)):
+        add(person(rng, street_pose(cfg, street_rng, standing=False)), walk, rc.mover_clearance_m / 2)
     for _ in range(day.cyclists):
         add(cyclist(rng), drive(rc.cycle_speed_mps, 2.0), rc.mover_clearance_m / 2)
     return out

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slam_movable import labels as sk
-from slam_movable.sim.mesh import Mesh, box, concat, cylinder, ellipsoid, extrude_profile
+from slam_movable.sim.mesh import Mesh, box, concat, cylinder, ellipsoid, extrude_profile, rot_y
 
 VEHICLE_KINDS = ("hatchback", "sedan", "suv", "van", "truck", "trailer")
 #: Share of each kind among parked and moving vehicles.
@@ -180,18 +180,49 @@ def vehicle(kind: str, rng: np.random.Generator) -> ObjectModel:
     return ObjectModel(kind, VEHICLE_CLASS[kind], concat(parts))
 
 
-def person(rng: np.random.Generator) -> ObjectModel:
-    """Pedestrian: legs, torso, arms, head; 1.55-1.95 m tall."""
+def person(rng: np.random.Generator, pose: tuple[float, float, float] | None = None) -> ObjectModel:
+    """Pedestrian: legs, torso, arms, head; 1.55-1.95 m tall. ``pose`` (street realism, ``sim.street``):
+    (stride, arm swing, bag probability): the legs swing ``stride`` degrees from the vertical each way
+    about the hips along the walking direction (x), the arms the other way, maybe a bag or backpack.
+    Without it the legs and arms hang straight (the benchmark's people)."""
     s = rng.uniform(1.55, 1.95) / 1.75
     cloth, skin = rng.uniform(0.1, 0.7), 0.45
+    torso_refl = rng.uniform(0.1, 0.8)
+    if pose is None:
+        parts = [
+            box((0, 0.1 * s, 0.43 * s), (0.16 * s, 0.13 * s, 0.86 * s), sk.PERSON, cloth),
+            box((0.04 * s, -0.1 * s, 0.43 * s), (0.16 * s, 0.13 * s, 0.86 * s), sk.PERSON, cloth),
+            box((0, 0, 1.17 * s), (0.24 * s, 0.42 * s, 0.62 * s), sk.PERSON, torso_refl),
+            box((0.03 * s, 0.26 * s, 1.13 * s), (0.1 * s, 0.09 * s, 0.58 * s), sk.PERSON, cloth),
+            box((-0.03 * s, -0.26 * s, 1.13 * s), (0.1 * s, 0.09 * s, 0.58 * s), sk.PERSON, cloth),
+            ellipsoid((0, 0, 1.62 * s), (0.1 * s, 0.09 * s, 0.12 * s), sk.PERSON, skin, rings=4, segments=6),
+        ]
+        return ObjectModel("person", sk.PERSON, concat(parts))
+    stride, swing, bag_p = pose
+    a, b = np.radians(stride), np.radians(swing)
+
+    def limb(hip: tuple[float, float, float], size: tuple[float, float, float], angle: float,
+             refl: float) -> Mesh:  # hangs from ``hip``, swung by ``angle`` about y (forward: +x)
+        m = box((0.0, 0.0, -size[2] / 2), size, sk.PERSON, refl)
+        return m.transformed(rot_y(-angle), np.asarray(hip, np.float64))
+
+    lean = rng.uniform(-0.03, 0.03)
     parts = [
-        box((0, 0.1 * s, 0.43 * s), (0.16 * s, 0.13 * s, 0.86 * s), sk.PERSON, cloth),
-        box((0.04 * s, -0.1 * s, 0.43 * s), (0.16 * s, 0.13 * s, 0.86 * s), sk.PERSON, cloth),
-        box((0, 0, 1.17 * s), (0.24 * s, 0.42 * s, 0.62 * s), sk.PERSON, rng.uniform(0.1, 0.8)),
-        box((0.03 * s, 0.26 * s, 1.13 * s), (0.1 * s, 0.09 * s, 0.58 * s), sk.PERSON, cloth),
-        box((-0.03 * s, -0.26 * s, 1.13 * s), (0.1 * s, 0.09 * s, 0.58 * s), sk.PERSON, cloth),
-        ellipsoid((0, 0, 1.62 * s), (0.1 * s, 0.09 * s, 0.12 * s), sk.PERSON, skin, rings=4, segments=6),
+        limb((0.0, 0.1 * s, 0.86 * s), (0.16 * s, 0.13 * s, 0.88 * s), a, cloth),
+        limb((0.0, -0.1 * s, 0.86 * s), (0.16 * s, 0.13 * s, 0.88 * s), -a, cloth),
+        box((lean, 0, 1.17 * s), (0.24 * s, 0.42 * s, 0.62 * s), sk.PERSON, torso_refl),
+        limb((lean, 0.26 * s, 1.42 * s), (0.1 * s, 0.09 * s, 0.6 * s), -b, cloth),
+        limb((lean, -0.26 * s, 1.42 * s), (0.1 * s, 0.09 * s, 0.6 * s), b, cloth),
+        ellipsoid((lean, 0, 1.62 * s), (0.1 * s, 0.09 * s, 0.12 * s), sk.PERSON, skin, rings=4, segments=6),
     ]
+    if rng.random() < bag_p:
+        if rng.random() < 0.5:  # backpack
+            parts.append(box((lean - 0.2 * s, 0, 1.2 * s), (0.18, 0.32, 0.42), sk.PERSON,
+                             rng.uniform(0.1, 0.6)))
+        else:  # a bag in one hand
+            side = 1.0 if rng.random() < 0.5 else -1.0
+            size = (rng.uniform(0.3, 0.5), 0.12, rng.uniform(0.25, 0.4))
+            parts.append(box((0.0, side * 0.33 * s, 0.62 * s), size, sk.PERSON, rng.uniform(0.1, 0.7)))
     return ObjectModel("person", sk.PERSON, concat(parts))
 
 

@@ -726,7 +726,7 @@ def _street(b: _Builder, lay: _Layout, wc, rng: np.random.Generator, trees: list
 
 
 def _clutter(b: _Builder, lay: _Layout, cc, kerb: float, rng: np.random.Generator, trees: list[Tree]) -> None:
-    """Street clutter (``cfg.sim.clutter``, training worlds only): along the islands between slot rows
+    """Street clutter (``cfg.sim.street``, training worlds only): along the islands between slot rows
     and the kerb strip behind the last row, hedges, low walls and fences in segments, right behind the
     parked cars as on a real street; and small static objects on the islands (utility cabinets, posts,
     planters). Static, so labelled as vegetation, fence or structure."""
@@ -874,6 +874,18 @@ def _walk_paths(lay: _Layout, shop: _Shop, wc) -> list[np.ndarray]:
     return paths
 
 
+def _row_walks(lay: _Layout, wc) -> list[np.ndarray]:
+    """Street realism only: paths along both edges of every aisle, 0.6 m off the slot rows, block by
+    block (where a pedestrian walks to a parked car)."""
+    paths = []
+    for ay in lay.aisles:
+        for bx0_, bx1_ in lay.blocks:
+            for side in (-1.0, 1.0):
+                y = ay + side * (wc.aisle_m / 2 - 0.6)
+                paths.append(np.array([[bx0_ + 0.5, y], [bx1_ - 0.5, y]]))
+    return paths
+
+
 def build_world(seed: int, cfg: Config) -> World:
     """The static world of ``seed`` (``cfg`` is the full Config; uses ``cfg.sim.world``).
 
@@ -922,8 +934,8 @@ def build_world(seed: int, cfg: Config) -> World:
     world.bushes = _border(b, lay, shop, wc, rng, trees)
     bike_spots = _sidewalk_furniture(b, lay, shop, wc)
     _street(b, lay, wc, rng, trees, pole_h)
-    if cfg.sim.clutter.enabled:  # its own random stream: the rest of the world is the same without it
-        _clutter(b, lay, cfg.sim.clutter, wc.kerb_m, rng_for(seed, 3), trees)
+    if cfg.sim.street.enabled:  # its own random stream: the rest of the world is the same without it
+        _clutter(b, lay, cfg.sim.street, wc.kerb_m, rng_for(seed, 20), trees)
     _tree_trunks(b, trees)
     world.trees = trees
     world.static = concat(b.parts)
@@ -933,6 +945,8 @@ def build_world(seed: int, cfg: Config) -> World:
     world.day_spots = _day_spots(lay, shop, rng, bike_spots)
     world.nodes, world.edges, world.outside_nodes = _drive_graph(world.lanes_y, lay)
     world.walk_paths = _walk_paths(lay, shop, wc)
+    if cfg.sim.street.enabled:  # people also walk along the slot rows, past the parked cars' ends
+        world.walk_paths += _row_walks(lay, wc)
     return world
 
 
