@@ -125,3 +125,23 @@ def test_street_clutter_is_static_and_leaves_the_rest_of_the_world_alone(world):
     slots = np.array([(s.x, s.y) for s in world.slots])
     d = np.linalg.norm(hedges[:, None, :] - slots[None, :, :], axis=2).min(axis=1)
     assert (d < 5.0).all()
+
+
+def test_street_people_walk_with_a_stride_and_come_in_greater_numbers():
+    """Street realism: a walker's legs swing (a KITTI pedestrian box is 0.5-1.2 m long), there are
+    ``people_factor`` times as many people, and without it people stand straight as before."""
+    from slam_movable.sim.scenario import standing_people, street_pose, walking_people
+    from slam_movable.sim.vehicles import person
+
+    rng = np.random.default_rng(5)
+    assert street_pose(CFG, rng, standing=False) is None
+    straight = person(np.random.default_rng(5))
+    walking = person(np.random.default_rng(5), (25.0, 20.0, 0.0))
+    assert straight.size[0] < 0.3 < 0.7 < walking.size[0]  # along the walking direction
+    assert abs(walking.size[2] - straight.size[2]) < 0.15  # about as tall
+    cfg = CFG.replace("sim", street=CFG.sim.street.model_copy(update={"enabled": True}))
+    stride, _, _ = street_pose(cfg, rng, standing=False)
+    assert cfg.sim.street.stride_deg[0] <= stride <= cfg.sim.street.stride_deg[1]
+    day = CFG.sim.days[-1]
+    assert walking_people(CFG, day) == day.pedestrians and standing_people(CFG, day) == day.standing_people
+    assert walking_people(cfg, day) == round(day.pedestrians * cfg.sim.street.people_factor) > day.pedestrians
