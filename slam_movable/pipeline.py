@@ -369,6 +369,9 @@ class FrameRecord:
     #: the pose comes from the map (an accepted initial pose, integrity not lost since); False before
     #: the initial pose (GPS dead reckoning, or no pose at all: NaN) and while re-initialising
     localized: bool = False
+    #: localized, but no map match accepted for ``localization.reloc.lost_after`` keyframes or more:
+    #: the pose is odometry from the last match on (the track is lost; a recovery is being tried)
+    lost: bool = False
 
 
 @dataclass
@@ -439,6 +442,11 @@ class Localizer:
     def map_localized(self) -> bool:
         """The pose comes from the map now: localized and integrity not lost."""
         return self.graph.started and not self.suspended
+
+    @property
+    def track_lost(self) -> bool:
+        """Map-localized, but the last ``reloc.lost_after`` keyframes had no accepted map match."""
+        return self.map_localized and self.lost >= self.cfg.localization.reloc.lost_after
 
     def add_odometry(self, step: OdometryResult, T_odo: np.ndarray) -> None:
         self.T_odo_key = T_odo.copy()
@@ -849,7 +857,7 @@ def _finish_frame(p: _Pending, loc: Localizer, clock: StageClock, records: list[
         loc.update()
     online, key, offset = loc.pose(p.T_odo)
     records.append(FrameRecord(frame.index, frame.stamp, online, key, offset, frame.gt_pose, accepted,
-                               localized=loc.map_localized))
+                               localized=loc.map_localized, lost=loc.track_lost))
     if match is not None:
         matches.append(match_row(frame.index, match, accepted))
     for ev in loc.take_events():
@@ -868,7 +876,7 @@ def skipped_record(frame: Frame, records: list[FrameRecord], loc: Localizer) -> 
     if records:
         p = records[-1]
         return FrameRecord(frame.index, frame.stamp, p.online.copy(), p.key, p.offset.copy(), frame.gt_pose,
-                           False, True, p.localized)
+                           False, True, p.localized, p.lost)
     pose = loc.dead.pose(np.eye(4)) if loc.dead.has_fix else np.full((4, 4), np.nan)
     return FrameRecord(frame.index, frame.stamp, pose, -1, np.eye(4), frame.gt_pose, False, True)
 

@@ -106,3 +106,24 @@ def test_frames_before_any_pose_are_left_out_never_at_the_origin(data, prior, tm
     assert len(tum) == FRAMES - len(nopose) and np.all(np.isfinite(tum))
     assert m["mae_online"] is not None and np.isfinite(m["mae_online"]) and m["mae_online"] < 5.0
     json.dumps(m)
+
+
+def test_a_lost_track_is_counted_as_lost_not_as_localized(data, prior, tmp_path):
+    """After the initial pose, no re-localization passes a fitness bound below every fit: from the
+    ``lost_after``-th keyframe without a match on, the frames are lost (odometry from the last match),
+    not localized; the counts add up to the frames. With the paper's bound none is lost."""
+    base = default_config()
+    good = localize(open_dataset(data, sequence="01"), prior, base, "oracle", show_progress=False)
+    m = write_run(tmp_path / "good", good, base, prior, {})
+    assert m["frames_lost"] == 0 and m["frames_localized"] > FRAMES // 2
+    cfg = base.replace("paper", localization={"reloc_fitness_max": 1e-6})
+    res = localize(open_dataset(data, sequence="01"), prior, cfg, "oracle", show_progress=False)
+    first = next(i for i, r in enumerate(res.records) if r.accepted)  # the initial pose (its own bound)
+    assert not any(r.accepted for r in res.records[first + 1:])
+    after = res.records[first + 1:]
+    lost_after = cfg.localization.reloc.lost_after
+    assert all(r.localized for r in after)  # the pose still comes from the map's graph ...
+    assert not any(r.lost for r in after[:lost_after - 1]) and all(r.lost for r in after[lost_after:])
+    m = write_run(tmp_path / "lost", res, cfg, prior, {})
+    assert m["frames_lost"] >= len(after) - lost_after > 0  # ... but it is reported as lost
+    assert m["frames_localized"] + m["frames_lost"] + m["frames_not_localized"] == FRAMES

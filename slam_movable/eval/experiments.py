@@ -265,7 +265,7 @@ def _integrity_row(m: dict) -> dict:
     """What the aliasing-safe initial pose and the integrity monitor did (docs/backend.md)."""
     integ = m.get("integrity") or {}
     keys = ("first_overlap", "accepted_error_max_m", "accepted_over_1m", "frames_without_pose",
-            "frames_not_localized")
+            "frames_not_localized", "frames_lost")
     return {**{k: m.get(k) for k in keys},
             "integrity_lost": integ.get("integrity_lost"), "reinitialised": integ.get("reinitialised"),
             "ambiguous": integ.get("ambiguous")}

@@ -128,13 +128,17 @@ def write_extension_run(out: Path, result: ExtensionResult,
 
 
 def localized_counts(res) -> dict:
-    """``frames_localized`` (pose from the map), ``frames_not_localized`` (before the initial pose and
-    while re-initialising: GPS dead reckoning, or no pose), ``frames_without_pose`` (no GPS fix and no
-    map pose yet: left out of the trajectories and of the MAE, never placed at an origin)."""
+    """``frames_localized`` (pose from the map, a match accepted within ``reloc.lost_after``
+    keyframes), ``frames_lost`` (pose from the map, but none accepted for longer: odometry from the
+    last match on while a recovery is tried), ``frames_not_localized`` (before the initial pose and
+    while re-initialising: GPS dead reckoning, or no pose); the three add up to the frames.
+    ``frames_without_pose`` (no GPS fix and no map pose yet: left out of the trajectories and of the
+    MAE, never placed at an origin)."""
     loc = np.array([r.localized for r in res.records], dtype=bool)
+    lost = loc & np.array([r.lost for r in res.records], dtype=bool)
     nopose = np.array([not np.all(np.isfinite(r.online)) for r in res.records], dtype=bool)
-    out = {"frames_localized": int(loc.sum()), "frames_not_localized": int((~loc).sum()),
-           "frames_without_pose": int(nopose.sum())}
+    out = {"frames_localized": int((loc & ~lost).sum()), "frames_lost": int(lost.sum()),
+           "frames_not_localized": int((~loc).sum()), "frames_without_pose": int(nopose.sum())}
     return {**out, **accepted_errors(res)}
 
 
