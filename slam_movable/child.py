@@ -84,6 +84,13 @@ class Child:
         self._pending = pending
         return pending
 
+    def wait_ready(self) -> None:
+        """Wait until the child has built its object (the ``init`` request): its start-up (a fresh
+        interpreter's imports, the object's construction) is then over before the caller's loop begins
+        instead of competing with its first frames, and a failing start raises here."""
+        if self._pending is not None:
+            self._pending.result()
+
     def _reply(self, pending: Pending) -> Any:
         if pending is not self._pending:
             raise ChildError(f"the {self.what} process's replies were taken out of order")

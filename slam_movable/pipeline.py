@@ -740,9 +740,10 @@ def loop_processes(fe: FrontEnd, loc: Localizer, dataset: Dataset, recorder: Rec
                    ) -> Iterator[None]:
     """For the ``with`` block, the learned filter of ``fe`` and the map registrations of ``loc`` in
     child processes, per ``execution.processes`` (``auto``: runs of at least ``min_frames`` frames
-    without a viewer); they are stopped at the end and the in-process stages put back. The filter goes
-    to a child only when it reads ahead (``segmentation.prefetch_frames`` > 0: the worker thread then
-    waits on the child) and is a learned :class:`MovableFilter` built by ``from_config``."""
+    without a viewer), ready (built) before the block begins; they are stopped at the end and the
+    in-process stages put back. The filter goes to a child only when it reads ahead
+    (``segmentation.prefetch_frames`` > 0: the worker thread then waits on the child) and is a learned
+    :class:`MovableFilter` built by ``from_config``."""
     from slam_movable.segmentation.filter import MovableFilter
 
     p = loc.cfg.execution.processes
@@ -770,6 +771,8 @@ def loop_processes(fe: FrontEnd, loc: Localizer, dataset: Dataset, recorder: Rec
 
             loc.relocalizer.registrar = MatchWorker(loc.cfg, loc.relocalizer.map)
             children.append(loc.relocalizer.registrar)
+        for c in children:  # started side by side; their start-up ends before the loop's first frame
+            c.wait_ready()
         yield
     finally:
         fe.movable_filter = inline_filter

@@ -106,6 +106,8 @@ def test_auto_starts_the_children_for_long_runs_without_a_viewer(scene):
     with loop_processes(fe, loc, _Sized(n)):
         child, worker = fe.movable_filter, loc.relocalizer.registrar
         assert isinstance(child, FilterProcess) and isinstance(worker, MatchWorker)
+        # both built before the block: their start-up is not the loop's
+        assert child._pending is None and worker._pending is None
     assert fe.movable_filter is inline and loc.relocalizer.registrar is loc.relocalizer
     assert child._closed and worker._closed
     oracle, no_reloc = FrontEnd.build(cfg, "oracle"), Localizer(cfg, prior, reloc=False)
@@ -121,6 +123,9 @@ def test_auto_starts_the_children_for_long_runs_without_a_viewer(scene):
 
 def test_a_failing_or_killed_worker_is_one_clear_error(scene):
     _, prior = scene
+    broken = MatchWorker(None, prior)  # type: ignore[arg-type]  # its start fails in the child
+    with broken, pytest.raises(WorkerError, match=r"worker process failed: AttributeError"):
+        broken.wait_ready()
     with MatchWorker(default_config(), prior) as w:
         with pytest.raises(WorkerError, match=r"worker process failed: .*Error"):
             w.match(np.zeros(5), np.eye(4))  # not an (N, 3) cloud: raised in the child, reported here
