@@ -181,6 +181,26 @@ class OdometryResult:
 # Poses
 # --------------------------------------------------------------------------------------------
 
+def unique_inverse(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``np.unique(keys, return_inverse=True, return_counts=True)`` of a 1-D integer array, the same
+    three arrays (sorted unique keys, each key's index among them, counts), about twice as fast on
+    the voxel and cluster keys of a scan: a stable argsort (timsort, which runs of equal or ordered keys
+    from consecutive scan rows or map frames speed up) instead of numpy's quicksort."""
+    keys = np.asarray(keys).reshape(-1)
+    if len(keys) == 0:
+        return keys.copy(), np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    first = np.empty(len(sk), dtype=bool)
+    first[0] = True
+    np.not_equal(sk[1:], sk[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    inverse = np.empty(len(keys), dtype=np.intp)
+    inverse[order] = np.cumsum(first) - 1
+    counts = np.diff(np.append(starts, len(sk)))
+    return sk[starts], inverse, counts
+
+
 def finite_rows(a: np.ndarray) -> np.ndarray:
     """bool (N,): rows of an (N, K) array whose every entry is finite. Column by column, because
     ``np.isfinite(a).all(axis=1)`` on a narrow array is about 20x slower (numpy reduces short rows

@@ -112,3 +112,16 @@ def test_gps_fix_validity() -> None:
     assert GpsFix(0.0, 48.0, 11.0, 500.0).valid
     assert not GpsFix(0.0, float("nan"), 11.0, 500.0).valid
     assert not GpsFix(0.0, 48.0, 11.0, 500.0, covariance=-np.eye(3)).valid
+
+
+def test_unique_inverse_is_numpys_unique():
+    """The stable-sort unique the voxel grids and the filter's clusters use: numpy's three arrays."""
+    from slam_movable.types import unique_inverse
+
+    rng = np.random.default_rng(3)
+    runs = np.repeat(rng.integers(-40, 40, 300), rng.integers(1, 9, 300))  # runs, as from scan rows
+    for keys in (runs, rng.integers(0, 5, 50), np.array([7]), np.zeros(0, np.int64), np.arange(9)[::-1]):
+        want = np.unique(keys, return_inverse=True, return_counts=True)
+        got = unique_inverse(keys)
+        for w, g in zip(want, got, strict=True):
+            assert np.array_equal(w, g) and g.dtype.kind == w.dtype.kind

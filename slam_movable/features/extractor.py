@@ -26,7 +26,7 @@ from slam_movable.features.ground import fit_ground_plane, mark_ground
 from slam_movable.features.layout import Layout, check_layout
 from slam_movable.features.range_image import RangeImage, project
 from slam_movable.features.range_segments import segment
-from slam_movable.types import FeatureSet, Frame, finite_rows
+from slam_movable.types import FeatureSet, Frame, finite_rows, unique_inverse
 
 if TYPE_CHECKING:
     from slam_movable.odometry.config import CloudConfig
@@ -46,7 +46,7 @@ def voxel_centroids(xyz: np.ndarray, leaf_m: float) -> np.ndarray:
     lo = [int(k.min()) for k in keys]
     dims = [int(k.max()) - m + 1 for k, m in zip(keys, lo, strict=True)]
     flat = ((keys[0] - lo[0]) * dims[1] + (keys[1] - lo[1])) * dims[2] + (keys[2] - lo[2])
-    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    _, inv, counts = unique_inverse(flat)
     out = np.empty((len(counts), 3), dtype=np.float64)
     for d in range(3):
         out[:, d] = np.bincount(inv, weights=xyz[:, d], minlength=len(counts))

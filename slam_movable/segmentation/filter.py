@@ -35,7 +35,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from slam_movable.errors import ConfigError, DataError
-from slam_movable.types import Frame, finite_rows
+from slam_movable.types import Frame, finite_rows, unique_inverse
 
 if TYPE_CHECKING:
     from slam_movable.config import Config
@@ -95,8 +95,7 @@ def euclidean_clusters(xyz: np.ndarray, tolerance: float) -> np.ndarray:
         keys.append(q - q.min())
     span = [int(q.max()) + 1 for q in keys]
     flat = (keys[0] * span[1] + keys[1]) * span[2] + keys[2]
-    uflat, inverse = np.unique(flat, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    uflat, inverse, _ = unique_inverse(flat)
     uniq = np.stack([uflat // (span[1] * span[2]), (uflat // span[2]) % span[1], uflat % span[2]], axis=1)
     centres = (uniq + 0.5) * voxel
     tree = cKDTree(centres, balanced_tree=False, compact_nodes=False)
