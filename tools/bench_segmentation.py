@@ -5,6 +5,7 @@
     .venv/bin/python tools/bench_segmentation.py fusion --val-of /work/data/segtrain/cache --weights DIR
     .venv/bin/python tools/bench_segmentation.py real [--weights DIR | --fv F --bev B] [--real DIR]
     .venv/bin/python tools/bench_segmentation.py objects [--weights DIR | --fv F --bev B] [--real DIR]
+    .venv/bin/python tools/bench_segmentation.py classes [--weights DIR | --fv F --bev B] [--seed S]
 
 ``latency``: per-stage milliseconds of the learned filter (projection, FV net, BEV net, fusion) on
 real scans (``--data``) or cast toy scenes; the two views run concurrently as in the config
@@ -28,6 +29,10 @@ false-positive and missed points, then per ground-truth object (Euclidean cluste
 points at 0.5 m) and per false-positive cluster of >= ``--min-cluster`` points: position, extent,
 range, mean p_FV / p_BEV / fused score (NaN: the view does not see it, e.g. beyond the BEV's extent)
 and mean reflectivity.
+``classes``: each view's mean p(movable) per class, people, vehicles and static points, within
+``--max-range`` metres, on frames of the simulator world ``--seed`` (default 109, no weights trained
+on it) cast with street realism (``sim.street``: walking people, clutter), ``--frames`` of them spread
+over sequences 02, 04 and 06: which view knows pedestrians, and which cars.
 """
 
 from __future__ import annotations
@@ -308,9 +313,43 @@ def bench_objects(args, cfg) -> dict:
             "frames": frames}
 
 
+def bench_classes(args, cfg) -> dict:
+    from slam_movable import labels as sk
+    from slam_movable.segmentation.filter import MovableFilter
+    from slam_movable.sim.training_frames import sim_frames
+
+    seed = args.seed if args.seed is not None else 109
+    street = cfg.replace("sim", street=cfg.sim.street.model_copy(update={"enabled": True}))
+    per_seq = max(1, args.frames // 3)
+    items = [(seed, s, int(k)) for s in ("02", "04", "06") for k in np.linspace(20, 330, per_seq)]
+    fv, bev = _weight_files(args, cfg)
+    filt = MovableFilter.from_config(cfg, "learned", weights=(fv, bev) if fv is not None else None)
+    groups = {"people": [sk.PERSON, sk.MOVING_PERSON], "vehicles": [sk.CAR, sk.MOVING_CAR, sk.TRUCK,
+                                                                   sk.MOVING_TRUCK, sk.OTHER_VEHICLE]}
+    sums: dict[str, list[float]] = {k: [0, 0.0, 0.0] for k in (*groups, "static")}
+    for frame in sim_frames(street, items):
+        res = filt(frame)
+        near = np.hypot(frame.xyz[:, 0], frame.xyz[:, 1]) < args.max_range
+        sem = sk.semantic(frame.labels)
+        masks = {k: near & np.isin(sem, v) for k, v in groups.items()}
+        masks["static"] = near & ~sk.is_movable(frame.labels)
+        for k, m in masks.items():  # a view that does not see a point counts as p = 0 there
+            sums[k][0] += int(m.sum())
+            sums[k][1] += float(np.nan_to_num(res.p_fv[m], nan=0.0).sum())
+            sums[k][2] += float(np.nan_to_num(res.p_bev[m], nan=0.0).sum())
+    out = {k: {"points": int(n), "p_fv": fvs / max(n, 1), "p_bev": bevs / max(n, 1)}
+           for k, (n, fvs, bevs) in sums.items()}
+    for k, v in out.items():
+        print(f"{k:9s} {v['points']:9d} points within {args.max_range:g} m: mean p_FV {v['p_fv']:.3f}, "
+              f"p_BEV {v['p_bev']:.3f}")
+    return {"seed": seed, "frames": len(items), "max_range_m": args.max_range,
+            "fv": str(fv) if fv else "shipped", "bev": str(bev) if bev else "shipped", "classes": out}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["latency", "grid", "fusion", "real", "objects"])
+    ap.add_argument("what", choices=["latency", "grid", "fusion", "real", "objects", "classes"])
+    ap.add_argument("--max-range", type=float, default=20.0, help="classes: points within this range (m)")
     ap.add_argument("--min-cluster", type=int, default=30, help="objects: smallest false-positive cluster")
     ap.add_argument("--real", type=Path, default=None, help="real: KITTI object folder")
     ap.add_argument("--val-of", type=Path, default=Path("/work/data/segtrain/cache"))
@@ -339,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     args.threads = args.threads or cfg.segmentation.num_threads
     torch.set_num_threads(args.threads)
     benches = {"latency": bench_latency, "grid": bench_grid, "fusion": bench_fusion, "real": bench_real,
-               "objects": bench_objects}
+               "objects": bench_objects, "classes": bench_classes}
     res = benches[args.what](args, cfg)
     res["note"] = "2-core machine shared with the rest of the team while measuring"
     print(json.dumps(res, indent=1))
