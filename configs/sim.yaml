@@ -73,7 +73,8 @@ street:                    # a real street's clutter and people, training worlds
   segment_m: [2.0, 9.0]
   gap_m: [0.0, 2.5]
   objects_per_block: [1, 5]          # utility cabinets, posts, planters on the islands
-  cabinet_size_m: [0.4, 1.6]
+  cabinet_width_m: [0.4, 0.9]
+  cabinet_height_m: [0.8, 1.6]
   post_height_m: [0.6, 2.4]
   people_factor: 3.0                 # KITTI's pedestrian walks 9 m ahead; the lot has 2-10 walkers a sequence
   stride_deg: [12.0, 28.0]           # KITTI Pedestrian boxes are 0.5-1.2 m long: a walking stride

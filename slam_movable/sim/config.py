@@ -57,7 +57,8 @@ class StreetSim(Strict):
     segment_m: tuple[float, float]  # barriers come in segments of this length ...
     gap_m: tuple[float, float]  # ... with gaps of this width between them
     objects_per_block: tuple[int, int]  # small static objects per island block: cabinets, posts, planters
-    cabinet_size_m: tuple[float, float]  # footprint side, height of utility cabinets: drawn per side
+    cabinet_width_m: tuple[float, float]  # utility cabinets: width (their depth is 0.3-0.7 m) ...
+    cabinet_height_m: tuple[float, float]  # ... and height
     post_height_m: tuple[float, float]
     people_factor: float  # pedestrians and standing people per sequence: the day's counts times this
     stride_deg: tuple[float, float]  # walkers' legs swing this far from the vertical (each way) ...

@@ -768,8 +768,8 @@ def _clutter(b: _Builder, lay: _Layout, cc, kerb: float, rng: np.random.Generato
                 z = float(b.h(ox, oy)) + kerb
                 what = rng.random()
                 if what < 0.45:  # utility cabinet
-                    sx, sy = rng.uniform(cc.cabinet_size_m[0], 0.9), rng.uniform(0.3, 0.7)
-                    hz = rng.uniform(0.8, cc.cabinet_size_m[1])
+                    sx, sy = rng.uniform(*cc.cabinet_width_m), rng.uniform(0.3, 0.7)
+                    hz = rng.uniform(*cc.cabinet_height_m)
                     b.add(box((ox, oy, z + hz / 2), (sx, sy, hz), sk.OTHER_STRUCTURE,
                               rng.uniform(0.25, 0.6), yaw=float(rng.choice([0.0, np.pi / 2]))), "cabinet")
                 elif what < 0.8:  # post: parking meter, bollard, sign post
