@@ -78,3 +78,29 @@ def test_empty_and_tiny_clouds_do_not_crash():
     assert res.fitness == float("inf")
     nan_cloud = np.full((50, 3), np.nan)
     assert len(voxel_downsample(nan_cloud, 0.2)) == 0
+
+
+@pytest.mark.parametrize("backend", ["small_gicp", "open3d"])
+def test_a_prepared_source_registers_as_its_points_do(backend):
+    """``prepare_source`` once, then many starts (the heading retries): every result equals that of
+    the raw points (bit for bit on small_gicp, the default; Open3D's threaded sums vary in the last
+    digits from call to call); a prepared source at another voxel size is refused, not silently used."""
+    from slam_movable.registration.icp import prepare_source
+
+    cfg = default_config().replace("localization", icp={"backend": backend})
+    world = scene(3)
+    T_true = yaw_pose(4.0, [0.6, 0.3, 0.0])
+    src = transform_points(invert(T_true), world[::2])
+    target = Target(world, cfg.localization.icp, voxel_m=0.1)
+    prepared = prepare_source(src, target)
+    assert len(prepared) == len(voxel_downsample(src, cfg.localization.icp.downsample_m))
+    for deg in (-6.0, 0.0, 6.0):
+        start = yaw_pose(deg, [0.5, 0.2, 0.0])
+        a, b = register(src, target, start, 1.0), register(prepared, target, start, 1.0)
+        assert a.n_source == b.n_source
+        if backend == "small_gicp":
+            assert np.array_equal(a.T, b.T) and a.fitness == b.fitness
+        else:
+            assert np.allclose(a.T, b.T, atol=1e-6) and a.fitness == pytest.approx(b.fitness, rel=1e-6)
+    with pytest.raises(ValueError, match="prepared at"):
+        register(prepared, target, np.eye(4), 1.0, downsample_m=1.0)
