@@ -77,6 +77,11 @@ augment:
   reflectivity_kitti_probability: 0.5
   kitti_ground_below_m: 1.43
   ringless_probability: 0.5        # rows from elevation, as for a KITTI .bin without rings
+  # Training crops around a point of a small movable object (spanning < small_object_extent_m in x and
+  # y: people, cyclists) in this share of the crops, else around any point (0: the shipped weights'
+  # recipe). A 256-column front-view crop holds a given pedestrian in 13 % of random crops.
+  small_object_anchor_probability: 0.0
+  small_object_extent_m: 1.5
 seed: 7
 device: auto                 # cuda when present, else cpu
 # torch threads for training and for serial inference (parallel_views: false): 1. On the shared 2-core

@@ -111,6 +111,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("segmentation.augment.fov_center_deg", SIGNED_ANGLE.as_pair()),
     ("segmentation.augment.fov_min_elevation_deg", ELEVATION.as_pair()),
     ("segmentation.augment.fov_half_deg", POSITIVE.as_pair()),
+    ("segmentation.augment.small_object_extent_m", POSITIVE),
     ("segmentation.augment.range_noise_m", NONNEG.as_pair()),
     ("segmentation.augment.drop_points", UNIT.as_pair()),
     ("segmentation.augment.resize_scale", POSITIVE.as_pair()),

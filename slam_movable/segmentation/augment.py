@@ -64,10 +64,12 @@ class AugmentConfig(Strict):
     reflectivity_kitti_probability: float
     kitti_ground_below_m: float
     ringless_probability: float
+    small_object_anchor_probability: float
+    small_object_extent_m: float
 
     @field_validator("resize_probability", "drop_beams_probability", "fov_crop_probability",
                      "reflectivity_zero_probability", "ringless_probability",
-                     "reflectivity_kitti_probability")
+                     "reflectivity_kitti_probability", "small_object_anchor_probability")
     @classmethod
     def _probability(cls, v: float) -> float:
         if not 0.0 <= v <= 1.0:
@@ -225,6 +227,24 @@ def kitti_like(scan: PointScan, rng: np.random.Generator, k, ground_below_m: flo
     r[rng.random(len(r)) < p_zero] = 0.0
     pts[:, 3] = np.clip(r, 0.0, 1.0)
     return PointScan(pts, scan.rings, scan.obj, scan.ringless)
+
+
+def small_object_points(scan: PointScan, extent_m: float) -> np.ndarray:
+    """Indices of the points of movable objects whose points span less than ``extent_m`` in x and y
+    (people, cyclists, a bicycle; a car seen whole spans more)."""
+    mov = np.flatnonzero(scan.obj >= 0)
+    if len(mov) == 0:
+        return mov
+    ids, inv = np.unique(scan.obj[mov], return_inverse=True)
+    span = np.zeros(len(ids))
+    for d in (0, 1):
+        c = scan.points[mov, d].astype(np.float64)
+        lo = np.full(len(ids), np.inf)
+        hi = np.full(len(ids), -np.inf)
+        np.minimum.at(lo, inv, c)
+        np.maximum.at(hi, inv, c)
+        span = np.maximum(span, hi - lo)
+    return mov[span[inv] < extent_m]
 
 
 def augment(scan: PointScan, cfg: AugmentConfig, rng: np.random.Generator, n_beams: int,

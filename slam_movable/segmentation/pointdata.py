@@ -27,7 +27,13 @@ from tqdm import tqdm
 
 from slam_movable.errors import DataError
 from slam_movable.jsonio import write_json
-from slam_movable.segmentation.augment import AugmentConfig, PointScan, augment, real_like
+from slam_movable.segmentation.augment import (
+    AugmentConfig,
+    PointScan,
+    augment,
+    real_like,
+    small_object_points,
+)
 from slam_movable.segmentation.masks import ground_truth, scored, view_target
 from slam_movable.segmentation.projection import BevGrid, FrontViewGrid, Projection
 from slam_movable.types import Frame
@@ -199,7 +205,14 @@ class PointSet:
         def select(scan: PointScan) -> np.ndarray:
             if not len(scan.points) or (ch, cw) == (H, W):
                 return np.ones(len(scan.points), dtype=bool)
-            p = scan.points[int(rng.integers(len(scan.points))), :3].astype(np.float64)
+            pool = None
+            share = self.aug.small_object_anchor_probability
+            if share > 0 and rng.random() < share:
+                pool = small_object_points(scan, self.aug.small_object_extent_m)
+            if pool is not None and len(pool):  # a crop around a pedestrian or cyclist
+                p = scan.points[int(pool[rng.integers(len(pool))]), :3].astype(np.float64)
+            else:
+                p = scan.points[int(rng.integers(len(scan.points))), :3].astype(np.float64)
             anchor.append(p)
             if isinstance(grid, FrontViewGrid):
                 az = np.degrees(np.arctan2(scan.points[:, 1], scan.points[:, 0]))
