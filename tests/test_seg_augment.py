@@ -195,3 +195,36 @@ def test_training_runs_on_a_point_cache(tmp_path: Path) -> None:
     assert len(meta["history"]) == 2 and np.isfinite(meta["history"][-1]["val_iou"])
     with pytest.raises(ConfigError):
         train_view(small, "xx", tmp_path / "pc", tmp_path / "x.pt", iterations=1, progress=False)
+
+
+def test_small_object_points_are_the_people_not_the_cars():
+    """The crop anchor for ``small_object_anchor_probability``: the points of movable objects that span
+    less than ``small_object_extent_m`` (a person), never a car's or a static point."""
+    from slam_movable.segmentation.augment import PointScan, small_object_points
+
+    rng = np.random.default_rng(0)
+    car = np.column_stack([rng.uniform(8, 12.2, 300), rng.uniform(-1, 0.8, 300), rng.uniform(-1.5, 0, 300)])
+    person = np.column_stack([rng.uniform(5, 5.5, 80), rng.uniform(3, 3.4, 80), rng.uniform(-1.7, 0, 80)])
+    wall = np.column_stack([np.full(200, 20.0), rng.uniform(-5, 5, 200), rng.uniform(-1.7, 2, 200)])
+    pts = np.vstack([car, person, wall])
+    scan = PointScan(np.column_stack([pts, np.full(len(pts), 0.3)]).astype(np.float32), None,
+                     np.r_[np.full(300, 4), np.full(80, 9), np.full(200, -1)].astype(np.int32))
+    idx = small_object_points(scan, 1.5)
+    assert set(scan.obj[idx]) == {9} and len(idx) == 80
+    assert len(small_object_points(scan, 0.1)) == 0
+
+
+def test_crops_around_small_objects_hold_the_person(tmp_path: Path) -> None:
+    """With ``small_object_anchor_probability`` 1 every narrow front-view crop is taken around the toy
+    scene's person, so each holds movable pixels; around random points many hold none."""
+    cfg = default_config()
+    e, cols, h = cfg.sensor.elevations_deg, cfg.sensor.columns, cfg.sensor.mount_height_m
+    frames = [toy_parking_frame(e, cols, h, seed=s, index=s, n_cars=0) for s in range(3)]
+    cache_point_frames(((f, {"k": k}, "val" if k == 2 else "train") for k, f in enumerate(frames)), cfg,
+                       tmp_path / "pc", progress=False, total=3)
+    hits = {}
+    for share in (0.0, 1.0):
+        c = cfg.replace("segmentation", augment=aug_cfg(small_object_anchor_probability=share).model_dump())
+        _, y = PointSet.open(tmp_path / "pc", "fv", c).batch(np.random.default_rng(4), 24, (64, 48), 0.0)
+        hits[share] = int((y == 1).any(axis=(1, 2)).sum())
+    assert hits[1.0] == 24 > hits[0.0] + 6
