@@ -130,7 +130,7 @@ def test_street_clutter_is_static_and_leaves_the_rest_of_the_world_alone(world):
 def test_street_people_walk_with_a_stride_and_come_in_greater_numbers():
     """Street realism: a walker's legs swing (a KITTI pedestrian box is 0.5-1.2 m long), there are
     ``people_factor`` times as many people, and without it people stand straight as before."""
-    from slam_movable.sim.scenario import standing_people, street_pose, walking_people
+    from slam_movable.sim.scenario import people_count, street_pose
     from slam_movable.sim.vehicles import person
 
     rng = np.random.default_rng(5)
@@ -143,5 +143,7 @@ def test_street_people_walk_with_a_stride_and_come_in_greater_numbers():
     stride, _, _ = street_pose(cfg, rng, standing=False)
     assert cfg.sim.street.stride_deg[0] <= stride <= cfg.sim.street.stride_deg[1]
     day = CFG.sim.days[-1]
-    assert walking_people(CFG, day) == day.pedestrians and standing_people(CFG, day) == day.standing_people
-    assert walking_people(cfg, day) == round(day.pedestrians * cfg.sim.street.people_factor) > day.pedestrians
+    assert people_count(CFG, day.pedestrians) == day.pedestrians
+    assert people_count(CFG, day.standing_people) == day.standing_people
+    more = people_count(cfg, day.pedestrians)
+    assert more == round(day.pedestrians * cfg.sim.street.people_factor) > day.pedestrians

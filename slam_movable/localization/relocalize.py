@@ -12,7 +12,7 @@ import numpy as np
 from slam_movable.config import Config
 from slam_movable.localization.hypotheses import Hypothesis, decide, unique
 from slam_movable.mapping.prior_map import PriorMap, Submap
-from slam_movable.registration.icp import prepare_source, register
+from slam_movable.registration.icp import Source, register
 from slam_movable.types import make_pose
 
 
@@ -146,11 +146,10 @@ class Relocalizer:
         coarse: list[Hypothesis] = []
         centre_of: dict[int, np.ndarray] = {}
         ms = 0.0
-        src_coarse = src_fine = None  # prepared once (every submap has the same ICP params)
+        # prepared once for every start (every submap has the ICP params cfg.icp); covariances lazily
+        src_coarse, src_fine = Source(src, self.cfg.icp, ini.coarse_downsample_m), self._prepared(src)
         for T0, name, deg, centre in starts:
             sm = self._target(centre, ini.submap_radius_m)
-            if src_coarse is None:
-                src_coarse = prepare_source(src, sm.target, ini.coarse_downsample_m)
             c = register(src_coarse, sm.target, T0, fr.max_range_m, ini.coarse_max_correspondence_m,
                          ini.coarse_iterations)
             ms += c.time_ms
@@ -158,22 +157,20 @@ class Relocalizer:
                 h = Hypothesis(c.T, c.fitness, c.overlap, name, deg, outlier_m2=out_m2)
                 centre_of[id(h)] = centre
                 coarse.append(h)
-        if src_coarse is not None:
-            ms += src_coarse.prep_ms
         out = []
         for h in unique(coarse, self.hyp, self.hyp.max_fine):
             sm = self._target(centre_of[id(h)], ini.submap_radius_m)
-            if src_fine is None:
-                src_fine = prepare_source(src, sm.target)
             f = register(src_fine, sm.target, h.T, fr.max_range_m)
             ms += f.time_ms
             if f.n_source < fr.min_points:  # too sparse a scan to tell a place by
                 continue
             out.append(Hypothesis(f.T, f.fitness, f.overlap, h.source, h.rotation_deg, time_ms=f.time_ms,
                                   outlier_m2=out_m2))
-        if src_fine is not None:
-            ms += src_fine.prep_ms
-        return unique(out, self.hyp), ms
+        return unique(out, self.hyp), ms + src_coarse.prep_ms + src_fine.prep_ms
+
+    def _prepared(self, src: np.ndarray) -> Source:
+        """``src`` prepared for the fine registrations against the map's submaps (``cfg.icp``)."""
+        return Source(src, self.cfg.icp, self.cfg.icp.downsample_m)
 
     @property
     def _outlier_m2(self) -> float:
@@ -219,7 +216,7 @@ class Relocalizer:
         ini, fr = self.cfg.initial, self.cfg.fitness
         coarse = register(src, sm.target, T_pred, fr.max_range_m, ini.coarse_max_correspondence_m,
                           ini.coarse_iterations, ini.coarse_downsample_m)
-        fine = prepare_source(src, sm.target)
+        fine = self._prepared(src)
         wide = register(fine, sm.target, coarse.T, fr.max_range_m)
         near = register(fine, sm.target, T_pred, fr.max_range_m)
         ms = coarse.time_ms + wide.time_ms + near.time_ms + fine.prep_ms
@@ -236,7 +233,7 @@ class Relocalizer:
         src = crop_range(source, self.cfg.fitness.source_range_m)
         rc = self.cfg.reloc
         sm = self._target(T_pred[:3, 3], rc.submap_radius_m)
-        prepared = prepare_source(src, sm.target)  # once for the retries too
+        prepared = self._prepared(src)  # once for the retries too
         res = register(prepared, sm.target, T_pred, self.cfg.fitness.max_range_m)
         ms = res.time_ms
         if res.fitness > rc.refine_above:  # a doubtful fit: the heading may be off (a sharp turn)

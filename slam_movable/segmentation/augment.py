@@ -37,6 +37,7 @@ import numpy as np
 from pydantic import field_validator
 
 from slam_movable.config import Strict
+from slam_movable.types import unique_inverse
 
 
 class AugmentConfig(Strict):
@@ -119,7 +120,7 @@ def resize_objects(scan: PointScan, rng: np.random.Generator, probability: float
     mov = np.flatnonzero(scan.obj >= 0)
     if not len(mov) or probability <= 0:
         return scan
-    ids, inv = np.unique(scan.obj[mov], return_inverse=True)
+    ids, inv, _ = unique_inverse(scan.obj[mov])
     s = np.where(rng.random(len(ids)) < probability, rng.uniform(scale[0], scale[1], len(ids)), 1.0)
     pts = scan.points.copy()
     xyz = pts[mov, :3].astype(np.float64)
@@ -235,7 +236,7 @@ def small_object_points(scan: PointScan, extent_m: float) -> np.ndarray:
     mov = np.flatnonzero(scan.obj >= 0)
     if len(mov) == 0:
         return mov
-    ids, inv = np.unique(scan.obj[mov], return_inverse=True)
+    ids, inv, _ = unique_inverse(scan.obj[mov])
     span = np.zeros(len(ids))
     for d in (0, 1):
         c = scan.points[mov, d].astype(np.float64)

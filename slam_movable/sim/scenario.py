@@ -165,18 +165,11 @@ def street_pose(cfg, rng: np.random.Generator, standing: bool) -> tuple[float, f
     return float(stride), float(swing), st.bag_probability
 
 
-def standing_people(cfg, day) -> int:
-    """People standing still in each sequence of ``day`` (times ``street.people_factor`` under street
-    realism)."""
-    return round(day.standing_people * cfg.sim.street.people_factor) if cfg.sim.street.enabled \
-        else day.standing_people
-
-
-def walking_people(cfg, day) -> int:
-    """Pedestrians walking in each sequence of ``day`` (times ``street.people_factor`` under street
-    realism)."""
-    return round(day.pedestrians * cfg.sim.street.people_factor) if cfg.sim.street.enabled \
-        else day.pedestrians
+def people_count(cfg, count: int) -> int:
+    """A day's count of pedestrians or standing people, times ``street.people_factor`` under street
+    realism."""
+    st = cfg.sim.street
+    return round(count * st.people_factor) if st.enabled else count
 
 
 def constellations(world: World, cfg, seed: int) -> dict[str, list[Placed]]:
@@ -226,7 +219,7 @@ def constellations(world: World, cfg, seed: int) -> dict[str, list[Placed]]:
                     parked[int(slot)] = park(int(slot))
             people = []
             spots = world.day_spots["people"]
-            n_standing = standing_people(cfg, dcfg)
+            n_standing = people_count(cfg, dcfg.standing_people)
             for i in rng.choice(len(spots), size=min(len(spots), n_standing), replace=False):
                 x, y, yaw = spots[int(i)]
                 x += rng.uniform(-0.3, 0.3)
@@ -376,7 +369,7 @@ def movers(world: World, cfg, seed: int, seq_index: int, seq, ego: Path) -> list
     for _ in range(day.moving_cars):
         add(random_vehicle(rng, allow_trailer=False), drive(rc.mover_speed_mps, 1.5), rc.mover_clearance_m)
     street_rng = rng_for(seed, 22, seq_index)  # drawn from only with cfg.sim.street on
-    for _ in range(walking_people(cfg, day)):
+    for _ in range(people_count(cfg, day.pedestrians)):
         add(person(rng, street_pose(cfg, street_rng, standing=False)), walk, rc.mover_clearance_m / 2)
     for _ in range(day.cyclists):
         add(cyclist(rng), drive(rc.cycle_speed_mps, 2.0), rc.mover_clearance_m / 2)

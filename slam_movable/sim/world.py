@@ -730,33 +730,11 @@ def _clutter(b: _Builder, lay: _Layout, cc, kerb: float, rng: np.random.Generato
     and the kerb strip behind the last row, hedges, low walls and fences in segments, right behind the
     parked cars as on a real street; and small static objects on the islands (utility cabinets, posts,
     planters). Static, so labelled as vegetation, fence or structure."""
-    lo, hi = cc.barrier_height_m
     for iy0, iy1 in lay.islands_y:
         ymid = (iy0 + iy1) / 2
         for bx0_, bx1_ in lay.blocks:
             if rng.random() < cc.barrier_probability:
-                kind = "hedge" if rng.random() < cc.hedge_share else (
-                    "wall" if rng.random() < 0.6 else "fence")
-                height = rng.uniform(lo, hi) if kind != "wall" else rng.uniform(lo, min(hi, 1.6))
-                thick = min(rng.uniform(*cc.hedge_thickness_m), iy1 - iy0 - 0.2)
-                y = ymid + rng.uniform(-0.25, 0.25) * max(0.0, iy1 - iy0 - thick)
-                x = bx0_ + 1.5 + rng.uniform(0.0, 2.0)
-                while x < bx1_ - 2.0:
-                    x_end = min(x + rng.uniform(*cc.segment_m), bx1_ - 1.5)
-                    if kind == "hedge":
-                        zs = b.h(np.array([x, x_end, (x + x_end) / 2]), np.full(3, y))
-                        z0, top = float(zs.min()) - 0.1, float(zs.max()) + height
-                        b.add(box(((x + x_end) / 2, y, (z0 + top) / 2), (x_end - x, thick, top - z0),
-                                  sk.VEGETATION, LEAVES), "hedge")
-                        # an uneven top: a few bumps along it
-                        for bx in np.arange(x + 0.4, x_end - 0.3, rng.uniform(0.6, 1.2)):
-                            r = rng.uniform(0.2, 0.4)
-                            b.add(ellipsoid((float(bx), y, top - 0.05), (r, thick / 2, r * 0.6),
-                                            sk.VEGETATION, LEAVES, rng=rng, bumpiness=0.2, rings=4,
-                                            segments=6))
-                    else:
-                        b.fence((x, y), (x_end, y), 2.5, height, rng, wall=kind == "wall")
-                    x = x_end + rng.uniform(*cc.gap_m)
+                _barrier(b, cc, rng, bx0_, bx1_, iy0, iy1)
         if iy1 - iy0 < 2.0:
             continue
         for bx0_, bx1_ in lay.blocks:
@@ -765,26 +743,56 @@ def _clutter(b: _Builder, lay: _Layout, cc, kerb: float, rng: np.random.Generato
                 if any(abs(t.x - ox) < 0.8 and abs(t.y - ymid) < 1.5 for t in trees):
                     continue
                 oy = rng.uniform(iy0 + 0.4, iy1 - 0.4)
-                z = float(b.h(ox, oy)) + kerb
-                what = rng.random()
-                if what < 0.45:  # utility cabinet
-                    sx, sy = rng.uniform(*cc.cabinet_width_m), rng.uniform(0.3, 0.7)
-                    hz = rng.uniform(*cc.cabinet_height_m)
-                    b.add(box((ox, oy, z + hz / 2), (sx, sy, hz), sk.OTHER_STRUCTURE,
-                              rng.uniform(0.25, 0.6), yaw=float(rng.choice([0.0, np.pi / 2]))), "cabinet")
-                elif what < 0.8:  # post: parking meter, bollard, sign post
-                    hz = rng.uniform(*cc.post_height_m)
-                    b.add(box((ox, oy, z + hz / 2), (0.12, 0.12, hz), sk.POLE, METAL), "post")
-                    if rng.random() < 0.4:
-                        b.add(box((ox, oy, z + hz + 0.2), (0.08, 0.4, 0.4), sk.TRAFFIC_SIGN, 0.9,
-                                  yaw=float(rng.uniform(0, np.pi))))
-                else:  # planter / stone block
-                    sx, sy = rng.uniform(0.6, 1.5), rng.uniform(0.6, 1.2)
-                    hz = rng.uniform(0.4, 0.9)
-                    b.add(box((ox, oy, z + hz / 2), (sx, sy, hz), sk.OTHER_STRUCTURE, CONCRETE), "planter")
-                    if rng.random() < 0.6:
-                        b.add(ellipsoid((ox, oy, z + hz + 0.3), (sx / 2, sy / 2, 0.4), sk.VEGETATION, LEAVES,
-                                        rng=rng, bumpiness=0.25, rings=4, segments=6))
+                _island_object(b, cc, rng, ox, oy, float(b.h(ox, oy)) + kerb)
+
+
+def _barrier(b: _Builder, cc, rng: np.random.Generator, bx0_: float, bx1_: float, iy0: float,
+             iy1: float) -> None:
+    """A hedge, low wall or fence in segments along the island ``iy0..iy1`` of the block ``bx0_..bx1_``."""
+    lo, hi = cc.barrier_height_m
+    kind = "hedge" if rng.random() < cc.hedge_share else ("wall" if rng.random() < 0.6 else "fence")
+    height = rng.uniform(lo, hi) if kind != "wall" else rng.uniform(lo, min(hi, 1.6))
+    thick = min(rng.uniform(*cc.hedge_thickness_m), iy1 - iy0 - 0.2)
+    y = (iy0 + iy1) / 2 + rng.uniform(-0.25, 0.25) * max(0.0, iy1 - iy0 - thick)
+    x = bx0_ + 1.5 + rng.uniform(0.0, 2.0)
+    while x < bx1_ - 2.0:
+        x_end = min(x + rng.uniform(*cc.segment_m), bx1_ - 1.5)
+        if kind != "hedge":
+            b.fence((x, y), (x_end, y), 2.5, height, rng, wall=kind == "wall")
+        else:
+            zs = b.h(np.array([x, x_end, (x + x_end) / 2]), np.full(3, y))
+            z0, top = float(zs.min()) - 0.1, float(zs.max()) + height
+            b.add(box(((x + x_end) / 2, y, (z0 + top) / 2), (x_end - x, thick, top - z0), sk.VEGETATION,
+                      LEAVES), "hedge")
+            for bx in np.arange(x + 0.4, x_end - 0.3, rng.uniform(0.6, 1.2)):  # an uneven top
+                r = rng.uniform(0.2, 0.4)
+                b.add(ellipsoid((float(bx), y, top - 0.05), (r, thick / 2, r * 0.6), sk.VEGETATION, LEAVES,
+                                rng=rng, bumpiness=0.2, rings=4, segments=6))
+        x = x_end + rng.uniform(*cc.gap_m)
+
+
+def _island_object(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: float, z: float) -> None:
+    """A small static object standing at (``ox``, ``oy``) on the island top ``z``: a utility cabinet, a
+    post (parking meter, bollard, sign post) or a planter."""
+    what = rng.random()
+    if what < 0.45:
+        sx, sy = rng.uniform(*cc.cabinet_width_m), rng.uniform(0.3, 0.7)
+        hz = rng.uniform(*cc.cabinet_height_m)
+        b.add(box((ox, oy, z + hz / 2), (sx, sy, hz), sk.OTHER_STRUCTURE, rng.uniform(0.25, 0.6),
+                  yaw=float(rng.choice([0.0, np.pi / 2]))), "cabinet")
+    elif what < 0.8:
+        hz = rng.uniform(*cc.post_height_m)
+        b.add(box((ox, oy, z + hz / 2), (0.12, 0.12, hz), sk.POLE, METAL), "post")
+        if rng.random() < 0.4:
+            b.add(box((ox, oy, z + hz + 0.2), (0.08, 0.4, 0.4), sk.TRAFFIC_SIGN, 0.9,
+                      yaw=float(rng.uniform(0, np.pi))))
+    else:
+        sx, sy = rng.uniform(0.6, 1.5), rng.uniform(0.6, 1.2)
+        hz = rng.uniform(0.4, 0.9)
+        b.add(box((ox, oy, z + hz / 2), (sx, sy, hz), sk.OTHER_STRUCTURE, CONCRETE), "planter")
+        if rng.random() < 0.6:
+            b.add(ellipsoid((ox, oy, z + hz + 0.3), (sx / 2, sy / 2, 0.4), sk.VEGETATION, LEAVES, rng=rng,
+                            bumpiness=0.25, rings=4, segments=6))
 
 
 def _tree_trunks(b: _Builder, trees: list[Tree]) -> None:
