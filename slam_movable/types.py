@@ -183,7 +183,7 @@ class OdometryResult:
 
 def unique_inverse(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``np.unique(keys, return_inverse=True, return_counts=True)`` of a 1-D integer array, the same
-    three arrays (sorted unique keys, each key's index among them, counts), about twice as fast on
+    three arrays (sorted unique keys, each key's index among them, counts), 1.4-1.7 times as fast on
     the voxel and cluster keys of a scan: a stable argsort (timsort, which runs of equal or ordered keys
     from consecutive scan rows or map frames speed up) instead of numpy's quicksort."""
     keys = np.asarray(keys).reshape(-1)
