@@ -105,10 +105,12 @@ def test_within_radius_matches_brute_force():
     seeds = np.zeros(len(pts), dtype=bool)
     seeds[:1500] = True
     seeds[-400:] = True
-    for radius, factor in ((0.1, 1.5), (0.25, 1.001), (0.1, 3.0)):
+    # (0.1, 1.5, 400): so few cells that the grid's cells grow to ~1 m, far beyond the radius
+    for radius, factor, cells in ((0.1, 1.5, 1 << 21), (0.25, 1.001, 1 << 21), (0.1, 3.0, 1 << 21),
+                                  (0.1, 1.5, 400)):
         dist, _ = cKDTree(pts[seeds]).query(pts, k=1)
         expect = dist <= radius
-        got = within_radius(pts, seeds, radius, factor)
+        got = within_radius(pts, seeds, radius, factor, cells)
         assert got[seeds].all()
         assert (got == expect).all(), f"radius {radius}: {np.sum(got != expect)} points differ"
         assert 0 < (got & ~seeds).sum() < (~seeds).sum()  # grows the seeds, but not to everything

@@ -10,6 +10,9 @@
 ``latency``: per-stage milliseconds of the learned filter (projection, FV net, BEV net, fusion) on
 real scans (``--data``) or cast toy scenes; the two views run concurrently as in the config
 (``parallel_views``), or one after the other with ``--serial`` on ``--threads`` torch threads.
+Then, unless ``--serial``, the same frames *streamed* as the localization loop runs the filter
+(``pipeline.filtered_frames``: the views of frame k+1 beside the fusion of frame k, in two threads):
+``streamed_ms_per_frame`` is the time between two filtered frames, the rate the filter sustains.
 With no shipped/given weights it times freshly initialised nets of the configured size (the cost of a
 forward pass does not depend on the weights; the fusion time then does, so say which).
 ``grid``: the full-mode BEV extent / cell-size sweep behind ``configs/segmentation.yaml``: for each
@@ -131,7 +134,26 @@ def bench_latency(args, cfg) -> dict:
     # CPU time of the process per frame (all threads): on a shared machine the wall time above is
     # inflated by other jobs; cpu_ms / threads is what the filter costs on idle cores (if it scales).
     out["cpu_ms_per_frame"] = float(np.mean(cpu))
+    if not args.serial:
+        out.update(bench_streamed(filt, frames))
     return out
+
+
+def bench_streamed(filt, frames: list) -> dict:
+    """The filter as the localization loop runs it (``pipeline.filtered_frames`` with prefetch): the
+    views of frame k+1 in one thread beside the fusion of frame k in another, nothing else running.
+    Wall and process CPU ms per frame over the frames after the first (its views start alone)."""
+    from slam_movable.pipeline import StageClock, filtered_frames
+
+    stamps = []
+    c0 = time.process_time()
+    for _ in filtered_frames(frames, filt, StageClock(), False, "filter", prefetch=2):
+        stamps.append(time.perf_counter())
+    cpu = (time.process_time() - c0) * 1e3
+    gaps = np.diff(stamps)
+    return {"streamed_ms_per_frame": float(gaps.mean() * 1e3),
+            "streamed_ms_p90": float(np.percentile(gaps, 90) * 1e3),
+            "streamed_cpu_ms_per_frame": cpu / len(frames)}
 
 
 def bench_grid(args, cfg) -> dict:

@@ -440,10 +440,8 @@ class Odometry:
     def _rebuild_map(self) -> None:
         lm = self.cfg.local_map
         centre = self._last_map_pose[:3, 3] if self._last_map_pose is not None else np.zeros(3)
-        e = np.vstack([f[0] for f in self._map_frames])
-        s = np.vstack([f[1] for f in self._map_frames])
-        e = e[np.linalg.norm(e - centre, axis=1) < lm.max_range_m]
-        s = s[np.linalg.norm(s - centre, axis=1) < lm.max_range_m]
+        e = _within_range(np.vstack([f[0] for f in self._map_frames]), centre, lm.max_range_m)
+        s = _within_range(np.vstack([f[1] for f in self._map_frames]), centre, lm.max_range_m)
         self._map = _Target(voxel_centroids(e, lm.voxel_m).astype(np.float64),
                             voxel_centroids(s, lm.voxel_m).astype(np.float64))
 
@@ -614,6 +612,17 @@ def _finite(xyz: np.ndarray | None) -> np.ndarray:
         return np.zeros((0, 3))
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
     return xyz[finite_rows(xyz)]
+
+
+def _within_range(xyz: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
+    """The rows of ``xyz`` (N, 3) closer than ``radius`` to ``centre``: the same rows and distances as
+    ``np.linalg.norm(xyz - centre, axis=1) < radius`` (the same sums, in the same order), a column at
+    a time and gathered with ``take``: several times faster on the local map's 90 k points."""
+    d = [np.subtract(xyz[:, k], centre[k]) for k in range(3)]
+    sq = d[0] * d[0]
+    sq += d[1] * d[1]
+    sq += d[2] * d[2]
+    return xyz.take(np.flatnonzero(np.sqrt(sq) < radius), axis=0)
 
 
 def _stride(xyz: np.ndarray, n_max: int) -> np.ndarray:

@@ -23,6 +23,7 @@ Points with non-finite coordinates are never removed (and never projected).
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -129,42 +130,62 @@ def select_movable(xyz: np.ndarray, score: np.ndarray, candidate: np.ndarray, *,
     return within_radius(xyz, accepted, radius)
 
 
-def _spread3(grid: np.ndarray, op: np.ufunc) -> np.ndarray:
-    """3 x 3 neighbourhood reduction of a 2D grid with ``op`` (np.maximum: max filter / dilation of a
-    bool grid, np.minimum: min filter), from shifted slices."""
-    out = grid.copy()
-    op(out[1:], grid[:-1], out=out[1:])
-    op(out[:-1], grid[1:], out=out[:-1])
-    tmp = out.copy()
-    op(out[:, 1:], tmp[:, :-1], out=out[:, 1:])
-    op(out[:, :-1], tmp[:, 1:], out=out[:, :-1])
-    return out
+class _GridBuffers(threading.local):
+    """Three float32 work grids per thread, kept between frames and grown only when a frame needs more
+    cells. :func:`within_radius` fills a grid over the seeds' bounding box (about 0.7 M cells on a full
+    parking lot); fresh arrays of that size each frame cost more in page faults than the work in them."""
+
+    def __init__(self) -> None:
+        self.data = np.empty((3, 0), dtype=np.float32)
+
+    def get(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.data.shape[1] < n:
+            self.data = np.empty((3, n), dtype=np.float32)
+        return self.data[0, :n], self.data[1, :n], self.data[2, :n]
 
 
-def _z_bounds(shape: tuple[int, int], flat: np.ndarray, z: np.ndarray,
-              radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per xy cell (flat index), the z interval (widened by ``radius``) that the points in it and its 8
-    neighbours span, as two flat arrays: a point farther in z from all of them cannot be within
-    ``radius`` of any."""
-    zmin = np.full(shape[0] * shape[1], np.inf, dtype=np.float32)
-    zmax = np.full(shape[0] * shape[1], -np.inf, dtype=np.float32)
+_GRIDS = _GridBuffers()
+
+
+def _spread3(grid: np.ndarray, tmp: np.ndarray, op: np.ufunc) -> None:
+    """3 x 3 neighbourhood reduction of a 2D grid with ``op`` (np.minimum: min filter, np.maximum: max
+    filter), in place, from shifted slices; ``tmp`` is a work grid of the same shape."""
+    np.copyto(tmp, grid)
+    op(grid[1:], tmp[:-1], out=grid[1:])
+    op(grid[:-1], tmp[1:], out=grid[:-1])
+    np.copyto(tmp, grid)
+    op(grid[:, 1:], tmp[:, :-1], out=grid[:, 1:])
+    op(grid[:, :-1], tmp[:, 1:], out=grid[:, :-1])
+
+
+def _z_bounds(shape: tuple[int, int], flat: np.ndarray, z: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Per xy cell (flat index), the z interval that the points in it and its 8 neighbours span, as two
+    flat arrays (+inf / -inf where none): a point farther in z than the radius from that interval
+    cannot be within the radius of any of them. The arrays are this thread's work grids, valid until
+    the next call."""
+    zmin, zmax, tmp = _GRIDS.get(shape[0] * shape[1])
+    zmin.fill(np.inf)
+    zmax.fill(-np.inf)
     np.minimum.at(zmin, flat, z)
     np.maximum.at(zmax, flat, z)
-    return (_spread3(zmin.reshape(shape), np.minimum).ravel() - radius,
-            _spread3(zmax.reshape(shape), np.maximum).ravel() + radius)
+    _spread3(zmin.reshape(shape), tmp.reshape(shape), np.minimum)
+    _spread3(zmax.reshape(shape), tmp.reshape(shape), np.maximum)
+    return zmin, zmax
 
 
 def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float,
-                  cell_factor: float = 1.5) -> np.ndarray:
+                  cell_factor: float = 1.5, max_cells: int = 1 << 21) -> np.ndarray:
     """bool (N,): the ``seeds`` points and every point of ``xyz`` within ``radius`` (exact Euclidean
     distance) of one of them.
 
     Points and seeds are binned into square xy cells of ``cell_factor * radius`` (> radius; 1.5 was
-    the fastest on crowded scans) over the seeds' bounding box. A point can be within ``radius`` of a
-    seed only when their cells touch (3 x 3) and its height lies within ``radius`` of the heights the
-    seeds span there, so the exact KD-tree test runs on those few points, against only the seeds that
-    pass the same test towards them. (Column arrays throughout: numpy reduces an (N, 3) array along
-    axis 0 several times slower.)
+    the fastest on crowded scans) over the seeds' bounding box, larger cells when that box would need
+    more than ``max_cells`` of them. A point can be within ``radius`` of a seed only when their cells
+    touch (3 x 3) and its height lies within ``radius`` of the heights the seeds span there, so the
+    exact KD-tree test runs on those few points, against only the seeds that pass the same test
+    towards them. Any cell larger than ``radius`` gives the same result. (Column arrays throughout:
+    numpy reduces an (N, 3) array along axis 0 several times slower.)
     """
     out = np.asarray(seeds, dtype=bool).copy()
     if not out.any() or radius <= 0:
@@ -177,11 +198,12 @@ def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float,
         lo.append(float(sc.min()) - radius)
         hi.append(float(sc.max()) + radius)
         inside &= (c >= lo[-1]) & (c <= hi[-1])
-    inv_cell = 1.0 / (radius * cell_factor)  # > radius: rounding never puts two such points 2 cells apart
     seed_idx = np.flatnonzero(out)
     other_idx = np.flatnonzero(inside & ~out)
     if len(other_idx) == 0:
         return out
+    cell = max(radius * cell_factor, float(np.sqrt((hi[0] - lo[0]) * (hi[1] - lo[1]) / max_cells)))
+    inv_cell = 1.0 / cell  # > radius: rounding never puts two such points 2 cells apart
 
     def cells(idx: np.ndarray) -> np.ndarray:
         cx = ((cols[0][idx] - lo[0]) * inv_cell).astype(np.int64)  # >= 0, so truncation = floor
@@ -191,14 +213,14 @@ def within_radius(xyz: np.ndarray, seeds: np.ndarray, radius: float,
     shape = (int((hi[0] - lo[0]) * inv_cell) + 1, int((hi[1] - lo[1]) * inv_cell) + 1)
     s_flat, o_flat = cells(seed_idx), cells(other_idx)
     s_z, o_z = cols[2][seed_idx], cols[2][other_idx]
-    s_lo, s_hi = _z_bounds(shape, s_flat, s_z, radius)
+    s_min, s_max = _z_bounds(shape, s_flat, s_z)
     # empty neighbourhood: inf > z > -inf fails
-    near_mask = (o_z >= s_lo.take(o_flat)) & (o_z <= s_hi.take(o_flat))
+    near_mask = (o_z >= s_min.take(o_flat) - radius) & (o_z <= s_max.take(o_flat) + radius)
     if not near_mask.any():
         return out
     near = other_idx[near_mask]
-    n_lo, n_hi = _z_bounds(shape, o_flat[near_mask], o_z[near_mask], radius)
-    useful = seed_idx[(s_z >= n_lo.take(s_flat)) & (s_z <= n_hi.take(s_flat))]
+    n_min, n_max = _z_bounds(shape, o_flat[near_mask], o_z[near_mask])
+    useful = seed_idx[(s_z >= n_min.take(s_flat) - radius) & (s_z <= n_max.take(s_flat) + radius)]
     tree = cKDTree(xyz[useful], balanced_tree=False, compact_nodes=False)
     dist, _ = tree.query(xyz[near], k=1, distance_upper_bound=radius)
     out[near[np.isfinite(dist)]] = True
