@@ -27,6 +27,10 @@ bev_channels: [12, 16, 24, 32, 48]
 class_weight: measured       # omega = inverse class ratio on the training set (paper: 25 FV, 1000 BEV)
 class_weight_cap_fv: 25.0    # ... capped at the paper's values
 class_weight_cap_bev: 1000.0
+# ours: the movable pixels of small objects (spanning < augment.small_object_extent_m in x and y: people,
+# cyclists) weigh this many times a car's in the loss (point caches only; 1: the shipped weights' recipe).
+# A pedestrian fills a few dozen front-view pixels against a car's hundreds.
+small_object_weight: 1.0
 # CPU budget: 2 cores shared with the whole team (0.4-2 iterations/s per net under that load), about
 # 40 min per net with both nets training at once; the paper ran 400,000 iterations on a GPU. The lr
 # halving schedule is the paper's scaled to this budget (halve after 37.5 %, then every 12.5 %).

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -228,3 +229,27 @@ def test_crops_around_small_objects_hold_the_person(tmp_path: Path) -> None:
         _, y = PointSet.open(tmp_path / "pc", "fv", c).batch(np.random.default_rng(4), 24, (64, 48), 0.0)
         hits[share] = int((y == 1).any(axis=(1, 2)).sum())
     assert hits[1.0] == 24 > hits[0.0] + 6
+
+
+def test_small_object_weight_marks_the_person_in_the_targets(tmp_path: Path) -> None:
+    """``segmentation.small_object_weight`` != 1 marks the person's movable pixels 2 in the training
+    targets of both views, never a car's or a static pixel; weight 1 leaves the targets as they were."""
+    cfg = default_config()
+    e, cols, h = cfg.sensor.elevations_deg, cfg.sensor.columns, cfg.sensor.mount_height_m
+    frames = []
+    for s in range(3):  # the toy labels carry no instances: one per movable box (the cars, the person)
+        f = toy_parking_frame(e, cols, h, seed=s, index=s)
+        lab = np.asarray(f.labels, dtype=np.uint32).copy()
+        for k, box in enumerate(f.boxes):
+            lab[box.contains(f.xyz)] |= np.uint32(k + 1) << np.uint32(16)
+        frames.append(replace(f, labels=lab))
+    cache_point_frames(((f, {"k": k}, "val" if k == 2 else "train") for k, f in enumerate(frames)), cfg,
+                       tmp_path / "pc", progress=False, total=3)
+    off = cfg.replace("segmentation", augment=aug_cfg(enabled=False).model_dump())
+    on = off.replace("segmentation", small_object_weight=4.0)
+    for view in ("fv", "bev"):
+        _, y0 = PointSet.open(tmp_path / "pc", view, off).batch(np.random.default_rng(1), 2, None, 0.0)
+        _, y1 = PointSet.open(tmp_path / "pc", view, on).batch(np.random.default_rng(1), 2, None, 0.0)
+        assert not (y0 == 2).any() and (y1 == 2).any(), view
+        assert np.array_equal(np.where(y1 == 2, 1, y1), y0), view  # only movable pixels change
+        assert (y0 == 1).sum() > 3 * (y1 == 2).sum(), view  # the cars stay 1

@@ -65,3 +65,23 @@ def test_class_weighting_of_the_loss():
     assert class_weight_from_counts(2500, 100, cap=25.0) == 25.0
     assert class_weight_from_counts(900, 100, cap=25.0) == 9.0
     assert class_weight_from_counts(10, 100, cap=25.0) == 1.0
+
+
+def test_small_object_pixels_weigh_more_in_the_loss():
+    """Target 2 (a small object's movable pixel) is movable to the loss and the downsampling, with
+    ``small_weight`` times the weight of a movable pixel: weight 1 is the plain loss, and a larger one
+    moves the loss towards that pixel's cross-entropy."""
+    torch.manual_seed(0)
+    logits = [torch.randn(1, 2, 4, 4), torch.randn(1, 2, 2, 2)]
+    plain = torch.tensor([[[0, 1, -1, 0], [0, 0, 1, 1], [0, -1, 0, 0], [1, 0, 0, 0]]])
+    marked = plain.clone()
+    marked[0, 1, 2] = 2  # one pixel of a pedestrian
+    ds = downsample_target(marked, (2, 2))
+    assert ds[0, 0, 1] == 2 and torch.equal(ds.clamp(max=1), downsample_target(plain, (2, 2)))
+    base = multires_loss(logits, plain, 5.0)
+    assert torch.allclose(multires_loss(logits, marked, 5.0, small_weight=1.0), base, atol=1e-6)
+    heavy = multires_loss(logits, marked, 5.0, small_weight=1000.0)
+    # at a huge weight each resolution's loss is that of the marked pixel (and its coarse pixel) alone
+    own = sum(F.cross_entropy(lg[..., r:r + 1, c:c + 1], torch.ones(1, 1, 1, dtype=torch.long))
+              for lg, (r, c) in zip(logits, ((1, 2), (0, 1)), strict=True))
+    assert abs(float(heavy) - float(own)) < 0.05 * float(own) and abs(float(heavy - base)) > 1e-3

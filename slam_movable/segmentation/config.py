@@ -26,6 +26,7 @@ class SegmentationConfig(Strict):
     class_weight: Literal["measured", "paper"]
     class_weight_cap_fv: float
     class_weight_cap_bev: float
+    small_object_weight: float  # loss weight of small movable objects' pixels (1 = as any movable)
     fv_iterations: int
     bev_iterations: int
     fv_finetune_iterations: int  # second phase (warm restart from phase 1), 0 = none

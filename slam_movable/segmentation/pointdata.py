@@ -34,6 +34,7 @@ from slam_movable.segmentation.augment import (
     real_like,
     small_object_points,
 )
+from slam_movable.segmentation.loss import SMALL
 from slam_movable.segmentation.masks import ground_truth, scored, view_target
 from slam_movable.segmentation.projection import BevGrid, FrontViewGrid, Projection
 from slam_movable.types import Frame
@@ -129,6 +130,7 @@ class PointSet:
     n_beams: int
     path: Path
     kitti: object = None  # cfg.sim.kitti: the simulator profile kitti's reflectivity model
+    small_weight: float = 1.0  # segmentation.small_object_weight: != 1 marks small objects' pixels 2
 
     @property
     def train_idx(self) -> np.ndarray:
@@ -155,7 +157,8 @@ class PointSet:
         aug = cfg.segmentation.augment
         self = cls(view, arrays["points"], arrays["rings"], arrays["obj"], offsets,
                    np.flatnonzero(split == "train"), val, np.zeros(0), np.zeros(0),
-                   tuple(index["counts"][view]), grid, aug, len(cfg.sensor.elevations_deg), d, cfg.sim.kitti)
+                   tuple(index["counts"][view]), grid, aug, len(cfg.sensor.elevations_deg), d, cfg.sim.kitti,
+                   cfg.segmentation.small_object_weight)
         imgs, tgts = [], []
         for k in val:
             scan = self.scan(int(k))
@@ -191,11 +194,24 @@ class PointSet:
             proj = self.grid.project(Frame(0, 0.0, scan.points, rings=rings, source=source))
         return proj, view_target(proj, scan.obj >= 0, scan.obj != -2)
 
+    def _mark_small(self, proj: Projection, target: np.ndarray, scan: PointScan) -> np.ndarray:
+        """``target`` with the movable pixels of small objects set to 2 (``loss.SMALL``) when
+        ``small_weight`` != 1 (else as it is: the shipped recipe's targets)."""
+        if self.small_weight == 1.0:
+            return target
+        pts = small_object_points(scan, self.aug.small_object_extent_m)
+        idx = proj.index[pts]
+        idx = idx[idx >= 0]
+        flat = target.reshape(-1)
+        flat[idx[flat[idx] == 1]] = SMALL
+        return target
+
     def sample(self, k: int, rng: np.random.Generator, crop: tuple[int, int] | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
-        """Frame ``k`` augmented and projected: image (C, h, w) float32, target (h, w) int64; with
-        ``crop`` (h, w), a crop around a random point of the (field-of-view cropped) scan, and only the
-        points near that window go through the rest of the augmentation."""
+        """Frame ``k`` augmented and projected: image (C, h, w) float32, target (h, w) int64 (2 on
+        small objects, see :meth:`_mark_small`); with ``crop`` (h, w), a crop around a random point of
+        the (field-of-view cropped) scan, and only the points near that window go through the rest of
+        the augmentation."""
         H, W = self.grid.height, self.grid.width
         ch, cw = crop if crop is not None else (H, W)
         ch, cw = min(ch, H), min(cw, W)
@@ -224,7 +240,7 @@ class PointSet:
         scan = augment(self.scan(k), self.aug, rng, self.n_beams, select=select, kitti=self.kitti)
         if (ch, cw) == (H, W):
             proj, y = self.project(scan)
-            return proj.image, y
+            return proj.image, self._mark_small(proj, y, scan)
         if anchor:
             p = anchor[0]
             if isinstance(grid, FrontViewGrid):
@@ -244,8 +260,9 @@ class PointSet:
                           g.y_max - (c0 + cw) * g.cell_m, g.y_max - c0 * g.cell_m, g.cell_m, g.z_offset_m,
                           g.z_scale_m)
             proj = sub.project(Frame(0, 0.0, scan.points, source=f"{self.path} training scan"))
-            return proj.image, view_target(proj, scan.obj >= 0, scan.obj != -2)
+            return proj.image, self._mark_small(proj, view_target(proj, scan.obj >= 0, scan.obj != -2), scan)
         proj, y = self.project(scan)
+        y = self._mark_small(proj, y, scan)
         wrap = grid.half_fov_deg >= 180.0
         cols = np.mod(np.arange(c0, c0 + cw), W) if wrap else np.arange(cw) + int(np.clip(c0, 0, W - cw))
         return proj.image[:, r0:r0 + ch][:, :, cols], y[r0:r0 + ch][:, cols]

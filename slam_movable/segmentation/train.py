@@ -184,7 +184,8 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
     epoch_its = val_every or max(1, math.ceil(len(data.train_idx) / tr.batch_size))
     val_idx = _val_indices(data, val_frames)
     meta: dict[str, Any] = {"view": view, "iterations": iterations, "batch_size": tr.batch_size,
-                            "class_weight": omega, "train_frames": len(data.train_idx),
+                            "class_weight": omega, "small_object_weight": seg.small_object_weight,
+                            "train_frames": len(data.train_idx),
                             "val_frames": len(data.val_idx), "cache": str(cache_dir),
                             "device": dev.type, "seed": seg.seed,
                             "lr0": tr.learning_rate if lr0 is None else lr0}
@@ -210,7 +211,7 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
         x, y = data.batch(rng, tr.batch_size, crop, tr.flip_probability)
         xt = torch.from_numpy(x).to(dev)
         yt = torch.from_numpy(y).to(dev)
-        loss = multires_loss(net(xt), yt, omega, tr.loss_lambda)
+        loss = multires_loss(net(xt), yt, omega, tr.loss_lambda, seg.small_object_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
