@@ -112,6 +112,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("segmentation.augment.fov_min_elevation_deg", ELEVATION.as_pair()),
     ("segmentation.augment.fov_half_deg", POSITIVE.as_pair()),
     ("segmentation.augment.small_object_extent_m", POSITIVE),
+    ("segmentation.small_object_weight", POSITIVE),  # a loss weight: 1 = as any movable pixel
     ("segmentation.augment.range_noise_m", NONNEG.as_pair()),
     ("segmentation.augment.drop_points", UNIT.as_pair()),
     ("segmentation.augment.resize_scale", POSITIVE.as_pair()),
