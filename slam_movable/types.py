@@ -178,7 +178,7 @@ class OdometryResult:
 
 
 # --------------------------------------------------------------------------------------------
-# Poses
+# Arrays
 # --------------------------------------------------------------------------------------------
 
 def unique_inverse(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -213,6 +213,10 @@ def finite_rows(a: np.ndarray) -> np.ndarray:
         ok &= np.isfinite(a[:, k])
     return ok
 
+
+# --------------------------------------------------------------------------------------------
+# Poses
+# --------------------------------------------------------------------------------------------
 
 def make_pose(R: np.ndarray | None = None, t: Sequence[float] | np.ndarray | None = None) -> np.ndarray:
     T = np.eye(4)

@@ -142,7 +142,8 @@ def bench_latency(args, cfg) -> dict:
 def bench_streamed(filt, frames: list) -> dict:
     """The filter as the localization loop runs it (``pipeline.filtered_frames`` with prefetch): the
     views of frame k+1 in one thread beside the fusion of frame k in another, nothing else running.
-    Wall and process CPU ms per frame over the frames after the first (its views start alone)."""
+    Wall ms between consecutive filtered frames (so the first frame, whose views start alone, is left
+    out), and the process CPU of the whole run per frame."""
     from slam_movable.pipeline import StageClock, filtered_frames
 
     stamps = []

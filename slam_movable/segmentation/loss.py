@@ -57,9 +57,7 @@ def multires_loss(outputs: list[torch.Tensor], target: torch.Tensor, omega: floa
             continue
         t = torch.where(small, torch.ones_like(t), t)
         nll = F.cross_entropy(logits, t, reduction="none", ignore_index=IGNORE)
-        w = torch.where(t >= 0, weight[t.clamp(min=0)], torch.zeros((), device=t.device))
-        w = w * torch.where(small, torch.full((), float(small_weight), device=t.device),
-                            torch.ones((), device=t.device))
+        w = weight[t.clamp(min=0)] * (t >= 0) * (1.0 + (float(small_weight) - 1.0) * small)
         total = total + lam * (w * nll).sum() / w.sum()
     return total
 
