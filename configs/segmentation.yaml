@@ -14,6 +14,12 @@ full_bev_cell_m: 0.2
 bev_inference_range_m: 32.0
 bev_z_scale_m: 2.0           # heights stored as (z + sensor mount height) / 2.0: ground ~0, car roof ~0.8
 fv_range_scale_m: 50.0       # FV range channel = range / 50 m
+# FV column = floor((half FoV - azimuth) / step + offset). 0.5: the columns are centred on the sensor's
+# firing azimuths. With 0 (the shipped nets' grid, kept in their checkpoints) every simulated return
+# sits on a column edge, so about half of them fall one column over: a quarter of the pixels of every
+# simulated row are empty and 24 % of the returns collide, where a real KITTI row is 95 % full
+# (docs/segmentation.md, "The front view's empty columns"). Nets trained from now on record 0.5.
+fv_column_offset: 0.5
 ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of points off the table = foreign sensor
 
 # Nets: small widths for the CPU. After 2000 iterations the first pair (FV 16/24/32, BEV 8/12/16/24/32)
@@ -80,7 +86,23 @@ augment:
   # static points more than kitti_ground_below_m under the sensor.
   reflectivity_kitti_probability: 0.5
   kitti_ground_below_m: 1.43
+  # In each scan, patches of static_patch_m x static_patch_m of the static points above the ground, each
+  # with this probability, get the movable points' treatment above (their own factor and zero share from
+  # the same ranges; in the kitti mapping their own zero share): "darker, with holes" must not mean
+  # movable (0: the shipped weights' recipe; docs/segmentation.md, "Eighth candidate").
+  static_patch_probability: 0.0
+  static_patch_m: 2.0
+  # Small objects' (people, cyclists) zero-return share, in place of the vehicles' ranges above and in the
+  # kitti mapping: a real pedestrian's cloth returns nearly every beam (kitti-object-dev 000000: 3 % zero
+  # returns, its car 45 %). null: the vehicles' ranges for every movable object (the shipped recipe).
+  small_object_zero_share: null
   ringless_probability: 0.5        # rows from elevation, as for a KITTI .bin without rings
+  # ... after moving each laser by its own angle, N(0, sigma) with sigma from the first range, and its own
+  # height off the origin, N(0, sigma) from the second: the KITTI object frames' lasers sit up to 0.16
+  # deg off the nominal table, and 18 % of their returns share a pixel (docs/segmentation.md, "Rows
+  # from the elevation"). [0, 0]: the shipped weights' recipe.
+  ringless_elevation_jitter_deg: [0.0, 0.0]
+  ringless_vertical_offset_m: [0.0, 0.0]
   # Training crops around a point of a small movable object (spanning < small_object_extent_m in x and
   # y: people, cyclists) in this share of the crops, else around any point (0: the shipped weights'
   # recipe). A 256-column front-view crop holds a given pedestrian in 13 % of random crops.

@@ -81,6 +81,9 @@ street:                    # a real street's clutter and people, training worlds
   standing_stride_deg: [0.0, 8.0]
   arm_swing_deg: [5.0, 30.0]
   bag_probability: 0.3
+  shrub_share: 0.35                  # real KITTI streets: shrubs and bushes beside the kerb, 0.4-1.6 m
+  shrub_size_m: [0.4, 1.6]
+  foliage_depth_m: 0.15              # returns from leaves spread over decimetres, not a hard surface
 kitti:                     # profile "kitti" only (opt-in); matched to ../shared/real/kitti-object-dev, docs/simulator.md
   ground_reflectivity: [2.13, 0.073]   # sim ground q25/q75 0.055/0.116 -> real 0.19/0.32 (median 0.27)
   static_reflectivity: [1.1, 0.02]     # sim other static q25/median 0.17/0.26 -> real 0.18/0.30

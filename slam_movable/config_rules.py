@@ -112,12 +112,17 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("segmentation.augment.fov_min_elevation_deg", ELEVATION.as_pair()),
     ("segmentation.augment.fov_half_deg", POSITIVE.as_pair()),
     ("segmentation.augment.small_object_extent_m", POSITIVE),
+    ("segmentation.augment.static_patch_m", POSITIVE),
+    ("segmentation.fv_column_offset", UNIT),  # a fraction of a column
+    ("segmentation.augment.ringless_elevation_jitter_deg", NONNEG.as_pair()),  # a 1-sigma angle
+    ("segmentation.augment.ringless_vertical_offset_m", NONNEG.as_pair()),  # a 1-sigma height
     ("segmentation.small_object_weight", POSITIVE),  # a loss weight: 1 = as any movable pixel
     ("segmentation.augment.range_noise_m", NONNEG.as_pair()),
     ("segmentation.augment.drop_points", UNIT.as_pair()),
     ("segmentation.augment.resize_scale", POSITIVE.as_pair()),
     ("segmentation.augment.reflectivity_offset", SIGNED.as_pair()),
     ("segmentation.augment.reflectivity_*_share", UNIT.as_pair()),
+    ("segmentation.augment.small_object_zero_share", UNIT.as_pair()),  # or null
     ("segmentation.augment.reflectivity_*", NONNEG.as_pair()),
     ("sim.kitti.zero_share_range_m", POSITIVE),
     ("sim.kitti.zero_share_exponent", POSITIVE),

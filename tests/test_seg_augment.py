@@ -42,7 +42,8 @@ def aug_cfg(**kw):
            "reflectivity_scale": (1.0, 1.0), "reflectivity_offset": (0.0, 0.0),
            "reflectivity_noise": (0.0, 0.0), "reflectivity_zero_share": (0.0, 0.0),
            "reflectivity_movable_factor": (1.0, 1.0), "reflectivity_movable_zero_share": (0.0, 0.0),
-           "reflectivity_kitti_probability": 0.0,
+           "reflectivity_kitti_probability": 0.0, "static_patch_probability": 0.0,
+           "ringless_elevation_jitter_deg": (0.0, 0.0), "ringless_vertical_offset_m": (0.0, 0.0),
            "ringless_probability": 0.0}
     return base.model_copy(update={**off, **kw})
 
@@ -142,6 +143,90 @@ def test_kitti_like_reflectivity() -> None:
     far = (s.obj == -1) & (rng_m > 40)
     assert (out.points[far, 3] == 0).mean() > 0.3 > (out.points[ground, 3] == 0).mean()
     assert (out.points[s.obj >= 0, 3] == 0).mean() > 0.1
+
+
+def test_static_patches_get_the_movable_treatment() -> None:
+    """Static patches above the ground take their own factor and zero share, from the movable points'
+    ranges; the ground and the objects are not patches, and probability 0 leaves the scan as it was."""
+    s = toy_scan()
+    rng = np.random.default_rng(9)
+    at, patch = A.static_patches(s, rng, 0.0, 2.0, 1.43)
+    assert len(at) == 0 and len(patch) == 0
+    at, patch = A.static_patches(s, rng, 0.5, 2.0, 1.43)
+    above = (s.obj == -1) & (s.points[:, 2] >= -1.43)
+    assert (s.obj[at] == -1).all() and (s.points[at, 2] >= -1.43).all()
+    assert 0.35 < len(at) / above.sum() < 0.65  # about half of the 2 m squares
+    assert patch.min() == 0 and len(np.unique(patch)) == patch.max() + 1
+    cells = np.floor(s.points[at, :2] / 2.0).astype(int)
+    for k in np.unique(patch)[:20]:  # a patch is one square
+        assert len(np.unique(cells[patch == k], axis=0)) == 1
+    out = A.reflectivity(s, rng, False, 1.0, 0.0, 0.0, 0.0, patches=(at, patch), factor_range=(0.5, 0.5),
+                         zero_share_range=(0.4, 0.4))
+    r0, r1 = s.points[:, 3], out.points[:, 3]
+    rest = np.ones(len(s.points), bool)
+    rest[at] = False
+    assert np.array_equal(r1[rest], r0[rest])  # ground, objects and unchosen squares unchanged
+    lit = r1[at] > 0
+    assert np.allclose(r1[at][lit], 0.5 * r0[at][lit])
+    assert 0.3 < (r1[at] == 0).mean() < 0.5
+    k = default_config().sim.kitti
+    s.points[:, 3] = 0.1
+    plain = A.kitti_like(s, np.random.default_rng(8), k, 1.43)
+    holes = A.kitti_like(s, np.random.default_rng(8), k, 1.43, (at, patch))
+    assert (holes.points[at, 3] == 0).mean() > (plain.points[at, 3] == 0).mean() + 0.1
+    # in augment: with every square a patch, static points above the ground lose as many returns as
+    # the objects (without: far fewer)
+    for prob, close in ((1.0, True), (0.0, False)):
+        cfg = aug_cfg(static_patch_probability=prob, reflectivity_movable_zero_share=(0.5, 0.5))
+        o = A.augment(toy_scan(), cfg, np.random.default_rng(1), 64)
+        st = (o.obj == -1) & (o.points[:, 2] >= -1.43)
+        z_static, z_mov = (o.points[st, 3] == 0).mean(), (o.points[o.obj >= 0, 3] == 0).mean()
+        assert (abs(z_static - z_mov) < 0.1) == close
+
+
+def test_small_objects_keep_their_returns_when_told() -> None:
+    """``small_object_zero_share``: the person (object 1, 0.4 m wide) draws its zero share from that
+    range, the car (object 0) from the vehicles' ranges, in the generic step and in the kitti mapping;
+    unset, both draw from the vehicles' (the shipped recipe)."""
+    k = default_config().sim.kitti.model_copy(update={"movable_zero_share": (0.6, 0.6)})
+    for few, person_zero in (((0.0, 0.0), False), (None, True)):
+        cfg = aug_cfg(reflectivity_movable_zero_share=(0.5, 0.5), small_object_zero_share=few)
+        s = toy_scan()
+        o = A.augment(s, cfg, np.random.default_rng(4), 64)
+        car, ped = ((o.points[o.obj == i, 3] == 0).mean() for i in (0, 1))
+        assert 0.4 < car < 0.6
+        assert (ped > 0.3) == person_zero and (ped == 0.0) != person_zero
+        cfg = cfg.model_copy(update={"reflectivity_kitti_probability": 1.0,
+                                     "reflectivity_movable_zero_share": (0.0, 0.0)})
+        o = A.augment(s, cfg, np.random.default_rng(4), 64, kitti=k)
+        car, ped = ((o.points[o.obj == i, 3] == 0).mean() for i in (0, 1))
+        assert car > 0.5
+        assert (ped > 0.45) == person_zero
+
+
+def test_elevation_jitter_moves_each_laser_on_its_own() -> None:
+    """Each laser's points move in elevation by one angle of their own (the same for the whole ring,
+    another for the next), the horizontal position kept; a height offset moves near points more than
+    far ones; sigma 0 leaves the scan alone; in augment it comes with the ringless scans only."""
+    s = toy_scan()
+    assert A.elevation_jitter(s, np.random.default_rng(0), 0.0, 0.0, 64) is s
+    out = A.elevation_jitter(s, np.random.default_rng(0), 0.2, 0.0, 64)
+    assert np.array_equal(out.points[:, [0, 1, 3]], s.points[:, [0, 1, 3]])
+    hd = np.hypot(s.points[:, 0], s.points[:, 1])
+    d_el = np.degrees(np.arctan2(out.points[:, 2], hd) - np.arctan2(s.points[:, 2], hd))
+    per_ring = [d_el[s.rings == r] for r in range(64) if (s.rings == r).sum() > 5]
+    assert max(np.ptp(d) for d in per_ring) < 1e-3  # one angle per laser
+    means = np.array([d.mean() for d in per_ring])
+    assert 0.1 < means.std() < 0.3 and np.ptp(means) > 0.3  # lasers differ
+    up = A.elevation_jitter(s, np.random.default_rng(0), 0.0, 0.1, 64)
+    d_el = np.abs(np.arctan2(up.points[:, 2], hd) - np.arctan2(s.points[:, 2], hd))
+    near, far = (hd > 2) & (hd < 6), hd > 20
+    assert np.median(d_el[near]) > 3 * np.median(d_el[far])
+    cfg = aug_cfg(ringless_elevation_jitter_deg=(0.2, 0.2))
+    assert np.array_equal(A.augment(s, cfg, np.random.default_rng(1), 64).points, s.points)
+    cfg = cfg.model_copy(update={"ringless_probability": 1.0})
+    ringless = A.augment(s, cfg, np.random.default_rng(1), 64)
+    assert ringless.ringless and not np.array_equal(ringless.points[:, 2], s.points[:, 2])
 
 
 def test_ranges_and_probabilities_are_validated() -> None:

@@ -49,7 +49,7 @@ def test_front_view_paper_mode_fov(cfg):
 def test_box_lands_in_its_cells_and_back(cfg):
     e = cfg.sensor.elevations_deg
     car = ToyBox((8.0, 4.0, -1.73 + 0.75), (4.2, 1.8, 1.5), 0.4, sk.CAR)
-    frame = toy_frame(e, 2000, cfg.sensor.mount_height_m, [car])
+    frame = toy_frame(e, 2000, cfg.sensor.mount_height_m, [car], column_phase=0.0)  # as simulated
     gt = ground_truth(frame)
     assert gt.sum() > 200
     bev = BevGrid.from_config(cfg, "full")
@@ -71,8 +71,9 @@ def test_box_lands_in_its_cells_and_back(cfg):
     ftarget = fproj.scatter_labels(gt)
     assert np.all(fproj.gather(ftarget, fill=-1)[gt] == 1)
     phi = np.degrees(np.arctan2(frame.xyz[gt, 1], frame.xyz[gt, 0]))
-    cols_expected = np.floor((180.0 - phi) * 2000 / 360.0).astype(int)
+    cols_expected = np.round((180.0 - phi) * 2000 / 360.0).astype(int) % 2000  # the ray's own column
     np.testing.assert_array_equal(fproj.index[gt] % 2000, cols_expected)
+    assert len(np.unique(fproj.index[gt])) == gt.sum()  # one pixel per ray
     np.testing.assert_array_equal(fproj.index[gt] // 2000, frame.rings[gt])
     # BEV channels: occupancy 1 where points fell, heights of the car above the ground.
     occ = proj.image[0].reshape(-1)
@@ -104,3 +105,25 @@ def test_nan_points_and_foreign_sensor(cfg):
         grid.project(Frame(7, 0.0, pts, source="vlp.bin"))
     with pytest.raises(DataError, match="ring 70"):
         grid.project(Frame(1, 0.0, pts[:1], rings=np.array([70], np.int16)))
+
+
+def test_front_view_columns_centred_on_the_firing_azimuths(cfg):
+    """A sweep cast at the sensor's firing azimuths (180 - 0.18 k deg, as the simulator casts it) fills
+    one pixel per ray with the configured offset 0.5; with offset 0 (the grid of checkpoints that do
+    not record one) rays on the column edges collide, and such a checkpoint still reads as 0."""
+    grid = FrontViewGrid.from_config(cfg, "full")
+    assert grid.column_offset == cfg.segmentation.fv_column_offset == 0.5
+    k = np.arange(grid.width)
+    az = np.pi - 2 * np.pi * k / grid.width
+    r = np.random.default_rng(0).uniform(3.0, 60.0, grid.width)
+    xyz = np.c_[r * np.cos(az), r * np.sin(az), np.zeros(grid.width)]
+    frame = Frame(0, 0.0, np.c_[xyz, np.full(grid.width, 0.3)].astype(np.float32),
+                  rings=np.full(grid.width, 30, np.int16))
+    cols = grid.project(frame).index % grid.width
+    assert len(np.unique(cols)) == grid.width  # every ray its own column ...
+    assert (np.abs(cols - k) <= 1).all()  # ... its own
+    old = dict(grid.to_dict())
+    del old["column_offset"]
+    legacy = FrontViewGrid.from_dict(old)
+    assert legacy.column_offset == 0.0 and FrontViewGrid.from_dict(grid.to_dict()) == grid
+    assert len(np.unique(legacy.project(frame).index)) < 0.9 * grid.width  # edges: collisions

@@ -116,8 +116,9 @@ def test_street_clutter_is_static_and_leaves_the_rest_of_the_world_alone(world):
     assert [(s.x, s.y) for s in cluttered.slots] == [(s.x, s.y) for s in world.slots]
     assert len(cluttered.static.vertices) > n + 500
     added = Counter(k for k, _ in cluttered.footprints) - Counter(k for k, _ in world.footprints)
-    assert {"hedge", "cabinet", "post", "fence"} <= set(added)
-    assert set(added) <= {"hedge", "cabinet", "post", "planter", "fence"}  # nothing else came or went:
+    assert {"hedge", "cabinet", "post", "fence", "shrub"} <= set(added)
+    # nothing else came or went:
+    assert set(added) <= {"hedge", "cabinet", "post", "planter", "fence", "shrub"}
     assert not Counter(k for k, _ in world.footprints) - Counter(k for k, _ in cluttered.footprints)
     assert not np.isin(cluttered.static.sem, list(sk.MOVABLE_CLASSES)).any()
     # barriers stand on the islands between the slot rows, within reach of the parked cars
@@ -147,3 +148,51 @@ def test_street_people_walk_with_a_stride_and_come_in_greater_numbers():
     assert people_count(CFG, day.standing_people) == day.standing_people
     more = people_count(cfg, day.pedestrians)
     assert more == round(day.pedestrians * cfg.sim.street.people_factor) > day.pedestrians
+
+
+def test_street_shrubs_are_loose_clumps_of_vegetation():
+    """A shrub is 4-9 leaf blobs (and maybe a woody stem) standing on the island top, no wider than
+    its configured size, around the spot it was put on."""
+    from slam_movable import labels as sk
+    from slam_movable.sim.world import _Builder, _shrub
+
+    cc = CFG.sim.street
+    b = _Builder(lambda x, y: 0.0)
+    _shrub(b, cc, np.random.default_rng(3), 10.0, 5.0, 0.2)
+    assert 4 <= sum(1 for m in b.parts if (m.sem == sk.VEGETATION).all()) <= 9
+    lo = np.min([m.bounds()[0] for m in b.parts], axis=0)
+    hi = np.max([m.bounds()[1] for m in b.parts], axis=0)
+    assert lo[2] > 0.2 - 0.1 and (hi[:2] - lo[:2]).max() < cc.shrub_size_m[1] + 0.3
+    assert np.hypot((lo[0] + hi[0]) / 2 - 10.0, (lo[1] + hi[1]) / 2 - 5.0) < 0.6
+
+
+def test_foliage_depth_spreads_vegetation_returns_only():
+    """``sim.street.foliage_depth_m``: returns from leaves lie behind the surface the ray hits (mean
+    about the depth), every other return is unchanged; depth 0 draws nothing (the default simulator)."""
+    from slam_movable import labels as sk
+    from slam_movable.sim.mesh import box, concat
+    from slam_movable.sim.sensor import Lidar, StaticScene
+
+    ground = box((0, 0, -2.5), (200, 200, 1.0), sk.ROAD, 0.1)
+    wall = box((10.0, -5.0, 0.0), (0.2, 6.0, 4.0), sk.BUILDING, 0.4)
+    hedge = box((10.0, 5.0, 0.0), (0.2, 6.0, 4.0), sk.VEGETATION, 0.4)
+    objects = concat([wall, hedge])
+    scene = StaticScene(ground, objects, lambda x, y: np.zeros(len(x), np.int64), np.array([sk.ROAD]),
+                        np.array([0.1], np.float32))
+    poses = np.tile(np.eye(4), (CFG.sensor.columns, 1, 1))
+    scans = [Lidar(CFG.sensor, CFG.sim.lidar, None, d).scan(scene, poses, [], np.random.default_rng(1))
+             for d in (0.0, 0.3)]
+    for s in scans:
+        sem = sk.semantic(s.labels)
+        x = s.points[:, 0]
+        wall_x, leaf_x = x[sem == sk.BUILDING], x[sem == sk.VEGETATION]
+        assert len(wall_x) > 100 and len(leaf_x) > 100
+    (a, b) = scans
+    wall0 = a.points[sk.semantic(a.labels) == sk.BUILDING, 0]
+    wall1 = b.points[sk.semantic(b.labels) == sk.BUILDING, 0]
+    assert abs(np.median(wall1) - np.median(wall0)) < 0.02  # hard surfaces stay where they are
+    leaf0 = a.points[sk.semantic(a.labels) == sk.VEGETATION]
+    leaf1 = b.points[sk.semantic(b.labels) == sk.VEGETATION]
+    r0, r1 = np.linalg.norm(leaf0[:, :3], axis=1), np.linalg.norm(leaf1[:, :3], axis=1)
+    assert 0.15 < np.mean(r1) - np.mean(r0) < 0.45
+    assert np.std(leaf1[:, 0]) > 3 * np.std(leaf0[:, 0])  # spread in depth, not shifted

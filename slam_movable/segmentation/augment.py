@@ -23,9 +23,21 @@ Applied in this order to one scan (points in the sensor frame, laser rings, per-
    cars darker: median 0.14 with 45 % zero returns against 0.29 for static points); before that,
    with ``reflectivity_kitti_probability``, the simulator's profile ``kitti`` mapping (``cfg.sim.kitti``:
    bright ground -- points ``kitti_ground_below_m`` under the sensor --, zero returns with range and
-   per object) is applied to the cached default-profile scan;
+   per object) is applied to the cached default-profile scan; with ``static_patch_probability``
+   each patch of ``static_patch_m`` x ``static_patch_m`` of the static points above the ground gets
+   the movable points' treatment too (its own factor and zero share from the same ranges, and in the
+   kitti mapping its own zero share), so that "darker, with holes" does not mark an object movable
+   either (a real pedestrian's cloth is as bright as the real ground, with 3 % zero returns); with
+   ``small_object_zero_share`` set, small objects (people, cyclists: ``small_object_extent_m``) draw
+   their zero share from it in both, not from the vehicles' (glass and dark paint);
 7. **rings dropped** with ``ringless_probability``: the rows then come from the elevation (nearest
-   laser of the table), as for a KITTI ``.bin`` that carries no ring field.
+   laser of the table), as for a KITTI ``.bin`` that carries no ring field; first each laser's
+   elevation is moved by its own angle, N(0, sigma) with sigma from ``ringless_elevation_jitter_deg``,
+   and by its own height off the sensor's origin, N(0, sigma) with sigma from
+   ``ringless_vertical_offset_m`` (seen from the origin: that height over the horizontal distance): a
+   real unit's lasers sit off the nominal table and off the origin (the KITTI object frames: peaks up
+   to 0.16 deg off it, some above its top laser), so rows from the elevation collide on some rows and
+   leave gaps in others (those frames: 18 % of the returns share a pixel).
 """
 
 from __future__ import annotations
@@ -64,13 +76,19 @@ class AugmentConfig(Strict):
     reflectivity_movable_zero_share: tuple[float, float]
     reflectivity_kitti_probability: float
     kitti_ground_below_m: float
+    static_patch_probability: float
+    static_patch_m: float
+    small_object_zero_share: tuple[float, float] | None = None
     ringless_probability: float
+    ringless_elevation_jitter_deg: tuple[float, float] = (0.0, 0.0)
+    ringless_vertical_offset_m: tuple[float, float] = (0.0, 0.0)
     small_object_anchor_probability: float
     small_object_extent_m: float
 
     @field_validator("resize_probability", "drop_beams_probability", "fov_crop_probability",
                      "reflectivity_zero_probability", "ringless_probability",
-                     "reflectivity_kitti_probability", "small_object_anchor_probability")
+                     "reflectivity_kitti_probability", "small_object_anchor_probability",
+                     "static_patch_probability")
     @classmethod
     def _probability(cls, v: float) -> float:
         if not 0.0 <= v <= 1.0:
@@ -81,10 +99,11 @@ class AugmentConfig(Strict):
                      "drop_points", "fov_half_deg", "fov_center_deg", "fov_min_elevation_deg",
                      "reflectivity_scale", "reflectivity_offset", "reflectivity_noise",
                      "reflectivity_zero_share", "reflectivity_movable_factor",
-                     "reflectivity_movable_zero_share")
+                     "reflectivity_movable_zero_share", "small_object_zero_share",
+                     "ringless_elevation_jitter_deg", "ringless_vertical_offset_m")
     @classmethod
-    def _range(cls, v: tuple[float, float]) -> tuple[float, float]:
-        if v[0] > v[1]:
+    def _range(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and v[0] > v[1]:
             raise ValueError(f"a range must be [low, high] with low <= high, got {list(v)}")
         return v
 
@@ -181,12 +200,36 @@ def fov_crop(scan: PointScan, center_deg: float, half_deg: float, min_elevation_
     return scan.select((np.abs(diff) <= half_deg) & (elev >= min_elevation_deg))
 
 
+def static_patches(scan: PointScan, rng: np.random.Generator, probability: float, size_m: float,
+                   ground_below_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The static points above the ground (higher than ``ground_below_m`` under the sensor) that fall
+    in a chosen patch, and each one's patch number (0..K-1): the x-y plane cut into squares of
+    ``size_m``, each chosen with ``probability``."""
+    none = np.zeros(0, np.int64)
+    if probability <= 0.0:
+        return none, none
+    idx = np.flatnonzero((scan.obj == -1) & (scan.points[:, 2] >= -ground_below_m))
+    if len(idx) == 0:
+        return none, none
+    cell = np.floor(scan.points[idx, :2] * np.float32(1.0 / size_m)).astype(np.int64)
+    _, inv, _ = unique_inverse(cell[:, 0] * 1_000_003 + cell[:, 1])
+    chosen = rng.random(int(inv.max()) + 1) < probability
+    _, patch, _ = unique_inverse(inv[chosen[inv]]) if chosen.any() else (None, none, None)
+    return idx[chosen[inv]], patch
+
+
 def reflectivity(scan: PointScan, rng: np.random.Generator, zero: bool, scale: float, offset: float,
                  sigma: float, zero_share: float, movable_factor: float = 1.0,
-                 movable_zero_share: float = 0.0) -> PointScan:
+                 movable_zero_share: float = 0.0, patches: tuple[np.ndarray, np.ndarray] | None = None,
+                 factor_range: tuple[float, float] = (1.0, 1.0),
+                 zero_share_range: tuple[float, float] = (0.0, 0.0),
+                 small: tuple[np.ndarray, float] | None = None) -> PointScan:
     """No reflectivity at all (``zero``), or ``clip(r * scale + offset + N(0, sigma))`` with a share
     ``zero_share`` of the returns set to 0; movable points also scaled by ``movable_factor`` and a
-    further share ``movable_zero_share`` of them set to 0."""
+    further share ``movable_zero_share`` of them set to 0; the static points of each of ``patches``
+    (:func:`static_patches`) the same way with a factor and a zero share of their own, drawn from
+    ``factor_range`` and ``zero_share_range``; ``small`` = (point indices, zero share): those movable
+    points (people, cyclists) take that zero share instead of ``movable_zero_share``."""
     pts = scan.points.copy()
     if zero:
         pts[:, 3] = 0.0
@@ -195,19 +238,32 @@ def reflectivity(scan: PointScan, rng: np.random.Generator, zero: bool, scale: f
     mov = scan.obj >= 0
     if movable_factor != 1.0:
         r[mov] *= np.float32(movable_factor)
+    p_zero = np.where(mov, np.float32(movable_zero_share), np.float32(0.0))
+    if small is not None:
+        p_zero[small[0]] = small[1]
+    if patches is not None and len(patches[0]):
+        at, patch = patches
+        k = int(patch.max()) + 1
+        r[at] *= rng.uniform(*factor_range, k).astype(np.float32)[patch]
+        p_zero[at] = rng.uniform(*zero_share_range, k)[patch]
     if sigma > 0:
         r += rng.standard_normal(len(r)).astype(np.float32) * np.float32(sigma)
     if zero_share > 0:
         r[rng.random(len(r)) < zero_share] = 0.0
-    if movable_zero_share > 0:
-        r[mov & (rng.random(len(r)) < movable_zero_share)] = 0.0
+    if p_zero.any():
+        r[rng.random(len(r)) < p_zero] = 0.0
     pts[:, 3] = np.clip(r, 0.0, 1.0)
     return PointScan(pts, scan.rings, scan.obj, scan.ringless)
 
 
-def kitti_like(scan: PointScan, rng: np.random.Generator, k, ground_below_m: float) -> PointScan:
+def kitti_like(scan: PointScan, rng: np.random.Generator, k, ground_below_m: float,
+               patches: tuple[np.ndarray, np.ndarray] | None = None,
+               small: tuple[np.ndarray, tuple[float, float]] | None = None) -> PointScan:
     """The simulator profile ``kitti``'s reflectivity model (``cfg.sim.kitti``, sim/sensor.py) applied
-    to a default-profile scan; ground = points lower than ``ground_below_m`` under the sensor."""
+    to a default-profile scan; ground = points lower than ``ground_below_m`` under the sensor. The
+    static points of each of ``patches`` (:func:`static_patches`) get a zero share of their own, as
+    each movable object does; ``small`` = (point indices, range): those objects (people, cyclists) draw
+    their zero share from that range instead of ``k.movable_zero_share``."""
     pts = scan.points.copy()
     r = pts[:, 3]
     mov = scan.obj >= 0
@@ -223,8 +279,15 @@ def kitti_like(scan: PointScan, rng: np.random.Generator, k, ground_below_m: flo
     if len(ids):
         lo, hi = k.movable_zero_share
         share = dict(zip(ids.tolist(), rng.uniform(lo, hi, len(ids)), strict=True))
+        if small is not None and len(small[0]):
+            for i in np.unique(scan.obj[small[0]]).tolist():
+                share[i] = rng.uniform(*small[1])
         p_obj = np.array([share[i] for i in scan.obj[mov].tolist()])
         p_zero[mov] = 1.0 - (1.0 - p_zero[mov]) * (1.0 - p_obj)
+    if patches is not None and len(patches[0]):
+        at, patch = patches
+        p_patch = rng.uniform(*k.movable_zero_share, int(patch.max()) + 1)[patch]
+        p_zero[at] = 1.0 - (1.0 - p_zero[at]) * (1.0 - p_patch)
     r[rng.random(len(r)) < p_zero] = 0.0
     pts[:, 3] = np.clip(r, 0.0, 1.0)
     return PointScan(pts, scan.rings, scan.obj, scan.ringless)
@@ -267,16 +330,42 @@ def augment(scan: PointScan, cfg: AugmentConfig, rng: np.random.Generator, n_bea
     dead = cfg.drop_beams_max > 0 and scan.rings is not None and rng.random() < cfg.drop_beams_probability
     beams = int(rng.integers(1, cfg.drop_beams_max + 1)) if dead else 0
     scan = drop(scan, rng, _u(rng, cfg.drop_points), beams, n_beams)
+    patches = static_patches(scan, rng, cfg.static_patch_probability, cfg.static_patch_m,
+                             cfg.kitti_ground_below_m)
+    few = cfg.small_object_zero_share
+    small = None if few is None else small_object_points(scan, cfg.small_object_extent_m)
     if kitti is not None and rng.random() < cfg.reflectivity_kitti_probability:
-        scan = kitti_like(scan, rng, kitti, cfg.kitti_ground_below_m)
+        scan = kitti_like(scan, rng, kitti, cfg.kitti_ground_below_m, patches,
+                          None if small is None or few is None else (small, few))
     scan = reflectivity(scan, rng, rng.random() < cfg.reflectivity_zero_probability,
                         _u(rng, cfg.reflectivity_scale), _u(rng, cfg.reflectivity_offset),
                         _u(rng, cfg.reflectivity_noise), _u(rng, cfg.reflectivity_zero_share),
                         _u(rng, cfg.reflectivity_movable_factor),
-                        _u(rng, cfg.reflectivity_movable_zero_share))
+                        _u(rng, cfg.reflectivity_movable_zero_share), patches,
+                        cfg.reflectivity_movable_factor, cfg.reflectivity_movable_zero_share,
+                        None if small is None or few is None else (small, _u(rng, few)))
     if rng.random() < cfg.ringless_probability:
+        scan = elevation_jitter(scan, rng, _u(rng, cfg.ringless_elevation_jitter_deg),
+                                _u(rng, cfg.ringless_vertical_offset_m), n_beams)
         scan = PointScan(scan.points, scan.rings, scan.obj, ringless=True)
     return scan
+
+
+def elevation_jitter(scan: PointScan, rng: np.random.Generator, sigma_deg: float, sigma_m: float,
+                     n_beams: int) -> PointScan:
+    """Each laser's points moved in elevation by the laser's own angle, N(0, ``sigma_deg``), and its
+    own height off the origin, N(0, ``sigma_m``), seen from the origin (the horizontal distance
+    kept): a unit whose lasers sit off the nominal table. Nothing without rings or with both 0."""
+    if (sigma_deg <= 0 and sigma_m <= 0) or scan.rings is None or len(scan.points) == 0:
+        return scan
+    angle = np.radians(rng.normal(0.0, sigma_deg, n_beams + 1)) if sigma_deg > 0 else np.zeros(n_beams + 1)
+    height = rng.normal(0.0, sigma_m, n_beams + 1) if sigma_m > 0 else np.zeros(n_beams + 1)
+    ring = np.minimum(scan.rings.astype(np.int64), n_beams)
+    pts = scan.points.copy()
+    hd = np.hypot(pts[:, 0], pts[:, 1])
+    el = np.arctan2(pts[:, 2], hd) + angle[ring] + height[ring] / np.maximum(hd, 1.0)
+    pts[:, 2] = (hd * np.tan(el)).astype(np.float32)
+    return PointScan(pts, scan.rings, scan.obj, scan.ringless)
 
 
 def real_like(scan: PointScan, cfg: AugmentConfig, kitti=None) -> PointScan:

@@ -18,6 +18,7 @@ class SegmentationConfig(Strict):
     bev_inference_range_m: float  # full mode BEV extent at inference ([-R, R]^2; 0 = as trained)
     bev_z_scale_m: float  # heights stored as (z + cfg.sensor.mount_height_m) / scale
     fv_range_scale_m: float  # front-view range channel = range / scale
+    fv_column_offset: float  # front-view column = floor(azimuth position + offset): 0.5 centres columns
     ring_fallback_max_outside: float  # max share of points outside the laser table when rings are absent
     # --- nets
     fv_channels: tuple[int, int, int]  # widths of the three FV encoder levels

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -149,6 +149,8 @@ class PointSet:
         split = np.array([f["split"] for f in index["frames"]])
         grid = (FrontViewGrid.from_dict(index["fv_grid"]) if view == "fv"
                 else BevGrid.from_dict(index["bev_grid"]))
+        if isinstance(grid, FrontViewGrid):  # points are projected afresh: the configured columns
+            grid = replace(grid, column_offset=cfg.segmentation.fv_column_offset)
         arrays = {n: np.load(d / f"{n}.npy", mmap_mode="r") for n in ("points", "rings", "obj")}
         offsets = np.load(d / "offsets.npy")
         val = np.flatnonzero(split == "val")
@@ -245,7 +247,7 @@ class PointSet:
             p = anchor[0]
             if isinstance(grid, FrontViewGrid):
                 r, c = H // 2, int((grid.half_fov_deg - np.degrees(np.arctan2(p[1], p[0])))
-                                   * W / (2 * grid.half_fov_deg)) % W
+                                   * W / (2 * grid.half_fov_deg) + grid.column_offset) % W
             else:
                 r = int((grid.x_max - p[0]) / grid.cell_m)
                 c = int((grid.y_max - p[1]) / grid.cell_m)

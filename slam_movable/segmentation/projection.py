@@ -80,6 +80,9 @@ class FrontViewGrid:
     elevations_deg: tuple[float, ...]
     range_scale_m: float
     max_outside: float
+    #: column = floor(position + offset): 0.5 centres the columns on the firing azimuths; 0 (every
+    #: checkpoint that does not record it) puts the simulator's rays on the column edges
+    column_offset: float = 0.0
 
     @classmethod
     def from_config(cls, cfg: Config, mode: str | None = None) -> FrontViewGrid:
@@ -90,18 +93,19 @@ class FrontViewGrid:
         else:
             width, half = cfg.sensor.columns, 180.0
         return cls(fv.height, width, half, tuple(float(e) for e in cfg.sensor.elevations_deg),
-                   cfg.segmentation.fv_range_scale_m, cfg.segmentation.ring_fallback_max_outside)
+                   cfg.segmentation.fv_range_scale_m, cfg.segmentation.ring_fallback_max_outside,
+                   cfg.segmentation.fv_column_offset)
 
     def to_dict(self) -> dict[str, Any]:
         return {"height": self.height, "width": self.width, "half_fov_deg": self.half_fov_deg,
                 "elevations_deg": list(self.elevations_deg), "range_scale_m": self.range_scale_m,
-                "max_outside": self.max_outside}
+                "max_outside": self.max_outside, "column_offset": self.column_offset}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FrontViewGrid:
         return cls(int(d["height"]), int(d["width"]), float(d["half_fov_deg"]),
                    tuple(float(e) for e in d["elevations_deg"]), float(d["range_scale_m"]),
-                   float(d["max_outside"]))
+                   float(d["max_outside"]), float(d.get("column_offset", 0.0)))
 
     def rows_from_elevation(self, xyz: np.ndarray, frame: Frame) -> np.ndarray:
         """Laser row of each point from its elevation (nearest laser of the table); raises
@@ -140,6 +144,8 @@ class FrontViewGrid:
         rng = np.sqrt(np.einsum("ij,ij->i", xyz, xyz, dtype=np.float32))
         phi = np.degrees(np.arctan2(xyz[:, 1].astype(np.float64), xyz[:, 0]))
         colf = (self.half_fov_deg - phi) * (self.width / (2.0 * self.half_fov_deg))
+        if self.column_offset:
+            colf += self.column_offset
         with np.errstate(invalid="ignore"):
             cols = np.floor(colf).astype(np.int64)
         if self.half_fov_deg >= 180.0:

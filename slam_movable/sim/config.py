@@ -65,6 +65,9 @@ class StreetSim(Strict):
     standing_stride_deg: tuple[float, float]  # ... standing people's stance
     arm_swing_deg: tuple[float, float]
     bag_probability: float  # a person carries a bag or a backpack
+    shrub_share: float  # of the small static objects: loose shrubs (clumps of leaf blobs with gaps)
+    shrub_size_m: tuple[float, float]  # a shrub's width (its height is 0.6-1.2 times that)
+    foliage_depth_m: float  # mean extra range of a return from vegetation: beams enter the foliage
 
 
 class DaySim(Strict):

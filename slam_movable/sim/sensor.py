@@ -77,10 +77,13 @@ class Scan:
 class Lidar:
     """Ray table and casting for ``cfg.sensor`` with the effects of ``cfg.sim.lidar``."""
 
-    def __init__(self, sensor_cfg, lidar_cfg, kitti_cfg=None) -> None:
+    def __init__(self, sensor_cfg, lidar_cfg, kitti_cfg=None, foliage_depth_m: float = 0.0) -> None:
         self.s = sensor_cfg
         self.c = lidar_cfg
         self.kitti = kitti_cfg  # profile "kitti": calibrated reflectivity (None: the default simulator)
+        #: mean extra range (exponential) of returns from vegetation (street realism; 0: a hard surface,
+        #: and no draw, so the default simulator is unchanged)
+        self.foliage_depth_m = float(foliage_depth_m)
         el = np.radians(np.asarray(sensor_cfg.elevations_deg, np.float64))
         self.rows = len(el)
         self.cols = int(sensor_cfg.columns)
@@ -150,6 +153,9 @@ class Lidar:
         p_drop = np.float32(self.c.dropout) + np.float32(self.c.far_dropout) * frac * frac * (1.0 - ref)
         keep = rng.random(n, dtype=np.float32) >= p_drop
         idx, tv, ref = idx[keep], tv[keep], ref[keep]
+        if self.foliage_depth_m > 0:
+            leaf = np.flatnonzero(sem[idx] == sk.VEGETATION)
+            tv[leaf] += rng.exponential(self.foliage_depth_m, len(leaf)).astype(np.float32)
         rn = tv + rng.standard_normal(len(idx), dtype=np.float32) * np.float32(self.s.range_noise_m)
         pts = np.empty((len(idx), 4), np.float32)
         np.multiply(self._dirs_flat[idx], rn[:, None], out=pts[:, :3])

@@ -37,7 +37,9 @@ class SequenceSim:
 
     def __init__(self, world: World, p: SequencePlan, cfg: Config, seed: int) -> None:
         self.world, self.plan, self.cfg, self.seed = world, p, cfg, seed
-        self.lidar = Lidar(cfg.sensor, cfg.sim.lidar, cfg.sim.kitti if cfg.sim.profile == "kitti" else None)
+        street = cfg.sim.street
+        self.lidar = Lidar(cfg.sensor, cfg.sim.lidar, cfg.sim.kitti if cfg.sim.profile == "kitti" else None,
+                           street.foliage_depth_m if street.enabled else 0.0)
         objects = concat([world.static, day_mesh(world, p.day, seed), *[o.mesh() for o in p.parked]])
         self.scene = StaticScene(world.ground, objects, world.ground_code, GROUND_SEM, GROUND_REFL)
         self.margin = cfg.sim.lidar.box_margin_m

@@ -772,8 +772,12 @@ def _barrier(b: _Builder, cc, rng: np.random.Generator, bx0_: float, bx1_: float
 
 
 def _island_object(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: float, z: float) -> None:
-    """A small static object standing at (``ox``, ``oy``) on the island top ``z``: a utility cabinet, a
-    post (parking meter, bollard, sign post) or a planter."""
+    """A small static object standing at (``ox``, ``oy``) on the island top ``z``: a loose shrub (with
+    ``cc.shrub_share``), else a utility cabinet, a post (parking meter, bollard, sign post) or a
+    planter."""
+    if rng.random() < cc.shrub_share:
+        _shrub(b, cc, rng, ox, oy, z)
+        return
     what = rng.random()
     if what < 0.45:
         sx, sy = rng.uniform(*cc.cabinet_width_m), rng.uniform(0.3, 0.7)
@@ -793,6 +797,23 @@ def _island_object(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: flo
         if rng.random() < 0.6:
             b.add(ellipsoid((ox, oy, z + hz + 0.3), (sx / 2, sy / 2, 0.4), sk.VEGETATION, LEAVES, rng=rng,
                             bumpiness=0.25, rings=4, segments=6))
+
+
+def _shrub(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: float, z: float) -> None:
+    """A loose shrub at (``ox``, ``oy``) on ``z``: a clump of 4-9 bumpy leaf blobs with gaps between
+    them (beams pass through a real shrub), ``cc.shrub_size_m`` wide, 0.6-1.2 times as high, some
+    blobs off the ground."""
+    w = rng.uniform(*cc.shrub_size_m)
+    h = w * rng.uniform(0.6, 1.2)
+    for _ in range(int(rng.integers(4, 10))):
+        r = w * rng.uniform(0.15, 0.3)
+        cx, cy = ox + rng.uniform(-0.5, 0.5) * (w - r), oy + rng.uniform(-0.5, 0.5) * (w - r)
+        cz = z + rng.uniform(r * 0.6, max(h - r * 0.6, r * 0.6 + 1e-3))
+        radii = (r, r * rng.uniform(0.7, 1.0), r * rng.uniform(0.6, 1.0))
+        b.add(ellipsoid((cx, cy, cz), radii, sk.VEGETATION, LEAVES * rng.uniform(0.6, 1.2), rng=rng,
+                        bumpiness=0.3, rings=4, segments=6), "shrub")
+    if rng.random() < 0.5:  # a woody stem
+        b.add(box((ox, oy, z + h * 0.3), (0.05, 0.05, h * 0.6), sk.TRUNK, BARK), "shrub")
 
 
 def _tree_trunks(b: _Builder, trees: list[Tree]) -> None:

@@ -67,12 +67,13 @@ def _hit_cylinder(d: np.ndarray, cyl: ToyCylinder) -> np.ndarray:
 
 def toy_frame(elevations_deg: np.ndarray, columns: int, mount_height: float, boxes: list[ToyBox],
               cylinders: list[ToyCylinder] | None = None, max_range: float = 80.0, index: int = 0,
-              noise_m: float = 0.0, seed: int = 0) -> Frame:
+              noise_m: float = 0.0, seed: int = 0, column_phase: float = 0.5) -> Frame:
     """Cast every (laser, column) ray and return the returns as a Frame with rings, labels and the
-    movable objects' 3D boxes (movable = box/cylinder label in MOVABLE_CLASSES)."""
+    movable objects' 3D boxes (movable = box/cylinder label in MOVABLE_CLASSES). Column k's ray points
+    at 180 - (k + ``column_phase``) * 360 / ``columns`` deg (0: as the simulator casts them)."""
     cylinders = cylinders or []
     elev = np.radians(np.asarray(elevations_deg, dtype=np.float64))
-    az = np.radians(180.0 - (np.arange(columns) + 0.5) * 360.0 / columns)
+    az = np.radians(180.0 - (np.arange(columns) + column_phase) * 360.0 / columns)
     E, A = np.meshgrid(elev, az, indexing="ij")
     d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1).reshape(-1, 3)
     rings = np.repeat(np.arange(len(elev), dtype=np.int16), columns)
