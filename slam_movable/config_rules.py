@@ -122,7 +122,6 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("segmentation.augment.resize_scale", POSITIVE.as_pair()),
     ("segmentation.augment.reflectivity_offset", SIGNED.as_pair()),
     ("segmentation.augment.reflectivity_*_share", UNIT.as_pair()),
-    ("segmentation.augment.small_object_zero_share", UNIT.as_pair()),  # or null
     ("segmentation.augment.reflectivity_*", NONNEG.as_pair()),
     ("sim.kitti.zero_share_range_m", POSITIVE),
     ("sim.kitti.zero_share_exponent", POSITIVE),
@@ -155,6 +154,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("sim.street.people_factor", NONNEG),
     ("sim.street.*_deg", Range(0.0, 60.0, what="an angle from the vertical (deg)").as_pair()),
     ("sim.street.hedge_share", UNIT),
+    ("sim.street.shrub_share", UNIT),
     ("sim.street.gap_m", NONNEG.as_pair()),
     ("sim.street.*_m", POSITIVE.as_pair()),
     ("sim.street.objects_per_block", COUNT0.as_pair()),

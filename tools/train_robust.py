@@ -71,11 +71,14 @@ def stage_data(cfg: Config, work: Path, seeds: list[int], stride: int, per_seque
 
 
 def stage_train(cfg: Config, work: Path, view: str, iterations: int, init: Path | None,
-                snapshot_every: int, val_every: int) -> dict:
+                snapshot_every: int, val_every: int, scratch: bool = False) -> dict:
+    """Train ``view`` on ``work``'s point cache: warm-started from ``init`` (default: the shipped
+    weights) at ``finetune_learning_rate``, or with ``scratch`` from He initialisation at the paper's
+    learning rate (a net that never saw the first recipe's shortcuts)."""
     from slam_movable.segmentation.train import train_view
 
     seg = cfg.segmentation
-    init = init or WEIGHTS_DIR / getattr(seg, f"{view}_weights")
+    init = None if scratch else init or WEIGHTS_DIR / getattr(seg, f"{view}_weights")
     with open(work / f"train_{view}.log", "a") as log:
         def say(msg: str) -> None:
             print(msg, flush=True)
@@ -83,7 +86,8 @@ def stage_train(cfg: Config, work: Path, view: str, iterations: int, init: Path 
             log.flush()
 
         return train_view(cfg, view, work / "cache_points", work / f"{view}.pt", iterations=iterations,
-                          resume=True, log=say, init=init, lr0=seg.finetune_learning_rate,
+                          resume=True, log=say, init=init,
+                          lr0=None if scratch else seg.finetune_learning_rate,
                           val_every=val_every, snapshot_every=snapshot_every)
 
 
@@ -159,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-seed", type=int, default=EVAL_SEED)
     ap.add_argument("--iterations", type=int, default=3000)
     ap.add_argument("--init", type=Path, default=None)
+    ap.add_argument("--scratch", action="store_true", help="fv / bev: from He initialisation, not --init")
     ap.add_argument("--snapshot-every", type=int, default=250)
     ap.add_argument("--val-every", type=int, default=250)
     ap.add_argument("--fv", type=Path, default=None)
@@ -185,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         stage_ship(cfg, args.work, args.fv, args.bev, args.figures, args.baseline)
     elif args.stage in ("fv", "bev"):
         stage_train(cfg, args.work, args.stage, args.iterations, args.init, args.snapshot_every,
-                    args.val_every)
+                    args.val_every, args.scratch)
     else:
         from slam_movable.sim.training_frames import spread_frames
 

@@ -99,12 +99,19 @@ class AugmentConfig(Strict):
                      "drop_points", "fov_half_deg", "fov_center_deg", "fov_min_elevation_deg",
                      "reflectivity_scale", "reflectivity_offset", "reflectivity_noise",
                      "reflectivity_zero_share", "reflectivity_movable_factor",
-                     "reflectivity_movable_zero_share", "small_object_zero_share",
-                     "ringless_elevation_jitter_deg", "ringless_vertical_offset_m")
+                     "reflectivity_movable_zero_share", "ringless_elevation_jitter_deg",
+                     "ringless_vertical_offset_m")
     @classmethod
-    def _range(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
-        if v is not None and v[0] > v[1]:
+    def _range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if v[0] > v[1]:
             raise ValueError(f"a range must be [low, high] with low <= high, got {list(v)}")
+        return v
+
+    @field_validator("small_object_zero_share")
+    @classmethod
+    def _share(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and not 0.0 <= v[0] <= v[1] <= 1.0:
+            raise ValueError(f"a share range must be [low, high] within [0, 1], got {list(v)}")
         return v
 
 
@@ -286,7 +293,8 @@ def kitti_like(scan: PointScan, rng: np.random.Generator, k, ground_below_m: flo
         p_zero[mov] = 1.0 - (1.0 - p_zero[mov]) * (1.0 - p_obj)
     if patches is not None and len(patches[0]):
         at, patch = patches
-        p_patch = rng.uniform(*k.movable_zero_share, int(patch.max()) + 1)[patch]
+        zlo, zhi = k.movable_zero_share
+        p_patch = rng.uniform(zlo, zhi, int(patch.max()) + 1)[patch]
         p_zero[at] = 1.0 - (1.0 - p_zero[at]) * (1.0 - p_patch)
     r[rng.random(len(r)) < p_zero] = 0.0
     pts[:, 3] = np.clip(r, 0.0, 1.0)
