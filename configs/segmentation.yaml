@@ -21,6 +21,11 @@ fv_range_scale_m: 50.0       # FV range channel = range / 50 m
 # (docs/segmentation.md, "The front view's empty columns"). Nets trained from now on record 0.5.
 fv_column_offset: 0.5
 ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of points off the table = foreign sensor
+# No rings: the rows come from the elevation seen from the height (m, searched in this range per scan) that
+# makes the scan's elevations sharpest. KITTI's HDL-64E .bin frames: 0.20 m (their lasers' elevations
+# seen from the origin rise by 0.8 deg at 9 m; from 0.2 m up they sit within 0.15 deg of the table);
+# the simulator's scans: 0. [h, h] uses h. docs/segmentation.md, "Rows from the elevation".
+ringless_emitter_height_m: [-0.1, 0.4]
 
 # Nets: small widths for the CPU. After 2000 iterations the first pair (FV 16/24/32, BEV 8/12/16/24/32)
 # reached validation fused IoU 0.84, these 0.88, at about 2x the inference cost; after the second phase

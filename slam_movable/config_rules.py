@@ -85,6 +85,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("paper.fusion.cluster_threshold", UNIT),
     ("segmentation.candidate_score", UNIT),
     ("segmentation.ring_fallback_max_outside", UNIT),
+    ("segmentation.ringless_emitter_height_m", SIGNED.as_pair()),  # metres above the points' origin
     ("sim.lidar.incidence_floor", UNIT),
     ("sim.world.slope_max", NONNEG),
     ("sim.world.size_m", POSITIVE),

@@ -1,6 +1,8 @@
 """Front-view and BEV projections: known points and a known box land in the right pixels / cells and
 come back to the right points."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scenes.toy import ToyBox, toy_frame
@@ -125,5 +127,34 @@ def test_front_view_columns_centred_on_the_firing_azimuths(cfg):
     old = dict(grid.to_dict())
     del old["column_offset"]
     legacy = FrontViewGrid.from_dict(old)
-    assert legacy.column_offset == 0.0 and FrontViewGrid.from_dict(grid.to_dict()) == grid
+    assert legacy.column_offset == 0.0
+    back = FrontViewGrid.from_dict(grid.to_dict())  # the search is an inference setting, not stored
+    assert replace(back, emitter_search_m=grid.emitter_search_m) == grid
     assert len(np.unique(legacy.project(frame).index)) < 0.9 * grid.width  # edges: collisions
+
+
+def test_ringless_rows_from_the_rays_origin(cfg):
+    """A ringless scan whose rays leave 0.2 m above the points' origin (as KITTI's HDL-64E frames do):
+    the search finds that height, and the rows then are the lasers that fired; the same scan cast from
+    the origin gives 0; a fixed setting is used as it is."""
+    from slam_movable.segmentation.projection import emitter_height
+
+    e = cfg.sensor.elevations_deg
+    car = ToyBox((8.0, 4.0, -1.73 + 0.75), (4.2, 1.8, 1.5), 0.4, sk.CAR)
+    frame = toy_frame(e, 2000, cfg.sensor.mount_height_m, [car], column_phase=0.0)
+    lifted = frame.points.copy()
+    lifted[:, 2] += 0.2  # each ray now leaves from (0, 0, 0.2)
+    table = np.asarray(e)
+    for pts, want in ((frame.points, 0.0), (lifted, 0.2)):
+        hd = np.hypot(pts[:, 0], pts[:, 1])
+        assert abs(emitter_height(pts, hd, table, (-0.1, 0.4)) - want) <= 0.01
+    assert emitter_height(lifted, np.hypot(lifted[:, 0], lifted[:, 1]), table, (0.05, 0.05)) == 0.05
+    grid = FrontViewGrid.from_config(cfg, "full")
+    assert grid.emitter_search_m == tuple(cfg.segmentation.ringless_emitter_height_m)
+    ringless = Frame(0, 0.0, lifted)
+    rows = grid.project(ringless).index // grid.width
+    near = np.hypot(lifted[:, 0], lifted[:, 1]) < 15  # where the offset moves a laser by rows
+    assert np.mean(rows[near] == frame.rings[near]) > 0.97
+    naive = FrontViewGrid.from_dict(grid.to_dict())  # a checkpoint's grid: no search
+    assert naive.emitter_search_m == (0.0, 0.0)
+    assert np.mean(naive.project(ringless).index[near] // grid.width == frame.rings[near]) < 0.5

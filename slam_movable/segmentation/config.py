@@ -20,6 +20,7 @@ class SegmentationConfig(Strict):
     fv_range_scale_m: float  # front-view range channel = range / scale
     fv_column_offset: float  # front-view column = floor(azimuth position + offset): 0.5 centres columns
     ring_fallback_max_outside: float  # max share of points outside the laser table when rings are absent
+    ringless_emitter_height_m: tuple[float, float]  # no rings: heights searched for the rays' origin
     # --- nets
     fv_channels: tuple[int, int, int]  # widths of the three FV encoder levels
     bev_channels: tuple[int, int, int, int, int]  # widths of the five BEV levels

@@ -150,7 +150,8 @@ class PointSet:
         grid = (FrontViewGrid.from_dict(index["fv_grid"]) if view == "fv"
                 else BevGrid.from_dict(index["bev_grid"]))
         if isinstance(grid, FrontViewGrid):  # points are projected afresh: the configured columns
-            grid = replace(grid, column_offset=cfg.segmentation.fv_column_offset)
+            grid = replace(grid, column_offset=cfg.segmentation.fv_column_offset,
+                           emitter_search_m=cfg.segmentation.ringless_emitter_height_m)
         arrays = {n: np.load(d / f"{n}.npy", mmap_mode="r") for n in ("points", "rings", "obj")}
         offsets = np.load(d / "offsets.npy")
         val = np.flatnonzero(split == "val")

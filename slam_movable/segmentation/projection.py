@@ -69,6 +69,36 @@ class Projection:
         return target.reshape(h, w)
 
 
+def emitter_height(xyz: np.ndarray, hd: np.ndarray, table: np.ndarray, search: tuple[float, float],
+                   sample: int = 3000) -> float:
+    """The height above the points' origin that a ringless scan's rays seem to leave from: within
+    ``search`` (m), the one that makes the elevations of (up to ``sample``) points beyond 4 m sharpest,
+    i.e. most concentrated in 0.02 deg bins (the sum of the squared bin counts; coarse steps of
+    0.02 m, then 0.004 m). A Velodyne's points are corrected for each laser's offset from the spin
+    axis, so its lasers' elevations seen from the origin change with range: KITTI's HDL-64E frames are
+    sharpest at 0.20 m (docs/segmentation.md, "Rows from the elevation"); the simulator casts from the
+    origin (0). ``search`` (h, h) gives h without a search."""
+    lo, hi = search
+    if lo == hi:
+        return float(lo)
+    step = max(1, len(xyz) // sample)
+    far = hd[::step] > 4.0
+    z, d = xyz[::step, 2][far].astype(np.float64), hd[::step][far].astype(np.float64)
+    if len(z) < 200:
+        return 0.0
+    e0, bins = float(table[-1]) - 2.0, int((float(table[0]) - float(table[-1]) + 4.0) / 0.02) + 1
+
+    def best_of(heights: np.ndarray) -> float:
+        el = np.degrees(np.arctan2(z[None, :] - heights[:, None], d[None, :]))
+        b = np.clip(((el - e0) * 50.0).astype(np.int64), 0, bins - 1)
+        b += np.arange(len(heights))[:, None] * bins
+        n = np.bincount(b.ravel(), minlength=len(heights) * bins).reshape(len(heights), bins)
+        return float(heights[int(np.argmax((n.astype(np.float64) ** 2).sum(axis=1)))])
+
+    best = best_of(np.arange(lo, hi + 1e-9, 0.02))
+    return best_of(np.arange(max(lo, best - 0.02), min(hi, best + 0.02) + 1e-9, 0.004))
+
+
 @dataclass(frozen=True)
 class FrontViewGrid:
     """Geometry of the front-view image: ``height`` lasers x ``width`` azimuth columns spanning
@@ -83,6 +113,10 @@ class FrontViewGrid:
     #: column = floor(position + offset): 0.5 centres the columns on the firing azimuths; 0 (every
     #: checkpoint that does not record it) puts the simulator's rays on the column edges
     column_offset: float = 0.0
+    #: scans without rings: the heights (m) over the points' origin searched for the one the rays seem
+    #: to leave from (:func:`emitter_height`); (h, h): h itself. An inference setting
+    #: (``segmentation.ringless_emitter_height_m``), not stored with a net
+    emitter_search_m: tuple[float, float] = (0.0, 0.0)
 
     @classmethod
     def from_config(cls, cfg: Config, mode: str | None = None) -> FrontViewGrid:
@@ -94,7 +128,7 @@ class FrontViewGrid:
             width, half = cfg.sensor.columns, 180.0
         return cls(fv.height, width, half, tuple(float(e) for e in cfg.sensor.elevations_deg),
                    cfg.segmentation.fv_range_scale_m, cfg.segmentation.ring_fallback_max_outside,
-                   cfg.segmentation.fv_column_offset)
+                   cfg.segmentation.fv_column_offset, cfg.segmentation.ringless_emitter_height_m)
 
     def to_dict(self) -> dict[str, Any]:
         return {"height": self.height, "width": self.width, "half_fov_deg": self.half_fov_deg,
@@ -108,10 +142,13 @@ class FrontViewGrid:
                    float(d["max_outside"]), float(d.get("column_offset", 0.0)))
 
     def rows_from_elevation(self, xyz: np.ndarray, frame: Frame) -> np.ndarray:
-        """Laser row of each point from its elevation (nearest laser of the table); raises
-        :class:`DataError` when the scan does not look like this sensor."""
-        elev = np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
+        """Laser row of each point from its elevation seen from :func:`emitter_height` above the
+        origin (nearest laser of the table); raises :class:`DataError` when the scan does not look
+        like this sensor."""
         table = np.asarray(self.elevations_deg)  # decreasing, row 0 = top
+        hd = np.hypot(xyz[:, 0], xyz[:, 1])
+        h = emitter_height(xyz, hd, table, self.emitter_search_m)
+        elev = np.degrees(np.arctan2(xyz[:, 2] - h if h else xyz[:, 2], hd))
         gap = float(np.max(np.abs(np.diff(table)))) if len(table) > 1 else 1.0
         outside = (elev > table[0] + gap) | (elev < table[-1] - gap)
         if len(elev) and outside.mean() > self.max_outside:
