@@ -94,7 +94,7 @@ augment:
   # In each scan, patches of static_patch_m x static_patch_m of the static points above the ground, each
   # with this probability, get the movable points' treatment above (their own factor and zero share from
   # the same ranges; in the kitti mapping their own zero share): "darker, with holes" must not mean
-  # movable (0: the shipped weights' recipe; docs/segmentation.md, "Eighth candidate").
+  # movable (0: the shipped weights' recipe; docs/segmentation.md, "Eighth to tenth candidates").
   static_patch_probability: 0.0
   static_patch_m: 2.0
   # Small objects' (people, cyclists) zero-return share, in place of the vehicles' ranges above and in the
