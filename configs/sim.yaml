@@ -93,6 +93,7 @@ kitti:                     # profile "kitti" only (opt-in); matched to ../shared
   zero_share_exponent: 3.0
   zero_share_max: 0.9
   movable_zero_share: [0.1, 0.8]       # per object; real movable points: 45 % zero returns
+  person_zero_share: [0.0, 0.1]        # ... but people and cyclists: the real pedestrian of 000000 has 3 %
 gps:                       # serial-production car GPS (paper Sec. III-B: coarse start only)
   rate_hz: 1.0
   offset_s: 0.04

@@ -39,3 +39,21 @@ def test_kitti_profile_changes_reflectivity_only() -> None:
 def test_unknown_profile_is_refused() -> None:
     with pytest.raises(ConfigError):
         default_config().replace("sim", profile="carla")
+
+
+def test_kitti_profile_people_keep_their_returns() -> None:
+    """Per object zero returns: a car's share from ``movable_zero_share`` (paint and glass), a
+    pedestrian's and a cyclist's from ``person_zero_share`` (cloth: the real pedestrian has 3 %)."""
+    from slam_movable.sim.sensor import kitti_reflectivity
+
+    k = default_config().sim.kitti.model_copy(update={"movable_zero_share": (0.6, 0.6),
+                                                      "person_zero_share": (0.0, 0.0)})
+    n = 4000
+    sem = np.repeat(np.array([sk.CAR, sk.PERSON, sk.MOVING_BICYCLIST], np.uint16), n)
+    inst = np.repeat(np.array([5, 6, 7], np.uint32), n)
+    ref = np.full(3 * n, 0.3, np.float32)
+    out = kitti_reflectivity(ref, sem, inst, np.full(3 * n, 5.0), np.random.default_rng(0), k)
+    zero = [(out[sem == c] == 0).mean() for c in (sk.CAR, sk.PERSON, sk.MOVING_BICYCLIST)]
+    near = k.zero_share_near + (5.0 / k.zero_share_range_m) ** k.zero_share_exponent
+    assert abs(zero[0] - (1 - (1 - near) * 0.4)) < 0.03  # the car: its share and the range's
+    assert abs(zero[1] - near) < 0.02 and abs(zero[2] - near) < 0.02  # people: the range's only

@@ -134,7 +134,8 @@ class KittiProfileSim(Strict):
     each group becomes ``clip(scale * r + offset)``; then a share of returns is set to 0:
     ``zero_share_near + (range / zero_share_range_m) ** zero_share_exponent`` (at most
     ``zero_share_max``) for every point, and per movable object a share drawn once per object from
-    ``movable_zero_share`` (dark paint and glass)."""
+    ``movable_zero_share`` (dark paint and glass), for people and cyclists from
+    ``person_zero_share`` (cloth returns nearly every beam)."""
 
     ground_reflectivity: tuple[float, float]  # scale, offset: road, parking, markings, sidewalk, terrain
     static_reflectivity: tuple[float, float]  # the rest of the static world
@@ -144,6 +145,7 @@ class KittiProfileSim(Strict):
     zero_share_exponent: float
     zero_share_max: float
     movable_zero_share: tuple[float, float]
+    person_zero_share: tuple[float, float]
 
 
 class GpsSim(Strict):

@@ -222,6 +222,10 @@ class Lidar:
         is_ground[sel] = False
 
 
+#: people and cyclists: cloth, not paint and glass (``cfg.sim.kitti.person_zero_share``)
+_PEOPLE = np.array([sk.PERSON, sk.MOVING_PERSON, sk.BICYCLIST, sk.MOVING_BICYCLIST], np.uint16)
+
+
 def kitti_reflectivity(ref: np.ndarray, sem: np.ndarray, inst: np.ndarray, rng_m: np.ndarray,
                        rng: np.random.Generator, k) -> np.ndarray:
     """Profile "kitti" (``cfg.sim.kitti``): per-group linear maps of the reflectivity and the zero
@@ -240,7 +244,9 @@ def kitti_reflectivity(ref: np.ndarray, sem: np.ndarray, inst: np.ndarray, rng_m
                         k.zero_share_max).astype(np.float32)
     if movable.any():  # one share per object, the same in every frame (a property of its paint)
         h = (inst[movable].astype(np.uint64) * np.uint64(2654435761)) % np.uint64(1 << 32)
-        lo, hi = k.movable_zero_share
+        people = np.isin(sem[movable], _PEOPLE)
+        lo = np.where(people, k.person_zero_share[0], k.movable_zero_share[0])
+        hi = np.where(people, k.person_zero_share[1], k.movable_zero_share[1])
         p_obj = lo + (hi - lo) * h.astype(np.float64) / float(1 << 32)
         p_zero[movable] = 1.0 - (1.0 - p_zero[movable]) * (1.0 - p_obj)
     out[rng.random(len(out), dtype=np.float32) < p_zero] = 0.0
