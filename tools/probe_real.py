@@ -54,6 +54,15 @@ def _real(args):
     return open_dataset(root)
 
 
+def _real_frame(args, cfg):
+    """(the filter, the real frame ``--frame``, its movable mask), or None without real frames."""
+    ds = _real(args)
+    if ds is None:
+        return None
+    f = ds[args.frame]
+    return _filter(cfg, args), f, f.movable_mask().astype(bool)
+
+
 def _means(res, mask: np.ndarray) -> dict:
     """Mean p_FV / p_BEV over the points ``mask`` (NaN where no view sees them) and the share removed."""
     with warnings.catch_warnings():
@@ -63,12 +72,10 @@ def _means(res, mask: np.ndarray) -> dict:
 
 
 def probe_context(args, cfg) -> dict:
-    ds = _real(args)
-    if ds is None:
+    got = _real_frame(args, cfg)
+    if got is None:
         return {"skipped": "no real frames"}
-    filt = _filter(cfg, args)
-    f = ds[args.frame]
-    mov = f.movable_mask().astype(bool)
+    filt, f, mov = got
     rng = np.random.default_rng(0)
     ground = f.points[:, 2] < -cfg.segmentation.augment.kitti_ground_below_m
 
@@ -103,9 +110,8 @@ def _with_points(frame, keep: np.ndarray, extra: np.ndarray):
 
     pts = np.vstack([frame.points[keep], extra]).astype(np.float32)
     rings = None
-    if frame.rings is not None:  # a point without a ring is not seen by the front view
-        rings = np.concatenate([np.asarray(frame.rings)[keep], np.full(len(extra), 255)]).astype(np.int64)
-        rings[rings == 255] = -1
+    if frame.rings is not None:  # a point without a ring (-1) is not seen by the front view
+        rings = np.concatenate([np.asarray(frame.rings, np.int64)[keep], np.full(len(extra), -1)])
     out = Frame(frame.index, frame.stamp, pts, rings=rings, source=frame.source)
     return out, np.r_[np.zeros(int(keep.sum()), bool), np.ones(len(extra), bool)]
 
@@ -115,12 +121,10 @@ def probe_transplant(args, cfg) -> dict:
     from slam_movable.segmentation.filter import euclidean_clusters
     from slam_movable.sim.training_frames import sim_frames
 
-    ds = _real(args)
-    if ds is None:
+    got = _real_frame(args, cfg)
+    if got is None:
         return {"skipped": "no real frames"}
-    filt = _filter(cfg, args)
-    real = ds[args.frame]
-    rm = real.movable_mask().astype(bool)
+    filt, real, rm = got
     obj = real.points[rm]
     centre = obj[:, :2].mean(axis=0)
     at_home = _means(filt(real), rm)

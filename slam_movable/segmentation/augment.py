@@ -287,8 +287,8 @@ def kitti_like(scan: PointScan, rng: np.random.Generator, k, ground_below_m: flo
         lo, hi = k.movable_zero_share
         share = dict(zip(ids.tolist(), rng.uniform(lo, hi, len(ids)), strict=True))
         if small is not None and len(small[0]):
-            for i in np.unique(scan.obj[small[0]]).tolist():
-                share[i] = rng.uniform(*small[1])
+            people = np.unique(scan.obj[small[0]])
+            share.update(zip(people.tolist(), rng.uniform(*small[1], len(people)), strict=True))
         p_obj = np.array([share[i] for i in scan.obj[mov].tolist()])
         p_zero[mov] = 1.0 - (1.0 - p_zero[mov]) * (1.0 - p_obj)
     if patches is not None and len(patches[0]):
@@ -340,18 +340,17 @@ def augment(scan: PointScan, cfg: AugmentConfig, rng: np.random.Generator, n_bea
     scan = drop(scan, rng, _u(rng, cfg.drop_points), beams, n_beams)
     patches = static_patches(scan, rng, cfg.static_patch_probability, cfg.static_patch_m,
                              cfg.kitti_ground_below_m)
-    few = cfg.small_object_zero_share
-    small = None if few is None else small_object_points(scan, cfg.small_object_extent_m)
+    few = cfg.small_object_zero_share  # people's points and their zero-share range, or None
+    people = None if few is None else (small_object_points(scan, cfg.small_object_extent_m), few)
     if kitti is not None and rng.random() < cfg.reflectivity_kitti_probability:
-        scan = kitti_like(scan, rng, kitti, cfg.kitti_ground_below_m, patches,
-                          None if small is None or few is None else (small, few))
+        scan = kitti_like(scan, rng, kitti, cfg.kitti_ground_below_m, patches, people)
     scan = reflectivity(scan, rng, rng.random() < cfg.reflectivity_zero_probability,
                         _u(rng, cfg.reflectivity_scale), _u(rng, cfg.reflectivity_offset),
                         _u(rng, cfg.reflectivity_noise), _u(rng, cfg.reflectivity_zero_share),
                         _u(rng, cfg.reflectivity_movable_factor),
                         _u(rng, cfg.reflectivity_movable_zero_share), patches,
                         cfg.reflectivity_movable_factor, cfg.reflectivity_movable_zero_share,
-                        None if small is None or few is None else (small, _u(rng, few)))
+                        None if people is None else (people[0], _u(rng, people[1])))
     if rng.random() < cfg.ringless_probability:
         scan = elevation_jitter(scan, rng, _u(rng, cfg.ringless_elevation_jitter_deg),
                                 _u(rng, cfg.ringless_vertical_offset_m), n_beams)
@@ -366,8 +365,8 @@ def elevation_jitter(scan: PointScan, rng: np.random.Generator, sigma_deg: float
     kept): a unit whose lasers sit off the nominal table. Nothing without rings or with both 0."""
     if (sigma_deg <= 0 and sigma_m <= 0) or scan.rings is None or len(scan.points) == 0:
         return scan
-    angle = np.radians(rng.normal(0.0, sigma_deg, n_beams + 1)) if sigma_deg > 0 else np.zeros(n_beams + 1)
-    height = rng.normal(0.0, sigma_m, n_beams + 1) if sigma_m > 0 else np.zeros(n_beams + 1)
+    angle = np.radians(rng.normal(0.0, sigma_deg, n_beams + 1))  # sigma 0: all 0
+    height = rng.normal(0.0, sigma_m, n_beams + 1)
     ring = np.minimum(scan.rings.astype(np.int64), n_beams)
     pts = scan.points.copy()
     hd = np.hypot(pts[:, 0], pts[:, 1])

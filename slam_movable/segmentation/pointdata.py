@@ -247,8 +247,7 @@ class PointSet:
         if anchor:
             p = anchor[0]
             if isinstance(grid, FrontViewGrid):
-                r, c = H // 2, int((grid.half_fov_deg - np.degrees(np.arctan2(p[1], p[0])))
-                                   * W / (2 * grid.half_fov_deg) + grid.column_offset) % W
+                r, c = H // 2, int(grid.columns(np.asarray(p[:3], np.float64)[None])[0])
             else:
                 r = int((grid.x_max - p[0]) / grid.cell_m)
                 c = int((grid.y_max - p[1]) / grid.cell_m)

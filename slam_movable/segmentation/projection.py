@@ -163,6 +163,16 @@ class FrontViewGrid:
         asc_idx = np.where(nearer_low, pos - 1, pos)
         return (len(table) - 1 - asc_idx).astype(np.int64)
 
+    def columns(self, xyz: np.ndarray) -> np.ndarray:
+        """Column of each point of the (N, 3) ``xyz``: ``floor(position + column_offset)`` of its
+        azimuth, wrapped around in full mode (outside ``[0, width)`` off the paper mode's field of view;
+        garbage for a non-finite point, which the caller masks)."""
+        phi = np.degrees(np.arctan2(xyz[:, 1].astype(np.float64), xyz[:, 0]))
+        colf = (self.half_fov_deg - phi) * (self.width / (2.0 * self.half_fov_deg)) + self.column_offset
+        with np.errstate(invalid="ignore"):
+            cols = np.floor(colf).astype(np.int64)
+        return np.mod(cols, self.width) if self.half_fov_deg >= 180.0 else cols
+
     def project(self, frame: Frame) -> Projection:
         """Front-view image (2, H, W) and per-point flat pixel index."""
         pts = frame.points
@@ -179,14 +189,7 @@ class FrontViewGrid:
             if finite.any():
                 rings[finite] = self.rows_from_elevation(xyz[finite], frame)
         rng = np.sqrt(np.einsum("ij,ij->i", xyz, xyz, dtype=np.float32))
-        phi = np.degrees(np.arctan2(xyz[:, 1].astype(np.float64), xyz[:, 0]))
-        colf = (self.half_fov_deg - phi) * (self.width / (2.0 * self.half_fov_deg))
-        if self.column_offset:
-            colf += self.column_offset
-        with np.errstate(invalid="ignore"):
-            cols = np.floor(colf).astype(np.int64)
-        if self.half_fov_deg >= 180.0:
-            cols = np.mod(cols, self.width)
+        cols = self.columns(xyz)
         ok = finite & (cols >= 0) & (cols < self.width) & (rings >= 0) & (rng > 0)
         index = np.where(ok, rings * self.width + cols, -1).astype(np.int64)
         image = np.zeros((FV_CHANNELS, self.height * self.width), dtype=np.float32)
