@@ -26,6 +26,12 @@ ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of point
 # seen from the origin rise by 0.8 deg at 9 m; from 0.2 m up they sit within 0.15 deg of the table);
 # the simulator's scans: 0. [h, h] uses h. docs/segmentation.md, "Rows from the elevation".
 ringless_emitter_height_m: [-0.1, 0.4]
+# The reflectivity channels (paper Sec. III-A: FV range + reflectivity; BEV mean reflectivity). false = the
+# channel is held at 0 in training and at inference: a net that reads geometry only. Stored in each
+# checkpoint (one without it reads true), so a net always sees its channels as it was trained; these two
+# keys decide for nets trained from now on. docs/segmentation.md, "Geometry only".
+fv_reflectivity: true
+bev_reflectivity: true
 
 # Nets: small widths for the CPU. After 2000 iterations the first pair (FV 16/24/32, BEV 8/12/16/24/32)
 # reached validation fused IoU 0.84, these 0.88, at about 2x the inference cost; after the second phase

@@ -158,3 +158,24 @@ def test_ringless_rows_from_the_rays_origin(cfg):
     naive = FrontViewGrid.from_dict(grid.to_dict())  # a checkpoint's grid: no search
     assert naive.emitter_search_m == (0.0, 0.0)
     assert np.mean(naive.project(ringless).index[near] // grid.width == frame.rings[near]) < 0.5
+
+
+def test_reflectivity_channels_held_at_zero_and_kept_with_the_grid(cfg):
+    """With segmentation.{fv,bev}_reflectivity false the reflectivity channels read 0 whatever the scan
+    holds, geometry is untouched, and the switch survives a checkpoint's grid dict (an old dict reads
+    true)."""
+    pts = np.array([[10.0, 0.5, -1.0, 0.8], [12.0, -1.0, 0.2, 0.3], [20.0, 3.0, 0.0, 0.6]], np.float32)
+    frame = Frame(0, 0.0, pts, rings=np.array([40, 30, 33], np.int16))
+    off = cfg.replace("segmentation", fv_reflectivity=False, bev_reflectivity=False)
+    for kind in (FrontViewGrid, BevGrid):
+        on, no = kind.from_config(cfg, "full"), kind.from_config(off, "full")
+        assert on.reflectivity and not no.reflectivity
+        a, b = on.project(frame), no.project(frame)
+        refl = 1 if kind is FrontViewGrid else 2
+        assert a.image[refl].max() > 0.25 and not b.image[refl].any()
+        others = [c for c in range(a.image.shape[0]) if c != refl]
+        np.testing.assert_array_equal(a.image[others], b.image[others])
+        np.testing.assert_array_equal(a.index, b.index)
+        assert not kind.from_dict(no.to_dict()).reflectivity  # (the row search is no net's setting)
+        old = {k: v for k, v in no.to_dict().items() if k != "reflectivity"}
+        assert kind.from_dict(old).reflectivity

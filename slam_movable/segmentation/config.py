@@ -21,6 +21,8 @@ class SegmentationConfig(Strict):
     fv_column_offset: float  # front-view column = floor(azimuth position + offset): 0.5 centres columns
     ring_fallback_max_outside: float  # max share of points outside the laser table when rings are absent
     ringless_emitter_height_m: tuple[float, float]  # no rings: heights searched for the rays' origin
+    fv_reflectivity: bool  # the front view's reflectivity channel is fed (False: held at 0); in checkpoints
+    bev_reflectivity: bool  # the BEV's mean-reflectivity channel is fed (False: held at 0); in checkpoints
     # --- nets
     fv_channels: tuple[int, int, int]  # widths of the three FV encoder levels
     bev_channels: tuple[int, int, int, int, int]  # widths of the five BEV levels

@@ -151,7 +151,10 @@ class PointSet:
                 else BevGrid.from_dict(index["bev_grid"]))
         if isinstance(grid, FrontViewGrid):  # points are projected afresh: the configured columns
             grid = replace(grid, column_offset=cfg.segmentation.fv_column_offset,
-                           emitter_search_m=cfg.segmentation.ringless_emitter_height_m)
+                           emitter_search_m=cfg.segmentation.ringless_emitter_height_m,
+                           reflectivity=cfg.segmentation.fv_reflectivity)
+        else:
+            grid = replace(grid, reflectivity=cfg.segmentation.bev_reflectivity)
         arrays = {n: np.load(d / f"{n}.npy", mmap_mode="r") for n in ("points", "rings", "obj")}
         offsets = np.load(d / "offsets.npy")
         val = np.flatnonzero(split == "val")
@@ -258,9 +261,8 @@ class PointSet:
         if isinstance(grid, BevGrid):  # project straight into the crop: a sub-grid of the full grid's cells
             c0 = int(np.clip(c0, 0, W - cw))
             g = grid
-            sub = BevGrid(g.x_max - (r0 + ch) * g.cell_m, g.x_max - r0 * g.cell_m,
-                          g.y_max - (c0 + cw) * g.cell_m, g.y_max - c0 * g.cell_m, g.cell_m, g.z_offset_m,
-                          g.z_scale_m)
+            sub = replace(g, x_min=g.x_max - (r0 + ch) * g.cell_m, x_max=g.x_max - r0 * g.cell_m,
+                          y_min=g.y_max - (c0 + cw) * g.cell_m, y_max=g.y_max - c0 * g.cell_m)
             proj = sub.project(Frame(0, 0.0, scan.points, source=f"{self.path} training scan"))
             return proj.image, self._mark_small(proj, view_target(proj, scan.obj >= 0, scan.obj != -2), scan)
         proj, y = self.project(scan)

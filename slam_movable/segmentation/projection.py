@@ -117,6 +117,8 @@ class FrontViewGrid:
     #: to leave from (:func:`emitter_height`); (h, h): h itself. An inference setting
     #: (``segmentation.ringless_emitter_height_m``), not stored with a net
     emitter_search_m: tuple[float, float] = (0.0, 0.0)
+    #: False: the reflectivity channel is held at 0 (a net that reads the range only); stored with a net
+    reflectivity: bool = True
 
     @classmethod
     def from_config(cls, cfg: Config, mode: str | None = None) -> FrontViewGrid:
@@ -128,18 +130,21 @@ class FrontViewGrid:
             width, half = cfg.sensor.columns, 180.0
         return cls(fv.height, width, half, tuple(float(e) for e in cfg.sensor.elevations_deg),
                    cfg.segmentation.fv_range_scale_m, cfg.segmentation.ring_fallback_max_outside,
-                   cfg.segmentation.fv_column_offset, cfg.segmentation.ringless_emitter_height_m)
+                   cfg.segmentation.fv_column_offset, cfg.segmentation.ringless_emitter_height_m,
+                   cfg.segmentation.fv_reflectivity)
 
     def to_dict(self) -> dict[str, Any]:
         return {"height": self.height, "width": self.width, "half_fov_deg": self.half_fov_deg,
                 "elevations_deg": list(self.elevations_deg), "range_scale_m": self.range_scale_m,
-                "max_outside": self.max_outside, "column_offset": self.column_offset}
+                "max_outside": self.max_outside, "column_offset": self.column_offset,
+                "reflectivity": self.reflectivity}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FrontViewGrid:
         return cls(int(d["height"]), int(d["width"]), float(d["half_fov_deg"]),
                    tuple(float(e) for e in d["elevations_deg"]), float(d["range_scale_m"]),
-                   float(d["max_outside"]), float(d.get("column_offset", 0.0)))
+                   float(d["max_outside"]), float(d.get("column_offset", 0.0)),
+                   reflectivity=bool(d.get("reflectivity", True)))
 
     def rows_from_elevation(self, xyz: np.ndarray, frame: Frame) -> np.ndarray:
         """Laser row of each point from its elevation seen from :func:`emitter_height` above the
@@ -200,7 +205,8 @@ class FrontViewGrid:
             sel = np.flatnonzero(ok)
             idx, r, refl = idx.take(sel), r.take(sel), refl.take(sel)
         image[0, idx] = r / self.range_scale_m
-        image[1, idx] = refl
+        if self.reflectivity:
+            image[1, idx] = refl
         return Projection(image.reshape(FV_CHANNELS, self.height, self.width), index)
 
 
@@ -216,6 +222,8 @@ class BevGrid:
     cell_m: float
     z_offset_m: float
     z_scale_m: float
+    #: False: the mean-reflectivity channel is held at 0 (a net that reads geometry only); stored with a net
+    reflectivity: bool = True
 
     @property
     def height(self) -> int:
@@ -232,17 +240,19 @@ class BevGrid:
         if mode == "paper":
             b = cfg.paper.birds_eye_view
             return cls(0.0, b.length_m, -b.width_m / 2, b.width_m / 2, b.cell_m,
-                       cfg.sensor.mount_height_m, seg.bev_z_scale_m)
+                       cfg.sensor.mount_height_m, seg.bev_z_scale_m, seg.bev_reflectivity)
         r = seg.full_bev_range_m
-        return cls(-r, r, -r, r, seg.full_bev_cell_m, cfg.sensor.mount_height_m, seg.bev_z_scale_m)
+        return cls(-r, r, -r, r, seg.full_bev_cell_m, cfg.sensor.mount_height_m, seg.bev_z_scale_m,
+                   seg.bev_reflectivity)
 
     def to_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in ("x_min", "x_max", "y_min", "y_max", "cell_m", "z_offset_m",
-                                              "z_scale_m")}
+                                              "z_scale_m", "reflectivity")}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> BevGrid:
-        return cls(**{k: float(v) for k, v in d.items()})
+        return cls(**{k: float(v) for k, v in d.items() if k != "reflectivity"},
+                   reflectivity=bool(d.get("reflectivity", True)))
 
     def cells(self, xyz: np.ndarray) -> np.ndarray:
         """Flat cell index (N,) of points (N, 3) in the sensor frame, -1 outside the grid (or not
@@ -270,7 +280,10 @@ class BevGrid:
         image = np.empty((BEV_CHANNELS, n_cells), dtype=np.float32)
         image[0] = occupied
         image[1] = np.log1p(count) * (1.0 / np.log(64.0))
-        image[2] = np.bincount(idx, weights=pts[ok, 3], minlength=n_cells) / safe
+        if self.reflectivity:
+            image[2] = np.bincount(idx, weights=pts[ok, 3], minlength=n_cells) / safe
+        else:
+            image[2] = 0.0
         image[3] = np.bincount(idx, weights=z, minlength=n_cells) / safe
         zmin, zmax = image[4], image[5]
         zmin.fill(np.inf)
