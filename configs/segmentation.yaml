@@ -166,3 +166,17 @@ cluster_tolerance_m: 0.8
 fv_weights: fv.pt
 bev_weights: bev.pt
 card: card.json
+
+# Scans without reflectivity: a bag or folder without an intensity field (the readers set 0 and warn,
+# docs/formats.md), or a sensor that reports none. The pair above reads reflectivity, and on such scans
+# it calls most static points movable (simulator with reflectivity 0: fused IoU 0.51, front-view false
+# positives 93 %). A scan where at least this share of the finite returns read 0 goes to the pair
+# below, trained with both reflectivity channels off (fv_reflectivity / bev_reflectivity false;
+# docs/segmentation.md, "Geometry only"). Real KITTI scans hold 6-15 % zeros, the simulator's 1 %.
+no_reflectivity_share: 0.98
+geometry_fv_weights: fv_geometry.pt    # null (with the next): no second pair, every scan to the first
+geometry_bev_weights: bev_geometry.pt
+# The geometry pair's candidate score, chosen like candidate_score on its training worlds' validation
+# frames (docs/segmentation.md, "Geometry only": 0.2 -> 0.795, 0.22 -> 0.825, 0.25 -> 0.820, 0.27 -> 0.772).
+geometry_candidate_score: 0.22
+geometry_card: card_geometry.json

@@ -84,6 +84,8 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("mapping.zlib_level", Range(0.0, 9.0, what="a zlib level")),
     ("paper.fusion.cluster_threshold", UNIT),
     ("segmentation.candidate_score", UNIT),
+    ("segmentation.geometry_candidate_score", UNIT),
+    ("segmentation.no_reflectivity_share", UNIT),
     ("segmentation.ring_fallback_max_outside", UNIT),
     ("segmentation.ringless_emitter_height_m", SIGNED.as_pair()),  # metres above the points' origin
     ("sim.lidar.incidence_floor", UNIT),

@@ -4,6 +4,8 @@ starts them only for long runs without a viewer, and a failing or killed child i
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scenes.wrappers import EmptiedScan
@@ -79,6 +81,11 @@ def test_the_filter_child_keeps_the_points_the_filter_keeps(scene):
             assert np.array_equal(a.static.times, b.static.times)
             assert np.array_equal(a.static.rings, b.static.rings)
             assert b.timings_ms["fv_net"] > 0
+        # a scan without reflectivity goes to the geometry-only pair in the child as it does here
+        f = ds[7]
+        bare = dataclasses.replace(f, points=np.c_[f.points[:, :3], np.zeros(len(f), np.float32)])
+        a, b = filt(bare), child(bare)
+        assert a.geometry and b.geometry and b.removed.any() and np.array_equal(a.removed, b.removed)
 
 
 class _Viewer(Recorder):

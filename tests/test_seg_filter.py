@@ -13,6 +13,7 @@ from slam_movable.segmentation.filter import (
     MovableFilter,
     euclidean_clusters,
     fuse_scores,
+    lacks_reflectivity,
     select_movable,
     within_radius,
 )
@@ -115,3 +116,23 @@ def test_within_radius_matches_brute_force():
         assert (got == expect).all(), f"radius {radius}: {np.sum(got != expect)} points differ"
         assert 0 < (got & ~seeds).sum() < (~seeds).sum()  # grows the seeds, but not to everything
     assert not within_radius(pts, np.zeros(len(pts), dtype=bool), 0.1).any()
+
+
+def test_lacks_reflectivity_counts_zero_and_non_finite_returns():
+    """A scan lacks reflectivity when >= the share of its finite returns read 0 (or NaN); points with
+    non-finite coordinates do not count, and an empty scan has nothing to route."""
+    from slam_movable.types import Frame
+
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.normal(size=(1000, 3)) * 10, rng.uniform(0.05, 1.0, 1000)].astype(np.float32)
+    assert not lacks_reflectivity(Frame(0, 0.0, pts), 0.98)
+    pts[:, 3] = 0.0
+    pts[:15, 3] = 0.4  # 1.5 % with a value: still none
+    assert lacks_reflectivity(Frame(0, 0.0, pts), 0.98)
+    pts[15:40, 3] = np.nan  # NaN reads as none too
+    assert lacks_reflectivity(Frame(0, 0.0, pts), 0.98)
+    pts[:100, 3] = 0.3  # 10 % with a value, as in a real KITTI scan (6-15 % zeros): not routed
+    assert not lacks_reflectivity(Frame(0, 0.0, pts), 0.98)
+    pts[100:, :3] = np.nan  # the zeros sit on non-finite points: only the 100 finite ones count
+    assert not lacks_reflectivity(Frame(0, 0.0, pts), 0.98)
+    assert not lacks_reflectivity(Frame(0, 0.0, np.zeros((0, 4), np.float32)), 0.98)

@@ -2,6 +2,7 @@
 nor a training world) the learned filter removes most movable points and keeps buildings and poles.
 A regression guard well below the benchmark target (fused IoU >= 0.90)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -26,23 +27,40 @@ def cfg():
 
 def test_shipped_weights_and_card(cfg):
     seg = cfg.segmentation
-    files = [WEIGHTS_DIR / seg.fv_weights, WEIGHTS_DIR / seg.bev_weights]
+    files = [WEIGHTS_DIR / seg.fv_weights, WEIGHTS_DIR / seg.bev_weights,
+             WEIGHTS_DIR / seg.geometry_fv_weights, WEIGHTS_DIR / seg.geometry_bev_weights]
     assert sum(f.stat().st_size for f in files) <= 10 * 1024 * 1024
-    card = json.loads((WEIGHTS_DIR / seg.card).read_text())
-    assert cfg.sim.seed not in card["data"]["seeds"]
-    for view in ("fv", "bev"):
-        assert card[view]["iterations"] > 0 and 0.0 < card[view]["best_val_iou"] <= 1.0
+    for name in (seg.card, seg.geometry_card):
+        card = json.loads((WEIGHTS_DIR / name).read_text())
+        assert cfg.sim.seed not in card["data"]["seeds"]
+        for view in ("fv", "bev"):
+            assert card[view]["iterations"] > 0 and 0.0 < card[view]["best_val_iou"] <= 1.0
+    geo = json.loads((WEIGHTS_DIR / seg.geometry_card).read_text())
+    assert geo["fusion"]["candidate_score"] == seg.geometry_candidate_score
+    assert not geo["fv"]["grid"]["reflectivity"] and not geo["bev"]["grid"]["reflectivity"]
     filt = MovableFilter.from_config(cfg, "learned")
     assert filt.predictor.fv_grid.width == cfg.sensor.columns
 
 
-def test_learned_filter_on_an_unseen_world(cfg):
+def _without_reflectivity(frames):
+    for f in frames:
+        pts = f.points.copy()
+        pts[:, 3] = 0.0
+        yield dataclasses.replace(f, points=pts)
+
+
+@pytest.mark.parametrize("reflectivity", [True, False], ids=["as cast", "reflectivity 0"])
+def test_learned_filter_on_an_unseen_world(cfg, reflectivity):
+    """The same figures with and without reflectivity: a scan without it goes to the geometry-only
+    pair (``res.geometry``), a scan with it to the first pair."""
     filt = MovableFilter.from_config(cfg, "learned")
     c = np.zeros(3, np.int64)
     kept_static = {sk.BUILDING: [0, 0], sk.POLE: [0, 0]}
     car_removed = [0, 0]
-    for f in sim_frames(cfg, [(UNSEEN_SEED, "04", 60), (UNSEEN_SEED, "02", 100)]):
+    frames = sim_frames(cfg, [(UNSEEN_SEED, "04", 60), (UNSEEN_SEED, "02", 100)])
+    for f in frames if reflectivity else _without_reflectivity(frames):
         res = filt(f)
+        assert res.geometry is not reflectivity
         gt = f.movable_mask()
         sem = sk.semantic(f.labels)
         rem = res.removed
@@ -109,3 +127,20 @@ def test_bfloat16_inference_agrees_with_float32(cfg):
         assert (np.isfinite(pb) == ok).all()
         assert np.percentile(np.abs(pa[ok] - pb[ok]), 99) < 0.05
     assert (a.removed == b.removed).mean() > 0.995
+
+
+def test_without_the_geometry_pair_a_scan_without_reflectivity_loses_its_static_points(cfg):
+    """Why the second pair exists: the first pair alone (weights given, so no geometry pair) calls
+    much of a scan without reflectivity movable, where the geometry-only pair keeps its buildings."""
+    seg = cfg.segmentation
+    first = MovableFilter.from_config(cfg, "learned",
+                                      weights=(WEIGHTS_DIR / seg.fv_weights, WEIGHTS_DIR / seg.bev_weights))
+    routed = MovableFilter.from_config(cfg, "learned")
+    assert first.geometry_weights is None and routed.geometry_weights is not None
+    f = next(_without_reflectivity(sim_frames(cfg, [(UNSEEN_SEED, "04", 60)])))
+    static = ~f.movable_mask()
+    a, b = first(f), routed(f)
+    assert not a.geometry and b.geometry
+    assert a.removed[static].mean() > 0.1  # measured: 25 % of the static points
+    assert b.removed[static].mean() < 0.02  # measured: 1 %
+    assert b.removed[~static].mean() > 0.8

@@ -15,8 +15,10 @@ configs/segmentation.yaml) and projected afresh. ``--profile`` picks a simulator
 ``finetune_learning_rate``; the weights with the best validation IoU go to ``WORK/VIEW.pt``, a
 snapshot every ``--snapshot-every`` iterations to ``WORK/VIEW_itNNNNNN.pt``.
 ``ship``: copy ``--fv`` / ``--bev`` into ``slam_movable/segmentation/weights/`` with a new
-``card.json`` (the previous card kept under ``previous``), the figures of ``--figures`` (an ``eval``
-JSON of those weights) and of ``--baseline`` (the same for the weights they replace) included.
+``card.json`` (the previous card kept under ``previous``; ``--geometry``: as the geometry-only pair for
+scans without reflectivity, ``geometry_*`` names and ``card_geometry.json``), the figures of
+``--figures`` (an ``eval`` JSON of those weights) and of ``--baseline`` (the same for the weights they
+replace) included.
 ``eval``: the figures of one pair of weights (see :func:`evaluate_pair`): the real KITTI object frames
 (``--real``, skipped when absent), the unseen-seed simulator (seed ``--eval-seed``, day 2, sequence
 03) as cast and with reflectivity set to 0.
@@ -91,18 +93,22 @@ def stage_train(cfg: Config, work: Path, view: str, iterations: int, init: Path 
                           val_every=val_every, snapshot_every=snapshot_every)
 
 
-def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, baseline: Path | None) -> dict:
+def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, baseline: Path | None,
+               geometry: bool = False) -> dict:
     import subprocess
 
     import torch
 
     seg = cfg.segmentation
-    old_card_file = WEIGHTS_DIR / seg.card
+    prefix = "geometry_" if geometry else ""
+    old_card_file = WEIGHTS_DIR / (seg.geometry_card if geometry else seg.card)
     old = json.loads(old_card_file.read_text()) if old_card_file.is_file() else {}
     index = json.loads((work / "cache_points" / "index.json").read_text())
-    card: dict = {"what": "slam-movable learned movable-object filter (paper Sec. III-A), both views; "
-                          "trained to hold on real LiDAR (docs/segmentation.md, 'Simulator to real')",
-                  "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    what = ("slam-movable learned movable-object filter (paper Sec. III-A), both views, "
+            + ("geometry only (both reflectivity channels off): the pair for scans without reflectivity "
+               "(docs/segmentation.md, 'Geometry only')" if geometry else
+               "trained to hold on real LiDAR (docs/segmentation.md, 'Simulator to real')"))
+    card: dict = {"what": what, "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     try:
         card["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                                         check=True, cwd=Path(__file__).resolve().parent).stdout.strip()
@@ -121,7 +127,7 @@ def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, base
     for view, src in (("fv", fv), ("bev", bev)):
         ck = torch.load(src, map_location="cpu", weights_only=True)
         meta = ck["meta"]
-        dst = WEIGHTS_DIR / getattr(seg, f"{view}_weights")
+        dst = WEIGHTS_DIR / str(getattr(seg, f"{prefix}{view}_weights"))
         torch.save({k: ck[k] for k in ("view", "arch", "grid", "state_dict")} | {"meta": {
             k: meta[k] for k in ("view", "iterations", "best_iteration", "best_val_iou", "class_weight",
                                  "train_time_s", "seed", "device", "iteration") if k in meta}}, dst)
@@ -137,14 +143,17 @@ def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, base
     card["figures"] = json.loads(figures.read_text())
     if baseline is not None:
         card["figures_previous_weights"] = json.loads(baseline.read_text())
-    card["fusion"] = {"candidate_score": seg.candidate_score, "cluster_tolerance_m": seg.cluster_tolerance_m,
+    card["fusion"] = {"candidate_score": seg.geometry_candidate_score if geometry else seg.candidate_score,
+                      "cluster_tolerance_m": seg.cluster_tolerance_m,
                       **cfg.paper.fusion.model_dump()}
     card["inference"] = {"bev_inference_range_m": seg.bev_inference_range_m,
                          "parallel_views": seg.parallel_views, "num_threads": seg.num_threads,
                          "inference_dtype": seg.inference_dtype}
+    if geometry:
+        card["inference"]["no_reflectivity_share"] = seg.no_reflectivity_share
     card["command"] = "python tools/train_robust.py (stages data, fv, bev, eval, ship)"
     card["previous"] = {k: old.get(k) for k in ("created_utc", "commit", "data", "heldout_benchmark")}
-    write_json(WEIGHTS_DIR / seg.card, card)
+    write_json(old_card_file, card)
     print(f"shipped {WEIGHTS_DIR}")
     return card
 
@@ -173,6 +182,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--figures", type=Path, default=None, help="ship: eval JSON of --fv / --bev")
     ap.add_argument("--baseline", type=Path, default=None, help="ship: eval JSON of the replaced weights")
+    ap.add_argument("--geometry", action="store_true",
+                    help="ship: as the geometry-only pair for scans without reflectivity (geometry_* names)")
     args = ap.parse_args(argv)
     cfg = load_config(args.config)
     if args.profile is not None:
@@ -187,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     elif args.stage == "ship":
         if not (args.fv and args.bev and args.figures):
             raise SystemExit("ship needs --fv, --bev and --figures")
-        stage_ship(cfg, args.work, args.fv, args.bev, args.figures, args.baseline)
+        stage_ship(cfg, args.work, args.fv, args.bev, args.figures, args.baseline, args.geometry)
     elif args.stage in ("fv", "bev"):
         stage_train(cfg, args.work, args.stage, args.iterations, args.init, args.snapshot_every,
                     args.val_every, args.scratch)

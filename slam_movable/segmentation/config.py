@@ -57,6 +57,12 @@ class SegmentationConfig(Strict):
     # --- fusion
     candidate_score: float  # a point joins clustering when its fused score w_bev p_bev + w_fv p_fv >= this
     cluster_tolerance_m: float  # Euclidean clustering distance, metres
+    # --- scans without reflectivity
+    no_reflectivity_share: float  # a scan with at least this share of 0-reflectivity returns has none
+    geometry_fv_weights: str | None  # the geometry-only pair's files (None: no such pair)
+    geometry_bev_weights: str | None
+    geometry_candidate_score: float  # candidate_score of the geometry-only pair
+    geometry_card: str
     # --- shipped weights
     fv_weights: str
     bev_weights: str

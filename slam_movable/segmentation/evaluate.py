@@ -42,10 +42,12 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
     times: list[float] = []
     stages: dict[str, list[float]] = {}
     n_points = 0
+    n_geometry = 0
     for frame in tqdm(frames, total=total, desc="eval-seg", disable=not progress):
         gt = ground_truth(frame)
         keep = scored(frame)
         res = filt(frame)
+        n_geometry += int(res.geometry)
         times.append(res.timings_ms["total"])
         for k, v in res.timings_ms.items():
             stages.setdefault(k, []).append(v)
@@ -87,4 +89,5 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
         "ms_per_frame": float(np.mean(timed)) if timed else float("nan"),
         "ms_stages": {k: float(np.mean(v[1:] if len(v) > 1 else v)) for k, v in stages.items()},
         "movable_points": tp + fn,
+        "geometry_frames": n_geometry,  # frames without reflectivity, filtered by the geometry-only pair
     }

@@ -12,6 +12,9 @@ Modes
     finally every point within ``removal_radius_m`` (10 cm) of an accepted point is removed.
     A point seen by only one view (outside the BEV grid, or outside the paper-mode camera FoV) gets
     that view's probability times the sum of both weights, so the threshold keeps its meaning.
+    A scan without reflectivity (:func:`lacks_reflectivity`: a reader that found no intensity field
+    sets 0) goes to a second pair of nets trained with the reflectivity channels off (``geometry_*``
+    in ``configs/segmentation.yaml``), fused with that pair's own ``geometry_candidate_score``.
 ``oracle``
     Ground truth: the frame's per-point labels, else its 3D boxes of movable classes. An upper bound
     for experiments, labelled as such -- never a silent substitute for ``learned``.
@@ -62,6 +65,23 @@ class FilterResult:
     p_fv: np.ndarray | None = None
     p_bev: np.ndarray | None = None
     score: np.ndarray | None = None
+    #: the scan had no reflectivity and went to the geometry-only pair of nets
+    geometry: bool = False
+
+
+def lacks_reflectivity(frame: Frame, share: float) -> bool:
+    """True when at least ``share`` of the frame's finite returns have reflectivity 0 (or not finite):
+    what a reader gives a cloud without an intensity field, or a sensor that reports none. False for an
+    empty frame."""
+    pts = frame.points
+    if len(pts) == 0:
+        return False
+    ok = np.isfinite(pts[:, :3]).all(axis=1)
+    n = int(ok.sum())
+    if n == 0:
+        return False
+    refl = pts[ok, 3]
+    return int(np.count_nonzero((refl == 0) | ~np.isfinite(refl))) >= share * n
 
 
 def fuse_scores(p_fv: np.ndarray, p_bev: np.ndarray, w_fv: float, w_bev: float) -> np.ndarray:
@@ -250,14 +270,23 @@ class MovableFilter:
         self.predictor = predictor
         #: the (fv, bev) weight files :meth:`from_config` loaded (a child process loads them again)
         self.weights: tuple[Path, Path] | None = None
+        #: the geometry-only pair for scans without reflectivity (None: such scans go to ``predictor``);
+        #: loaded on the first such scan
+        self.geometry_weights: tuple[Path, Path] | None = None
+        self._geometry: Any = None
+        self._geometry_lock = threading.Lock()
 
     @classmethod
     def from_config(cls, cfg: Config | None = None, mode: str = "learned",
                     weights_dir: Path | str | None = None, *,
-                    weights: tuple[Path | str, Path | str] | None = None) -> MovableFilter:
+                    weights: tuple[Path | str, Path | str] | None = None,
+                    geometry_weights: tuple[Path | str, Path | str] | None = None) -> MovableFilter:
         """A filter in ``mode``; learned mode loads ``fv.pt`` and ``bev.pt`` (names from
         ``cfg.segmentation``) from ``weights_dir`` (default: the weights shipped in the package), or
-        the two files ``weights = (fv_file, bev_file)``."""
+        the two files ``weights = (fv_file, bev_file)``. Scans without reflectivity go to the
+        geometry-only pair ``geometry_weights``; without it, to ``geometry_fv_weights`` /
+        ``geometry_bev_weights`` of ``weights_dir`` when ``weights`` is not given and both files
+        exist. A filter with neither sends every scan to the first pair."""
         if cfg is None:
             from slam_movable.config import default_config
 
@@ -279,9 +308,20 @@ class MovableFilter:
                         f"mode 'oracle' (ground-truth upper bound) / 'none'")
             from slam_movable.segmentation.nets import DualViewPredictor
 
+            seg = cfg.segmentation
+            geo: tuple[Path, Path] | None = None
+            if geometry_weights is not None:
+                geo = (Path(geometry_weights[0]), Path(geometry_weights[1]))
+                for path in geo:
+                    if not path.is_file():
+                        raise ConfigError(f"{path}: geometry-only movable-filter weights not found")
+            elif weights is None and seg.geometry_fv_weights and seg.geometry_bev_weights:
+                both = (wdir / seg.geometry_fv_weights, wdir / seg.geometry_bev_weights)
+                geo = both if all(p.is_file() for p in both) else None
             predictor = DualViewPredictor.load(cfg, fv_path, bev_path)
             filt = cls(cfg, mode, predictor)
             filt.weights = (fv_path, bev_path)
+            filt.geometry_weights = geo
             return filt
         return cls(cfg, mode, predictor)
 
@@ -301,7 +341,24 @@ class MovableFilter:
         return self._learned(frame, t0)
 
     def _learned(self, frame: Frame, t0: float) -> FilterResult:
-        return self.fuse(frame, self.predictor.predict(frame), t0)
+        return self.fuse(frame, self.predict(frame), t0)
+
+    def predict(self, frame: Frame) -> Any:
+        """Both views' prediction of ``frame`` (the first stage): by the geometry-only pair when the
+        scan lacks reflectivity and the filter has one, else by :attr:`predictor`."""
+        if self.geometry_weights is not None and lacks_reflectivity(
+                frame, self.cfg.segmentation.no_reflectivity_share):
+            return replace(self._geometry_predictor().predict(frame), geometry=True)
+        return self.predictor.predict(frame)
+
+    def _geometry_predictor(self) -> Any:
+        with self._geometry_lock:
+            if self._geometry is None:
+                from slam_movable.segmentation.nets import DualViewPredictor
+
+                assert self.geometry_weights is not None
+                self._geometry = DualViewPredictor.load(self.cfg, *self.geometry_weights)
+            return self._geometry
 
     def stages(self) -> tuple[Callable[[Frame], Any], Callable[[Frame, Any], FilterResult]] | None:
         """The learned filter as two stages, ``predict(frame) -> prediction`` (both views: projections and
@@ -310,7 +367,7 @@ class MovableFilter:
         but for the ``total`` timing. None in the other modes (one cheap stage)."""
         if self.mode != "learned":
             return None
-        return self.predictor.predict, self.fuse
+        return self.predict, self.fuse
 
     def fuse(self, frame: Frame, pred: Any, t0: float | None = None) -> FilterResult:
         """The second stage: the views' prediction ``pred`` of ``frame`` fused back to its points,
@@ -322,7 +379,8 @@ class MovableFilter:
         t1 = time.perf_counter()
         t0 = t1 if t0 is None else t0
         score = fuse_scores(pred.p_fv, pred.p_bev, fus.fv_weight, fus.bev_weight)
-        candidate = score >= seg.candidate_score
+        geometry = bool(getattr(pred, "geometry", False))
+        candidate = score >= (seg.geometry_candidate_score if geometry else seg.candidate_score)
         finite = finite_rows(frame.xyz)
         candidate &= finite
         if finite.all():
@@ -338,4 +396,4 @@ class MovableFilter:
         static = keep_points(frame, np.flatnonzero(~removed))
         timings["removal"] = (time.perf_counter() - t2) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return FilterResult(static, removed, "learned", timings, pred.p_fv, pred.p_bev, score)
+        return FilterResult(static, removed, "learned", timings, pred.p_fv, pred.p_bev, score, geometry)

@@ -45,7 +45,9 @@ def evaluate_pair(cfg: Config, fv: Path | None, bev: Path | None, real: Path | N
     and fused, on the real frames (when ``real`` exists), on the simulator frames ``sim`` as cast and
     with reflectivity 0 (none when ``sim`` is empty; ``sim_source``, e.g. the world's seed and the
     sequence, is stored with their figures). ``fv_static_fp``: share of the static points the front view
-    calls movable."""
+    calls movable. ``fv`` and ``bev`` None: the shipped filter as a user gets it, which sends scans
+    without reflectivity to its geometry-only pair (``geometry_frames`` counts them); weights given:
+    that pair alone on every scan."""
     from slam_movable.io.detect import open_dataset
     from slam_movable.segmentation.evaluate import evaluate_frames
 
@@ -53,7 +55,7 @@ def evaluate_pair(cfg: Config, fv: Path | None, bev: Path | None, real: Path | N
     weights = None if fv is None and bev is None else (fv or shipped[0], bev or shipped[1])
     filt = MovableFilter.from_config(cfg, "learned", weights=weights)
     keys = ("fv_iou", "bev_iou", "fused_iou", "precision", "recall", "fv_static_fp", "bev_static_fp",
-            "ms_per_frame", "frames", "movable_points", "points")
+            "ms_per_frame", "frames", "movable_points", "points", "geometry_frames")
     out: dict = {"fv": str(fv or "shipped"), "bev": str(bev or "shipped")}
     if real is not None and real.is_dir():
         ds = open_dataset(real)

@@ -5,9 +5,9 @@ and inference calls, and the main thread waits for it in turn: on this project's
 filter took 104 ms a frame beside a busy thread instead of 54 ms alone (docs/frontend.md "Processes").
 :class:`FilterProcess` is called like a :class:`~slam_movable.segmentation.filter.MovableFilter`
 (``filt(frame) -> FilterResult``): it sends the frame's points and rings to a child holding the same
-filter (the same weights and config), gets back the removed mask and the stage timings, and gathers the
-kept points here, as the filter does, so ``static`` is the same bit for bit. ``p_fv`` / ``p_bev`` /
-``score`` are not sent back (None).
+filter (the same weights and config), gets back the removed mask, the stage timings and which pair of
+nets ran, and gathers the kept points here, as the filter does, so ``static`` is the same bit for bit.
+``p_fv`` / ``p_bev`` / ``score`` are not sent back (None).
 """
 
 from __future__ import annotations
@@ -27,37 +27,42 @@ if TYPE_CHECKING:
 
 
 class FilterProcess(Child):
-    """A child running ``MovableFilter.from_config(cfg, mode, weights=weights)``."""
+    """A child running ``MovableFilter.from_config(cfg, mode, weights=weights,
+    geometry_weights=geometry_weights)``."""
 
-    def __init__(self, cfg: Config, mode: str, weights: tuple[Path, Path] | None = None):
-        super().__init__("slam_movable.segmentation.process", "movable-filter", cfg, mode, weights)
+    def __init__(self, cfg: Config, mode: str, weights: tuple[Path, Path] | None = None,
+                 geometry_weights: tuple[Path, Path] | None = None):
+        super().__init__("slam_movable.segmentation.process", "movable-filter", cfg, mode, weights,
+                         geometry_weights)
         self.mode = mode
 
     @classmethod
     def like(cls, filt: MovableFilter) -> FilterProcess:
-        """A child holding the same filter as ``filt`` (a learned filter built by ``from_config``)."""
-        return cls(filt.cfg, filt.mode, filt.weights)
+        """A child holding the same filter as ``filt`` (a learned filter built by ``from_config``), its
+        geometry-only pair for scans without reflectivity included."""
+        return cls(filt.cfg, filt.mode, filt.weights, filt.geometry_weights)
 
     def __call__(self, frame: Frame) -> FilterResult:
         t0 = time.perf_counter()
         light = Frame(frame.index, frame.stamp, frame.points, rings=frame.rings, source=frame.source)
-        removed, timings = self.call("removed", light).result()
+        removed, timings, geometry = self.call("removed", light).result()
         t1 = time.perf_counter()
         static = keep_points(frame, np.flatnonzero(~removed))
         timings["removal"] = (time.perf_counter() - t1) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return FilterResult(static, removed, self.mode, timings)
+        return FilterResult(static, removed, self.mode, timings, geometry=geometry)
 
 
 class _Served:
     """The child's side: the filter, answering with the removed mask and the timings only."""
 
-    def __init__(self, cfg: Config, mode: str, weights: tuple[Path, Path] | None):
-        self.filt = MovableFilter.from_config(cfg, mode, weights=weights)
+    def __init__(self, cfg: Config, mode: str, weights: tuple[Path, Path] | None,
+                 geometry_weights: tuple[Path, Path] | None):
+        self.filt = MovableFilter.from_config(cfg, mode, weights=weights, geometry_weights=geometry_weights)
 
-    def removed(self, frame: Frame) -> tuple[np.ndarray, dict[str, float]]:
+    def removed(self, frame: Frame) -> tuple[np.ndarray, dict[str, float], bool]:
         res = self.filt(frame)
-        return res.removed, res.timings_ms
+        return res.removed, res.timings_ms, res.geometry
 
 
 if __name__ == "__main__":
