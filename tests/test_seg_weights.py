@@ -144,3 +144,21 @@ def test_without_the_geometry_pair_a_scan_without_reflectivity_loses_its_static_
     assert a.removed[static].mean() > 0.1  # measured: 25 % of the static points
     assert b.removed[static].mean() < 0.02  # measured: 1 %
     assert b.removed[~static].mean() > 0.8
+
+
+def test_a_folder_without_reflectivity_gets_the_geometry_pair(cfg, tmp_path, caplog):
+    """A user's PCD folder with x, y, z only: the reader sets reflectivity 0 (and warns), and the shipped
+    filter runs the geometry-only pair on it, ringless rows included: the cars go, the rest stays."""
+    from slam_movable.io import open_dataset, write_pcd
+
+    f = next(sim_frames(cfg, [(UNSEEN_SEED, "04", 60)]))
+    write_pcd(tmp_path / "000000.pcd", f.points[:, :3])
+    scan = open_dataset(tmp_path)[0]
+    assert scan.rings is None and not scan.points[:, 3].any()
+    res = MovableFilter.from_config(cfg, "learned")(scan)
+    assert res.geometry
+    order = np.lexsort(f.points[:, :3].T)  # the same points; match them up by their coordinates
+    back = np.lexsort(scan.points[:, :3].T)
+    gt = np.zeros(len(scan), bool)
+    gt[back] = f.movable_mask()[order]
+    assert res.removed[gt].mean() > 0.8 and res.removed[~gt].mean() < 0.03
