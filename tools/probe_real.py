@@ -5,6 +5,7 @@ a note when the real frames (``../shared/real/kitti-object-dev`` beside the chec
     .venv/bin/python tools/probe_real.py context [--fv F --bev B] [--frame 0]
     .venv/bin/python tools/probe_real.py transplant [--fv F --bev B] [--seed 109] [--pairs 8]
     .venv/bin/python tools/probe_real.py rows
+    .venv/bin/python tools/probe_real.py neighbourhood [--fv F --bev B] [--frame 0]
 
 ``context``: the real frame ``--frame`` changed one way at a time (the ground's reflectivity set to the
 simulator's 0.08, every reflectivity scaled by 0.4 or set to 0, a share of the movable points'
@@ -18,6 +19,10 @@ does not see them in a simulated scan.
 ``rows``: the front view's rows and columns on real and simulated scans: the share of returns that
 share a pixel, how full the rows are, the elevation peaks of the real returns beyond 10 m against
 the sensor's table seen from the origin and from the height ``projection.emitter_height`` finds.
+``neighbourhood``: the real frame ``--frame`` cut to the points within R of its movable points' centre
+(horizontal distance; R = 1.5, 3, 6, 10, 20 m), and with the points 1.5-3.5 m from it taken out: the
+mean p_FV / p_BEV of the movable points in each, i.e. whether a view's call on the object is its own
+or its scene's.
 """
 
 from __future__ import annotations
@@ -101,6 +106,27 @@ def probe_context(args, cfg) -> dict:
         print(f"{name:28s} movable: p_FV {r['p_fv']:.2f} p_BEV {r['p_bev']:.2f} removed {r['removed']:.0%}; "
               f"static points removed {r['static_removed']}")
     return {"frame": str(f.source), "movable_points": int(mov.sum()), "edits": rows}
+
+
+def probe_neighbourhood(args, cfg) -> dict:
+    got = _real_frame(args, cfg)
+    if got is None:
+        return {"skipped": "no real frames"}
+    filt, f, mov = got
+    centre = f.points[mov, :2].mean(axis=0)
+    d = np.hypot(*(f.points[:, :2] - centre).T)
+    cuts = {"whole frame": np.ones(len(f), bool)}
+    cuts |= {f"within {r:g} m": d < r for r in (1.5, 3.0, 6.0, 10.0, 20.0)}
+    cuts["1.5-3.5 m taken out"] = (d < 1.5) | (d >= 3.5)
+    rows = {}
+    for name, keep in cuts.items():
+        res = filt(f.select(keep))
+        rows[name] = {**_means(res, mov[keep]), "points": int(keep.sum()),
+                      "static_removed": int(res.removed[~mov[keep]].sum())}
+        r = rows[name]
+        print(f"{name:22s} {r['points']:6d} points; movable: p_FV {r['p_fv']:.2f} p_BEV {r['p_bev']:.2f} "
+              f"removed {r['removed']:.0%}; static points removed {r['static_removed']}")
+    return {"frame": str(f.source), "centre_xy_m": [float(c) for c in centre], "cuts": rows}
 
 
 def _with_points(frame, keep: np.ndarray, extra: np.ndarray):
@@ -239,19 +265,21 @@ def probe_rows(args, cfg) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["context", "transplant", "rows"])
+    ap.add_argument("what", choices=["context", "transplant", "rows", "neighbourhood"])
     ap.add_argument("--fv", type=Path, default=None)
     ap.add_argument("--bev", type=Path, default=None)
     ap.add_argument("--real", type=Path, default=None,
                     help="KITTI object folder (default: beside the checkout)")
-    ap.add_argument("--frame", type=int, default=0, help="context / transplant: the real frame")
+    ap.add_argument("--frame", type=int, default=0,
+                    help="context / transplant / neighbourhood: the real frame")
     ap.add_argument("--seed", type=int, default=109, help="transplant: the simulated street world")
     ap.add_argument("--pairs", type=int, default=8, help="transplant: simulated walkers to swap")
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     cfg = load_config(args.config)
-    probes = {"context": probe_context, "transplant": probe_transplant, "rows": probe_rows}
+    probes = {"context": probe_context, "transplant": probe_transplant, "rows": probe_rows,
+              "neighbourhood": probe_neighbourhood}
     res = probes[args.what](args, cfg)
     if "skipped" in res:
         print(f"skipped: {res['skipped']}")
