@@ -1,6 +1,7 @@
 """Benchmarks of the movable filter (figures printed, ``--json PATH`` writes them). Not a test.
 
     .venv/bin/python tools/bench_segmentation.py latency [--data DIR --sequence NN] [--weights DIR]
+                                                 [--no-reflectivity]
     .venv/bin/python tools/bench_segmentation.py grid --data DIR --sequence NN
     .venv/bin/python tools/bench_segmentation.py fusion --val-of /work/data/segtrain/cache --weights DIR
     .venv/bin/python tools/bench_segmentation.py real [--weights DIR | --fv F --bev B] [--real DIR]
@@ -13,6 +14,8 @@ real scans (``--data``) or cast toy scenes; the two views run concurrently as in
 Then, unless ``--serial``, the same frames *streamed* as the localization loop runs the filter
 (``pipeline.filtered_frames``: the views of frame k+1 beside the fusion of frame k, in two threads):
 ``streamed_ms_per_frame`` is the time between two filtered frames, the rate the filter sustains.
+``--no-reflectivity``: the same scans with reflectivity 0, which the filter sends to its geometry-only
+pair (``pair`` in the figures says which pair ran).
 With no shipped/given weights it times freshly initialised nets of the configured size (the cost of a
 forward pass does not depend on the weights; the fusion time then does, so say which).
 ``grid``: the full-mode BEV extent / cell-size sweep behind ``configs/segmentation.yaml``: for each
@@ -111,10 +114,14 @@ def bench_latency(args, cfg) -> dict:
     filt = MovableFilter.from_config(cfg, "learned", wdir)
     if args.serial:  # parallel mode runs each view on one torch thread
         torch.set_num_threads(args.threads)
-    pred: DualViewPredictor = filt.predictor
     frames = load_frames(args, cfg)
+    if args.no_reflectivity:
+        from slam_movable.segmentation.gap import zero_reflectivity
+
+        frames = list(zero_reflectivity(frames))
     stages: dict[str, list[float]] = {}
-    filt(frames[0])  # warm-up
+    geometry = filt(frames[0]).geometry  # warm-up (and the geometry pair's load, when it runs)
+    pred: DualViewPredictor = filt.geometry_predictor() if geometry else filt.predictor
     cpu = []
     for f in frames:
         c0 = time.process_time()
@@ -123,6 +130,7 @@ def bench_latency(args, cfg) -> dict:
         for k, v in res.timings_ms.items():
             stages.setdefault(k, []).append(v)
     out = {"weights": "untrained (random init)" if untrained else str(wdir),
+           "pair": "geometry only (no reflectivity)" if geometry else "first",
            "views": "serial" if args.serial else "parallel (one torch thread per view)",
            "threads": args.threads if args.serial else 2,
            "frames": len(frames), "points_mean": float(np.mean([len(f) for f in frames])),
@@ -394,6 +402,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cells", type=float, nargs="+", default=[0.1, 0.15, 0.2, 0.25])
     ap.add_argument("--serial", action="store_true",
                     help="latency: run the views one after the other on --threads torch threads")
+    ap.add_argument("--no-reflectivity", action="store_true",
+                    help="latency: the scans with reflectivity 0 (the filter's geometry-only pair)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--config", type=Path, default=None, help="a user config file over configs/ (e.g. int8)")
     args = ap.parse_args(argv)

@@ -348,10 +348,11 @@ class MovableFilter:
         scan lacks reflectivity and the filter has one, else by :attr:`predictor`."""
         if self.geometry_weights is not None and lacks_reflectivity(
                 frame, self.cfg.segmentation.no_reflectivity_share):
-            return replace(self._geometry_predictor().predict(frame), geometry=True)
+            return replace(self.geometry_predictor().predict(frame), geometry=True)
         return self.predictor.predict(frame)
 
-    def _geometry_predictor(self) -> Any:
+    def geometry_predictor(self) -> Any:
+        """The geometry-only pair's predictor (loaded on the first call); needs ``geometry_weights``."""
         with self._geometry_lock:
             if self._geometry is None:
                 from slam_movable.segmentation.nets import DualViewPredictor
