@@ -177,6 +177,6 @@ no_reflectivity_share: 0.98
 geometry_fv_weights: fv_geometry.pt    # null (with the next): no second pair, every scan to the first
 geometry_bev_weights: bev_geometry.pt
 # The geometry pair's candidate score, chosen like candidate_score on its training worlds' validation
-# frames (docs/segmentation.md, "Geometry only": 0.2 -> 0.795, 0.22 -> 0.825, 0.25 -> 0.820, 0.27 -> 0.772).
+# frames (docs/segmentation.md, "Geometry only": 0.2 -> 0.845, 0.22 -> 0.881, 0.25 -> 0.880, 0.27 -> 0.830).
 geometry_candidate_score: 0.22
 geometry_card: card_geometry.json
