@@ -74,14 +74,13 @@ def lacks_reflectivity(frame: Frame, share: float) -> bool:
     what a reader gives a cloud without an intensity field, or a sensor that reports none. False for an
     empty frame."""
     pts = frame.points
-    if len(pts) == 0:
-        return False
-    ok = np.isfinite(pts[:, :3]).all(axis=1)
-    n = int(ok.sum())
+    ok = finite_rows(pts[:, :3])
+    n = int(np.count_nonzero(ok))
     if n == 0:
         return False
-    refl = pts[ok, 3]
-    return int(np.count_nonzero((refl == 0) | ~np.isfinite(refl))) >= share * n
+    with np.errstate(invalid="ignore"):
+        has = np.count_nonzero(ok & (pts[:, 3] > 0))  # NaN > 0 is False: read as none
+    return n - has >= share * n
 
 
 def fuse_scores(p_fv: np.ndarray, p_bev: np.ndarray, w_fv: float, w_bev: float) -> np.ndarray:
