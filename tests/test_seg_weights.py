@@ -4,6 +4,7 @@ A regression guard well below the benchmark target (fused IoU >= 0.90)."""
 
 import dataclasses
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -129,7 +130,7 @@ def test_bfloat16_inference_agrees_with_float32(cfg):
     assert (a.removed == b.removed).mean() > 0.995
 
 
-def test_without_the_geometry_pair_a_scan_without_reflectivity_loses_its_static_points(cfg):
+def test_without_the_geometry_pair_a_scan_without_reflectivity_loses_its_static_points(cfg, caplog):
     """Why the second pair exists: the first pair alone (weights given, so no geometry pair) calls
     much of a scan without reflectivity movable, where the geometry-only pair keeps its buildings."""
     seg = cfg.segmentation
@@ -139,8 +140,13 @@ def test_without_the_geometry_pair_a_scan_without_reflectivity_loses_its_static_
     assert first.geometry_weights is None and routed.geometry_weights is not None
     f = next(_without_reflectivity(sim_frames(cfg, [(UNSEEN_SEED, "04", 60)])))
     static = ~f.movable_mask()
-    a, b = first(f), routed(f)
+    with caplog.at_level(logging.INFO, logger="slam_movable.segmentation"):
+        a, b = first(f), routed(f)
+        first(f)
     assert not a.geometry and b.geometry
+    said = [r for r in caplog.records if "no reflectivity" in r.getMessage()]
+    assert [r.levelno for r in said] == [logging.WARNING, logging.INFO]  # each once, the warning first
+    assert "no geometry-only pair" in said[0].getMessage() and "geometry-only nets" in said[1].getMessage()
     assert a.removed[static].mean() > 0.1  # measured: 25 % of the static points
     assert b.removed[static].mean() < 0.02  # measured: 1 %
     assert b.removed[~static].mean() > 0.8

@@ -26,6 +26,7 @@ Points with non-finite coordinates are never removed (and never projected).
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -43,6 +44,8 @@ from slam_movable.types import Frame, finite_rows, unique_inverse
 
 if TYPE_CHECKING:
     from slam_movable.config import Config
+
+log = logging.getLogger("slam_movable.segmentation")
 
 MODES = ("learned", "oracle", "none")
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -70,7 +73,7 @@ class FilterResult:
 
 
 def lacks_reflectivity(frame: Frame, share: float) -> bool:
-    """True when at least ``share`` of the frame's finite returns have reflectivity 0 (or not finite):
+    """True when at least ``share`` of the frame's finite returns have no reflectivity (<= 0, or NaN):
     what a reader gives a cloud without an intensity field, or a sensor that reports none. False for an
     empty frame."""
     pts = frame.points
@@ -79,8 +82,8 @@ def lacks_reflectivity(frame: Frame, share: float) -> bool:
     if n == 0:
         return False
     with np.errstate(invalid="ignore"):
-        has = np.count_nonzero(ok & (pts[:, 3] > 0))  # NaN > 0 is False: read as none
-    return n - has >= share * n
+        has = int(np.count_nonzero(ok & (pts[:, 3] > 0)))  # NaN > 0 is False: read as none
+    return bool(n - has >= share * n)
 
 
 def fuse_scores(p_fv: np.ndarray, p_bev: np.ndarray, w_fv: float, w_bev: float) -> np.ndarray:
@@ -274,6 +277,7 @@ class MovableFilter:
         self.geometry_weights: tuple[Path, Path] | None = None
         self._geometry: Any = None
         self._geometry_lock = threading.Lock()
+        self._warned_no_geometry = False
 
     @classmethod
     def from_config(cls, cfg: Config | None = None, mode: str = "learned",
@@ -344,10 +348,24 @@ class MovableFilter:
 
     def predict(self, frame: Frame) -> Any:
         """Both views' prediction of ``frame`` (the first stage): by the geometry-only pair when the
-        scan lacks reflectivity and the filter has one, else by :attr:`predictor`."""
-        if self.geometry_weights is not None and lacks_reflectivity(
-                frame, self.cfg.segmentation.no_reflectivity_share):
-            return replace(self.geometry_predictor().predict(frame), geometry=True)
+        scan lacks reflectivity and the filter has one, else by :attr:`predictor` (a scan without
+        reflectivity and no geometry pair: one warning per filter)."""
+        share = self.cfg.segmentation.no_reflectivity_share
+        if lacks_reflectivity(frame, share):
+            if self.geometry_weights is not None:
+                if self._geometry is None:
+                    log.info("%s #%d: no reflectivity (>= %.0f %% of the returns at 0): the movable filter "
+                             "runs its geometry-only nets %s / %s", frame.source or "frame", frame.index,
+                             100 * share, *self.geometry_weights)
+                return replace(self.geometry_predictor().predict(frame), geometry=True)
+            if not self._warned_no_geometry:
+                self._warned_no_geometry = True
+                log.warning("%s #%d: no reflectivity (>= %.0f %% of the returns at 0), and this movable "
+                            "filter has no geometry-only pair: its nets %s read reflectivity and may call "
+                            "static points movable (ship a pair: `tools/train_robust.py --stage ship "
+                            "--geometry`)",
+                            frame.source or "frame", frame.index, 100 * share,
+                            " / ".join(str(w) for w in self.weights or ()))
         return self.predictor.predict(frame)
 
     def geometry_predictor(self) -> Any:
@@ -356,7 +374,8 @@ class MovableFilter:
             if self._geometry is None:
                 from slam_movable.segmentation.nets import DualViewPredictor
 
-                assert self.geometry_weights is not None
+                if self.geometry_weights is None:
+                    raise ConfigError("movable filter: no geometry-only pair of nets was loaded")
                 self._geometry = DualViewPredictor.load(self.cfg, *self.geometry_weights)
             return self._geometry
 
