@@ -6,6 +6,7 @@ a note when the real frames (``../shared/real/kitti-object-dev`` beside the chec
     .venv/bin/python tools/probe_real.py transplant [--fv F --bev B] [--seed 109] [--pairs 8]
     .venv/bin/python tools/probe_real.py rows
     .venv/bin/python tools/probe_real.py neighbourhood [--fv F --bev B] [--frame 0]
+    .venv/bin/python tools/probe_real.py views [--fv F --bev B] [--frame 0] [--config C] --png OUT.png
 
 ``context``: the real frame ``--frame`` changed one way at a time (the ground's reflectivity set to the
 simulator's 0.08, every reflectivity scaled by 0.4 or set to 0, a share of the movable points'
@@ -23,6 +24,10 @@ the sensor's table seen from the origin and from the height ``projection.emitter
 (horizontal distance; R = 1.5, 3, 6, 10, 20 m), and with the points 1.5-3.5 m from it taken out: the
 mean p_FV / p_BEV of the movable points in each, i.e. whether a view's call on the object is its own
 or its scene's.
+``views``: a picture of what the filter did to the real frame ``--frame`` (``--png``): a top view of
+the points within 25 m (labelled movable, removed, removed but labelled static) and, for each removed
+group of >= 30 points (Euclidean clusters at 0.5 m) and each labelled object, its points seen from
+above and from two sides, coloured by reflectivity; what each group is, by shape, is for the reader.
 """
 
 from __future__ import annotations
@@ -127,6 +132,75 @@ def probe_neighbourhood(args, cfg) -> dict:
         print(f"{name:22s} {r['points']:6d} points; movable: p_FV {r['p_fv']:.2f} p_BEV {r['p_bev']:.2f} "
               f"removed {r['removed']:.0%}; static points removed {r['static_removed']}")
     return {"frame": str(f.source), "centre_xy_m": [float(c) for c in centre], "cuts": rows}
+
+
+def probe_views(args, cfg) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from slam_movable.segmentation.filter import euclidean_clusters
+
+    if args.png is None:
+        raise SystemExit("views needs --png OUT.png")
+    got = _real_frame(args, cfg)
+    if got is None:
+        return {"skipped": "no real frames"}
+    filt, f, mov = got
+    res = filt(f)
+    xyz, refl = f.points[:, :3], f.points[:, 3]
+    groups = []
+    for name, mask in (("removed", res.removed), ("labelled movable", mov)):
+        idx = np.flatnonzero(mask)
+        if len(idx) == 0:
+            continue
+        lab = euclidean_clusters(xyz[idx].astype(np.float64), 0.5)
+        for c in np.unique(lab):
+            members = idx[lab == c]
+            if len(members) >= 30:
+                groups.append((name, members))
+    cols = max(len(groups), 1)
+    fig = plt.figure(figsize=(3.2 * cols, 13))
+    top = fig.add_subplot(4, 1, 1)
+    near = np.hypot(xyz[:, 0], xyz[:, 1]) < 25.0
+    kinds = [(near & ~res.removed & ~mov, "kept, static", "0.75", 0.3),
+             (near & mov & ~res.removed, "labelled movable, kept", "tab:blue", 1.5),
+             (near & mov & res.removed, "labelled movable, removed", "tab:green", 1.5),
+             (near & ~mov & res.removed, "removed, labelled static", "tab:red", 1.5)]
+    for m, label, colour, size in kinds:
+        top.scatter(xyz[m, 1], xyz[m, 0], s=size, c=colour, linewidths=0, label=f"{label} ({int(m.sum())})")
+    top.invert_xaxis()
+    top.set_aspect("equal")
+    top.set_xlabel("y (m, left +)")
+    top.set_ylabel("x (m, forward)")
+    top.legend(loc="upper right", fontsize=7, markerscale=6)
+    top.set_title(f"{Path(str(f.source)).name}: what the filter removed")
+    rows = []
+    for j, (name, members) in enumerate(groups):
+        p = xyz[members]
+        centre = p.mean(axis=0)
+        rows.append({"group": name, "points": len(members), "centre_m": [round(float(c), 2) for c in centre],
+                     "labelled_movable": int(mov[members].sum()), "removed": int(res.removed[members].sum())})
+        for i, (a, b, what) in enumerate(((1, 0, "top"), (1, 2, "side y-z"), (0, 2, "side x-z"))):
+            ax = fig.add_subplot(4, cols, cols * (i + 1) + j + 1)
+            ax.scatter(p[:, a], p[:, b], c=refl[members], s=3, cmap="viridis", vmin=0.0, vmax=0.6,
+                       linewidths=0)
+            ax.set_aspect("equal")
+            ax.tick_params(labelsize=6)
+            if i == 0:
+                ax.set_title(f"{name}\n{len(members)} pts at ({centre[0]:.1f}, {centre[1]:.1f})\n"
+                             f"{int(mov[members].sum())} labelled movable", fontsize=7)
+            ax.set_xlabel(what, fontsize=7)
+    fig.tight_layout()
+    args.png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.png, dpi=80)
+    plt.close(fig)
+    for r in rows:
+        print(f"{r['group']:17s} {r['points']:5d} points at {r['centre_m']}: "
+              f"{r['labelled_movable']} labelled movable, {r['removed']} removed")
+    print(f"wrote {args.png}")
+    return {"frame": str(f.source), "png": str(args.png), "groups": rows}
 
 
 def _with_points(frame, keep: np.ndarray, extra: np.ndarray):
@@ -265,7 +339,7 @@ def probe_rows(args, cfg) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["context", "transplant", "rows", "neighbourhood"])
+    ap.add_argument("what", choices=["context", "transplant", "rows", "neighbourhood", "views"])
     ap.add_argument("--fv", type=Path, default=None)
     ap.add_argument("--bev", type=Path, default=None)
     ap.add_argument("--real", type=Path, default=None,
@@ -276,10 +350,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pairs", type=int, default=8, help="transplant: simulated walkers to swap")
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--png", type=Path, default=None, help="views: the picture to write")
     args = ap.parse_args(argv)
     cfg = load_config(args.config)
     probes = {"context": probe_context, "transplant": probe_transplant, "rows": probe_rows,
-              "neighbourhood": probe_neighbourhood}
+              "neighbourhood": probe_neighbourhood, "views": probe_views}
     res = probes[args.what](args, cfg)
     if "skipped" in res:
         print(f"skipped: {res['skipped']}")
