@@ -59,3 +59,20 @@ def test_errors_exit_2(world, tmp_path, capsys):
     assert main(["eval-seg", str(data), "--sequence", "04", "--weights", str(tmp_path / "none")]) == 2
     assert "weights not found" in capsys.readouterr().err
     assert main(["segment", str(tmp_path / "missing"), "--out", str(tmp_path / "o"), "--mode", "none"]) == 2
+
+
+def test_segment_says_which_scans_had_no_reflectivity(world, tmp_path, capsys):
+    """A PCD folder of x, y, z only through the shipped learned filter: the summary counts the scans that
+    went to the geometry-only nets, and every label file is written."""
+    from slam_movable.io import write_pcd
+
+    data, _ = world
+    ds = KittiOdometry(data, "04")
+    clouds = tmp_path / "clouds"
+    for i in range(2):
+        write_pcd(clouds / f"{i:06d}.pcd", ds[i].points[:, :3])
+    out = tmp_path / "labels"
+    assert main(["segment", str(clouds), "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "2 scans without reflectivity, by the geometry-only nets" in said
+    assert sorted(p.name for p in out.glob("*.label")) == ["000000.label", "000001.label"]

@@ -112,18 +112,21 @@ def segment_cmd(
     filt = MovableFilter.from_config(cfg, mode, weights)
     ds = open_dataset(data, sequence=sequence)
     idx, frames = _frames(ds, max_frames, stride)
-    n_removed = n_points = 0
+    n_removed = n_points = n_geometry = 0
     with atomic_folder(out) as tmp:  # the folder appears when every label file is written
         for k, frame in zip(idx, tqdm(frames, total=len(idx), desc="segment"), strict=True):
             res = filt(frame)
+            n_geometry += int(res.geometry)
             lab = np.where(res.removed, sk.CAR, sk.UNLABELED).astype(np.uint32)
             lab.tofile(tmp / f"{k:06d}.label")
             n_removed += int(res.removed.sum())
             n_points += len(frame)
             if png and k % max(1, png_every) == 0:
                 write_overlay(tmp / f"{k:06d}.png", frame, res.removed, frame.movable_mask())
+    geometry = (f"; {n_geometry} scans without reflectivity, by the geometry-only nets" if n_geometry
+                else "")
     typer.echo(f"wrote {len(idx)} label files to {out}: {n_removed} of {n_points} points movable "
-               f"({mode} filter)")
+               f"({mode} filter{geometry})")
 
 
 def write_overlay(path: Path, frame, removed: np.ndarray, gt: np.ndarray | None,
