@@ -4,8 +4,6 @@ starts them only for long runs without a viewer, and a failing or killed child i
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 from scenes.wrappers import EmptiedScan
@@ -18,6 +16,7 @@ from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore
 from slam_movable.pipeline import FrontEnd, Localizer, build_map, localize, loop_processes
 from slam_movable.segmentation.filter import MovableFilter
+from slam_movable.segmentation.gap import zero_reflectivity
 from slam_movable.segmentation.process import FilterProcess
 from slam_movable.viz.recorder import Recorder
 
@@ -82,8 +81,7 @@ def test_the_filter_child_keeps_the_points_the_filter_keeps(scene):
             assert np.array_equal(a.static.rings, b.static.rings)
             assert b.timings_ms["fv_net"] > 0
         # a scan without reflectivity goes to the geometry-only pair in the child as it does here
-        f = ds[7]
-        bare = dataclasses.replace(f, points=np.c_[f.points[:, :3], np.zeros(len(f), np.float32)])
+        bare = next(zero_reflectivity([ds[7]]))
         a, b = filt(bare), child(bare)
         assert a.geometry and b.geometry and b.removed.any() and np.array_equal(a.removed, b.removed)
 

@@ -2,7 +2,6 @@
 nor a training world) the learned filter removes most movable points and keeps buildings and poles.
 A regression guard well below the benchmark target (fused IoU >= 0.90)."""
 
-import dataclasses
 import json
 import logging
 
@@ -13,6 +12,7 @@ import torch
 from slam_movable import labels as sk
 from slam_movable.config import default_config
 from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter
+from slam_movable.segmentation.gap import zero_reflectivity
 from slam_movable.sim.training_frames import sim_frames
 
 UNSEEN_SEED = 77
@@ -43,13 +43,6 @@ def test_shipped_weights_and_card(cfg):
     assert filt.predictor.fv_grid.width == cfg.sensor.columns
 
 
-def _without_reflectivity(frames):
-    for f in frames:
-        pts = f.points.copy()
-        pts[:, 3] = 0.0
-        yield dataclasses.replace(f, points=pts)
-
-
 @pytest.mark.parametrize("reflectivity", [True, False], ids=["as cast", "reflectivity 0"])
 def test_learned_filter_on_an_unseen_world(cfg, reflectivity):
     """The same figures with and without reflectivity: a scan without it goes to the geometry-only
@@ -59,7 +52,7 @@ def test_learned_filter_on_an_unseen_world(cfg, reflectivity):
     kept_static = {sk.BUILDING: [0, 0], sk.POLE: [0, 0]}
     car_removed = [0, 0]
     frames = sim_frames(cfg, [(UNSEEN_SEED, "04", 60), (UNSEEN_SEED, "02", 100)])
-    for f in frames if reflectivity else _without_reflectivity(frames):
+    for f in frames if reflectivity else zero_reflectivity(frames):
         res = filt(f)
         assert res.geometry is not reflectivity
         gt = f.movable_mask()
@@ -138,7 +131,7 @@ def test_without_the_geometry_pair_a_scan_without_reflectivity_loses_its_static_
                                       weights=(WEIGHTS_DIR / seg.fv_weights, WEIGHTS_DIR / seg.bev_weights))
     routed = MovableFilter.from_config(cfg, "learned")
     assert first.geometry_weights is None and routed.geometry_weights is not None
-    f = next(_without_reflectivity(sim_frames(cfg, [(UNSEEN_SEED, "04", 60)])))
+    f = next(zero_reflectivity(sim_frames(cfg, [(UNSEEN_SEED, "04", 60)])))
     static = ~f.movable_mask()
     with caplog.at_level(logging.INFO, logger="slam_movable.segmentation"):
         a, b = first(f), routed(f)

@@ -101,6 +101,8 @@ def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, base
 
     seg = cfg.segmentation
     prefix = "geometry_" if geometry else ""
+    if geometry and not (seg.geometry_fv_weights and seg.geometry_bev_weights):
+        raise SystemExit("ship --geometry: segmentation.geometry_fv_weights / geometry_bev_weights are null")
     old_card_file = WEIGHTS_DIR / (seg.geometry_card if geometry else seg.card)
     old = json.loads(old_card_file.read_text()) if old_card_file.is_file() else {}
     index = json.loads((work / "cache_points" / "index.json").read_text())

@@ -350,22 +350,19 @@ class MovableFilter:
         """Both views' prediction of ``frame`` (the first stage): by the geometry-only pair when the
         scan lacks reflectivity and the filter has one, else by :attr:`predictor` (a scan without
         reflectivity and no geometry pair: one warning per filter)."""
+        if self.geometry_weights is None and self._warned_no_geometry:  # nothing left to decide
+            return self.predictor.predict(frame)
         share = self.cfg.segmentation.no_reflectivity_share
         if lacks_reflectivity(frame, share):
             if self.geometry_weights is not None:
-                if self._geometry is None:
-                    log.info("%s #%d: no reflectivity (>= %.0f %% of the returns at 0): the movable filter "
-                             "runs its geometry-only nets %s / %s", frame.source or "frame", frame.index,
-                             100 * share, *self.geometry_weights)
                 return replace(self.geometry_predictor().predict(frame), geometry=True)
-            if not self._warned_no_geometry:
-                self._warned_no_geometry = True
-                log.warning("%s #%d: no reflectivity (>= %.0f %% of the returns at 0), and this movable "
-                            "filter has no geometry-only pair: its nets %s read reflectivity and may call "
-                            "static points movable (ship a pair: `tools/train_robust.py --stage ship "
-                            "--geometry`)",
-                            frame.source or "frame", frame.index, 100 * share,
-                            " / ".join(str(w) for w in self.weights or ()))
+            self._warned_no_geometry = True
+            log.warning("%s #%d: no reflectivity (>= %.0f %% of the returns at 0), and this movable "
+                        "filter has no geometry-only pair: its nets %s read reflectivity and may call "
+                        "static points movable (ship a pair: `tools/train_robust.py --stage ship "
+                        "--geometry`)",
+                        frame.source or "frame", frame.index, 100 * share,
+                        " / ".join(str(w) for w in self.weights or ()))
         return self.predictor.predict(frame)
 
     def geometry_predictor(self) -> Any:
@@ -376,6 +373,8 @@ class MovableFilter:
 
                 if self.geometry_weights is None:
                     raise ConfigError("movable filter: no geometry-only pair of nets was loaded")
+                log.info("a scan with no reflectivity: the movable filter loads its geometry-only nets "
+                         "%s / %s", *self.geometry_weights)
                 self._geometry = DualViewPredictor.load(self.cfg, *self.geometry_weights)
             return self._geometry
 
@@ -398,8 +397,7 @@ class MovableFilter:
         t1 = time.perf_counter()
         t0 = t1 if t0 is None else t0
         score = fuse_scores(pred.p_fv, pred.p_bev, fus.fv_weight, fus.bev_weight)
-        geometry = bool(getattr(pred, "geometry", False))
-        candidate = score >= (seg.geometry_candidate_score if geometry else seg.candidate_score)
+        candidate = score >= (seg.geometry_candidate_score if pred.geometry else seg.candidate_score)
         finite = finite_rows(frame.xyz)
         candidate &= finite
         if finite.all():
@@ -415,4 +413,5 @@ class MovableFilter:
         static = keep_points(frame, np.flatnonzero(~removed))
         timings["removal"] = (time.perf_counter() - t2) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return FilterResult(static, removed, "learned", timings, pred.p_fv, pred.p_bev, score, geometry)
+        return FilterResult(static, removed, "learned", timings, pred.p_fv, pred.p_bev, score,
+                            pred.geometry)
