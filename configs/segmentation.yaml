@@ -180,3 +180,11 @@ geometry_bev_weights: bev_geometry.pt
 # frames (docs/segmentation.md, "Geometry only": 0.2 -> 0.845, 0.22 -> 0.881, 0.25 -> 0.880, 0.27 -> 0.830).
 geometry_candidate_score: 0.22
 geometry_card: card_geometry.json
+# The first pair's reflectivity domain: a scan whose median reflectivity (returns > 0) lies outside
+# [lo, hi] goes to the geometry-only pair as well (null: no such check). Measured, never chosen on the
+# benchmark or the real frames (`tools/bench_segmentation.py domain`, docs/segmentation.md, "The
+# reflectivity domain"): lo / hi = the first pair's training scans' lowest / highest median times the
+# reflectivity scale it holds up to, i.e. where its fused IoU stays at or above the geometry pair's:
+# training scans 0.083-0.144, scales 0.69-1.62 on world 777 sequence 02 (the benchmark's scans: 0.083-0.144;
+# the real KITTI frames: 0.27-0.31, so they go to the geometry pair).
+reflectivity_domain: [0.058, 0.233]

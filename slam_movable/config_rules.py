@@ -86,6 +86,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("segmentation.candidate_score", UNIT),
     ("segmentation.geometry_candidate_score", UNIT),
     ("segmentation.no_reflectivity_share", UNIT),
+    ("segmentation.reflectivity_domain", UNIT.as_pair()),  # a scan's median reflectivity, [0, 1]
     ("segmentation.ring_fallback_max_outside", UNIT),
     ("segmentation.ringless_emitter_height_m", SIGNED.as_pair()),  # metres above the points' origin
     ("sim.lidar.incidence_floor", UNIT),
@@ -158,6 +159,8 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("sim.street.*_deg", Range(0.0, 60.0, what="an angle from the vertical (deg)").as_pair()),
     ("sim.street.hedge_share", UNIT),
     ("sim.street.shrub_share", UNIT),
+    ("sim.street.bench_share", UNIT),
+    ("sim.street.stand_share", UNIT),
     ("sim.street.gap_m", NONNEG.as_pair()),
     ("sim.street.*_m", POSITIVE.as_pair()),
     ("sim.street.objects_per_block", COUNT0.as_pair()),

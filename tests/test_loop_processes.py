@@ -4,6 +4,8 @@ starts them only for long runs without a viewer, and a failing or killed child i
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scenes.wrappers import EmptiedScan
@@ -84,6 +86,12 @@ def test_the_filter_child_keeps_the_points_the_filter_keeps(scene):
         bare = next(zero_reflectivity([ds[7]]))
         a, b = filt(bare), child(bare)
         assert a.geometry and b.geometry and b.removed.any() and np.array_equal(a.removed, b.removed)
+        # ... and so does a scan whose reflectivity lies outside the first pair's domain
+        pts = ds[7].points.copy()
+        pts[:, 3] = np.clip(pts[:, 3] * 3.0, 0.0, 1.0)
+        bright = dataclasses.replace(ds[7], points=pts)
+        a, b = filt(bright), child(bright)
+        assert a.geometry and b.geometry and np.array_equal(a.removed, b.removed)
 
 
 class _Viewer(Recorder):

@@ -74,5 +74,6 @@ def test_segment_says_which_scans_had_no_reflectivity(world, tmp_path, capsys):
     out = tmp_path / "labels"
     assert main(["segment", str(clouds), "--out", str(out)]) == 0
     said = capsys.readouterr().out
-    assert "2 scans without reflectivity, by the geometry-only nets" in said
+    assert "2 scans without reflectivity or outside the first nets' reflectivity domain, by the " \
+           "geometry-only nets" in said
     assert sorted(p.name for p in out.glob("*.label")) == ["000000.label", "000001.label"]

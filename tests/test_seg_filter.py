@@ -14,6 +14,8 @@ from slam_movable.segmentation.filter import (
     euclidean_clusters,
     fuse_scores,
     lacks_reflectivity,
+    outside_domain,
+    reflectivity_median,
     select_movable,
     within_radius,
 )
@@ -136,3 +138,23 @@ def test_lacks_reflectivity_counts_zero_and_non_finite_returns():
     pts[100:, :3] = np.nan  # the zeros sit on non-finite points: only the 100 finite ones count
     assert not lacks_reflectivity(Frame(0, 0.0, pts), 0.98)
     assert not lacks_reflectivity(Frame(0, 0.0, np.zeros((0, 4), np.float32)), 0.98)
+
+
+def test_reflectivity_median_reads_the_returns_that_have_one():
+    """The domain statistic: the median over the returns with reflectivity > 0 (zeros and NaN left
+    out), NaN for a scan with none; outside_domain holds only for a finite median beyond the range."""
+    from slam_movable.types import Frame
+
+    rng = np.random.default_rng(1)
+    pts = np.c_[rng.normal(size=(4000, 3)) * 10, rng.uniform(0.2, 0.4, 4000)].astype(np.float32)
+    pts[:1000, 3] = 0.0  # a quarter at 0 (real KITTI far returns): they do not pull the median down
+    pts[1000:1100, 3] = np.nan
+    m = reflectivity_median(Frame(0, 0.0, pts))
+    assert 0.28 < m < 0.32
+    assert abs(m - reflectivity_median(Frame(0, 0.0, pts), stride=1)) < 0.01
+    assert outside_domain(m, (0.058, 0.233)) and not outside_domain(m, (0.1, 0.4))
+    assert not outside_domain(m, None)
+    pts[:, 3] = 0.0
+    assert np.isnan(reflectivity_median(Frame(0, 0.0, pts)))
+    assert not outside_domain(reflectivity_median(Frame(0, 0.0, pts)), (0.058, 0.233))
+    assert np.isnan(reflectivity_median(Frame(0, 0.0, np.zeros((0, 4), np.float32))))

@@ -145,6 +145,37 @@ def test_without_the_geometry_pair_a_scan_without_reflectivity_loses_its_static_
     assert b.removed[~static].mean() > 0.8
 
 
+@pytest.mark.parametrize("scale", [0.4, 2.8])
+def test_a_scan_with_reflectivity_outside_the_domain_gets_the_geometry_pair(cfg, caplog, scale):
+    """Another sensor's intensity scale (real KITTI's median is 2.6 times the simulator's): outside
+    ``reflectivity_domain`` the shipped filter sends the scan to the geometry-only pair, and says so
+    once; a scan of the simulator as cast stays with the first pair (the benchmark's path)."""
+    import dataclasses
+
+    from slam_movable.segmentation.filter import outside_domain, reflectivity_median
+
+    f = next(sim_frames(cfg, [(UNSEEN_SEED, "04", 60)]))
+    pts = f.points.copy()
+    pts[:, 3] = np.clip(pts[:, 3] * scale, 0.0, 1.0)
+    g = dataclasses.replace(f, points=pts)
+    dom = cfg.segmentation.reflectivity_domain
+    assert not outside_domain(reflectivity_median(f), dom) and outside_domain(reflectivity_median(g), dom)
+    routed = MovableFilter.from_config(cfg, "learned")
+    with caplog.at_level(logging.INFO, logger="slam_movable.segmentation"):
+        as_cast, a, b = routed(f), routed(g), routed(g)
+    assert not as_cast.geometry and a.geometry and b.geometry
+    said = [r.getMessage() for r in caplog.records if "outside" in r.getMessage()]
+    assert len(said) == 2 and "median reflectivity" in said[0] and "geometry-only nets" in said[1]
+    static = ~f.movable_mask()
+    assert a.removed[~static].mean() > 0.8 and a.removed[static].mean() < 0.02
+    seg = cfg.segmentation
+    first = MovableFilter.from_config(cfg, "learned",
+                                      weights=(WEIGHTS_DIR / seg.fv_weights, WEIGHTS_DIR / seg.bev_weights))
+    alone = first(g)  # weights given: no geometry pair, so no domain check either
+    assert not alone.geometry
+    assert alone.removed[static].mean() > 0.08  # why: measured 18 % at both scales (routed: 0.4 %)
+
+
 def test_a_folder_without_reflectivity_gets_the_geometry_pair(cfg, tmp_path, caplog):
     """A user's PCD folder with x, y, z only: the reader sets reflectivity 0 (and warns), and the shipped
     filter runs the geometry-only pair on it, ringless rows included: the cars go, the rest stays."""

@@ -7,6 +7,8 @@
     .venv/bin/python tools/bench_segmentation.py real [--weights DIR | --fv F --bev B] [--real DIR]
     .venv/bin/python tools/bench_segmentation.py objects [--weights DIR | --fv F --bev B] [--real DIR]
     .venv/bin/python tools/bench_segmentation.py classes [--weights DIR | --fv F --bev B] [--seed S]
+    .venv/bin/python tools/bench_segmentation.py domain [--seed 777 --sequence 02 --frames 10]
+                                                 [--scales ...] [--train-frames 4]
 
 ``latency``: per-stage milliseconds of the learned filter (projection, FV net, BEV net, fusion) on
 real scans (``--data``) or cast toy scenes; the two views run concurrently as in the config
@@ -39,6 +41,15 @@ and mean reflectivity.
 ``--max-range`` metres, on frames of the simulator world ``--seed`` (default 109, no weights trained
 on it) cast with street realism (``sim.street``: walking people, clutter), ``--frames`` of them spread
 over sequences 02, 04 and 06: which view knows pedestrians, and which cars.
+``domain``: the first pair's reflectivity domain (``reflectivity_domain`` in
+``configs/segmentation.yaml``). The per-scan median reflectivity (returns > 0) of the first pair's
+training scans (``--train-frames`` spread over each sequence of each ``train_seeds`` world); then,
+on ``--frames`` scans of sequence ``--sequence`` of the unseen world ``--seed`` (default 777: no
+weights were trained on it, and it is neither the benchmark's nor the real-gap evaluation's), the
+first pair's fused IoU with every reflectivity scaled by each of ``--scales`` (clipped to 1), against
+the geometry-only pair's (which reads no reflectivity). The scales where the first pair stays at or
+above the geometry pair, interpolated between the grid points, times the training scans' lowest and
+highest median, give the domain: the shipped filter sends a scan outside it to the geometry pair.
 """
 
 from __future__ import annotations
@@ -52,6 +63,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from slam_movable.config import load_config
 from slam_movable.jsonio import write_json
@@ -377,9 +389,77 @@ def bench_classes(args, cfg) -> dict:
             "fv": str(fv) if fv else "shipped", "bev": str(bev) if bev else "shipped", "classes": out}
 
 
+def _crossing(scales: list[float], first: list[float], geometry: float) -> tuple[float, float]:
+    """The lowest and highest scale at which ``first`` (the first pair's IoU per scale, ascending
+    scales) is still >= ``geometry``, interpolated linearly in log scale between grid points; the grid's
+    own end when the first pair holds up there (NaN, NaN when it never does)."""
+    ok = [f >= geometry for f in first]
+    if not any(ok):
+        return float("nan"), float("nan")
+    i0 = ok.index(True)
+    i1 = len(ok) - 1 - ok[::-1].index(True)
+
+    def between(a: int, b: int) -> float:  # a holds up, b does not
+        t = (first[a] - geometry) / (first[a] - first[b])
+        return float(np.exp(np.log(scales[a]) + t * (np.log(scales[b]) - np.log(scales[a]))))
+
+    lo = scales[0] if i0 == 0 else between(i0, i0 - 1)
+    hi = scales[-1] if i1 == len(ok) - 1 else between(i1, i1 + 1)
+    return lo, hi
+
+
+def bench_domain(args, cfg) -> dict:
+    import dataclasses
+
+    from slam_movable.segmentation.evaluate import evaluate_frames
+    from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter, reflectivity_median
+    from slam_movable.segmentation.gap import zero_reflectivity
+    from slam_movable.sim.training_frames import plan_sim_frames, sim_frames, spread_frames
+
+    seg = cfg.segmentation
+    items = plan_sim_frames(cfg, seg.train_seeds, 1, per_sequence=args.train_frames)
+    train = [reflectivity_median(f) for f in tqdm(sim_frames(cfg, items), total=len(items),
+                                                  desc="training scans")]
+    t_lo, t_hi = float(np.nanmin(train)), float(np.nanmax(train))
+    print(f"training scans ({len(train)}, seeds {list(seg.train_seeds)}): median reflectivity "
+          f"{t_lo:.4f}-{t_hi:.4f}")
+    seed = 777 if args.seed is None else args.seed
+    sequence = args.sequence or "02"
+    frames = spread_frames(cfg, seed, sequence, args.frames)
+    first = MovableFilter.from_config(cfg, "learned", weights=(WEIGHTS_DIR / seg.fv_weights,
+                                                               WEIGHTS_DIR / seg.bev_weights))
+    routed = MovableFilter.from_config(cfg, "learned")
+    if routed.geometry_weights is None:
+        raise SystemExit("domain: the shipped filter has no geometry-only pair to compare with")
+    geometry = evaluate_frames(routed, zero_reflectivity(frames), progress=False)["fused_iou"]
+    print(f"world {seed} sequence {sequence}, {len(frames)} scans: geometry-only pair {geometry:.3f}")
+    scales = sorted(args.scales)
+    rows = []
+    for s in scales:
+        scans = []
+        for f in frames:
+            p = f.points.copy()
+            p[:, 3] = np.clip(p[:, 3] * s, 0.0, 1.0)
+            scans.append(dataclasses.replace(f, points=p))
+        r = evaluate_frames(first, scans, progress=False)
+        med = float(np.median([reflectivity_median(f) for f in scans]))
+        rows.append({"scale": s, "median": med} | {k: r[k] for k in ("fused_iou", "fv_iou", "bev_iou",
+                                                                     "fv_static_fp")})
+        print(f"scale {s:5.2f}  median {med:.3f}  first pair fused {r['fused_iou']:.3f}  "
+              f"FV {r['fv_iou']:.3f}  BEV {r['bev_iou']:.3f}  FV static FP {r['fv_static_fp']:.3f}")
+    s_lo, s_hi = _crossing(scales, [r["fused_iou"] for r in rows], geometry)
+    domain = [round(t_lo * s_lo, 3), round(t_hi * s_hi, 3)]
+    print(f"the first pair holds up at scales {s_lo:.2f}-{s_hi:.2f}: "
+          f"reflectivity_domain: [{domain[0]}, {domain[1]}]")
+    return {"train_seeds": list(seg.train_seeds), "train_scans": len(train), "train_median": [t_lo, t_hi],
+            "seed": seed, "sequence": sequence, "frames": len(frames), "geometry_fused_iou": geometry,
+            "scales": rows, "holds_up_at": [s_lo, s_hi], "reflectivity_domain": domain}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["latency", "grid", "fusion", "real", "objects", "classes"])
+    ap.add_argument("what", choices=["latency", "grid", "fusion", "real", "objects", "classes",
+                                         "domain"])
     ap.add_argument("--max-range", type=float, default=20.0, help="classes: points within this range (m)")
     ap.add_argument("--min-cluster", type=int, default=30, help="objects: smallest false-positive cluster")
     ap.add_argument("--real", type=Path, default=None, help="real: KITTI object folder")
@@ -404,6 +484,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="latency: run the views one after the other on --threads torch threads")
     ap.add_argument("--no-reflectivity", action="store_true",
                     help="latency: the scans with reflectivity 0 (the filter's geometry-only pair)")
+    ap.add_argument("--scales", type=float, nargs="+",
+                    default=[0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.5],
+                    help="domain: the reflectivity scales to try")
+    ap.add_argument("--train-frames", type=int, default=4,
+                    help="domain: scans per training sequence for the training median range")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--config", type=Path, default=None, help="a user config file over configs/ (e.g. int8)")
     args = ap.parse_args(argv)
@@ -411,7 +496,8 @@ def main(argv: list[str] | None = None) -> int:
     args.threads = args.threads or cfg.segmentation.num_threads
     torch.set_num_threads(args.threads)
     benches = {"latency": bench_latency, "grid": bench_grid, "fusion": bench_fusion, "real": bench_real,
-               "objects": bench_objects, "classes": bench_classes}
+               "objects": bench_objects, "classes": bench_classes,
+               "domain": bench_domain}
     res = benches[args.what](args, cfg)
     res["note"] = "2-core machine shared with the rest of the team while measuring"
     print(json.dumps(res, indent=1))

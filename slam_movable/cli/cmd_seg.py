@@ -123,8 +123,8 @@ def segment_cmd(
             n_points += len(frame)
             if png and k % max(1, png_every) == 0:
                 write_overlay(tmp / f"{k:06d}.png", frame, res.removed, frame.movable_mask())
-    geometry = (f"; {n_geometry} scans without reflectivity, by the geometry-only nets" if n_geometry
-                else "")
+    geometry = (f"; {n_geometry} scans without reflectivity or outside the first nets' reflectivity "
+                f"domain, by the geometry-only nets" if n_geometry else "")
     typer.echo(f"wrote {len(idx)} label files to {out}: {n_removed} of {n_points} points movable "
                f"({mode} filter{geometry})")
 

@@ -63,6 +63,9 @@ class SegmentationConfig(Strict):
     geometry_bev_weights: str | None
     geometry_candidate_score: float  # candidate_score of the geometry-only pair
     geometry_card: str
+    # the first pair's reflectivity domain (lo, hi) of a scan's median reflectivity; outside it, a scan
+    # goes to the geometry-only pair (None: no such check)
+    reflectivity_domain: tuple[float, float] | None
     # --- shipped weights
     fv_weights: str
     bev_weights: str

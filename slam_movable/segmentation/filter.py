@@ -14,7 +14,10 @@ Modes
     that view's probability times the sum of both weights, so the threshold keeps its meaning.
     A scan without reflectivity (:func:`lacks_reflectivity`: a reader that found no intensity field
     sets 0) goes to a second pair of nets trained with the reflectivity channels off (``geometry_*``
-    in ``configs/segmentation.yaml``), fused with that pair's own ``geometry_candidate_score``.
+    in ``configs/segmentation.yaml``), fused with that pair's own ``geometry_candidate_score``. So
+    does a scan whose reflectivity lies outside the first pair's domain (:func:`reflectivity_median`
+    outside ``reflectivity_domain``: another sensor's intensity scale, or real KITTI's against the
+    simulator's); docs/segmentation.md, "The reflectivity domain".
 ``oracle``
     Ground truth: the frame's per-point labels, else its 3D boxes of movable classes. An upper bound
     for experiments, labelled as such -- never a silent substitute for ``learned``.
@@ -68,7 +71,8 @@ class FilterResult:
     p_fv: np.ndarray | None = None
     p_bev: np.ndarray | None = None
     score: np.ndarray | None = None
-    #: the scan had no reflectivity and went to the geometry-only pair of nets
+    #: the scan went to the geometry-only pair of nets (it had no reflectivity, or reflectivity outside
+    #: the first pair's domain)
     geometry: bool = False
 
 
@@ -84,6 +88,23 @@ def lacks_reflectivity(frame: Frame, share: float) -> bool:
     with np.errstate(invalid="ignore"):
         has = int(np.count_nonzero(ok & (pts[:, 3] > 0)))  # NaN > 0 is False: read as none
     return bool(n - has >= share * n)
+
+
+def reflectivity_median(frame: Frame, stride: int = 4) -> float:
+    """Median reflectivity of the frame's returns that have one (finite, > 0), over every ``stride``-th
+    return (within 0.002 of the full median on the benchmark's scans); NaN when none has one."""
+    r = frame.points[::stride, 3]
+    with np.errstate(invalid="ignore"):
+        r = r[r > 0]  # NaN > 0 is False
+    return float(np.median(r)) if len(r) else float("nan")
+
+
+def outside_domain(median: float, domain: tuple[float, float] | None) -> bool:
+    """True when the scan's reflectivity ``median`` (:func:`reflectivity_median`) lies outside the
+    first pair's ``domain`` (lo, hi); False without a domain or a median."""
+    if domain is None or not np.isfinite(median):
+        return False
+    return not domain[0] <= median <= domain[1]
 
 
 def fuse_scores(p_fv: np.ndarray, p_bev: np.ndarray, w_fv: float, w_bev: float) -> np.ndarray:
@@ -278,6 +299,7 @@ class MovableFilter:
         self._geometry: Any = None
         self._geometry_lock = threading.Lock()
         self._warned_no_geometry = False
+        self._told_domain = False
 
     @classmethod
     def from_config(cls, cfg: Config | None = None, mode: str = "learned",
@@ -348,14 +370,17 @@ class MovableFilter:
 
     def predict(self, frame: Frame) -> Any:
         """Both views' prediction of ``frame`` (the first stage): by the geometry-only pair when the
-        scan lacks reflectivity and the filter has one, else by :attr:`predictor` (a scan without
-        reflectivity and no geometry pair: one warning per filter)."""
+        filter has one and the scan lacks reflectivity or its reflectivity lies outside the first pair's
+        domain (``reflectivity_domain``), else by :attr:`predictor` (a scan without reflectivity and no
+        geometry pair: one warning per filter)."""
         if self.geometry_weights is None and self._warned_no_geometry:  # nothing left to decide
             return self.predictor.predict(frame)
-        share = self.cfg.segmentation.no_reflectivity_share
+        seg = self.cfg.segmentation
+        share = seg.no_reflectivity_share
         if lacks_reflectivity(frame, share):
             if self.geometry_weights is not None:
-                return replace(self.geometry_predictor().predict(frame), geometry=True)
+                return replace(self.geometry_predictor("a scan with no reflectivity").predict(frame),
+                               geometry=True)
             self._warned_no_geometry = True
             log.warning("%s #%d: no reflectivity (>= %.0f %% of the returns at 0), and this movable "
                         "filter has no geometry-only pair: its nets %s read reflectivity and may call "
@@ -363,18 +388,30 @@ class MovableFilter:
                         "--geometry`)",
                         frame.source or "frame", frame.index, 100 * share,
                         " / ".join(str(w) for w in self.weights or ()))
+            return self.predictor.predict(frame)
+        if self.geometry_weights is not None and seg.reflectivity_domain is not None:
+            median = reflectivity_median(frame)
+            if outside_domain(median, seg.reflectivity_domain):
+                if not self._told_domain:
+                    self._told_domain = True
+                    log.info("%s #%d: median reflectivity %.3f lies outside %.3f-%.3f, the range the "
+                             "first pair of nets holds up in: such scans go to the geometry-only pair",
+                             frame.source or "frame", frame.index, median, *seg.reflectivity_domain)
+                why = "a scan with reflectivity outside the first pair's domain"
+                return replace(self.geometry_predictor(why).predict(frame), geometry=True)
         return self.predictor.predict(frame)
 
-    def geometry_predictor(self) -> Any:
-        """The geometry-only pair's predictor (loaded on the first call); needs ``geometry_weights``."""
+    def geometry_predictor(self, why: str = "asked for") -> Any:
+        """The geometry-only pair's predictor (loaded on the first call, which logs ``why``); needs
+        ``geometry_weights``."""
         with self._geometry_lock:
             if self._geometry is None:
                 from slam_movable.segmentation.nets import DualViewPredictor
 
                 if self.geometry_weights is None:
                     raise ConfigError("movable filter: no geometry-only pair of nets was loaded")
-                log.info("a scan with no reflectivity: the movable filter loads its geometry-only nets "
-                         "%s / %s", *self.geometry_weights)
+                log.info("%s: the movable filter loads its geometry-only nets %s / %s", why,
+                         *self.geometry_weights)
                 self._geometry = DualViewPredictor.load(self.cfg, *self.geometry_weights)
             return self._geometry
 

@@ -773,10 +773,17 @@ def _barrier(b: _Builder, cc, rng: np.random.Generator, bx0_: float, bx1_: float
 
 def _island_object(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: float, z: float) -> None:
     """A small static object standing at (``ox``, ``oy``) on the island top ``z``: a loose shrub (with
-    ``cc.shrub_share``), else a utility cabinet, a post (parking meter, bollard, sign post) or a
-    planter."""
+    ``cc.shrub_share``), else a bench (``cc.bench_share``), a row of empty bicycle stands
+    (``cc.stand_share``), a utility cabinet, a post (parking meter, bollard, sign post) or a planter."""
     if rng.random() < cc.shrub_share:
         _shrub(b, cc, rng, ox, oy, z)
+        return
+    furniture = rng.random()
+    if furniture < cc.bench_share:
+        _bench(b, rng, ox, oy, z)
+        return
+    if furniture < cc.bench_share + cc.stand_share:
+        _bicycle_stands(b, rng, ox, oy, z)
         return
     what = rng.random()
     if what < 0.45:
@@ -797,6 +804,47 @@ def _island_object(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: flo
         if rng.random() < 0.6:
             b.add(ellipsoid((ox, oy, z + hz + 0.3), (sx / 2, sy / 2, 0.4), sk.VEGETATION, LEAVES, rng=rng,
                             bumpiness=0.25, rings=4, segments=6))
+
+
+def _along(ox: float, oy: float, yaw: float, u: float, v: float) -> tuple[float, float]:
+    """The point ``u`` metres along and ``v`` across the direction ``yaw`` from (``ox``, ``oy``)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return ox + u * c - v * s, oy + u * s + v * c
+
+
+def _bench(b: _Builder, rng: np.random.Generator, ox: float, oy: float, z: float) -> None:
+    """A street bench at (``ox``, ``oy``) on ``z``: a seat 1.2-2.2 m long at knee height on two leg
+    frames, with a backrest 0.3-0.45 m tall in 60 % of them: an object a pedestrian's size and height
+    seen from one side, static (structure)."""
+    yaw = float(rng.uniform(0.0, np.pi))
+    length, seat_z = rng.uniform(1.2, 2.2), rng.uniform(0.4, 0.48)
+    refl = rng.uniform(0.2, 0.55)  # painted wood or metal
+    b.add(box((ox, oy, z + seat_z), (length, 0.42, 0.05), sk.OTHER_STRUCTURE, refl, yaw=yaw), "bench")
+    for u in (-length / 2 + 0.12, length / 2 - 0.12):
+        lx, ly = _along(ox, oy, yaw, u, 0.0)
+        b.add(box((lx, ly, z + seat_z / 2), (0.06, 0.4, seat_z), sk.OTHER_STRUCTURE, METAL, yaw=yaw))
+    if rng.random() < 0.6:
+        back = rng.uniform(0.3, 0.45)
+        bx, by = _along(ox, oy, yaw, 0.0, -0.2)
+        b.add(box((bx, by, z + seat_z + 0.05 + back / 2), (length, 0.05, back), sk.OTHER_STRUCTURE, refl,
+                  yaw=yaw))
+
+
+def _bicycle_stands(b: _Builder, rng: np.random.Generator, ox: float, oy: float, z: float) -> None:
+    """A row of 2-6 empty bicycle stands (inverted U hoops of tube, 0.75-0.9 m tall, 0.5-0.7 m wide,
+    0.6-1.0 m apart) at (``ox``, ``oy``) on ``z``: thin upright metal that a parked bicycle's frame
+    resembles, static (structure)."""
+    yaw = float(rng.uniform(0.0, np.pi))
+    n, gap = int(rng.integers(2, 7)), rng.uniform(0.6, 1.0)
+    height, width = rng.uniform(0.75, 0.9), rng.uniform(0.5, 0.7)
+    for k in range(n):
+        u = (k - (n - 1) / 2) * gap
+        for v in (-width / 2, width / 2):
+            px, py = _along(ox, oy, yaw, u, v)
+            b.add(box((px, py, z + height / 2), (0.05, 0.05, height), sk.OTHER_STRUCTURE, METAL, yaw=yaw),
+                  "stand")
+        px, py = _along(ox, oy, yaw, u, 0.0)
+        b.add(box((px, py, z + height), (0.05, width, 0.05), sk.OTHER_STRUCTURE, METAL, yaw=yaw))
 
 
 def _shrub(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: float, z: float) -> None:
