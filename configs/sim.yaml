@@ -72,7 +72,7 @@ street:                    # a real street's clutter and people, training worlds
   hedge_thickness_m: [0.5, 1.2]
   segment_m: [2.0, 9.0]
   gap_m: [0.0, 2.5]
-  objects_per_block: [3, 8]          # utility cabinets, posts, planters, benches, bicycle stands on the islands
+  objects_per_block: [5, 12]         # utility cabinets, posts, planters, benches, bicycle stands on the islands
   cabinet_width_m: [0.4, 0.9]
   cabinet_height_m: [0.8, 1.6]
   post_height_m: [0.6, 2.4]
@@ -84,7 +84,8 @@ street:                    # a real street's clutter and people, training worlds
   shrub_share: 0.35                  # real KITTI streets: shrubs and bushes beside the kerb, 0.4-1.6 m
   shrub_size_m: [0.4, 1.6]
   bench_share: 0.15                  # of the other island objects: KITTI streets' benches, 0.4-0.9 m tall, ...
-  stand_share: 0.12                  # ... and rows of empty bicycle stands (thin hoops, like a parked bike's frame)
+  stand_share: 0.12                  # ... rows of empty bicycle stands (thin hoops, like a parked bike's frame) ...
+  small_tree_share: 0.15             # ... and small trees whose sparse crown starts at 0.8-1.6 m
   foliage_depth_m: 0.15              # returns from leaves spread over decimetres, not a hard surface
 kitti:                     # profile "kitti" only (opt-in); matched to ../shared/real/kitti-object-dev, docs/simulator.md
   ground_reflectivity: [2.13, 0.073]   # sim ground q25/q75 0.055/0.116 -> real 0.19/0.32 (median 0.27)

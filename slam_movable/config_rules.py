@@ -161,6 +161,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("sim.street.shrub_share", UNIT),
     ("sim.street.bench_share", UNIT),
     ("sim.street.stand_share", UNIT),
+    ("sim.street.small_tree_share", UNIT),
     ("sim.street.gap_m", NONNEG.as_pair()),
     ("sim.street.*_m", POSITIVE.as_pair()),
     ("sim.street.objects_per_block", COUNT0.as_pair()),

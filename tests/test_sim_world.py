@@ -116,9 +116,10 @@ def test_street_clutter_is_static_and_leaves_the_rest_of_the_world_alone(world):
     assert [(s.x, s.y) for s in cluttered.slots] == [(s.x, s.y) for s in world.slots]
     assert len(cluttered.static.vertices) > n + 500
     added = Counter(k for k, _ in cluttered.footprints) - Counter(k for k, _ in world.footprints)
-    assert {"hedge", "cabinet", "post", "fence", "shrub", "bench", "stand"} <= set(added)
+    assert {"hedge", "cabinet", "post", "fence", "shrub", "bench", "stand", "small_tree"} <= set(added)
     # nothing else came or went:
-    assert set(added) <= {"hedge", "cabinet", "post", "planter", "fence", "shrub", "bench", "stand"}
+    assert set(added) <= {"hedge", "cabinet", "post", "planter", "fence", "shrub", "bench", "stand",
+                          "small_tree"}
     assert not Counter(k for k, _ in world.footprints) - Counter(k for k, _ in cluttered.footprints)
     assert not np.isin(cluttered.static.sem, list(sk.MOVABLE_CLASSES)).any()
     # barriers stand on the islands between the slot rows, within reach of the parked cars

@@ -67,7 +67,8 @@ class StreetSim(Strict):
     bag_probability: float  # a person carries a bag or a backpack
     shrub_share: float  # of the small static objects: loose shrubs (clumps of leaf blobs with gaps)
     bench_share: float  # of the other small static objects: benches (seat, legs, often a backrest) ...
-    stand_share: float  # ... and rows of empty bicycle stands (thin upright hoops)
+    stand_share: float  # ... rows of empty bicycle stands (thin upright hoops) ...
+    small_tree_share: float  # ... and small trees with a low sparse crown
     shrub_size_m: tuple[float, float]  # a shrub's width (its height is 0.6-1.2 times that)
     foliage_depth_m: float  # mean extra range of a return from vegetation: beams enter the foliage
 

@@ -774,7 +774,8 @@ def _barrier(b: _Builder, cc, rng: np.random.Generator, bx0_: float, bx1_: float
 def _island_object(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: float, z: float) -> None:
     """A small static object standing at (``ox``, ``oy``) on the island top ``z``: a loose shrub (with
     ``cc.shrub_share``), else a bench (``cc.bench_share``), a row of empty bicycle stands
-    (``cc.stand_share``), a utility cabinet, a post (parking meter, bollard, sign post) or a planter."""
+    (``cc.stand_share``), a small tree with a low sparse crown (``cc.small_tree_share``), a utility
+    cabinet, a post (parking meter, bollard, sign post) or a planter."""
     if rng.random() < cc.shrub_share:
         _shrub(b, cc, rng, ox, oy, z)
         return
@@ -785,6 +786,9 @@ def _island_object(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: flo
     if furniture < cc.bench_share + cc.stand_share:
         _bicycle_stands(b, rng, ox, oy, z)
         return
+    if furniture < cc.bench_share + cc.stand_share + cc.small_tree_share:
+        _small_tree(b, rng, ox, oy, z)
+        return
     what = rng.random()
     if what < 0.45:
         sx, sy = rng.uniform(*cc.cabinet_width_m), rng.uniform(0.3, 0.7)
@@ -794,8 +798,9 @@ def _island_object(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: flo
     elif what < 0.8:
         hz = rng.uniform(*cc.post_height_m)
         b.add(box((ox, oy, z + hz / 2), (0.12, 0.12, hz), sk.POLE, METAL), "post")
-        if rng.random() < 0.4:
-            b.add(box((ox, oy, z + hz + 0.2), (0.08, 0.4, 0.4), sk.TRAFFIC_SIGN, 0.9,
+        if rng.random() < 0.4:  # a sign or a board, 0.4-1.2 m wide and 0.3-0.8 m tall, on its top
+            w, h = rng.uniform(0.4, 1.2), rng.uniform(0.3, 0.8)
+            b.add(box((ox, oy, z + hz + h / 2), (0.06, w, h), sk.TRAFFIC_SIGN, 0.9,
                       yaw=float(rng.uniform(0, np.pi))))
     else:
         sx, sy = rng.uniform(0.6, 1.5), rng.uniform(0.6, 1.2)
@@ -845,6 +850,22 @@ def _bicycle_stands(b: _Builder, rng: np.random.Generator, ox: float, oy: float,
                   "stand")
         px, py = _along(ox, oy, yaw, u, 0.0)
         b.add(box((px, py, z + height), (0.05, width, 0.05), sk.OTHER_STRUCTURE, METAL, yaw=yaw))
+
+
+def _small_tree(b: _Builder, rng: np.random.Generator, ox: float, oy: float, z: float) -> None:
+    """A small tree at (``ox``, ``oy``) on ``z``: a trunk, and a sparse crown from 0.8-1.6 m up to
+    2.2-3.5 m of 8-16 small leaf blobs with gaps between them: foliage at a person's height that does
+    not reach the ground (vegetation, trunk)."""
+    base, top = rng.uniform(0.8, 1.6), rng.uniform(2.2, 3.5)
+    radius = rng.uniform(0.6, 1.5)
+    b.add(box((ox, oy, z + base / 2 + 0.3), (0.12, 0.12, base + 0.6), sk.TRUNK, BARK), "small_tree")
+    for _ in range(int(rng.integers(8, 17))):
+        r = rng.uniform(0.15, 0.35)
+        a, d = rng.uniform(0.0, 2 * np.pi), radius * np.sqrt(rng.uniform(0.0, 1.0))
+        cz = z + rng.uniform(base + r, max(top - r, base + r + 1e-3))
+        b.add(ellipsoid((ox + d * np.cos(a), oy + d * np.sin(a), cz), (r, r * rng.uniform(0.7, 1.0), r),
+                        sk.VEGETATION, LEAVES * rng.uniform(0.6, 1.2), rng=rng, bumpiness=0.3, rings=4,
+                        segments=6), "small_tree")
 
 
 def _shrub(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: float, z: float) -> None:
