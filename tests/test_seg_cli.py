@@ -77,3 +77,21 @@ def test_segment_says_which_scans_had_no_reflectivity(world, tmp_path, capsys):
     assert "2 scans without reflectivity or outside the first nets' reflectivity domain, by the " \
            "geometry-only nets" in said
     assert sorted(p.name for p in out.glob("*.label")) == ["000000.label", "000001.label"]
+
+
+def test_eval_seg_says_which_scans_went_to_the_geometry_nets(world, tmp_path, capsys):
+    """A KITTI folder whose reflectivity reads 2.8 times the simulator's (real KITTI's scale): eval-seg
+    with the shipped filter says that its scans went to the geometry-only nets; as cast, it says nothing."""
+    import shutil
+
+    data, _ = world
+    bright = tmp_path / "bright"
+    shutil.copytree(data, bright)
+    for path in sorted((bright / "sequences" / "04" / "velodyne").glob("*.bin")):
+        pts = np.fromfile(path, dtype=np.float32).reshape(-1, 4)
+        pts[:, 3] = np.clip(pts[:, 3] * 2.8, 0.0, 1.0)
+        pts.tofile(path)
+    assert main(["eval-seg", str(data), "--sequence", "04", "--frames", "1"]) == 0
+    assert "geometry-only" not in capsys.readouterr().out
+    assert main(["eval-seg", str(bright), "--sequence", "04", "--frames", "1"]) == 0
+    assert "1 on the geometry-only nets" in capsys.readouterr().out

@@ -186,8 +186,9 @@ def eval_seg_cmd(
                 "weights": str(weights) if weights else "shipped"})
     for key in ("fv_iou", "bev_iou", "fused_iou", "precision", "recall", "ms_per_frame"):
         typer.echo(f"{key:>13}: {res[key]:.4f}")
+    geometry = (f"; {res['geometry_frames']} on the geometry-only nets" if res["geometry_frames"] else "")
     typer.echo(f"{'frames':>13}: {res['frames']}  "
-               f"(movable points {res['movable_points']} of {res['points']})")
+               f"(movable points {res['movable_points']} of {res['points']}{geometry})")
     if json_out is not None:
         write_json(json_out, res, indent=1)
         typer.echo(f"wrote {json_out}")

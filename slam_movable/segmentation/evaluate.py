@@ -89,5 +89,6 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
         "ms_per_frame": float(np.mean(timed)) if timed else float("nan"),
         "ms_stages": {k: float(np.mean(v[1:] if len(v) > 1 else v)) for k, v in stages.items()},
         "movable_points": tp + fn,
-        "geometry_frames": n_geometry,  # frames without reflectivity, filtered by the geometry-only pair
+        "geometry_frames": n_geometry,  # frames the geometry-only pair filtered (no reflectivity, or outside
+        # the first pair's reflectivity domain)
     }
