@@ -76,27 +76,34 @@ class FilterResult:
     geometry: bool = False
 
 
-def lacks_reflectivity(frame: Frame, share: float) -> bool:
-    """True when at least ``share`` of the frame's finite returns have no reflectivity (<= 0, or NaN):
-    what a reader gives a cloud without an intensity field, or a sensor that reports none. False for an
-    empty frame."""
+def reflectivity_returns(frame: Frame) -> tuple[np.ndarray, int]:
+    """(which of the frame's returns are finite and have reflectivity, > 0, as a mask; the number of
+    finite returns): what :func:`lacks_reflectivity` and :func:`reflectivity_median` read, found once."""
     pts = frame.points
     ok = finite_rows(pts[:, :3])
     n = int(np.count_nonzero(ok))
-    if n == 0:
-        return False
     with np.errstate(invalid="ignore"):
-        has = int(np.count_nonzero(ok & (pts[:, 3] > 0)))  # NaN > 0 is False: read as none
-    return bool(n - has >= share * n)
+        ok &= pts[:, 3] > 0  # NaN > 0 is False: read as none
+    return ok, n
 
 
-def reflectivity_median(frame: Frame, stride: int = 4) -> float:
-    """Median reflectivity of the frame's returns that have one (finite, > 0), over every ``stride``-th
-    return (within 0.002 of the full median on the benchmark's scans); NaN when none has one."""
-    r = frame.points[::stride, 3]
-    with np.errstate(invalid="ignore"):
-        r = r[r > 0]  # NaN > 0 is False
-    return float(np.median(r)) if len(r) else float("nan")
+def lacks_reflectivity(frame: Frame, share: float,
+                       returns: tuple[np.ndarray, int] | None = None) -> bool:
+    """True when at least ``share`` of the frame's finite returns have no reflectivity (<= 0, or NaN):
+    what a reader gives a cloud without an intensity field, or a sensor that reports none. False for an
+    empty frame. ``returns``: the frame's :func:`reflectivity_returns`, when already found."""
+    has, n = reflectivity_returns(frame) if returns is None else returns
+    return bool(n > 0 and n - int(np.count_nonzero(has)) >= share * n)
+
+
+def reflectivity_median(frame: Frame, stride: int = 4,
+                        returns: tuple[np.ndarray, int] | None = None) -> float:
+    """Median reflectivity of the frame's finite returns that have one (> 0), over every ``stride``-th
+    return (within 0.0015 of the full median on the benchmark's scans); NaN when none has one.
+    ``returns``: as for :func:`lacks_reflectivity`."""
+    has, _ = reflectivity_returns(frame) if returns is None else returns
+    values = frame.points[::stride, 3][has[::stride]]
+    return float(np.median(values)) if len(values) else float("nan")
 
 
 def outside_domain(median: float, domain: tuple[float, float] | None) -> bool:
@@ -293,8 +300,8 @@ class MovableFilter:
         self.predictor = predictor
         #: the (fv, bev) weight files :meth:`from_config` loaded (a child process loads them again)
         self.weights: tuple[Path, Path] | None = None
-        #: the geometry-only pair for scans without reflectivity (None: such scans go to ``predictor``);
-        #: loaded on the first such scan
+        #: the geometry-only pair for scans without reflectivity or outside the first pair's reflectivity
+        #: domain (None: such scans go to ``predictor``); loaded on the first such scan
         self.geometry_weights: tuple[Path, Path] | None = None
         self._geometry: Any = None
         self._geometry_lock = threading.Lock()
@@ -308,10 +315,11 @@ class MovableFilter:
                     geometry_weights: tuple[Path | str, Path | str] | None = None) -> MovableFilter:
         """A filter in ``mode``; learned mode loads ``fv.pt`` and ``bev.pt`` (names from
         ``cfg.segmentation``) from ``weights_dir`` (default: the weights shipped in the package), or
-        the two files ``weights = (fv_file, bev_file)``. Scans without reflectivity go to the
-        geometry-only pair ``geometry_weights``; without it, to ``geometry_fv_weights`` /
-        ``geometry_bev_weights`` of ``weights_dir`` when ``weights`` is not given and both files
-        exist. A filter with neither sends every scan to the first pair."""
+        the two files ``weights = (fv_file, bev_file)``. Scans without reflectivity, or outside the
+        first pair's ``reflectivity_domain``, go to the geometry-only pair ``geometry_weights``;
+        without it, to ``geometry_fv_weights`` / ``geometry_bev_weights`` of ``weights_dir`` when
+        ``weights`` is not given and both files exist. A filter with neither sends every scan to the
+        first pair."""
         if cfg is None:
             from slam_movable.config import default_config
 
@@ -377,7 +385,8 @@ class MovableFilter:
             return self.predictor.predict(frame)
         seg = self.cfg.segmentation
         share = seg.no_reflectivity_share
-        if lacks_reflectivity(frame, share):
+        returns = reflectivity_returns(frame)
+        if lacks_reflectivity(frame, share, returns):
             if self.geometry_weights is not None:
                 return replace(self.geometry_predictor("a scan with no reflectivity").predict(frame),
                                geometry=True)
@@ -390,7 +399,7 @@ class MovableFilter:
                         " / ".join(str(w) for w in self.weights or ()))
             return self.predictor.predict(frame)
         if self.geometry_weights is not None and seg.reflectivity_domain is not None:
-            median = reflectivity_median(frame)
+            median = reflectivity_median(frame, returns=returns)
             if outside_domain(median, seg.reflectivity_domain):
                 if not self._told_domain:
                     self._told_domain = True

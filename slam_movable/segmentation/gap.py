@@ -46,7 +46,8 @@ def evaluate_pair(cfg: Config, fv: Path | None, bev: Path | None, real: Path | N
     with reflectivity 0 (none when ``sim`` is empty; ``sim_source``, e.g. the world's seed and the
     sequence, is stored with their figures). ``fv_static_fp``: share of the static points the front view
     calls movable. ``fv`` and ``bev`` None: the shipped filter as a user gets it, which sends scans
-    without reflectivity to its geometry-only pair (``geometry_frames`` counts them); weights given:
+    without reflectivity, or outside the first pair's reflectivity domain (the real KITTI frames), to its
+    geometry-only pair (``geometry_frames`` counts them); weights given:
     that pair alone on every scan."""
     from slam_movable.io.detect import open_dataset
     from slam_movable.segmentation.evaluate import evaluate_frames

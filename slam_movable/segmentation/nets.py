@@ -317,7 +317,8 @@ class Prediction:
     fv_map: np.ndarray
     bev_map: np.ndarray
     timings_ms: dict[str, float] = field(default_factory=dict)
-    #: made by the geometry-only pair (a scan without reflectivity; MovableFilter.predict sets it)
+    #: made by the geometry-only pair (a scan without reflectivity, or outside the first pair's
+    #: reflectivity domain; MovableFilter.predict sets it)
     geometry: bool = False
 
 

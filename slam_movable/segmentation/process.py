@@ -39,7 +39,7 @@ class FilterProcess(Child):
     @classmethod
     def like(cls, filt: MovableFilter) -> FilterProcess:
         """A child holding the same filter as ``filt`` (a learned filter built by ``from_config``), its
-        geometry-only pair for scans without reflectivity included."""
+        geometry-only pair included."""
         return cls(filt.cfg, filt.mode, filt.weights, filt.geometry_weights)
 
     def __call__(self, frame: Frame) -> FilterResult:

@@ -200,13 +200,11 @@ class FrontViewGrid:
         image = np.zeros((FV_CHANNELS, self.height * self.width), dtype=np.float32)
         # gathered by index, not by the mask (a boolean mask over a column of an (N, 4) array costs
         # numpy several times more); the same points in the same order, so the same pixel values
-        idx, r, refl = index, rng, pts[:, 3]
-        if not ok.all():
-            sel = np.flatnonzero(ok)
-            idx, r, refl = idx.take(sel), r.take(sel), refl.take(sel)
+        sel = None if ok.all() else np.flatnonzero(ok)
+        idx, r = (index, rng) if sel is None else (index.take(sel), rng.take(sel))
         image[0, idx] = r / self.range_scale_m
-        if self.reflectivity:
-            image[1, idx] = refl
+        if self.reflectivity:  # a net without the channel: nothing to gather
+            image[1, idx] = pts[:, 3] if sel is None else pts[:, 3].take(sel)
         return Projection(image.reshape(FV_CHANNELS, self.height, self.width), index)
 
 
