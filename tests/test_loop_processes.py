@@ -17,7 +17,7 @@ from slam_movable.localization.worker import MatchWorker, WorkerError
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore
 from slam_movable.pipeline import FrontEnd, Localizer, build_map, localize, loop_processes
-from slam_movable.segmentation.filter import MovableFilter
+from slam_movable.segmentation.filter import MovableFilter, reflectivity_median
 from slam_movable.segmentation.gap import zero_reflectivity
 from slam_movable.segmentation.process import FilterProcess
 from slam_movable.viz.recorder import Recorder
@@ -88,7 +88,8 @@ def test_the_filter_child_keeps_the_points_the_filter_keeps(scene):
         assert a.geometry and b.geometry and b.removed.any() and np.array_equal(a.removed, b.removed)
         # ... and so does a scan whose reflectivity lies outside the first pair's domain
         pts = ds[7].points.copy()
-        pts[:, 3] = np.clip(pts[:, 3] * 3.0, 0.0, 1.0)
+        hi = cfg.segmentation.reflectivity_domain[1]
+        pts[:, 3] = np.clip(pts[:, 3] * (1.5 * hi / reflectivity_median(ds[7])), 0.0, 1.0)
         bright = dataclasses.replace(ds[7], points=pts)
         a, b = filt(bright), child(bright)
         assert a.geometry and b.geometry and np.array_equal(a.removed, b.removed)

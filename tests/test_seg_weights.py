@@ -36,6 +36,10 @@ def test_shipped_weights_and_card(cfg):
         assert cfg.sim.seed not in card["data"]["seeds"]
         for view in ("fv", "bev"):
             assert card[view]["iterations"] > 0 and 0.0 < card[view]["best_val_iou"] <= 1.0
+    first = json.loads((WEIGHTS_DIR / seg.card).read_text())
+    assert first["fusion"]["candidate_score"] == seg.candidate_score
+    assert first["reflectivity_domain"]["configured"] == list(seg.reflectivity_domain)
+    assert first["heldout_benchmark"]["bench_seed"] == cfg.sim.seed
     geo = json.loads((WEIGHTS_DIR / seg.geometry_card).read_text())
     assert geo["fusion"]["candidate_score"] == seg.geometry_candidate_score
     assert not geo["fv"]["grid"]["reflectivity"] and not geo["bev"]["grid"]["reflectivity"]

@@ -94,7 +94,8 @@ def stage_train(cfg: Config, work: Path, view: str, iterations: int, init: Path 
 
 
 def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, baseline: Path | None,
-               geometry: bool = False) -> dict:
+               geometry: bool = False, heldout: Path | None = None, domain: Path | None = None,
+               sweep: Path | None = None) -> dict:
     import subprocess
 
     import torch
@@ -106,10 +107,16 @@ def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, base
     old_card_file = WEIGHTS_DIR / (seg.geometry_card if geometry else seg.card)
     old = json.loads(old_card_file.read_text()) if old_card_file.is_file() else {}
     index = json.loads((work / "cache_points" / "index.json").read_text())
-    what = ("slam-movable learned movable-object filter (paper Sec. III-A), both views, "
-            + ("geometry only (both reflectivity channels off): the pair for scans without reflectivity "
-               "(docs/segmentation.md, 'Geometry only')" if geometry else
-               "trained to hold on real LiDAR (docs/segmentation.md, 'Simulator to real')"))
+    if geometry:
+        recipe = ("geometry only (both reflectivity channels off): the pair for scans without reflectivity "
+                  "or outside the first pair's reflectivity domain (docs/segmentation.md, 'Geometry only')")
+    elif seg.augment.enabled:
+        recipe = "trained with the augmentation against the simulator's shortcuts (docs/segmentation.md, " \
+                 "'Simulator to real')"
+    else:
+        recipe = ("the first pair, fine-tuned on the simulator's training worlds as cast (no augmentation): "
+                  "for scans inside its reflectivity domain (docs/segmentation.md, 'Shipped weights')")
+    what = "slam-movable learned movable-object filter (paper Sec. III-A), both views, " + recipe
     card: dict = {"what": what, "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     try:
         card["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
@@ -153,6 +160,17 @@ def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, base
                          "inference_dtype": seg.inference_dtype}
     if geometry:
         card["inference"]["no_reflectivity_share"] = seg.no_reflectivity_share
+    if sweep is not None:  # tools/bench_segmentation.py fusion --json: the choice of candidate_score
+        card["fusion_sweep"] = json.loads(sweep.read_text())
+    if heldout is not None:  # tools/train_shipped.py --stage eval: the benchmark world, every k-th frame
+        card["heldout_benchmark"] = json.loads(heldout.read_text())
+    if domain is not None:  # tools/bench_segmentation.py domain --json
+        d = json.loads(domain.read_text())
+        card["reflectivity_domain"] = {
+            "measured": d["reflectivity_domain"], "configured": seg.reflectivity_domain,
+            "what": "per-scan median reflectivity (returns > 0) where this pair holds up; a scan outside "
+                    "the configured domain goes to the geometry-only pair (card_geometry.json)",
+            "command": "tools/bench_segmentation.py domain", "measurement": d}
     card["command"] = "python tools/train_robust.py (stages data, fv, bev, eval, ship)"
     card["previous"] = {k: old.get(k) for k in ("created_utc", "commit", "data", "heldout_benchmark")}
     write_json(old_card_file, card)
@@ -184,6 +202,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--figures", type=Path, default=None, help="ship: eval JSON of --fv / --bev")
     ap.add_argument("--baseline", type=Path, default=None, help="ship: eval JSON of the replaced weights")
+    ap.add_argument("--heldout", type=Path, default=None,
+                    help="ship: held-out benchmark JSON of --fv / --bev (train_shipped.py --stage eval)")
+    ap.add_argument("--domain", type=Path, default=None,
+                    help="ship: reflectivity domain JSON of --fv / --bev (bench_segmentation.py domain)")
+    ap.add_argument("--sweep", type=Path, default=None,
+                    help="ship: validation sweep JSON behind candidate_score (bench_segmentation.py fusion)")
     ap.add_argument("--geometry", action="store_true",
                     help="ship: as the geometry-only pair for scans without reflectivity (geometry_* names)")
     args = ap.parse_args(argv)
@@ -200,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     elif args.stage == "ship":
         if not (args.fv and args.bev and args.figures):
             raise SystemExit("ship needs --fv, --bev and --figures")
-        stage_ship(cfg, args.work, args.fv, args.bev, args.figures, args.baseline, args.geometry)
+        stage_ship(cfg, args.work, args.fv, args.bev, args.figures, args.baseline, args.geometry,
+                   args.heldout, args.domain, args.sweep)
     elif args.stage in ("fv", "bev"):
         stage_train(cfg, args.work, args.stage, args.iterations, args.init, args.snapshot_every,
                     args.val_every, args.scratch)
