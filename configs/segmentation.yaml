@@ -10,7 +10,7 @@ bev_mode: full
 full_bev_range_m: 40.0
 full_bev_cell_m: 0.2
 # BEV inference extent (the net is fully convolutional): 32 m costs 0.002 validation IoU against 40 m
-# (0.928 vs 0.930, the phase-2 weights' validation sweep) for 64 % of the cells; points beyond: FV score alone.
+# (0.928 vs 0.930, the sweep under candidate_score) for 64 % of the cells; points beyond: FV score alone.
 bev_inference_range_m: 32.0
 bev_z_scale_m: 2.0           # heights stored as (z + sensor mount height) / 2.0: ground ~0, car roof ~0.8
 fv_range_scale_m: 50.0       # FV range channel = range / 50 m
@@ -35,7 +35,7 @@ bev_reflectivity: true
 
 # Nets: small widths for the CPU. After 2000 iterations the first pair (FV 16/24/32, BEV 8/12/16/24/32)
 # reached validation fused IoU 0.84, these 0.88, at about 2x the inference cost; after the second phase
-# these reach 0.928 on the benchmark world, after the third 0.941. Shipped filter: 30-37 ms per crowded scan on 2 cores with native bf16; float32 on
+# these reach 0.928. Shipped filter: 30-37 ms per crowded scan on 2 cores with native bf16; float32 on
 # the AVX2-only 2-core machine: 105-160 ms of CPU per scan, the nets ~75-80 of it (docs/segmentation.md).
 fv_channels: [24, 32, 48]
 bev_channels: [12, 16, 24, 32, 48]
@@ -152,15 +152,13 @@ int8_calibration_frames: 8     # scans of its sequence 01, spread along the rout
 prefetch_frames: 1
 
 # Fusion.
-# A point joins clustering when its fused score 0.2 p_bev + 0.1 p_fv reaches this (max 0.3; 0.25 = both
-# views at 0.83). Chosen on the first pair's training worlds' validation frames (`tools/bench_segmentation.py
-# fusion --val-of WORK/cache_points --candidates 0.22 0.25 0.27 0.29 --tolerances 0.8 --frames 40`, the
-# shipped first pair, worlds 101-108, BEV 32 m): 0.22 -> IoU 0.933, 0.25 -> 0.937, 0.27 -> 0.937 (0.9365
-# against 0.9368), 0.29 -> 0.921 (precision rises, recall falls; docs/segmentation.md, "Shipped weights").
-# The paper's rule read literally (either view >= 0.5, cluster mean >= 0.13) gave 0.826 with the weights
-# before. With 0.25 > 0.13 the cluster test is the 50-point minimum.
-candidate_score: 0.25
-# Euclidean clustering: candidates closer than 0.8 m join a cluster (phase-2 sweep: 0.5 m -> 0.923 vs 0.928;
+# A point joins clustering when its fused score 0.2 p_bev + 0.1 p_fv reaches this (max 0.3; 0.27 = both
+# views at 0.9). Chosen on the training worlds' validation frames (`tools/bench_segmentation.py fusion
+# --paper-rule`, shipped weights, 40 frames, tolerance 0.8, BEV 32 m): 0.22 -> IoU 0.913, 0.25 -> 0.925,
+# 0.27 -> 0.928, 0.29 -> 0.912 (precision rises, recall falls); the paper's rule read literally (either
+# view >= 0.5, cluster mean >= 0.13) -> 0.826. With 0.27 > 0.13 the cluster test is the 50-point minimum.
+candidate_score: 0.27
+# Euclidean clustering: candidates closer than 0.8 m join a cluster (same sweep: 0.5 m -> 0.923 vs 0.928;
 # sparse roof lines seen at grazing angles lie > 0.5 m apart and fall below the 50-point minimum).
 cluster_tolerance_m: 0.8
 
@@ -187,6 +185,6 @@ geometry_card: card_geometry.json
 # benchmark or the real frames (`tools/bench_segmentation.py domain`, docs/segmentation.md, "The
 # reflectivity domain"): lo / hi = the first pair's training scans' lowest / highest median times the
 # reflectivity scale it holds up to, i.e. where its fused IoU stays at or above the geometry pair's:
-# training scans (worlds 101-108) 0.083-0.144, scales 0.69-1.82 on world 777 sequence 02 (the benchmark's
-# scans: 0.082-0.144; the real KITTI frames: 0.27-0.31, so they go to the geometry pair).
-reflectivity_domain: [0.057, 0.262]
+# training scans 0.083-0.144, scales 0.69-1.62 on world 777 sequence 02 (the benchmark's scans: 0.083-0.144;
+# the real KITTI frames: 0.27-0.31, so they go to the geometry pair).
+reflectivity_domain: [0.058, 0.233]
