@@ -6,10 +6,11 @@
 Used when only one method changed: new shipped segmentation weights change the Filtered runs (and the
 learned map extension) and nothing else, since the other methods never run the learned filter. The
 table's other methods are kept as they are; the rows of ``--method`` come from the new table (same
-pairs, same data set, else an error); improvements and the per-map means are recomputed as
-``experiment table1`` computes them (``eval.experiments.build_table``), and ``table1.{md,json,csv}``
+pairs, same data set, else an error); improvements and the per-map means are recomputed by
+``eval.experiments.summarise``, as ``experiment table1`` computes them, and ``table1.{md,json,csv}``
 and ``table1_mae.png`` are rewritten under ``--out``. The table records what was replaced and from
-where (``replaced``), so the report can say it. Then run ``slam-movable experiment report``.
+where (``replaced``); say it in words in ``docs/results/notes.json``, then run ``slam-movable experiment
+report``.
 """
 
 from __future__ import annotations
@@ -20,9 +21,7 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from slam_movable.eval.experiments import improvement, write_table
+from slam_movable.eval.experiments import summarise, write_table
 
 
 def replace_method(old: dict, new: dict, method: str) -> dict:
@@ -40,17 +39,7 @@ def replace_method(old: dict, new: dict, method: str) -> dict:
     out = json.loads(json.dumps(old))
     for r in out["rows"]:
         r[method] = fresh[(r["map"], r["sequence"])]
-        filt = r.get("filtered", {}).get("mae")
-        r["improvement_vs_full_pct"] = improvement(r.get("full", {}).get("mae"), filt)
-        r["improvement_vs_odometry_pct"] = improvement(r.get("odometry", {}).get("mae"), filt)
-    for mean in out["means"]:
-        mine = [r for r in out["rows"] if r["map"] == mean["map"]]
-        for k in out["method_keys"]:
-            v = [r[k]["mae"] for r in mine if r[k].get("mae") is not None]
-            mean[k] = {"mae": float(np.mean(v)) if v else None}
-        for key in ("improvement_vs_full_pct", "improvement_vs_odometry_pct"):
-            v = [r[key] for r in mine if r[key] is not None]
-            mean[key] = float(np.mean(v)) if v else None
+    out["means"] = summarise(out["rows"], out["method_keys"])
     out["missing"] = [m for m in old.get("missing", []) if m[2] != method] + \
                      [m for m in new.get("missing", []) if m[2] == method]
     out.setdefault("replaced", []).append({

@@ -111,8 +111,8 @@ def stage_ship(cfg: Config, work: Path, fv: Path, bev: Path, figures: Path, base
         recipe = ("geometry only (both reflectivity channels off): the pair for scans without reflectivity "
                   "or outside the first pair's reflectivity domain (docs/segmentation.md, 'Geometry only')")
     elif seg.augment.enabled:
-        recipe = "trained with the augmentation against the simulator's shortcuts (docs/segmentation.md, " \
-                 "'Simulator to real')"
+        recipe = ("trained with the augmentation against the simulator's shortcuts (docs/segmentation.md, "
+                  "'Simulator to real')")
     else:
         recipe = ("the first pair, fine-tuned on the simulator's training worlds as cast (no augmentation): "
                   "for scans inside its reflectivity domain (docs/segmentation.md, 'Shipped weights')")

@@ -279,12 +279,21 @@ def build_table(pairs: list[tuple[str, str]], methods: list[str], results: dict)
         r: dict[str, Any] = {"map": map_seq, "sequence": seq}
         for k in methods:
             r[k] = _row(results.get((map_seq, seq, k)))
+        rows.append(r)
+    return {"rows": rows, "means": summarise(rows, methods), "method_keys": methods}
+
+
+def summarise(rows: list[dict[str, Any]], methods: list[str]) -> list[dict[str, Any]]:
+    """Set each row's improvements of Filtered over Full and over LeGO-LOAM (in place) and return the
+    mean row per map (maps in the rows' order): mean MAE per method, and the mean of the per-sequence
+    improvements. :func:`build_table` and ``tools/results_replace_method.py`` (one method's rows
+    replaced) both tabulate through it."""
+    for r in rows:
         filt = r.get("filtered", {}).get("mae")
         r["improvement_vs_full_pct"] = improvement(r.get("full", {}).get("mae"), filt)
         r["improvement_vs_odometry_pct"] = improvement(r.get("odometry", {}).get("mae"), filt)
-        rows.append(r)
     means = []
-    for map_seq in dict.fromkeys(m for m, _ in pairs):
+    for map_seq in dict.fromkeys(r["map"] for r in rows):
         mine = [r for r in rows if r["map"] == map_seq]
         mean: dict[str, Any] = {"map": map_seq, "sequences": [r["sequence"] for r in mine]}
         for k in methods:
@@ -294,7 +303,7 @@ def build_table(pairs: list[tuple[str, str]], methods: list[str], results: dict)
             v = [r[key] for r in mine if r[key] is not None]
             mean[key] = float(np.mean(v)) if v else None
         means.append(mean)
-    return {"rows": rows, "means": means, "method_keys": methods}
+    return means
 
 
 def _fmt(v, spec: str = ".3f") -> str:

@@ -863,9 +863,15 @@ def _small_tree(b: _Builder, rng: np.random.Generator, ox: float, oy: float, z: 
         r = rng.uniform(0.15, 0.35)
         a, d = rng.uniform(0.0, 2 * np.pi), radius * np.sqrt(rng.uniform(0.0, 1.0))
         cz = z + rng.uniform(base + r, max(top - r, base + r + 1e-3))
-        b.add(ellipsoid((ox + d * np.cos(a), oy + d * np.sin(a), cz), (r, r * rng.uniform(0.7, 1.0), r),
-                        sk.VEGETATION, LEAVES * rng.uniform(0.6, 1.2), rng=rng, bumpiness=0.3, rings=4,
-                        segments=6), "small_tree")
+        _leaf_blob(b, rng, (ox + d * np.cos(a), oy + d * np.sin(a), cz), (r, r * rng.uniform(0.7, 1.0), r),
+                   "small_tree")
+
+
+def _leaf_blob(b: _Builder, rng: np.random.Generator, centre: tuple[float, float, float],
+               radii: tuple[float, float, float], kind: str) -> None:
+    """One bumpy leaf blob of a shrub or a small tree (vegetation, leaves' reflectivity x 0.6-1.2)."""
+    b.add(ellipsoid(centre, radii, sk.VEGETATION, LEAVES * rng.uniform(0.6, 1.2), rng=rng, bumpiness=0.3,
+                    rings=4, segments=6), kind)
 
 
 def _shrub(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: float, z: float) -> None:
@@ -878,9 +884,7 @@ def _shrub(b: _Builder, cc, rng: np.random.Generator, ox: float, oy: float, z: f
         r = w * rng.uniform(0.15, 0.3)
         cx, cy = ox + rng.uniform(-0.5, 0.5) * (w - r), oy + rng.uniform(-0.5, 0.5) * (w - r)
         cz = z + rng.uniform(r * 0.6, max(h - r * 0.6, r * 0.6 + 1e-3))
-        radii = (r, r * rng.uniform(0.7, 1.0), r * rng.uniform(0.6, 1.0))
-        b.add(ellipsoid((cx, cy, cz), radii, sk.VEGETATION, LEAVES * rng.uniform(0.6, 1.2), rng=rng,
-                        bumpiness=0.3, rings=4, segments=6), "shrub")
+        _leaf_blob(b, rng, (cx, cy, cz), (r, r * rng.uniform(0.7, 1.0), r * rng.uniform(0.6, 1.0)), "shrub")
     if rng.random() < 0.5:  # a woody stem
         b.add(box((ox, oy, z + h * 0.3), (0.05, 0.05, h * 0.6), sk.TRUNK, BARK), "shrub")
 
