@@ -20,7 +20,11 @@ fv_range_scale_m: 50.0       # FV range channel = range / 50 m
 # simulated row are empty and 24 % of the returns collide, where a real KITTI row is 95 % full
 # (docs/segmentation.md, "The front view's empty columns"). Nets trained from now on record 0.5.
 fv_column_offset: 0.5
-ring_fallback_max_outside: 0.05  # no rings: rows from elevation; > 5 % of points off the table = foreign sensor
+# No rings (a shuffled or thinned scan; laser-ordered .bin scans get theirs from the point order,
+# configs/sensor.yaml rings_from_order): rows from the elevation. Points outside the table's span are left
+# out of the front view (reported once per run); more than this share of them = another sensor's scan, an
+# error (1.0: never). A real SemanticKITTI scan has up to 6 % outside; an HDL-32E's +10 .. -30 deg, 35 %.
+ring_fallback_max_outside: 0.25
 # No rings: the rows come from the elevation seen from the height (m, searched in this range per scan) that
 # makes the scan's elevations sharpest. KITTI's HDL-64E .bin frames: 0.20 m (their lasers' elevations
 # seen from the origin rise by 0.8 deg at 9 m; from 0.2 m up they sit within 0.15 deg of the table);

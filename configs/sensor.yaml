@@ -32,3 +32,19 @@ models:
            ground_rows: 32}
   OS1-128: {n_lasers: 128, upper_block_deg: [22.5, 0.177], lower_block_deg: [-0.177, -22.5], columns: 1024,
             ground_rows: 64}
+
+# A scan without a ring field (a KITTI-family .bin) stores its points laser by laser, each laser in
+# azimuth order: the azimuth turns once per laser, and the turn a point lies in is its ring
+# (slam_movable/io/rings.py, docs/real-data.md). Measured on the real KITTI odometry 00, SemanticKITTI
+# and KITTI object scans of ../shared/real: 64 turns on every full scan, 46-47 on camera crops (the
+# lowest lasers see nothing inside the camera's view); VoD, Argoverse 2 and shuffled scans are refused.
+rings_from_order:
+  enabled: true
+  min_share: 0.5        # accept from 32 turns of a 64-laser unit (the missing rows stay empty)
+  jitter_deg: 10.0      # a step back of less than this is jitter, a larger one a jump over an empty sector
+  jump_deg: 0.15        # elevation step between consecutive points that may mark a ring boundary
+  far_m: 5.0            # a ring's elevation is the median over its points beyond this horizontal range
+  spin_order: forward   # forward: points stored in firing order (times grow along them); reverse: against
+# null: as the reader knows its data set; true: never deskew these scans; false: deskew them with the
+# per-point times (recovered from the azimuth when the scans store none)
+motion_compensated: null

@@ -24,7 +24,7 @@ import sys
 from collections.abc import Callable
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import numpy as np
 import yaml
@@ -152,6 +152,18 @@ class SensorModel(Strict):
     ground_rows: int | None = None  # rows that may hold ground (features.ground.ground_rows otherwise)
 
 
+class RingsFromOrder(Strict):
+    """Rings and per-point times of scans that store neither, from their point order
+    (:mod:`slam_movable.io.rings`)."""
+
+    enabled: bool
+    min_share: float  # the fewest laser turns accepted, as a share of n_lasers (a camera crop: 0.72)
+    jitter_deg: float
+    jump_deg: float
+    far_m: float
+    spin_order: Literal["forward", "reverse"]
+
+
 class SensorConfig(Strict):
     name: str
     # sensor.models[model] replaces name, n_lasers, the blocks, columns and azimuth step when given
@@ -168,6 +180,10 @@ class SensorConfig(Strict):
     min_range_m: float
     max_range_m: float
     range_noise_m: float
+    rings_from_order: RingsFromOrder
+    # null: what the reader knows of its data set (KITTI odometry / SemanticKITTI scans are compensated;
+    # KITTI raw / tracking, folders and bags are not); true / false: the user's word for these scans
+    motion_compensated: bool | None = None
 
     @model_validator(mode="before")
     @classmethod

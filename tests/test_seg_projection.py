@@ -179,3 +179,23 @@ def test_reflectivity_channels_held_at_zero_and_kept_with_the_grid(cfg):
         assert not kind.from_dict(no.to_dict()).reflectivity  # (the row search is no net's setting)
         old = {k: v for k, v in no.to_dict().items() if k != "reflectivity"}
         assert kind.from_dict(old).reflectivity
+
+
+def test_points_off_the_table_leave_the_front_view_not_the_scan(cfg):
+    """A real scan without rings whose near points rise a few degrees off the table (SemanticKITTI: up
+    to 6 % of them) is projected: those points get no front-view pixel (they keep the BEV), the rest
+    their rows; only a share above ring_fallback_max_outside is another sensor's."""
+    grid = FrontViewGrid.from_config(cfg, "full")
+    assert grid.max_outside == cfg.segmentation.ring_fallback_max_outside
+    grid = replace(grid, emitter_search_m=(0.0, 0.0))  # cast from the origin, as the scan below
+    rows = np.repeat(np.arange(64), 50)
+    el = np.radians(cfg.sensor.elevations_deg[rows])
+    az = np.radians(np.tile(np.linspace(-170, 170, 50), 64))
+    xyz = 20.0 * np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    off = np.arange(len(xyz)) % 16 == 0  # 6 % of the points 6 deg above the top laser
+    xyz[off, 2] = 20.0 * np.tan(np.radians(cfg.sensor.elevations_deg[0] + 6.0))
+    frame = Frame(3, 0.0, np.column_stack([xyz, np.full(len(xyz), 0.3)]).astype(np.float32))
+    proj = grid.project(frame)
+    assert (proj.index[off] == -1).all()
+    assert np.mean(proj.index[~off] // grid.width == rows[~off]) > 0.95
+    assert BevGrid.from_config(cfg).project(frame).index[off].min() >= 0  # the BEV still sees them

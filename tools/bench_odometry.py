@@ -52,10 +52,10 @@ def metrics(est: np.ndarray, gt: np.ndarray, seconds: float, lengths: list[float
             "frames": len(est)}
 
 
-def open_frames(data: Path, sequence: str):
+def open_frames(data: Path, sequence: str, cfg):
     from slam_movable.io import open_dataset
 
-    return open_dataset(data, sequence=sequence)
+    return open_dataset(data, sequence=sequence, sensor=cfg.sensor)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-kiss", action="store_true", help="run ours only")
     ap.add_argument("--kiss-no-deskew", action="store_true", help="KISS-ICP without its deskew")
     ap.add_argument("--no-ours", action="store_true", help="run KISS-ICP only")
+    ap.add_argument("--kiss-times", action="store_true",
+                    help="give KISS-ICP the per-point times recovered from the point order too (its KITTI "
+                         "pipeline gives none)")
     ap.add_argument("--thin", type=float, default=None, metavar="VOXEL_M",
                     help="feed both methods the scans thinned to one point per VOXEL_M voxel, shuffled, "
                          "without rings and per-point times")
@@ -76,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         cfg = load_config(args.config)
-        ds = open_frames(args.data, args.sequence)
+        ds = open_frames(args.data, args.sequence, cfg)
     except SlamMovableError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -124,8 +127,10 @@ def main(argv: list[str] | None = None) -> int:
             ours.append(odom.pose.copy())
         if kiss is not None:
             xyz = frame.xyz.astype(np.float64)
-            ts = (frame.times.astype(np.float64) / period if frame.times is not None
-                  else np.zeros(0))
+            # KISS-ICP's own KITTI pipeline feeds no per-point times: only the simulator's own times
+            # (or --kiss-times) go to it, never the ones our reader recovers from the point order
+            ts = (frame.times.astype(np.float64) / period
+                  if frame.times is not None and (ds.kind == "sim" or args.kiss_times) else np.zeros(0))
             c0 = time.process_time()
             t0 = time.perf_counter()
             kiss.register_frame(xyz, ts)

@@ -75,7 +75,7 @@ def build_map_cmd(
 
         replace = check_map(map_path, "--map", overwrite)
         cfg = load_config(config)
-        ds = open_dataset(data, sequence=sequence)
+        ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)
         fe = FrontEnd.build(cfg, filter_mode)  # a missing learned filter fails before the map is touched
         name = session or f"seq{sequence or Path(data).name}"
         if replace:
@@ -118,7 +118,7 @@ def _build_maps_batch(data: Path, sequences: str | None, map_dir: Path | None, f
 
         cfg = load_config(config)
         for s in seqs:  # a wrong name fails now, not after the other maps
-            open_dataset(data, sequence=s)
+            open_dataset(data, sequence=s, sensor=cfg.sensor)
         bar = tqdm(total=len(seqs) * len(chosen), desc="build-map", unit=" map", disable=quiet)
 
         def done(task, o) -> None:
@@ -182,7 +182,7 @@ def localize_cmd(
         cfg = load_config(config)
         with MapStore(map_path) as store:
             prior = PriorMap.for_localization(store, cfg, sessions.split(",") if sessions else None)
-        ds = open_dataset(data, sequence=sequence)
+        ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)
         name = f"localize {data.name} seq {sequence} in {map_path.name}"
         with recording(rerun, rerun_spawn, cfg, name) as rec:
             res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet, reloc=not no_reloc,

@@ -51,7 +51,7 @@ def odometry_cmd(
         check_folder(out, "--out", overwrite)  # before any work
         check_rerun_options(rerun, rerun_spawn)
         cfg = load_config(config)
-        ds = open_dataset(data, kind=kind, sequence=sequence, topic=topic)
+        ds = open_dataset(data, kind=kind, sequence=sequence, topic=topic, sensor=cfg.sensor)
         if frames is not None:
             ds = FirstFrames(ds, frames)
         with recording(rerun, rerun_spawn, cfg, f"odometry {data.name} seq {sequence}") as rec:

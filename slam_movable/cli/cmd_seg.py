@@ -110,7 +110,7 @@ def segment_cmd(
     check_folder(out, "--out", overwrite)
     cfg = load_config(config)
     filt = MovableFilter.from_config(cfg, mode, weights)
-    ds = open_dataset(data, sequence=sequence)
+    ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)
     idx, frames = _frames(ds, max_frames, stride)
     n_removed = n_points = n_geometry = 0
     with atomic_folder(out) as tmp:  # the folder appears when every label file is written
@@ -179,7 +179,7 @@ def eval_seg_cmd(
         check_file(json_out, "--json", overwrite)
     cfg = load_config(config)
     filt = MovableFilter.from_config(cfg, "learned", weights)
-    ds = open_dataset(data, sequence=sequence)
+    ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)
     idx, frames = _frames(ds, max_frames, stride)
     res = evaluate_frames(filt, frames, total=len(idx))
     res.update({"data": str(data), "sequence": sequence, "stride": stride,

@@ -30,7 +30,7 @@ def build_map_file(data: Path, sequence: str, filter_mode: str, path: Path, cfg:
     path = Path(path)
     if path.exists():
         return {"path": str(path), "built": False}
-    ds = open_sequence(Path(data), sequence, frames)
+    ds = open_sequence(Path(data), sequence, frames, cfg.sensor)
     fe = FrontEnd.build(cfg, filter_mode)  # a missing learned filter fails before a file is made
     path.parent.mkdir(parents=True, exist_ok=True)
     lock_path = path.with_name(path.name + ".lock")

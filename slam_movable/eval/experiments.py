@@ -107,7 +107,7 @@ def run_one(data: Path, map_path: Path, seq: str, method: Method, run_dir: Path,
     from slam_movable.mapping.store import MapStore
     from slam_movable.pipeline import localize
 
-    ds = FirstFrames(open_dataset(data, sequence=seq), frames)
+    ds = FirstFrames(open_dataset(data, sequence=seq, sensor=cfg.sensor), frames)
     with MapStore(map_path) as store:
         prior = PriorMap.for_localization(store, cfg)
     res = localize(ds, prior, cfg, method.filter_mode, show_progress=False, reloc=method.reloc)

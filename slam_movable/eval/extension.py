@@ -214,7 +214,8 @@ def extend_map(dataset_root: Path, sequences: list[str], store_path: Path, cfg: 
     if not sequences:
         raise DataError("extend-map: no sequence given")
     dataset_root, store_path = Path(dataset_root), Path(store_path)
-    datasets = [open_sequence(dataset_root, s, frames) for s in sequences]  # fail before touching the map
+    # fail before touching the map
+    datasets = [open_sequence(dataset_root, s, frames, cfg.sensor) for s in sequences]
     fe = FrontEnd.build(cfg, filter_mode)  # a missing learned filter fails before the map is touched
     created = not store_path.exists()
     t_all = time.perf_counter()

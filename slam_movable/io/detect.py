@@ -17,10 +17,14 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from slam_movable.errors import DataError
 from slam_movable.io.base import Dataset, DatasetInfo
 from slam_movable.types import Frame
+
+if TYPE_CHECKING:
+    from slam_movable.config import SensorConfig
 
 #: Accepted ``kind`` names and the reader each selects.
 KINDS: dict[str, str] = {
@@ -87,11 +91,14 @@ def detect_kind(path: Path | str) -> str:
 
 
 def open_dataset(path: Path | str, kind: str | None = None, sequence: str | int | None = None,
-                 topic: str | None = None, gps_topic: str | None = None) -> Dataset:
+                 topic: str | None = None, gps_topic: str | None = None,
+                 sensor: SensorConfig | None = None) -> Dataset:
     """Open ``path`` with the reader chosen from the path (or named by ``kind``).
 
     ``sequence`` picks a KITTI odometry sequence ("01"), a KITTI raw drive ("0005") or a KITTI tracking
-    sequence ("0003"); ``topic`` / ``gps_topic`` pick the PointCloud2 / NavSatFix topics of a bag.
+    sequence ("0003"); ``topic`` / ``gps_topic`` pick the PointCloud2 / NavSatFix topics of a bag;
+    ``sensor`` (the configured sensor; ``configs/sensor.yaml`` when None) sets how the rings and times of
+    scans that store none are recovered from their point order (:mod:`slam_movable.io.rings`).
     """
     path = Path(path)
     if kind is None:
@@ -105,29 +112,29 @@ def open_dataset(path: Path | str, kind: str | None = None, sequence: str | int 
     if reader == "kitti-odometry":
         from slam_movable.io.kitti_odometry import KittiOdometry
 
-        return KittiOdometry(path, sequence)
+        return KittiOdometry(path, sequence, sensor)
     if reader == "kitti-raw":
         from slam_movable.io.kitti_raw import KittiRaw
 
-        return KittiRaw(path, sequence)
+        return KittiRaw(path, sequence, sensor)
     if reader == "kitti-tracking":
         from slam_movable.io.kitti_tracking import KittiTracking
 
-        return KittiTracking(path, sequence)
+        return KittiTracking(path, sequence, sensor)
     if reader == "kitti-object":
         from slam_movable.io.kitti_object import KittiObject
 
         if sequence is not None:
             raise DataError(f"{path}: a KITTI object folder holds independent frames, not sequences "
                             f"(drop --sequence {sequence})")
-        return KittiObject(path)
+        return KittiObject(path, sensor)
     if reader == "rosbag":
         from slam_movable.io.rosbag import RosbagDataset
 
         return RosbagDataset(path, topic=topic, gps_topic=gps_topic)
     from slam_movable.io.folder import ScanFolder
 
-    return ScanFolder(path)
+    return ScanFolder(path, sensor=sensor)
 
 
 class FirstFrames:
@@ -162,10 +169,11 @@ class FirstFrames:
         return self.dataset.info()
 
 
-def open_sequence(root: Path | str, sequence: str, frames: int | None) -> Dataset:
+def open_sequence(root: Path | str, sequence: str, frames: int | None,
+                  sensor: SensorConfig | None = None) -> Dataset:
     """Sequence ``sequence`` of the data set at ``root``, its first ``frames`` frames when given (at least
-    2); DataError for a sequence without a frame."""
-    ds: Dataset = open_dataset(root, sequence=sequence)
+    2); DataError for a sequence without a frame. ``sensor``: as for :func:`open_dataset`."""
+    ds: Dataset = open_dataset(root, sequence=sequence, sensor=sensor)
     if frames is not None:
         if frames < 2:
             raise DataError(f"{root}: --frames {frames}: need at least 2 frames per sequence")

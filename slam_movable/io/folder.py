@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,8 +28,12 @@ from slam_movable.io.common import (
     size_note,
     warn_once,
 )
+from slam_movable.io.rings import ScanOrganiser, describe_first
 from slam_movable.io.writers import read_pcd, read_ply
 from slam_movable.types import Frame
+
+if TYPE_CHECKING:
+    from slam_movable.config import SensorConfig
 
 SUFFIXES = (".bin", ".pcd", ".ply")
 _REFLECTIVITY = ("reflectivity", "intensity", "remission")
@@ -84,7 +89,8 @@ class ScanFolder:
 
     kind = "folder"
 
-    def __init__(self, path: Path | str, period: float = DEFAULT_PERIOD_S):
+    def __init__(self, path: Path | str, period: float = DEFAULT_PERIOD_S,
+                 sensor: SensorConfig | None = None):
         path = Path(path)
         if not path.is_dir():
             raise DataError(f"{path}: not a folder of scans")
@@ -96,6 +102,8 @@ class ScanFolder:
         if len(kinds) > 1:
             raise DataError(f"{path}: mixes scan formats ({', '.join(sorted(kinds))}); keep one per folder")
         self.origin: LocalENU | None = None
+        # nothing says a folder's scans were motion-compensated: deskew them (sensor.motion_compensated)
+        self.organiser = ScanOrganiser(sensor, compensated=False, dataset="a folder's")
         times_file = path / "times.txt"
         if times_file.is_file():
             self.stamps = load_text_table(times_file, 1, "frame stamps")[:, 0].copy()
@@ -122,6 +130,7 @@ class ScanFolder:
             points = points[ok]
             times = None if times is None else times[ok]
             rings = None if rings is None else rings[ok]
+        rings, times = self.organiser.organise(points[:, :3], rings, times)
         return Frame(index=index, stamp=float(self.stamps[index]), points=points, times=times, rings=rings,
                      source=source)
 
@@ -144,4 +153,6 @@ class ScanFolder:
                            time_span=(float(self.stamps[0]), float(self.stamps[-1])),
                            point_range=(int(min(counts)), int(max(counts))), has_gps=False,
                            has_ground_truth=False, has_labels=False,
-                           extra={"format": self.files[0].suffix}, counted=counted, problems=problems)
+                           extra={"format": self.files[0].suffix,
+                                  **describe_first(self.organiser, lambda: self[0])},
+                           counted=counted, problems=problems)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -35,7 +36,11 @@ from slam_movable.io.common import (
     read_bin_scan,
     size_note,
 )
+from slam_movable.io.rings import ScanOrganiser, describe_first
 from slam_movable.types import Box3D, Frame, GpsFix
+
+if TYPE_CHECKING:
+    from slam_movable.config import SensorConfig
 
 # ---------------------------------------------------------------------------------------------
 # calibration and frame files
@@ -164,9 +169,12 @@ class KittiSequenceBase:
     origin: LocalENU | None = None
 
     def _setup(self, scans: list[Path], stamps: np.ndarray, poses: np.ndarray | None,
-               gps: list[GpsFix | None], boxes: list[list[Box3D]] | None, name: str) -> None:
+               gps: list[GpsFix | None], boxes: list[list[Box3D]] | None, name: str,
+               sensor: SensorConfig | None = None) -> None:
         self._scans, self.stamps, self.poses, self._gps, self._boxes = scans, stamps, poses, gps, boxes
         self.sequence = name
+        # KITTI raw / tracking scans are stored as the sensor turned: not motion-compensated
+        self.organiser = ScanOrganiser(sensor, compensated=False, dataset=self.kind)
 
     def __len__(self) -> int:
         return len(self._scans)
@@ -183,7 +191,9 @@ class KittiSequenceBase:
         ok = finite_mask(points, source)
         if ok is not None:
             points = points[ok]
+        rings, times = self.organiser.organise(points[:, :3], None, None)
         return Frame(index=index, stamp=float(self.stamps[index]), points=points, gps=self._gps[index],
+                     rings=rings, times=times,
                      gt_pose=None if self.poses is None else self.poses[index].copy(),
                      boxes=None if self._boxes is None else list(self._boxes[index]), source=source)
 
@@ -193,6 +203,7 @@ class KittiSequenceBase:
         extra = {"sequence": self.sequence}
         if self._boxes is not None:
             extra["boxes"] = str(sum(len(b) for b in self._boxes))
+        extra.update(describe_first(self.organiser, lambda: self[0]))
         return DatasetInfo(kind=self.kind, path=self.path, frames=len(self),
                            time_span=(float(self.stamps[0]), float(self.stamps[-1])),
                            point_range=(int(min(counts)), int(max(counts))),

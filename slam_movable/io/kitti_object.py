@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,7 +30,11 @@ from slam_movable.geodesy import LocalENU
 from slam_movable.io.base import DatasetInfo
 from slam_movable.io.common import DEFAULT_PERIOD_S, finite_mask, frame_index, read_bin_scan
 from slam_movable.io.kitti_common import read_calib
+from slam_movable.io.rings import ScanOrganiser, describe_first
 from slam_movable.types import Box3D, Frame, invert
+
+if TYPE_CHECKING:
+    from slam_movable.config import SensorConfig
 
 __all__ = ["KITTI_OBJECT_IGNORED", "KITTI_OBJECT_MOVABLE", "KittiObject", "ObjectLabel", "is_kitti_object",
            "read_object_labels"]
@@ -125,7 +130,7 @@ class KittiObject:
     kind = "kitti-object"
     origin: LocalENU | None = None  # frames without GPS: no world frame
 
-    def __init__(self, path: Path | str):
+    def __init__(self, path: Path | str, sensor: SensorConfig | None = None):
         path = Path(path)
         if not path.exists():
             raise DataError(f"{path}: no such file or folder")
@@ -136,6 +141,8 @@ class KittiObject:
         if not self._scans:
             raise DataError(f"{self.base / 'velodyne'}: no .bin scans")
         self.names = [p.stem for p in self._scans]
+        # single frames: nothing to deskew against (KITTI's scans are motion-compensated)
+        self.organiser = ScanOrganiser(sensor, compensated=True, dataset="KITTI object")
         label_dir, calib_dir = self.base / "label_2", self.base / "calib"
         self.has_labels = label_dir.is_dir()
         if self.has_labels:
@@ -180,9 +187,10 @@ class KittiObject:
         if keep is not None:
             pts = pts[keep]
         source = str(scan_path)
+        rings, _ = self.organiser.organise(pts[:, :3], None, None)
         stamp = float(int(name)) * DEFAULT_PERIOD_S if name.isdigit() else index * DEFAULT_PERIOD_S
         if not self.has_labels:
-            return Frame(index, stamp, pts, source=source)
+            return Frame(index, stamp, pts, rings=rings, source=source)
         objects = read_object_labels(self.base / "label_2" / f"{name}.txt", name)
         T_rect_velo = self.calib(index)
         p_rect = pts[:, :3].astype(np.float64) @ T_rect_velo[:3, :3].T + T_rect_velo[:3, 3]
@@ -201,7 +209,7 @@ class KittiObject:
             elif obj.type in KITTI_OBJECT_IGNORED:
                 ignore |= inside
         ignore &= labels == 0
-        return Frame(index, stamp, pts, labels=labels, boxes=boxes, source=source, ignore=ignore)
+        return Frame(index, stamp, pts, rings=rings, labels=labels, boxes=boxes, source=source, ignore=ignore)
 
     def info(self) -> DatasetInfo:
         counts = np.array([p.stat().st_size // 16 for p in self._scans], dtype=np.int64)
@@ -213,6 +221,7 @@ class KittiObject:
                 for obj in read_object_labels(self.base / "label_2" / f"{name}.txt", name):
                     n_obj[obj.type] = n_obj.get(obj.type, 0) + 1
             extra["objects"] = ", ".join(f"{k} {v}" for k, v in sorted(n_obj.items())) or "none"
+        extra.update(describe_first(self.organiser, lambda: self[0]))
         stamps = [float(int(n)) * DEFAULT_PERIOD_S if n.isdigit() else i * DEFAULT_PERIOD_S
                   for i, n in enumerate(self.names)]
         return DatasetInfo(kind=self.kind, path=self.path, frames=len(self),

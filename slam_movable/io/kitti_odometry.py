@@ -7,6 +7,7 @@ import json
 import logging
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,8 +28,12 @@ from slam_movable.io.common import (
     size_note,
 )
 from slam_movable.io.kitti_common import frame_files, read_calib, rigid_3x4
+from slam_movable.io.rings import ScanOrganiser, describe_first
 from slam_movable.io.semantickitti import read_label
 from slam_movable.types import Box3D, Frame, GpsFix, invert
+
+if TYPE_CHECKING:
+    from slam_movable.config import SensorConfig
 
 log = logging.getLogger("slam_movable.io")
 
@@ -93,7 +98,8 @@ class KittiOdometry:
     ``poses/NN.txt`` at the root (camera frame, converted with ``Tr`` of ``calib.txt``).
     """
 
-    def __init__(self, path: Path | str, sequence: str | int | None = None):
+    def __init__(self, path: Path | str, sequence: str | int | None = None,
+                 sensor: SensorConfig | None = None):
         path = Path(path)
         if not path.exists():
             raise DataError(f"{path}: no such file or folder")
@@ -191,6 +197,11 @@ class KittiOdometry:
         self._labels_dir = seq_dir / "labels"
         self._times_dir = seq_dir / "point_times"
         self._rings_dir = seq_dir / "rings"
+        # real KITTI odometry (and SemanticKITTI) scans are motion-compensated; the simulator's are not
+        # and ship their point times, as does any folder with point_times/
+        own_times = self.kind == "sim" or self._times_dir.is_dir()
+        self.organiser = ScanOrganiser(sensor, compensated=not own_times,
+                                       dataset="simulated" if self.kind == "sim" else "KITTI odometry")
 
     def __len__(self) -> int:
         return len(self._scans)
@@ -226,6 +237,7 @@ class KittiOdometry:
             times = None if times is None else times[ok]
             rings = None if rings is None else rings[ok]
             labels = None if labels is None else labels[ok]
+        rings, times = self.organiser.organise(points[:, :3], rings, times)
         return Frame(
             index=index,
             stamp=float(self.stamps[index]),
@@ -255,6 +267,7 @@ class KittiOdometry:
             extra["boxes"] = str(sum(len(b) for b in self._boxes))
         if self.manifest.get("seed") is not None:
             extra["seed"] = str(self.manifest["seed"])
+        extra.update(describe_first(self.organiser, lambda: self[0]))
         return DatasetInfo(
             kind=self.kind, path=self.path, frames=len(self),
             time_span=(float(self.stamps[0]), float(self.stamps[-1])),

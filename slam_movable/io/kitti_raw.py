@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from slam_movable.io.kitti_common import (
     read_oxts_rows,
 )
 from slam_movable.types import Box3D, GpsFix, invert
+
+if TYPE_CHECKING:
+    from slam_movable.config import SensorConfig
 
 log = logging.getLogger("slam_movable.io")
 
@@ -87,7 +91,8 @@ class KittiRaw(KittiSequenceBase):
 
     kind = "kitti-raw"
 
-    def __init__(self, path: Path | str, sequence: str | int | None = None):
+    def __init__(self, path: Path | str, sequence: str | int | None = None,
+                 sensor: SensorConfig | None = None):
         path = Path(path)
         if not path.exists():
             raise DataError(f"{path}: no such file or folder")
@@ -142,5 +147,5 @@ class KittiRaw(KittiSequenceBase):
         boxes = None
         if (drive / "tracklet_labels.xml").is_file():
             boxes = mark_moving(read_tracklets(drive / "tracklet_labels.xml", n), poses)
-        self._setup(scans, stamps, poses, gps, boxes, drive.name)
+        self._setup(scans, stamps, poses, gps, boxes, drive.name, sensor)
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from slam_movable.io.kitti_common import (
 )
 from slam_movable.types import Box3D, GpsFix, invert
 
+if TYPE_CHECKING:
+    from slam_movable.config import SensorConfig
+
 __all__ = ["KittiTracking"]
 
 
@@ -37,7 +41,8 @@ class KittiTracking(KittiSequenceBase):
 
     kind = "kitti-tracking"
 
-    def __init__(self, path: Path | str, sequence: str | int | None = None):
+    def __init__(self, path: Path | str, sequence: str | int | None = None,
+                 sensor: SensorConfig | None = None):
         path = Path(path)
         if not path.exists():
             raise DataError(f"{path}: no such file or folder")
@@ -93,7 +98,7 @@ class KittiTracking(KittiSequenceBase):
             R_rect[:3, :3] = get(("R_rect", "R0_rect"), 9).reshape(3, 3)
             T_velo_rect = invert(T_cam_velo) @ np.linalg.inv(R_rect)
             boxes = mark_moving(self._read_labels(label_file, frame_ids, T_velo_rect), poses)
-        self._setup(scans, stamps, poses, gps, boxes, name)
+        self._setup(scans, stamps, poses, gps, boxes, name, sensor)
 
     @staticmethod
     def _read_labels(path: Path, frame_ids: list[int], T_velo_rect: np.ndarray) -> list[list[Box3D]]:

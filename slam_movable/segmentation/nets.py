@@ -411,7 +411,9 @@ class DualViewPredictor:
         # The BEV net is fully convolutional (trained on crops): at inference a full-mode grid may span
         # another extent than the training cast, at the same cell size.
         run_grid = bev_grid
-        fv_grid = replace(fv_grid, emitter_search_m=seg.ringless_emitter_height_m)  # not a net's setting
+        # inference settings, not a net's: the emitter search and the foreign-sensor test
+        fv_grid = replace(fv_grid, emitter_search_m=seg.ringless_emitter_height_m,
+                          max_outside=seg.ring_fallback_max_outside)
         r = seg.bev_inference_range_m
         if r and bev_grid.x_min < 0:  # full mode: square around the sensor
             run_grid = replace(bev_grid, x_min=-r, x_max=r, y_min=-r, y_max=r)

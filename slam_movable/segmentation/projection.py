@@ -15,14 +15,19 @@ mean / min / max height. Row = x from ``x_max`` (row 0, far ahead) down, column 
 0 = left). Heights are ``(z + mount_height) / bev_z_scale_m``, so the ground is near 0. *paper* mode:
 60 m x 50 m in front at 0.1 m (600 x 500); *full* mode: ``[-R, R]^2`` around the sensor.
 
-Frames without ``rings`` (e.g. a foreign driver) get rows from the elevation angle, matched to the
-nearest laser of ``cfg.sensor``'s table; when more than ``ring_fallback_max_outside`` of the points lie
-outside the table's elevation span (a different sensor, e.g. a 32-beam unit) a :class:`DataError`
-names the frame, because nets trained on the HDL-64E image would silently mispredict.
+Frames without ``rings`` (the readers recover them from the point order of laser-ordered scans,
+:mod:`slam_movable.io.rings`; a shuffled or thinned scan has none) get rows from the elevation angle,
+matched to the nearest laser of ``cfg.sensor``'s table. A point outside the table's elevation span is
+left out of the front view (it keeps the BEV and the fusion), counted, and reported once per run with
+its share; only when more than ``ring_fallback_max_outside`` of the points lie outside (clearly another
+sensor, e.g. a 32-beam unit's +10 .. -30 deg) a :class:`DataError` names the frame and the test, because
+nets trained on the HDL-64E image would silently mispredict (``ring_fallback_max_outside: 1.0`` turns
+the test off).
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -30,6 +35,9 @@ import numpy as np
 
 from slam_movable.errors import DataError
 from slam_movable.types import Frame, finite_rows
+
+log = logging.getLogger("slam_movable.segmentation")
+_OUTSIDE_REPORTED: set[str] = set()
 
 if TYPE_CHECKING:
     from slam_movable.config import Config
@@ -148,25 +156,37 @@ class FrontViewGrid:
 
     def rows_from_elevation(self, xyz: np.ndarray, frame: Frame) -> np.ndarray:
         """Laser row of each point from its elevation seen from :func:`emitter_height` above the
-        origin (nearest laser of the table); raises :class:`DataError` when the scan does not look
-        like this sensor."""
+        origin (nearest laser of the table), -1 for a point outside the table's span (left out of the
+        front view, reported once per run); raises :class:`DataError` when so many lie outside that the
+        scan is another sensor's."""
         table = np.asarray(self.elevations_deg)  # decreasing, row 0 = top
         hd = np.hypot(xyz[:, 0], xyz[:, 1])
         h = emitter_height(xyz, hd, table, self.emitter_search_m)
         elev = np.degrees(np.arctan2(xyz[:, 2] - h if h else xyz[:, 2], hd))
         gap = float(np.max(np.abs(np.diff(table)))) if len(table) > 1 else 1.0
         outside = (elev > table[0] + gap) | (elev < table[-1] - gap)
-        if len(elev) and outside.mean() > self.max_outside:
+        share = float(outside.mean()) if len(elev) else 0.0
+        if share > self.max_outside:
             raise DataError(
                 f"{frame.source or 'frame'} #{frame.index}: scan has no laser rings and "
-                f"{100 * outside.mean():.0f} % of its points lie outside the elevation span "
-                f"[{table[-1]:.1f}, {table[0]:.1f}] deg of the configured sensor; the front-view net was "
-                f"trained for that sensor (supply rings, or configure configs/sensor.yaml for this one)")
+                f"{100 * share:.0f} % of its points lie outside the elevation span "
+                f"[{table[-1]:.1f}, {table[0]:.1f}] deg of the configured sensor (the test: more than "
+                f"segmentation.ring_fallback_max_outside = {100 * self.max_outside:.0f} %), so it is another "
+                f"sensor's; the front-view net was trained for this one (supply rings, configure "
+                f"configs/sensor.yaml for that sensor, or set ring_fallback_max_outside: 1.0 to go on)")
+        if share > 0 and "outside" not in _OUTSIDE_REPORTED:
+            _OUTSIDE_REPORTED.add("outside")
+            log.warning("%s #%d: %.1f %% of the points of this scan without rings lie outside the elevation "
+                        "span [%.1f, %.1f] deg of the laser table; they are left out of the front view and "
+                        "keep the bird's-eye view (said once per run)", frame.source or "frame",
+                        frame.index, 100 * share, table[-1], table[0])
         asc = table[::-1]
         pos = np.clip(np.searchsorted(asc, elev), 1, len(asc) - 1)
         nearer_low = (elev - asc[pos - 1]) < (asc[pos] - elev)
         asc_idx = np.where(nearer_low, pos - 1, pos)
-        return (len(table) - 1 - asc_idx).astype(np.int64)
+        rows = (len(table) - 1 - asc_idx).astype(np.int64)
+        rows[outside] = -1
+        return rows
 
     def columns(self, xyz: np.ndarray) -> np.ndarray:
         """Column of each point of the (N, 3) ``xyz``: ``floor(position + column_offset)`` of its
