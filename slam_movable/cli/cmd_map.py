@@ -171,6 +171,7 @@ def localize_cmd(
     try:
         from slam_movable.eval.run_folder import write_run
         from slam_movable.io import open_dataset
+        from slam_movable.io.rings import scan_layout
         from slam_movable.mapping.prior_map import PriorMap
         from slam_movable.mapping.store import MapStore
         from slam_movable.outputs import check_folder
@@ -190,7 +191,7 @@ def localize_cmd(
         m = write_run(out, res, cfg, prior, {"run": f"{data.name} seq {sequence} in {map_path.name}",
                                              "filter": filter_mode, "map": str(map_path),
                                              "sequence": sequence, "reloc": not no_reloc,
-                                             "gps": not no_gps})
+                                             "gps": not no_gps, "scans": scan_layout(ds)})
     except SlamMovableError as exc:
         _fail(exc)
 

@@ -45,6 +45,7 @@ def odometry_cmd(
         from slam_movable.eval.odometry_run import run_odometry
         from slam_movable.eval.run_folder import write_odometry_run
         from slam_movable.io import FirstFrames, open_dataset
+        from slam_movable.io.rings import scan_layout
         from slam_movable.outputs import check_folder
         from slam_movable.viz.recorder import check_rerun_options, recording
 
@@ -56,7 +57,8 @@ def odometry_cmd(
             ds = FirstFrames(ds, frames)
         with recording(rerun, rerun_spawn, cfg, f"odometry {data.name} seq {sequence}") as rec:
             run = run_odometry(ds, cfg, filter_mode, show_progress=not quiet, recorder=rec)
-        m = write_odometry_run(out, run, {"data": str(data), "sequence": sequence, "filter": filter_mode})
+        m = write_odometry_run(out, run, {"data": str(data), "sequence": sequence, "filter": filter_mode,
+                                          "scans": scan_layout(ds)})
     except SlamMovableError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None

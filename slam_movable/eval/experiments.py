@@ -103,6 +103,7 @@ def run_one(data: Path, map_path: Path, seq: str, method: Method, run_dir: Path,
     """Localize ``seq`` in ``map_path`` with ``method``; writes the run folder, returns its metrics."""
     from slam_movable.eval.run_folder import write_run
     from slam_movable.io import FirstFrames, open_dataset
+    from slam_movable.io.rings import scan_layout
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore
     from slam_movable.pipeline import localize
@@ -114,7 +115,7 @@ def run_one(data: Path, map_path: Path, seq: str, method: Method, run_dir: Path,
     return write_run(run_dir, res, cfg, prior, {
         "run": f"seq {seq} in map {map_path.name}, {method.label}", "filter": method.filter_mode,
         "map": str(map_path), "sequence": seq, "method": method.key, "reloc": method.reloc,
-        "frames_limit": frames})
+        "frames_limit": frames, "scans": scan_layout(ds)})
 
 
 def localize_job(map_path: Path, data: Path, seq: str, method: Method, run_dir: Path, cfg: Config,

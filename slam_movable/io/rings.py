@@ -266,3 +266,12 @@ def describe_first(organiser: ScanOrganiser, read: Callable[[], Frame]) -> dict[
     else:
         out["rings"] = "from the data" if frame.rings is not None else "none"
     return out
+
+
+def scan_layout(dataset: object) -> dict[str, object] | None:
+    """What a run's ``metrics.json`` says of how its scans got rings and whether they were deskewed:
+    the summary of the dataset's organiser (a reader of stored rings, such as a bag's, has none)."""
+    org = getattr(dataset, "organiser", None)
+    if org is None and hasattr(dataset, "dataset"):  # FirstFrames and other wrappers
+        org = getattr(dataset.dataset, "organiser", None)
+    return org.summary() if isinstance(org, ScanOrganiser) else None
