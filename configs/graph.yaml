@@ -47,6 +47,12 @@ height:                         # map-height prior (ours): map matching without 
   ground_range_m: 40.0           # the HDL-64E's ground rows reach ~38 m (configs/features.yaml ground_rows)
   ground_band_m: 0.3
   ground_band_slope: 0.05        # a 5 % grade
+  # a cell's ground: the median z of the ground-band points of the keyframes that saw it from nearest
+  # (within 2 m of the nearest, about two keyframes): the lowest of all keyframes' returns lay 6 cm under
+  # the ground and, on a real street, under each keyframe's pitch error x distance (0.29 m after 15 m of
+  # KITTI 00; this rule: within 0.034 m at every frame; docs/real-data.md)
+  ground_quantile: 0.5
+  ground_nearest_m: 2.0
   ground_min_points: 50          # scan ground points over mapped cells for a measurement
   ground_sigma_m: 0.05           # 1-sigma of that height prior ...
   ground_sigma_per_mad: 1.0      # ... plus this times the median absolute deviation of the residuals

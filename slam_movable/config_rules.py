@@ -73,6 +73,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("sensor.lower_block_deg", ELEVATION),
     ("sensor.models.*_block_deg", ELEVATION),
     ("sensor.rings_from_order.min_share", UNIT),  # the fewest laser turns accepted, a share of n_lasers
+    ("graph.height.ground_quantile", UNIT),  # the quantile of a ground cell's points taken as its ground
     ("sensor.rings_from_order.jitter_deg", Range(0.0, 90.0, lo_open=True, what="an azimuth step in degrees")),
     ("sensor.rings_from_order.jump_deg", Range(0.0, 10.0, lo_open=True, what="an elevation step in degrees")),
     ("odometry.cloud.min_on_table", UNIT),  # share of points on a laser elevation

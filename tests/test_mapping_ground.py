@@ -1,5 +1,6 @@
-"""The map's ground grid (lowest point per cell of the keyframes' filtered scans) and the height it gives
-a pose: map matching without ground features barely sees z, the ground does."""
+"""The map's ground grid (per cell, the median of the ground-band points of the keyframes that saw it from
+nearest; the lowest point without viewpoints) and the height it gives a pose: map matching without
+ground features barely sees z, the ground does."""
 
 from __future__ import annotations
 
@@ -138,3 +139,24 @@ def test_without_a_map_height_a_match_keeps_the_predicted_z(sloped_lot):
     loc.update()
     assert match.T[2, 3] == pytest.approx(predicted_z, abs=1e-9)
     assert loc.graph.predicted_pose()[2, 3] == pytest.approx(T_true[2, 3], abs=0.05)
+
+
+def test_ground_from_the_nearest_keyframes_is_unbiased_by_noise_and_far_pitch_errors():
+    """Each keyframe's scan sees the ground with 3 cm noise, and a keyframe pitched by 0.7 deg (a real
+    unit's calibration against its reference poses) sees it tilted: 0.12 m off 10 m away. The lowest of
+    every keyframe's points lies far under the ground; the median of the nearest keyframes' does not."""
+    rng = np.random.default_rng(5)
+    pts, origins = [], []
+    for x0 in np.arange(0.0, 41.0, 1.0):
+        xy = rng.uniform(-15.0, 15.0, (3000, 2)) + np.array([x0, 0.0])
+        pitch = np.tan(np.radians(0.7)) * (xy[:, 0] - x0)  # the keyframe's pitch error, seen at distance
+        z = ground_z(xy[:, 0]) + pitch + rng.normal(0, 0.03, len(xy))
+        pts.append(np.column_stack([xy, z]))
+        origins.append(np.tile([x0, 0.0], (len(xy), 1)))
+    pts, origins = np.vstack(pts), np.vstack(origins)
+    probe = np.column_stack([np.arange(5.0, 36.0, 2.0) + 0.5, np.full(16, 0.5)])
+    truth = ground_z(probe[:, 0])
+    lowest = GroundGrid(pts, 1.0).heights(probe)
+    nearest = GroundGrid(pts, 1.0, origins, quantile=0.5, nearest_m=2.0).heights(probe)
+    assert np.min(lowest - truth) < -0.15  # the lowest of all keyframes' returns: far under the ground
+    assert np.max(np.abs(nearest - truth)) < 0.03

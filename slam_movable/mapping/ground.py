@@ -3,10 +3,18 @@
 Map matching uses edges and non-ground surfaces only (the paper drops the ground features from the
 map), so it barely sees z: started 2 m too high outside the map's keyframes, a run stays 1-2 m off in
 z for a hundred frames while x/y is right to a few centimetres. The ground still tells the height,
-as LeGO-LOAM's two-step optimisation takes z (and roll, pitch) from the ground: the lowest point in
-each ``cell_m`` x/y cell of the keyframes' filtered scans (``static`` clouds) is the map's ground there,
-and the median difference between it and the scan's ground points (placed by a pose) is that pose's
-height error. It reaches as far as the scan sees ground, so it works from outside the keyframes too.
+as LeGO-LOAM's two-step optimisation takes z (and roll, pitch) from the ground: in each ``cell_m`` x/y
+cell, the keyframes' filtered scans (``static`` clouds, cut to their ground band) give the map's ground
+there, and the median difference between it and the scan's ground points (placed by a pose) is that
+pose's height error. It reaches as far as the scan sees ground, so it works from outside the keyframes.
+
+A cell's ground is a low quantile (``quantile``) of the points of the keyframes that saw it from
+nearest (within ``nearest_m`` of the nearest one), not the lowest point of every keyframe: the lowest of
+thousands of noisy returns lies several centimetres under the ground (it put every pose ~6 cm low on
+real KITTI scans), and a keyframe's small pitch error lifts or lowers the ground it sees far away by
+distance x angle: over 15 m of a real street the lowest of all keyframes drifted 0.29 m under the
+ground each frame's own scan shows (docs/real-data.md). Without the keyframes' positions (``origins``),
+every point counts as seen from nearest.
 """
 
 from __future__ import annotations
@@ -50,12 +58,18 @@ class HeightOffset:
 
 
 class GroundGrid:
-    """Lowest z per ``cell_m`` x/y cell of world-frame points (the map's filtered scans)."""
+    """Ground z per ``cell_m`` x/y cell of world-frame points (the map's filtered scans): the
+    ``quantile`` of the z of the points seen from within ``nearest_m`` of the cell's nearest viewpoint
+    (``origins``: (N, 2) x/y of the keyframe each point came from; see the module)."""
 
-    def __init__(self, xyz_world: np.ndarray, cell_m: float):
+    def __init__(self, xyz_world: np.ndarray, cell_m: float, origins: np.ndarray | None = None,
+                 quantile: float = 0.0, nearest_m: float = np.inf):
         self.cell_m = float(cell_m)
         xyz = np.asarray(xyz_world, dtype=np.float64).reshape(-1, 3)
-        xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
+        finite = np.all(np.isfinite(xyz), axis=1)
+        xyz = xyz[finite]
+        dist = (np.zeros(len(xyz)) if origins is None else
+                np.hypot(*(xyz[:, :2] - np.asarray(origins, dtype=np.float64).reshape(-1, 2)[finite]).T))
         if len(xyz) == 0:
             self.keys = np.zeros(0, np.int64)
             self.z = np.zeros(0)
@@ -66,10 +80,20 @@ class GroundGrid:
         self._origin = ij.min(axis=0) - 1
         self._ny = int(ij[:, 1].max() - self._origin[1] + 2)
         keys = self._key(ij)
-        order = np.lexsort((xyz[:, 2], keys))  # by cell, then z: the first of each cell is its lowest
+        if np.isfinite(nearest_m) and origins is not None:
+            order = np.lexsort((dist, keys))  # by cell, then distance: the first of each cell is the nearest
+            k_sorted = keys[order]
+            first = np.r_[True, k_sorted[1:] != k_sorted[:-1]]
+            nearest = np.maximum.accumulate(np.where(first, np.arange(len(order)), 0))
+            keep = np.empty(len(order), dtype=bool)
+            keep[order] = dist[order] <= dist[order][nearest] + nearest_m
+            keys, xyz = keys[keep], xyz[keep]
+        order = np.lexsort((xyz[:, 2], keys))  # by cell, then z
         keys, z = keys[order], xyz[order, 2]
-        first = np.r_[True, keys[1:] != keys[:-1]]
-        self.keys, self.z = keys[first], z[first]
+        first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+        count = np.diff(np.r_[first, len(keys)])
+        pick = first + np.floor(quantile * (count - 1)).astype(np.int64)
+        self.keys, self.z = keys[first], z[pick]
 
     def __len__(self) -> int:
         return len(self.keys)

@@ -36,7 +36,8 @@ class PriorMap:
 
     def __init__(self, store: MapStore, sessions: list[str] | None = None,
                  kinds: tuple[str, ...] = ("edge", "surface"), voxel_m: float = 0.2,
-                 ground_cell_m: float | None = None, ground_band: GroundBand | None = None):
+                 ground_cell_m: float | None = None, ground_band: GroundBand | None = None,
+                 ground_quantile: float = 0.0, ground_nearest_m: float = np.inf):
         infos = store.sessions() if sessions is None else [store.session(n) for n in sessions]
         if not infos:
             raise MapStoreError(f"{store.path}: the map holds no session to localize in")
@@ -48,7 +49,7 @@ class PriorMap:
         #: keyframes' own clouds (sensor frame) to compute those an older map lacks
         self.stored_descriptors: dict[int, np.ndarray] = {}
         self.local_clouds: list[np.ndarray] = []
-        chunks, ground = [], []
+        chunks, ground, ground_from = [], [], []
         want = tuple(kinds) + (("static",) if ground_cell_m and "static" not in kinds else ())
         for s in infos:
             kfs = store.keyframes(s.id)
@@ -58,7 +59,9 @@ class PriorMap:
                 pts = [c for kind, c in clouds[k.id].items() if kind in kinds and len(c)]
                 static = clouds[k.id].get("static")
                 if ground_cell_m and static is not None and len(static):
-                    ground.append(transform_points(k.pose, ground_candidates(static, ground_band)))
+                    g = transform_points(k.pose, ground_candidates(static, ground_band))
+                    ground.append(g)
+                    ground_from.append(np.broadcast_to(k.pose[:2, 3], (len(g), 2)))
                 local = np.vstack(pts).astype(np.float64) if pts else np.zeros((0, 3))
                 if k.id in desc:
                     self.stored_descriptors[len(self.local_clouds)] = desc[k.id]
@@ -72,7 +75,8 @@ class PriorMap:
         self.positions = np.array([k.pose[:3, 3] for k in self.keyframes])
         self._kf_tree = cKDTree(self.positions[:, :2])
         self._cloud_tree = cKDTree(self.cloud[:, :2]) if len(self.cloud) else None
-        self.ground = GroundGrid(np.vstack(ground), ground_cell_m) if ground_cell_m and ground else None
+        self.ground = (GroundGrid(np.vstack(ground), ground_cell_m, np.vstack(ground_from), ground_quantile,
+                                  ground_nearest_m) if ground_cell_m and ground else None)
 
     @classmethod
     def for_localization(cls, store: MapStore, cfg: Config, sessions: list[str] | None = None,
@@ -82,7 +86,8 @@ class PriorMap:
         h = cfg.graph.height
         band = GroundBand(cfg.sensor.mount_height_m, h.ground_range_m, h.ground_band_m, h.ground_band_slope)
         return cls(store, sessions, voxel_m=cfg.localization.map_voxel_m,
-                   ground_cell_m=h.ground_cell_m if h.use else None, ground_band=band)
+                   ground_cell_m=h.ground_cell_m if h.use else None, ground_band=band,
+                   ground_quantile=h.ground_quantile, ground_nearest_m=h.ground_nearest_m)
 
     def __len__(self) -> int:
         return len(self.keyframes)
