@@ -44,7 +44,8 @@ rings_from_order:
   jitter_deg: 10.0      # a step back of less than this is jitter, a larger one a jump over an empty sector
   jump_deg: 0.15        # elevation step between consecutive points that may mark a ring boundary
   far_m: 5.0            # a ring's elevation is the median over its points beyond this horizontal range
-  spin_order: forward   # forward: points stored in firing order (times grow along them); reverse: against
+  spin: clockwise       # the HDL-64E's head turns clockwise seen from above: a point's time grows as its
+                        # azimuth (atan2(y, x), counter-clockwise) falls from the cut
 # null: as the reader knows its data set; true: never deskew these scans; false: deskew them with the
 # per-point times (recovered from the azimuth when the scans store none)
 motion_compensated: null

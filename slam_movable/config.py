@@ -161,7 +161,7 @@ class RingsFromOrder(Strict):
     jitter_deg: float
     jump_deg: float
     far_m: float
-    spin_order: Literal["forward", "reverse"]
+    spin: Literal["clockwise", "counterclockwise"]  # seen from above: sets the per-point times
 
 
 class SensorConfig(Strict):

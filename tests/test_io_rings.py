@@ -58,20 +58,26 @@ def test_64_lasers_rings_and_times() -> None:
     assert np.mean(got.rings == laser) > 0.999
     assert got.times is not None
     assert got.times.min() >= 0.0 and got.times.max() < PERIOD
-    # the time is the azimuth share of the turn from the cut (forward): within one column
-    assert np.max(np.abs(got.times - share * PERIOD)) < PERIOD / 1000 + 1e-6
+    # the head turns clockwise: a point's time is the turn from the cut (forward) down to its azimuth,
+    # so along each laser, stored counter-clockwise, the times run backwards (within one column)
+    expected = ((1.0 - share) % 1.0) * PERIOD
+    err = np.abs(got.times - expected)
+    assert np.max(np.minimum(err, PERIOD - err)) < PERIOD / 1000 + 1e-6
+    ccw = rings_from_order(pts[:, :3], 64, PERIOD, spin="counterclockwise")
+    assert ccw.times is not None and np.max(np.abs(ccw.times - share * PERIOD)) < PERIOD / 1000 + 1e-6
     # measured elevations come out top first, near the lasers' own
     assert got.elevations_deg is not None and np.all(np.diff(got.elevations_deg) < 0)
     assert got.elevations_deg[0] == pytest.approx(2.0, abs=0.3)
 
 
 def test_cut_elsewhere_and_reversed_spin() -> None:
-    pts, laser, _ = laser_ordered_scan(64, 2.0, -24.9, start_deg=130.0, seed=1)
+    pts, laser, share = laser_ordered_scan(64, 2.0, -24.9, start_deg=130.0, seed=1)
     assert np.mean(rings_from_order(pts[:, :3], 64, PERIOD).rings == laser) > 0.999
     mirrored = pts.copy()
-    mirrored[:, 1] *= -1  # the azimuth now falls along the points
+    mirrored[:, 1] *= -1  # the azimuth now falls along the points: stored clockwise, in firing order
     got = rings_from_order(mirrored[:, :3], 64, PERIOD)
     assert got.ok and np.mean(got.rings == laser) > 0.999
+    assert got.times is not None and np.max(np.abs(got.times - share * PERIOD)) < PERIOD / 1000 + 1e-6
 
 
 def test_shuffled_scan_is_refused_with_its_reason() -> None:

@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             got = rings_from_order(xyz, s.n_lasers, s.period_s, jitter_deg=o.jitter_deg, jump_deg=o.jump_deg,
                                    far_m=o.far_m, min_share=o.min_share, reference_deg=s.elevations_deg,
-                                   spin_order=o.spin_order)
+                                   spin=o.spin)
             times.append((time.perf_counter() - t0) * 1e3)
         rows.append({"scan": str(path), "points": len(xyz), "rings": got.describe(),
                      "ms": float(np.median(times))})

@@ -52,10 +52,11 @@ def format_info(info: DatasetInfo) -> str:
 @app.command("info")
 def info(
     path: Path = typer.Argument(..., help="Dataset: KITTI folder, simulated data set, .bag, ROS2 bag folder, "
-                                "or a folder of .bin/.pcd/.ply scans."),
+                                "SqueezeSeg .npy folder, or a folder of .bin/.pcd/.ply scans."),
     sequence: str | None = typer.Option(None, "--sequence", "-s", help="KITTI sequence / drive (e.g. 01)."),
     kind: str | None = typer.Option(None, "--kind", "-k", help="Reader to use instead of guessing from PATH: "
-                                    "kitti, sim, kitti-raw, kitti-tracking, rosbag, folder."),
+                                    "kitti, sim, kitti-raw, kitti-tracking, kitti-object, squeezeseg, "
+                                    "rosbag, folder."),
     topic: str | None = typer.Option(None, "--topic", "-t", help="PointCloud2 topic of a bag."),
     gps_topic: str | None = typer.Option(None, "--gps-topic", help="NavSatFix topic of a bag."),
     verify: int = typer.Option(0, "--verify", min=0, help="Also read N evenly spaced frames in full "

@@ -168,7 +168,8 @@ def eval_seg_cmd(
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace the --json file if it exists."),
 ) -> None:
-    """Per-view IoU, fused 3D IoU, precision, recall and latency of the learned filter."""
+    """Per-view IoU, fused 3D IoU, precision, recall and latency of the learned filter, over the labelled
+    points (the share of them is printed: points a data set leaves unlabelled count in no figure)."""
     from slam_movable.io.detect import open_dataset
     from slam_movable.jsonio import write_json
     from slam_movable.outputs import check_file
@@ -186,9 +187,12 @@ def eval_seg_cmd(
                 "weights": str(weights) if weights else "shipped"})
     for key in ("fv_iou", "bev_iou", "fused_iou", "precision", "recall", "ms_per_frame"):
         typer.echo(f"{key:>13}: {res[key]:.4f}")
+    rest = "; the rest unlabelled" if res["labelled_points"] < res["points"] else ""
+    typer.echo(f"{'labelled':>13}: {res['labelled_share']:.4f}  ({res['labelled_points']} of {res['points']} "
+               f"points scored{rest})")
     geometry = (f"; {res['geometry_frames']} on the geometry-only nets" if res["geometry_frames"] else "")
     typer.echo(f"{'frames':>13}: {res['frames']}  "
-               f"(movable points {res['movable_points']} of {res['points']}{geometry})")
+               f"(movable points {res['movable_points']} of {res['labelled_points']} labelled{geometry})")
     if json_out is not None:
         write_json(json_out, res, indent=1)
         typer.echo(f"wrote {json_out}")

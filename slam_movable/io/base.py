@@ -14,7 +14,7 @@ from slam_movable.types import Frame
 class DatasetInfo:
     """What ``slam-movable info`` reports about a dataset."""
 
-    kind: str  # "kitti-odometry", "kitti-raw", "kitti-tracking", "rosbag1", "rosbag2", "folder", "sim"
+    kind: str  # "kitti-odometry", "kitti-raw", "kitti-tracking", "kitti-object", "squeezeseg", "rosbag1", ...
     path: str
     frames: int
     time_span: tuple[float, float]

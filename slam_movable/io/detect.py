@@ -7,10 +7,12 @@ Rules, first match wins (docs/formats.md):
 2. a folder with ``manifest.json`` and ``sequences/`` -> our simulated data set (KITTI odometry layout);
 3. a folder with ``velodyne_points/data`` (a drive), or holding ``*_drive_*_sync`` drives -> KITTI raw;
 4. a folder with ``velodyne/*.bin`` beside ``label_2/`` or ``calib/`` (or ``training/`` holding them)
-   -> KITTI 3D object;
+   -> KITTI 3D object (View-of-Delft too: the reader tells them apart by their class names);
 5. a folder with ``velodyne/<NNNN>/`` sub-folders (or ``training/`` holding them) -> KITTI tracking;
-6. a folder with ``sequences/NN/velodyne`` or a ``velodyne/`` of scans -> KITTI odometry;
-7. a folder of ``.bin``/``.pcd``/``.ply`` scans -> generic folder.
+6. a folder with ``sequences/NN/velodyne`` or a ``velodyne/`` of scans -> KITTI odometry (SemanticKITTI
+   and Argoverse 2 converted to its layout too);
+7. a folder of ``.npy`` files whose first holds an (H, W, 6) array -> SqueezeSeg range images;
+8. a folder of ``.bin``/``.pcd``/``.ply`` scans -> generic folder.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ KINDS: dict[str, str] = {
     "kitti-raw": "kitti-raw",
     "kitti-tracking": "kitti-tracking",
     "kitti-object": "kitti-object",
+    "squeezeseg": "squeezeseg",
     "rosbag": "rosbag",
     "rosbag1": "rosbag",
     "rosbag2": "rosbag",
@@ -84,10 +87,15 @@ def detect_kind(path: Path | str) -> str:
         return "kitti-tracking"
     if (path / "sequences").is_dir() or (path / "velodyne").is_dir():
         return "kitti-odometry"
+    from slam_movable.io.squeezeseg import is_squeezeseg
+
+    if is_squeezeseg(path):
+        return "squeezeseg"
     if any(p.suffix in SCAN_SUFFIXES for p in path.iterdir() if p.is_file()):
         return "folder"
     raise DataError(f"{path}: not a dataset this tool knows (KITTI odometry/raw/tracking/object, our "
-                    f"simulated layout, a ROS1 .bag, a ROS2 bag folder, or a folder of .bin/.pcd/.ply scans)")
+                    f"simulated layout, a ROS1 .bag, a ROS2 bag folder, SqueezeSeg .npy range images, or a "
+                    f"folder of .bin/.pcd/.ply scans)")
 
 
 def open_dataset(path: Path | str, kind: str | None = None, sequence: str | int | None = None,
@@ -128,6 +136,13 @@ def open_dataset(path: Path | str, kind: str | None = None, sequence: str | int 
             raise DataError(f"{path}: a KITTI object folder holds independent frames, not sequences "
                             f"(drop --sequence {sequence})")
         return KittiObject(path, sensor)
+    if reader == "squeezeseg":
+        from slam_movable.io.squeezeseg import SqueezeSegFolder
+
+        if sequence is not None:
+            raise DataError(f"{path}: a SqueezeSeg folder holds independent frames, not sequences "
+                            f"(drop --sequence {sequence})")
+        return SqueezeSegFolder(path, sensor)
     if reader == "rosbag":
         from slam_movable.io.rosbag import RosbagDataset
 

@@ -11,13 +11,24 @@ and 0 elsewhere; points inside a DontCare or Misc box (and not inside a movable 
 ``Frame.ignore``: neither movable nor static, they are left out of every score. ``Frame.boxes`` hold
 the movable boxes in the LiDAR frame (yaw about the LiDAR's z), for the oracle filter and plots.
 
+Box labels cover only what the front camera sees: a point that projects (``P2 * R0_rect *
+Tr_velo_to_cam``) behind the camera or outside its image, and lies in no movable box, is *unlabelled*,
+not static, and is flagged in ``Frame.ignore`` too (a full 360-degree scan has most of its points
+there; a camera-crop scan almost none). A calibration without a usable ``P2`` gives no crop.
+
+The same layout serves View-of-Delft (VoD): its own class names and a 0-255 reflectivity. The data
+set's :class:`ObjectProfile` (class table, image size, reflectivity scale) is chosen from the class
+names of its label files (:func:`detect_profile`; for a folder whose names do not tell, from the first
+scan's reflectivity: above 1 is VoD's 0-255), and reflectivity is divided by the profile's scale into
+[0, 1].
+
 A ``label_2/`` folder that lacks a frame's file, or labels without a ``calib/`` file, raise a
 :class:`DataError` naming the frame, when the dataset is opened.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -28,7 +39,7 @@ from slam_movable import labels as sk
 from slam_movable.errors import DataError
 from slam_movable.geodesy import LocalENU
 from slam_movable.io.base import DatasetInfo
-from slam_movable.io.common import DEFAULT_PERIOD_S, finite_mask, frame_index, read_bin_scan
+from slam_movable.io.common import DEFAULT_PERIOD_S, finite_mask, frame_index, read_bin_scan, warn_once
 from slam_movable.io.kitti_common import read_calib
 from slam_movable.io.rings import ScanOrganiser, describe_first
 from slam_movable.types import Box3D, Frame, invert
@@ -36,8 +47,9 @@ from slam_movable.types import Box3D, Frame, invert
 if TYPE_CHECKING:
     from slam_movable.config import SensorConfig
 
-__all__ = ["KITTI_OBJECT_IGNORED", "KITTI_OBJECT_MOVABLE", "KittiObject", "ObjectLabel", "is_kitti_object",
-           "read_object_labels"]
+__all__ = ["KITTI_OBJECT_IGNORED", "KITTI_OBJECT_MOVABLE", "KITTI_PROFILE", "OBJECT_PROFILES",
+           "VOD_OBJECT_MOVABLE", "VOD_OBJECT_STATIC", "VOD_PROFILE", "KittiObject", "ObjectLabel",
+           "ObjectProfile", "camera_view_mask", "detect_profile", "is_kitti_object", "read_object_labels"]
 
 #: KITTI object types that count as movable, and their SemanticKITTI class.
 KITTI_OBJECT_MOVABLE: dict[str, int] = {
@@ -46,6 +58,47 @@ KITTI_OBJECT_MOVABLE: dict[str, int] = {
 }
 #: Types whose points are neither movable nor static: left out of every score.
 KITTI_OBJECT_IGNORED: frozenset[str] = frozenset({"DontCare", "Misc"})
+
+#: View-of-Delft classes that count as movable (README of the data set), and their SemanticKITTI class
+#: (only movable / static matters; the closest class is given). ``rider`` is the person on a bicycle or
+#: scooter, ``ride_other`` / ``ride_uncertain`` other or unsure ridable things.
+VOD_OBJECT_MOVABLE: dict[str, int] = {
+    "Car": sk.CAR, "Pedestrian": sk.PERSON, "Cyclist": sk.BICYCLIST, "rider": sk.BICYCLIST,
+    "bicycle": sk.BICYCLE, "motor": sk.MOTORCYCLE, "moped_scooter": sk.MOTORCYCLE, "truck": sk.TRUCK,
+    "ride_other": sk.BICYCLE, "vehicle_other": sk.OTHER_VEHICLE, "ride_uncertain": sk.BICYCLE,
+}
+#: View-of-Delft classes of static things: their points are labelled static (as the unboxed ones).
+VOD_OBJECT_STATIC: frozenset[str] = frozenset({"bicycle_rack", "human_depiction"})
+
+
+@dataclass(frozen=True)
+class ObjectProfile:
+    """What differs between the data sets of the KITTI object layout (data-set facts, not tunables)."""
+
+    name: str
+    movable: dict[str, int]  # class name -> SemanticKITTI class
+    ignored: frozenset[str]  # classes whose points are neither movable nor static
+    static: frozenset[str]  # classes of static things (labelled static, as points in no box)
+    image_size: tuple[int, int]  # (width, height) px of the camera image the labels cover (P2's camera)
+    reflectivity_scale: float  # stored reflectivity / this = [0, 1]
+
+    @property
+    def names(self) -> frozenset[str]:
+        """Every class name of the table."""
+        return frozenset(self.movable) | self.ignored | self.static
+
+
+#: KITTI: labels cover the left colour camera's (P2's) image, 1242 x 375 px (most frames; the few smaller
+#: ones differ by some pixels at the edges); reflectivity already in [0, 1].
+KITTI_PROFILE = ObjectProfile("KITTI", KITTI_OBJECT_MOVABLE, KITTI_OBJECT_IGNORED, frozenset(), (1242, 375),
+                              1.0)
+#: View-of-Delft: the camera's images are 1936 x 1216 px (the data set's devkit; its calib files hold no
+#: size, and the P2 principal point (961.3, 624.9) doubled gives about the same, 1923 x 1250);
+#: reflectivity 0-255. DontCare is VoD's too where present.
+VOD_PROFILE = ObjectProfile("View-of-Delft", VOD_OBJECT_MOVABLE, frozenset({"DontCare"}), VOD_OBJECT_STATIC,
+                            (1936, 1216), 255.0)
+#: Profiles by key (``KittiObject(profile=...)``).
+OBJECT_PROFILES: dict[str, ObjectProfile] = {"kitti": KITTI_PROFILE, "vod": VOD_PROFILE}
 
 
 @dataclass(frozen=True)
@@ -103,6 +156,55 @@ def read_object_labels(path: Path, frame: str) -> list[ObjectLabel]:
     return out
 
 
+def _class_names(path: Path) -> set[str]:
+    """The class names (first words) of a label file's lines, without checking the rest of them."""
+    try:
+        lines = Path(path).read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(f"{path}: cannot read the labels of frame {Path(path).stem} ({exc})") from None
+    return {line.split()[0] for line in lines if line.strip()}
+
+
+def detect_profile(label_files: Sequence[Path], first_scan: Path | None = None) -> ObjectProfile:
+    """The data set of a KITTI-layout folder: from the first label file holding a class name only one
+    profile knows (KITTI's Van, Misc, Tram ...; VoD's rider, bicycle, moped_scooter ...), else, when the
+    names do not tell (Car / Pedestrian / Cyclist only, or no labels), from ``first_scan``: a
+    reflectivity above 1 is VoD's 0-255, else KITTI."""
+    kitti_only = KITTI_PROFILE.names - VOD_PROFILE.names
+    vod_only = VOD_PROFILE.names - KITTI_PROFILE.names
+    for path in label_files:
+        names = _class_names(path)
+        if names & vod_only:
+            return VOD_PROFILE
+        if names & kitti_only:
+            return KITTI_PROFILE
+    if first_scan is not None:
+        try:
+            refl = read_bin_scan(first_scan)[:, 3]
+        except DataError:  # reading the frame says what is wrong
+            return KITTI_PROFILE
+        refl = refl[np.isfinite(refl)]
+        if len(refl) and float(refl.max()) > 1.0:
+            return VOD_PROFILE
+    return KITTI_PROFILE
+
+
+def camera_view_mask(xyz: np.ndarray, P: np.ndarray, T_cam_velo: np.ndarray, image_size: tuple[int, int]
+                     ) -> np.ndarray:
+    """Bool (N,): which points (N, 3), LiDAR frame, the camera ``P`` (3x4, e.g. KITTI's P2 in the
+    rectified frame) sees: in front of it (depth > 0) and inside its ``image_size`` (width, height) px
+    image. ``T_cam_velo`` (4x4) moves LiDAR points into ``P``'s frame (``R0_rect * Tr_velo_to_cam``)."""
+    M = P[:, :3] @ T_cam_velo[:3, :3]
+    t = P[:, :3] @ T_cam_velo[:3, 3] + P[:, 3]
+    uvw = np.asarray(xyz, dtype=np.float64)[:, :3] @ M.T + t
+    depth = uvw[:, 2]
+    front = depth > 0
+    safe = np.where(front, depth, 1.0)
+    u, v = uvw[:, 0] / safe, uvw[:, 1] / safe
+    width, height = image_size
+    return front & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+
+
 def is_kitti_object(path: Path) -> bool:
     """A KITTI object folder: ``velodyne/*.bin`` scans (not sub-folders) beside ``label_2/`` or
     ``calib/``, in ``path`` or in its ``training/`` / ``testing/``."""
@@ -124,13 +226,15 @@ def _split_folder(path: Path) -> Path:
 
 
 class KittiObject:
-    """KITTI 3D object frames (see the module docstring). ``path`` is the split folder
-    (``training``) or its parent."""
+    """KITTI 3D object frames, or View-of-Delft's in that layout (see the module docstring). ``path``
+    is the split folder (``training``) or its parent; ``profile`` (a key of :data:`OBJECT_PROFILES` or
+    a profile) overrides the one :func:`detect_profile` finds."""
 
     kind = "kitti-object"
     origin: LocalENU | None = None  # frames without GPS: no world frame
 
-    def __init__(self, path: Path | str, sensor: SensorConfig | None = None):
+    def __init__(self, path: Path | str, sensor: SensorConfig | None = None,
+                 profile: str | ObjectProfile | None = None):
         path = Path(path)
         if not path.exists():
             raise DataError(f"{path}: no such file or folder")
@@ -153,6 +257,13 @@ class KittiObject:
                 if not (calib_dir / f"{name}.txt").is_file():
                     raise DataError(f"{calib_dir / (name + '.txt')}: calibration file of frame {name} not "
                                     f"found; it is needed to place the boxes of its label file")
+        if isinstance(profile, str):
+            if profile not in OBJECT_PROFILES:
+                raise DataError(f"unknown KITTI-layout profile '{profile}' (known: "
+                                f"{', '.join(OBJECT_PROFILES)})")
+            profile = OBJECT_PROFILES[profile]
+        label_files = [label_dir / f"{name}.txt" for name in self.names] if self.has_labels else []
+        self.profile: ObjectProfile = profile or detect_profile(label_files, self._scans[0])
 
     def __len__(self) -> int:
         return len(self._scans)
@@ -160,6 +271,18 @@ class KittiObject:
     def __iter__(self) -> Iterator[Frame]:
         for i in range(len(self)):
             yield self[i]
+
+    def camera_matrix(self, index: int) -> np.ndarray | None:
+        """P2 (3x4) of frame ``index``, the camera whose image the labels cover; None when the calibration
+        has no usable one (missing, not 12 values, or zero), with a warning once per folder."""
+        name = self.names[index]
+        path = self.base / "calib" / f"{name}.txt"
+        P = read_calib(path).get("P2")
+        if P is None or P.size != 12 or not np.isfinite(P).all() or not np.abs(P[:9]).any():
+            warn_once(self.path, "no P2", "%s: no usable P2 in the calibration (frame %s): no camera crop, "
+                      "every point of the scan counts as labelled", path, name)
+            return None
+        return P.reshape(3, 4)
 
     def calib(self, index: int) -> np.ndarray:
         """``T_rect_velo`` (4x4) = R0_rect * Tr_velo_to_cam of frame ``index``."""
@@ -186,6 +309,10 @@ class KittiObject:
         keep = finite_mask(pts, str(scan_path))
         if keep is not None:
             pts = pts[keep]
+        scale = self.profile.reflectivity_scale
+        if scale != 1.0:  # e.g. VoD's 0-255 into [0, 1]
+            pts = pts.copy()
+            pts[:, 3] = np.clip(pts[:, 3] / scale, 0.0, 1.0)
         source = str(scan_path)
         rings, _ = self.organiser.organise(pts[:, :3], None, None)
         stamp = float(int(name)) * DEFAULT_PERIOD_S if name.isdigit() else index * DEFAULT_PERIOD_S
@@ -197,24 +324,38 @@ class KittiObject:
         labels = np.zeros(len(pts), dtype=np.uint32)
         ignore = np.zeros(len(pts), dtype=bool)
         boxes: list[Box3D] = []
+        static = np.zeros(len(pts), dtype=bool)
         T_velo_rect = invert(T_rect_velo)
+        prof = self.profile
         for obj in objects:
             if not obj.has_box:
                 continue
             inside = obj.contains_rect(p_rect)
-            cls = KITTI_OBJECT_MOVABLE.get(obj.type)
+            cls = prof.movable.get(obj.type)
             if cls is not None:
                 labels[inside] = cls
                 boxes.append(_velo_box(obj, cls, T_velo_rect))
-            elif obj.type in KITTI_OBJECT_IGNORED:
+            elif obj.type in prof.ignored:
                 ignore |= inside
-        ignore &= labels == 0
+            elif obj.type in prof.static:
+                static |= inside
+        P2 = self.camera_matrix(index)
+        if P2 is not None:  # the labels cover the camera's image only: elsewhere a point is unlabelled
+            ignore |= ~camera_view_mask(pts[:, :3], P2, T_rect_velo, prof.image_size)
+        ignore &= (labels == 0) & ~static
         return Frame(index, stamp, pts, rings=rings, labels=labels, boxes=boxes, source=source, ignore=ignore)
 
     def info(self) -> DatasetInfo:
         counts = np.array([p.stat().st_size // 16 for p in self._scans], dtype=np.int64)
+        prof = self.profile
         extra = {"layout": "KITTI 3D object (velodyne / label_2 / calib)",
+                 "classes": f"{prof.name} ({len(prof.movable)} movable classes)",
+                 "reflectivity": ("[0, 1] as stored" if prof.reflectivity_scale == 1.0 else
+                                  f"0-{prof.reflectivity_scale:g}, divided by {prof.reflectivity_scale:g}"),
                  "frame ids": f"{self.names[0]} .. {self.names[-1]}"}
+        if self.has_labels:
+            w, h = prof.image_size
+            extra["labelled view"] = f"camera image {w} x {h} px (P2); points outside it unlabelled"
         if self.has_labels:
             n_obj: dict[str, int] = {}
             for name in self.names:

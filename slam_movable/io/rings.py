@@ -22,9 +22,10 @@ How (:func:`rings_from_order`):
 4. Rows are rings ordered top to bottom by their measured elevation (the median elevation of each
    ring's points beyond ``far_m``); with fewer rings than lasers the missing ones are the lowest or the
    highest lasers, whichever the sensor's table fits better.
-5. A point's time is its azimuth after the cut, as a share of the turn, times the sweep period: the
-   per-point times that deskewing needs (``spin_order`` says whether the points are stored in firing
-   order, ``forward``, or against it).
+5. A point's time is how far the head turned from the cut to the point's azimuth, as a share of the
+   turn, times the sweep period, in the direction the head spins (``spin``; an HDL-64E turns clockwise
+   seen from above, so a KITTI scan, stored counter-clockwise laser by laser, runs backwards in time
+   along each laser): the per-point times that deskewing needs.
 """
 
 from __future__ import annotations
@@ -68,15 +69,15 @@ def _fail(reason: str, turns: int = 0) -> RingRecovery:
 
 def rings_from_order(xyz: np.ndarray, n_lasers: int, period_s: float, *, jitter_deg: float = 10.0,
                      jump_deg: float = 0.15, far_m: float = 5.0, reference_deg: np.ndarray | None = None,
-                     spin_order: str = "forward", min_share: float = 0.5) -> RingRecovery:
+                     spin: str = "clockwise", min_share: float = 0.5) -> RingRecovery:
     """Rings and per-point times of the (N, 3) finite points ``xyz`` from their order (see the module).
 
     ``n_lasers`` is the sensor's laser count, ``min_share`` the fewest turns accepted as a share of it,
     ``jitter_deg`` the largest backwards azimuth step taken as jitter, ``jump_deg`` the elevation change
     between consecutive points that marks a possible ring boundary, ``far_m`` the horizontal range beyond
     which points measure a ring's elevation, ``reference_deg`` the sensor's nominal elevations (top
-    first; used to place rows when fewer rings than lasers were found), ``spin_order`` "forward" when
-    points are stored in firing order, "reverse" when against it (the times run backwards)."""
+    first; used to place rows when fewer rings than lasers were found), ``spin`` the direction the head
+    turns seen from above ("clockwise" or "counterclockwise"), which sets the times."""
     xyz = np.asarray(xyz)
     n = len(xyz)
     if n < 16 * n_lasers:
@@ -85,7 +86,8 @@ def rings_from_order(xyz: np.ndarray, n_lasers: int, period_s: float, *, jitter_
     az = np.arctan2(y, x)
     d = np.diff(az)
     sample = d[:: max(1, len(d) // 4000)]
-    if np.median((sample + np.pi) % TWO_PI - np.pi) < 0:  # the azimuth falls along the order
+    flipped = bool(np.median((sample + np.pi) % TWO_PI - np.pi) < 0)
+    if flipped:  # the azimuth falls along the order: count the turns the other way
         az, d = -az, -d
         sample = -sample
     # a laser-ordered scan takes small forward steps (0.1-0.5 deg); a shuffled one jumps anywhere
@@ -160,9 +162,12 @@ def rings_from_order(xyz: np.ndarray, n_lasers: int, period_s: float, *, jitter_
     elevations = np.full(n_lasers, np.nan)
     elevations[rows_found] = med[rank]
 
+    # the turn from the cut to each point, in the (possibly flipped) order of the points; against the
+    # order when the head spins the other way
     share = ((az - np.float32(cut)) % np.float32(TWO_PI)) * np.float32(1.0 / TWO_PI)
-    if spin_order == "reverse":
-        share = 1.0 - share
+    along_order_ccw = not flipped  # the azimuth grows along the points: they run counter-clockwise
+    if (spin == "clockwise") == along_order_ccw:
+        share = (np.float32(1.0) - share) % np.float32(1.0)
     times = (share * np.float32(period_s)).astype(np.float32)
     return RingRecovery(rows, times, turns, "", elevations)
 
@@ -227,7 +232,7 @@ class ScanOrganiser:
         o = self.options
         got = rings_from_order(xyz, self.sensor.n_lasers, self.sensor.period_s, jitter_deg=o.jitter_deg,
                                jump_deg=o.jump_deg, far_m=o.far_m, min_share=o.min_share,
-                               reference_deg=self.sensor.elevations_deg, spin_order=o.spin_order)
+                               reference_deg=self.sensor.elevations_deg, spin=o.spin)
         if self.first is None:
             self.first = got
         if not got.ok:

@@ -4,7 +4,7 @@
 ``roots`` once, projects it into both views and writes::
 
     out_dir/fv_x.npy   (N, 2, H, W)  float16   front-view images
-    out_dir/fv_y.npy   (N, H, W)     int8      -1 empty, 0 static, 1 movable
+    out_dir/fv_y.npy   (N, H, W)     int8      -1 empty or unlabelled (Frame.ignore), 0 static, 1 movable
     out_dir/bev_x.npy  (N, 6, H', W') float16  bird's-eye-view images
     out_dir/bev_y.npy  (N, H', W')   int8
     out_dir/index.json frames (root, sequence, index, split), grids, class counts
@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from slam_movable.errors import DataError
 from slam_movable.jsonio import write_json
-from slam_movable.segmentation.masks import ground_truth
+from slam_movable.segmentation.masks import ground_truth, scored, view_target
 from slam_movable.segmentation.projection import BEV_CHANNELS, FV_CHANNELS, BevGrid, FrontViewGrid
 from slam_movable.types import Frame
 
@@ -91,10 +91,11 @@ def cache_frames(items: Iterable[tuple[Frame, dict, str]], n: int, cfg: Config, 
         if k >= n:
             raise DataError(f"{out}: more frames than the {n} announced")
         gt = ground_truth(frame)
+        keep = scored(frame)  # unlabelled points (Frame.ignore) are no target: pixels of only them are -1
         fvp = fv_grid.project(frame)
         bevp = bev_grid.project(frame)
-        fy = fvp.scatter_labels(gt)
-        by = bevp.scatter_labels(gt)
+        fy = view_target(fvp, gt, keep)
+        by = view_target(bevp, gt, keep)
         fv_x[k] = fvp.image
         fv_y[k] = fy
         bev_x[k] = bevp.image
@@ -103,8 +104,8 @@ def cache_frames(items: Iterable[tuple[Frame, dict, str]], n: int, cfg: Config, 
             for key, t in (("fv", fy), ("bev", by)):
                 counts[key][0] += int((t == 0).sum())
                 counts[key][1] += int((t == 1).sum())
-            counts["points"][0] += int((~gt).sum())
-            counts["points"][1] += int(gt.sum())
+            counts["points"][0] += int((~gt & keep).sum())
+            counts["points"][1] += int((gt & keep).sum())
         frames.append({**desc, "split": split})
     if k + 1 != n:
         raise DataError(f"{out}: got {k + 1} frames, {n} announced")

@@ -10,8 +10,10 @@ precision, recall and latency (the figures ``slam-movable eval-seg`` prints).
 * ``ms_per_frame``: mean wall time of the whole filter (projections, both nets, fusion) per frame;
   the first frame (warm-up) is excluded when there are more than one.
 
-Points flagged in ``Frame.ignore`` (KITTI DontCare / Misc boxes) count in no figure: not in the 3D
-counts, and a pixel / cell that holds only such points is left out of the view IoU.
+Points flagged in ``Frame.ignore`` (unlabelled: KITTI DontCare / Misc boxes, and everything outside
+the camera image that box labels cover) count in no figure: not in the 3D counts, not in the static
+false alarms, and a pixel / cell that holds only such points is left out of the view IoU.
+``labelled_points`` / ``labelled_share`` say how many of the points were scored.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
     times: list[float] = []
     stages: dict[str, list[float]] = {}
     n_points = 0
+    n_labelled = 0
     n_geometry = 0
     for frame in tqdm(frames, total=total, desc="eval-seg", disable=not progress):
         gt = ground_truth(frame)
@@ -74,11 +77,14 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
         rem, gt_k = res.removed[keep], gt[keep]
         pt_c += np.array([(rem & gt_k).sum(), (rem & ~gt_k).sum(), (~rem & gt_k).sum()], dtype=np.int64)
         n_points += len(frame)
+        n_labelled += int(keep.sum())
     tp, fp, fn = (int(c) for c in pt_c)
     timed = times[1:] if len(times) > 1 else times
     return {
         "frames": len(times),
         "points": n_points,
+        "labelled_points": n_labelled,  # the scored points (Frame.ignore left out)
+        "labelled_share": n_labelled / n_points if n_points else float("nan"),
         "fv_iou": iou_of(fv_c),
         "bev_iou": iou_of(bev_c),
         "fused_iou": iou_of(pt_c),
