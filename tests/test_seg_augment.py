@@ -338,3 +338,23 @@ def test_small_object_weight_marks_the_person_in_the_targets(tmp_path: Path) -> 
         assert not (y0 == 2).any() and (y1 == 2).any(), view
         assert np.array_equal(np.where(y1 == 2, 1, y1), y0), view  # only movable pixels change
         assert (y0 == 1).sum() > 3 * (y1 == 2).sum(), view  # the cars stay 1
+
+
+def test_point_cache_draws_by_weight_and_keeps_frames_out_of_views(tmp_path: Path) -> None:
+    """A frame's description sets how often batches draw it (``weight``: a few real scans as half of
+    every batch) and which views train on it (``views``); a real scan validates as it is, once."""
+    cfg = default_config()
+    e, cols, h = cfg.sensor.elevations_deg, cfg.sensor.columns, cfg.sensor.mount_height_m
+    frames = [toy_parking_frame(e, cols, h, seed=s, index=s) for s in range(4)]
+    descs = [{"k": 0, "weight": 1.0}, {"k": 1, "weight": 9.0, "real": "x"},
+             {"k": 2, "views": ["bev"]}, {"k": 3, "real": "x"}]
+    splits = ["train", "train", "train", "val"]
+    cache_point_frames(zip(frames, descs, splits, strict=True), cfg, tmp_path / "pc", progress=False, total=4)
+    fv = PointSet.open(tmp_path / "pc", "fv", cfg)
+    assert list(fv.train_idx) == [0, 1]  # frame 2 trains the BEV only
+    assert fv.train_p is not None and fv.train_p[1] == pytest.approx(0.9)
+    assert fv.images.shape[0] == 1  # the real validation scan: its own image, no real-like variant
+    rng = np.random.default_rng(0)
+    picks = [rng.choice(fv.train_idx, p=fv.train_p) for _ in range(400)]
+    assert 0.84 < np.mean(np.array(picks) == 1) < 0.96
+    assert list(PointSet.open(tmp_path / "pc", "bev", cfg).train_idx) == [0, 1, 2]

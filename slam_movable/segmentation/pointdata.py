@@ -11,7 +11,13 @@
 ``images`` / ``targets`` of the validation images, ``counts``, ``grid``). Validation images are cast
 once, two per validation frame: the scan as simulated, and its "real-like" variant (no rings,
 cropped to the front camera's frustum, the kitti-like reflectivity; :func:`.augment.real_like`), so
-that the kept weights are the ones that work on both.
+that the kept weights are the ones that work on both; a real scan (a frame whose description names a
+``real`` data set) gives its one image as it is.
+
+A frame's description may carry a sampling ``weight`` (default 1: training batches draw frames in
+proportion to it, so that a handful of real scans can make a set share of every batch) and ``views``
+(default both: a frame only some views can project, e.g. two 32-beam units that no 64-row front view
+holds).
 """
 
 from __future__ import annotations
@@ -82,6 +88,8 @@ def cache_point_frames(items: Iterable[tuple[Frame, dict, str]], cfg: Config, ou
             if split == "train":
                 gt, keep = obj >= 0, obj != -2
                 for key, grid in (("fv", fv_grid), ("bev", bev_grid)):
+                    if key not in desc.get("views", ("fv", "bev")):
+                        continue
                     t = view_target(grid.project(frame), gt, keep)
                     counts[key][0] += int((t == 0).sum())
                     counts[key][1] += int((t == 1).sum())
@@ -131,6 +139,7 @@ class PointSet:
     path: Path
     kitti: object = None  # cfg.sim.kitti: the simulator profile kitti's reflectivity model
     small_weight: float = 1.0  # segmentation.small_object_weight: != 1 marks small objects' pixels 2
+    train_p: np.ndarray | None = None  # sampling probability of each training frame (None: uniform)
 
     @property
     def train_idx(self) -> np.ndarray:
@@ -150,25 +159,31 @@ class PointSet:
         grid = (FrontViewGrid.from_dict(index["fv_grid"]) if view == "fv"
                 else BevGrid.from_dict(index["bev_grid"]))
         if isinstance(grid, FrontViewGrid):  # points are projected afresh: the configured columns
+            # a training scan is never refused for its elevations: points off the table leave the view
             grid = replace(grid, column_offset=cfg.segmentation.fv_column_offset,
                            emitter_search_m=cfg.segmentation.ringless_emitter_height_m,
-                           reflectivity=cfg.segmentation.fv_reflectivity)
+                           reflectivity=cfg.segmentation.fv_reflectivity, max_outside=1.0)
         else:
             grid = replace(grid, reflectivity=cfg.segmentation.bev_reflectivity)
         arrays = {n: np.load(d / f"{n}.npy", mmap_mode="r") for n in ("points", "rings", "obj")}
         offsets = np.load(d / "offsets.npy")
-        val = np.flatnonzero(split == "val")
+        in_view = np.array([view in f.get("views", ("fv", "bev")) for f in index["frames"]])
+        val = np.flatnonzero((split == "val") & in_view)
         if len(val) > max_val_frames:
             val = val[np.linspace(0, len(val) - 1, max_val_frames).astype(int)]
+        train = np.flatnonzero((split == "train") & in_view)
+        weight = np.array([float(f.get("weight", 1.0)) for f in index["frames"]])[train]
         aug = cfg.segmentation.augment
         self = cls(view, arrays["points"], arrays["rings"], arrays["obj"], offsets,
-                   np.flatnonzero(split == "train"), val, np.zeros(0), np.zeros(0),
+                   train, val, np.zeros(0), np.zeros(0),
                    tuple(index["counts"][view]), grid, aug, len(cfg.sensor.elevations_deg), d, cfg.sim.kitti,
                    cfg.segmentation.small_object_weight)
+        self.train_p = weight / weight.sum() if len(weight) and weight.sum() > 0 else None
         imgs, tgts = [], []
         for k in val:
             scan = self.scan(int(k))
-            for variant in (scan, real_like(scan, aug, cfg.sim.kitti)):
+            real = bool(index["frames"][int(k)].get("real"))
+            for variant in ((scan,) if real else (scan, real_like(scan, aug, cfg.sim.kitti))):
                 proj, target = self.project(variant)
                 imgs.append(proj.image.astype(np.float16))
                 tgts.append(target.astype(np.int8))
@@ -275,7 +290,10 @@ class PointSet:
               flip_probability: float) -> tuple[np.ndarray, np.ndarray]:
         """A random augmented batch: images (B, C, h, w) float32, targets (B, h, w) int64, crops around a
         random point of each scan (FV crops wrap around the 360 deg image)."""
-        picks = rng.choice(self.train_idx, size=size, replace=len(self.train_idx) < size)
+        if self.train_p is not None and not np.allclose(self.train_p, self.train_p[0]):
+            picks = rng.choice(self.train_idx, size=size, replace=True, p=self.train_p)
+        else:  # uniform: the shipped recipe's draw, unchanged
+            picks = rng.choice(self.train_idx, size=size, replace=len(self.train_idx) < size)
         xs, ys = [], []
         for k in picks:
             x, y = self.sample(int(k), rng, crop)

@@ -1,0 +1,234 @@
+#!/usr/bin/env python
+"""Fine-tune the geometry-only pair (the nets every real scan goes to) on real labelled scans mixed
+with simulator frames, and measure it by leave-one-group-out cross-validation over the training scans.
+
+    .venv/bin/python tools/train_real.py --work DIR --stage data [--real-root ../shared/real]
+    .venv/bin/python tools/train_real.py --work DIR --stage fv  --iterations N [--hold GROUP]
+    .venv/bin/python tools/train_real.py --work DIR --stage bev --iterations N [--hold GROUP]
+    .venv/bin/python tools/train_real.py --work DIR --stage eval --iterations N [--hold GROUP] [--json F]
+
+``data``: one point cache (``segmentation/pointdata.py``) of simulator frames of the training worlds
+(``segmentation.train_seeds``; every ``--stride``-th sweep, at most ``--per-sequence`` per sequence)
+and of every real training scan of ``--real-root`` (``*-train`` and ``squeezeseg-kitti-raw``; never
+``kitti-object-dev``), each real scan tagged with its group and scene. Two 32-beam units (Argoverse 2)
+fit no 64-row front view: their scans train the BEV net only.
+``fv`` / ``bev``: a fold ``DIR/fold-GROUP`` (``--hold`` GROUP left out of training, ``all``: nothing
+left out) shares the cache's arrays with its own split; the real scans are drawn as ``--real-share``
+of every batch; warm start from the shipped geometry-only pair, both reflectivity channels off (the
+pair's recipe); the weights of the last iteration (``VIEW_itNNNNNN.pt``) are the fold's result, so
+that no held-out scan picks them.
+``eval``: the fold's pair as the filter's geometry-only pair (real scans go there) on the held-out
+group's scans, on ``kitti-object-dev`` (the reported figure; never used to choose), and with
+``--sim`` on the unseen simulator world as cast and with reflectivity 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from slam_movable.config import Config, load_config  # noqa: E402
+from slam_movable.jsonio import write_json  # noqa: E402
+
+#: The real training scans: group -> (folder under the root, sequences or None, views). Groups are
+#: places and sensors: a fold leaves one out whole (leave-one-group-out).
+REAL_SETS: dict[str, list[tuple[str, str | None, tuple[str, ...]]]] = {
+    "kitti-residential": [("semantickitti-train", "00", ("fv", "bev")),
+                          ("squeezeseg-kitti-raw", None, ("fv", "bev"))],
+    "kitti-object": [("kitti-object-train", None, ("fv", "bev"))],
+    "other-sensors": [("vod-train", None, ("fv", "bev")), ("av2-train", "7fab2350", ("bev",)),
+                      ("av2-train", "adcf7d18", ("bev",))],
+}
+DEV = "kitti-object-dev"
+
+
+def geometry_config(cfg: Config) -> Config:
+    """The geometry-only pair's recipe: both reflectivity channels held at 0, the simulator's kitti
+    profile with a street's clutter (as the shipped pair was trained, card_geometry.json)."""
+    cfg = cfg.replace("segmentation", fv_reflectivity=False, bev_reflectivity=False)
+    cfg = cfg.replace("sim", profile="kitti")
+    return cfg.replace("sim", street=cfg.sim.street.model_copy(update={"enabled": True}))
+
+
+def real_frames(root: Path, cfg: Config):
+    """(frame, description) of every real training scan under ``root``."""
+    from slam_movable.io import open_dataset
+
+    for group, sets in REAL_SETS.items():
+        for folder, seq, views in sets:
+            path = root / folder
+            if not path.is_dir():
+                print(f"skipped (absent): {path}")
+                continue
+            ds = open_dataset(path, sequence=seq, sensor=cfg.sensor)
+            for i in range(len(ds)):
+                f = ds[i]
+                scene = f"{folder}/{seq}" if seq else f"{folder}/{Path(f.source.split(' ')[0]).stem}"
+                yield f, {"real": folder, "group": group, "scene": scene, "views": list(views),
+                          "source": f.source}
+
+
+def stage_data(cfg: Config, work: Path, root: Path, stride: int, per_sequence: int) -> Path:
+    from slam_movable.segmentation.pointdata import cache_point_frames
+    from slam_movable.sim.training_frames import plan_sim_frames, sim_frames
+
+    out = work / "cache_points"
+    if (out / "index.json").is_file():
+        print(f"cache exists: {out}")
+        return out
+    seeds = list(cfg.segmentation.train_seeds)
+    items = plan_sim_frames(cfg, seeds, stride, per_sequence)
+    n_val = {}
+    for k, (seed, name, _) in enumerate(items):
+        n_val.setdefault((seed, name), []).append(k)
+    val = {k for ks in n_val.values() for k in ks[len(ks) - round(len(ks) * cfg.segmentation.val_fraction):]}
+
+    def frames():
+        for k, frame in enumerate(sim_frames(cfg, items)):
+            seed, name, i = items[k]
+            yield frame, {"seed": seed, "sequence": name, "index": i}, "val" if k in val else "train"
+        for frame, desc in real_frames(root, cfg):
+            yield frame, desc, "train"
+
+    t0 = time.perf_counter()
+    cache_point_frames(frames(), cfg, out,
+                       extra={"seeds": seeds, "stride": stride, "per_sequence": per_sequence,
+                              "benchmark_seed": cfg.sim.seed, "real_root": str(root)})
+    print(f"cached in {time.perf_counter() - t0:.0f} s: {out}", flush=True)
+    return out
+
+
+def fold_dir(work: Path, hold: str, real_share: float) -> Path:
+    """``work/fold-HOLD``: the cache's arrays (linked) with this fold's split and sampling weights."""
+    src = work / "cache_points"
+    fold = work / f"fold-{hold}"
+    cache = fold / "cache_points"
+    cache.mkdir(parents=True, exist_ok=True)
+    for name in ("points.npy", "rings.npy", "obj.npy", "offsets.npy"):
+        if not (cache / name).exists():
+            os.symlink(src / name, cache / name)
+    index = json.loads((src / "index.json").read_text())
+    frames = index["frames"]
+    real_train = [f for f in frames if f.get("real") and f.get("group") != hold]
+    n_sim = sum(1 for f in frames if not f.get("real") and f["split"] == "train")
+    w = real_share / (1.0 - real_share) * n_sim / max(len(real_train), 1)
+    for f in frames:
+        if f.get("real"):
+            if f.get("group") == hold:
+                f["views"] = []  # neither trained on nor validated on: the fold's test scans
+            f["weight"] = w
+    index["fold"] = {"hold": hold, "real_share": real_share, "real_weight": w, "real_train": len(real_train)}
+    write_json(cache / "index.json", index)
+    return fold
+
+
+def stage_train(cfg: Config, work: Path, view: str, hold: str, iterations: int, real_share: float,
+                snapshot_every: int) -> None:
+    from slam_movable.segmentation.filter import WEIGHTS_DIR
+    from slam_movable.segmentation.train import train_view
+
+    fold = fold_dir(work, hold, real_share)
+    seg = cfg.segmentation
+    init = WEIGHTS_DIR / str(getattr(seg, f"geometry_{view}_weights"))
+    with open(fold / f"train_{view}.log", "a") as log:
+        def say(msg: str) -> None:
+            print(msg, flush=True)
+            log.write(f"{time.strftime('%H:%M:%S')} {msg}\n")
+            log.flush()
+
+        train_view(cfg, view, fold / "cache_points", fold / f"{view}.pt", iterations=iterations, resume=True,
+                   log=say, init=init, lr0=seg.finetune_learning_rate, val_every=snapshot_every,
+                   snapshot_every=snapshot_every)
+
+
+def _score(filt, ds_list) -> dict:
+    from slam_movable.segmentation.evaluate import evaluate_frames
+
+    frames = [ds[i] for ds in ds_list for i in range(len(ds))]
+    r = evaluate_frames(filt, frames, total=len(frames), progress=False)
+    return {k: r.get(k) for k in ("fused_iou", "precision", "recall", "fv_iou", "bev_iou", "frames",
+                                  "geometry_frames", "labelled_share", "movable_points")}
+
+
+def stage_eval(cfg: Config, work: Path, root: Path, hold: str, iterations: int | None, sim: bool) -> dict:
+    from slam_movable.io import open_dataset
+    from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter
+
+    seg = cfg.segmentation
+    if iterations is None:  # the shipped geometry pair: the baseline of every fold
+        pair = (WEIGHTS_DIR / str(seg.geometry_fv_weights), WEIGHTS_DIR / str(seg.geometry_bev_weights))
+    else:
+        fold = work / f"fold-{hold}"
+        pair = (fold / f"fv_it{iterations:06d}.pt", fold / f"bev_it{iterations:06d}.pt")
+    # the pair on every scan, with the geometry pair's candidate score (as real scans meet it)
+    cfg = cfg.replace("segmentation", candidate_score=seg.geometry_candidate_score)
+    filt = MovableFilter.from_config(cfg, "learned", weights=pair)
+    out: dict = {"pair": [str(p) for p in pair], "hold": hold}
+    groups = [hold] if hold != "all" else []
+    for group in groups:
+        sets = [open_dataset(root / folder, sequence=seq, sensor=cfg.sensor)
+                for folder, seq, _ in REAL_SETS[group] if (root / folder).is_dir()]
+        cfg_any = cfg
+        if group == "other-sensors":  # two 32-beam units: the front view leaves most of them out
+            cfg_any = cfg.replace("segmentation", ring_fallback_max_outside=1.0)
+            filt = MovableFilter.from_config(cfg_any, "learned", weights=pair)
+        out[f"heldout_{group}"] = _score(filt, sets)
+        filt = MovableFilter.from_config(cfg, "learned", weights=pair)
+    if (root / DEV).is_dir():
+        out["dev"] = _score(filt, [open_dataset(root / DEV, sensor=cfg.sensor)])
+    if sim:
+        from slam_movable.segmentation.evaluate import evaluate_frames
+        from slam_movable.segmentation.gap import EVAL_SEED, EVAL_SEQUENCE, zero_reflectivity
+        from slam_movable.sim.training_frames import plan_sim_frames, sim_frames
+
+        items = plan_sim_frames(cfg, [EVAL_SEED], 20, 20, sequences=[EVAL_SEQUENCE])
+        frames = list(sim_frames(cfg, items))
+        shipped = filt
+        r = evaluate_frames(shipped, frames, total=len(frames), progress=False)
+        out["sim"] = {k: r.get(k) for k in ("fused_iou", "precision", "recall", "geometry_frames")}
+        r = evaluate_frames(shipped, zero_reflectivity(frames), total=len(frames), progress=False)
+        out["sim_refl0"] = {k: r.get(k) for k in ("fused_iou", "precision", "recall", "geometry_frames")}
+    print(json.dumps(out, indent=1))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", type=Path, required=True)
+    ap.add_argument("--stage", choices=("data", "fv", "bev", "eval"), required=True)
+    ap.add_argument("--config", type=Path, default=None)
+    ap.add_argument("--real-root", type=Path, default=ROOT.parent / "shared" / "real")
+    ap.add_argument("--stride", type=int, default=5)
+    ap.add_argument("--per-sequence", type=int, default=10)
+    ap.add_argument("--hold", default="all", choices=("all", *REAL_SETS))
+    ap.add_argument("--iterations", type=int, default=None)
+    ap.add_argument("--real-share", type=float, default=0.5)
+    ap.add_argument("--snapshot-every", type=int, default=250)
+    ap.add_argument("--sim", action="store_true", help="eval: also the unseen simulator world")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    cfg = geometry_config(load_config(args.config))
+    args.work.mkdir(parents=True, exist_ok=True)
+    if args.stage == "data":
+        stage_data(cfg, args.work, args.real_root, args.stride, args.per_sequence)
+    elif args.stage in ("fv", "bev"):
+        if args.iterations is None:
+            raise SystemExit("--iterations is needed")
+        stage_train(cfg, args.work, args.stage, args.hold, args.iterations, args.real_share,
+                    args.snapshot_every)
+    else:
+        res = stage_eval(cfg, args.work, args.real_root, args.hold, args.iterations, args.sim)
+        if args.json:
+            write_json(args.json, res)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
