@@ -332,3 +332,21 @@ def test_av2_other_object_is_static_and_labelled(tmp_path: Path, capsys: pytest.
     assert main(["eval-seg", str(tmp_path / "av2"), "--sequence", "adcf7d18", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
     assert res["labelled_share"] == 1.0 and res["movable_points"] == 150
+
+
+def test_semantickitti_unlabelled_and_outlier_points_count_nowhere(tmp_path: Path) -> None:
+    """SemanticKITTI's class 0 (unlabeled) and 1 (outlier) are no ground truth: left out of every score
+    and training target, as its own benchmark leaves them; every other class is scored."""
+    seq = tmp_path / "sk" / "sequences" / "00"
+    (seq / "velodyne").mkdir(parents=True)
+    (seq / "labels").mkdir()
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(-20, 20, (400, 3)), rng.uniform(0, 1, 400)].astype(np.float32)
+    pts.tofile(seq / "velodyne" / "000000.bin")
+    lab = np.array([sk.UNLABELED, sk.OUTLIER, sk.CAR, sk.BUILDING] * 100, dtype=np.uint32)
+    lab[2] |= np.uint32(7 << 16)  # an instance id in the high bits: still a car
+    write_label(seq / "labels" / "000000.label", lab)
+    frame = open_dataset(tmp_path / "sk", sequence="00")[0]
+    keep = scored(frame)
+    assert not keep[lab & 0xFFFF <= 1].any() and keep[lab & 0xFFFF > 1].all()
+    assert (object_ids(frame)[~keep] == -2).all()

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from slam_movable import labels as sk
 from slam_movable.errors import DataError
 from slam_movable.geodesy import LocalENU
 from slam_movable.io.base import DatasetInfo
@@ -238,6 +239,13 @@ class KittiOdometry:
             rings = None if rings is None else rings[ok]
             labels = None if labels is None else labels[ok]
         rings, times = self.organiser.organise(points[:, :3], rings, times)
+        # SemanticKITTI's "unlabeled" (0) and "outlier" (1) points carry no class: left out of every
+        # score and training target, as its own benchmark leaves them out
+        ignore = None
+        if labels is not None:
+            cls = labels & 0xFFFF
+            unl = (cls == sk.UNLABELED) | (cls == sk.OUTLIER)
+            ignore = unl if unl.any() else None
         return Frame(
             index=index,
             stamp=float(self.stamps[index]),
@@ -249,6 +257,7 @@ class KittiOdometry:
             labels=labels,
             boxes=None if self._boxes is None else list(self._boxes[index]),
             source=source,
+            ignore=ignore,
         )
 
     def point_counts(self) -> np.ndarray:
