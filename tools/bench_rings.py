@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from slam_movable.config import load_config  # noqa: E402
 from slam_movable.io.common import read_bin_scan  # noqa: E402
-from slam_movable.io.rings import rings_from_order  # noqa: E402
+from slam_movable.io.rings import ScanOrganiser  # noqa: E402
 from slam_movable.jsonio import write_json  # noqa: E402
 
 
@@ -33,8 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
-    cfg = load_config(args.config)
-    s, o = cfg.sensor, cfg.sensor.rings_from_order
+    organiser = ScanOrganiser(load_config(args.config).sensor, compensated=False, dataset="")
     rows = []
     for path in args.scans:
         xyz = read_bin_scan(path)[:, :3]
@@ -42,9 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         times = []
         for _ in range(max(1, args.repeat)):
             t0 = time.perf_counter()
-            got = rings_from_order(xyz, s.n_lasers, s.period_s, jitter_deg=o.jitter_deg, jump_deg=o.jump_deg,
-                                   far_m=o.far_m, min_share=o.min_share, reference_deg=s.elevations_deg,
-                                   spin=o.spin)
+            got = organiser.recover(xyz)
             times.append((time.perf_counter() - t0) * 1e3)
         rows.append({"scan": str(path), "points": len(xyz), "rings": got.describe(),
                      "ms": float(np.median(times))})

@@ -77,7 +77,7 @@ def real_frames(root: Path, cfg: Config):
 
 def stage_data(cfg: Config, work: Path, root: Path, stride: int, per_sequence: int) -> Path:
     from slam_movable.segmentation.pointdata import cache_point_frames
-    from slam_movable.sim.training_frames import plan_sim_frames, sim_frames
+    from slam_movable.sim.training_frames import plan_sim_frames, split_sim_frames
 
     out = work / "cache_points"
     if (out / "index.json").is_file():
@@ -85,15 +85,9 @@ def stage_data(cfg: Config, work: Path, root: Path, stride: int, per_sequence: i
         return out
     seeds = list(cfg.segmentation.train_seeds)
     items = plan_sim_frames(cfg, seeds, stride, per_sequence)
-    n_val = {}
-    for k, (seed, name, _) in enumerate(items):
-        n_val.setdefault((seed, name), []).append(k)
-    val = {k for ks in n_val.values() for k in ks[len(ks) - round(len(ks) * cfg.segmentation.val_fraction):]}
 
     def frames():
-        for k, frame in enumerate(sim_frames(cfg, items)):
-            seed, name, i = items[k]
-            yield frame, {"seed": seed, "sequence": name, "index": i}, "val" if k in val else "train"
+        yield from split_sim_frames(cfg, items)
         for frame, desc in real_frames(root, cfg):
             yield frame, desc, "train"
 
@@ -171,16 +165,14 @@ def stage_eval(cfg: Config, work: Path, root: Path, hold: str, iterations: int |
     cfg = cfg.replace("segmentation", candidate_score=seg.geometry_candidate_score)
     filt = MovableFilter.from_config(cfg, "learned", weights=pair)
     out: dict = {"pair": [str(p) for p in pair], "hold": hold}
-    groups = [hold] if hold != "all" else []
-    for group in groups:
+    if hold != "all":
         sets = [open_dataset(root / folder, sequence=seq, sensor=cfg.sensor)
-                for folder, seq, _ in REAL_SETS[group] if (root / folder).is_dir()]
-        cfg_any = cfg
-        if group == "other-sensors":  # two 32-beam units: the front view leaves most of them out
-            cfg_any = cfg.replace("segmentation", ring_fallback_max_outside=1.0)
-            filt = MovableFilter.from_config(cfg_any, "learned", weights=pair)
-        out[f"heldout_{group}"] = _score(filt, sets)
-        filt = MovableFilter.from_config(cfg, "learned", weights=pair)
+                for folder, seq, _ in REAL_SETS[hold] if (root / folder).is_dir()]
+        held = filt
+        if hold == "other-sensors":  # two 32-beam units: the front view leaves most of their points out
+            held = MovableFilter.from_config(cfg.replace("segmentation", ring_fallback_max_outside=1.0),
+                                             "learned", weights=pair)
+        out[f"heldout_{hold}"] = _score(held, sets)
     if (root / DEV).is_dir():
         out["dev"] = _score(filt, [open_dataset(root / DEV, sensor=cfg.sensor)])
     if sim:
@@ -190,10 +182,9 @@ def stage_eval(cfg: Config, work: Path, root: Path, hold: str, iterations: int |
 
         items = plan_sim_frames(cfg, [EVAL_SEED], 20, 20, sequences=[EVAL_SEQUENCE])
         frames = list(sim_frames(cfg, items))
-        shipped = filt
-        r = evaluate_frames(shipped, frames, total=len(frames), progress=False)
+        r = evaluate_frames(filt, frames, total=len(frames), progress=False)
         out["sim"] = {k: r.get(k) for k in ("fused_iou", "precision", "recall", "geometry_frames")}
-        r = evaluate_frames(shipped, zero_reflectivity(frames), total=len(frames), progress=False)
+        r = evaluate_frames(filt, zero_reflectivity(frames), total=len(frames), progress=False)
         out["sim_refl0"] = {k: r.get(k) for k in ("fused_iou", "precision", "recall", "geometry_frames")}
     print(json.dumps(out, indent=1))
     return out

@@ -41,7 +41,7 @@ from slam_movable.segmentation.gap import EVAL_SEED, EVAL_SEQUENCE, default_real
 def stage_data(cfg: Config, work: Path, seeds: list[int], stride: int, per_sequence: int,
                eval_seed: int) -> Path:
     from slam_movable.segmentation.pointdata import cache_point_frames
-    from slam_movable.sim.training_frames import plan_sim_frames, sim_frames
+    from slam_movable.sim.training_frames import plan_sim_frames, split_sim_frames
 
     if eval_seed in seeds:
         raise SystemExit(f"seed {eval_seed} is the evaluation seed; train on others")
@@ -50,20 +50,8 @@ def stage_data(cfg: Config, work: Path, seeds: list[int], stride: int, per_seque
         print(f"cache exists: {out}")
         return out
     items = plan_sim_frames(cfg, seeds, stride, per_sequence)
-    groups: dict[tuple[int, str], list[int]] = {}
-    for k, (seed, name, _) in enumerate(items):
-        groups.setdefault((seed, name), []).append(k)
-    val: set[int] = set()
-    for ks in groups.values():
-        val.update(ks[len(ks) - round(len(ks) * cfg.segmentation.val_fraction):])
     t0 = time.perf_counter()
-
-    def frames():
-        for k, frame in enumerate(sim_frames(cfg, items)):
-            seed, name, i = items[k]
-            yield frame, {"seed": seed, "sequence": name, "index": i}, "val" if k in val else "train"
-
-    cache_point_frames(frames(), cfg, out, total=len(items),
+    cache_point_frames(split_sim_frames(cfg, items), cfg, out, total=len(items),
                        extra={"seeds": seeds, "stride": stride, "per_sequence": per_sequence,
                               "profile": cfg.sim.profile, "street": cfg.sim.street.enabled,
                               "benchmark_seed": cfg.sim.seed,

@@ -36,7 +36,7 @@ from slam_movable.config import load_config
 from slam_movable.jsonio import write_json
 from slam_movable.segmentation.data import cache_frames
 from slam_movable.segmentation.filter import WEIGHTS_DIR
-from slam_movable.sim.training_frames import plan_sim_frames, sim_frames
+from slam_movable.sim.training_frames import plan_sim_frames, split_sim_frames
 
 STAGES = ("data", "fv", "bev", "fv_ft", "bev_ft", "eval", "ship")
 
@@ -65,24 +65,8 @@ def stage_data(cfg, work: Path) -> Path:
         print(f"cache exists: {cache}")
         return cache
     items = plan_sim_frames(cfg, seg.train_seeds, seg.train_stride, seg.train_per_sequence)
-    # Split per (seed, sequence): the last val_fraction of each sequence's frames is validation.
-    split = []
-    groups: dict[tuple[int, str], list[int]] = {}
-    for k, (seed, name, _) in enumerate(items):
-        groups.setdefault((seed, name), []).append(k)
-    val = set()
-    for ks in groups.values():
-        n_val = round(len(ks) * seg.val_fraction)
-        val.update(ks[len(ks) - n_val:])
-    split = ["val" if k in val else "train" for k in range(len(items))]
     t0 = time.perf_counter()
-
-    def frames():
-        for k, frame in enumerate(sim_frames(cfg, items)):
-            seed, name, i = items[k]
-            yield frame, {"seed": seed, "sequence": name, "index": i}, split[k]
-
-    cache_frames(frames(), len(items), cfg, cache,
+    cache_frames(split_sim_frames(cfg, items), len(items), cfg, cache,
                  extra={"seeds": list(seg.train_seeds), "stride": seg.train_stride,
                         "per_sequence": seg.train_per_sequence, "benchmark_seed": cfg.sim.seed,
                         "cast_s": None})

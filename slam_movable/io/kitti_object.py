@@ -272,23 +272,28 @@ class KittiObject:
         for i in range(len(self)):
             yield self[i]
 
-    def camera_matrix(self, index: int) -> np.ndarray | None:
+    def _calib_path(self, index: int) -> Path:
+        return self.base / "calib" / f"{self.names[index]}.txt"
+
+    def camera_matrix(self, index: int, cal: dict[str, np.ndarray] | None = None) -> np.ndarray | None:
         """P2 (3x4) of frame ``index``, the camera whose image the labels cover; None when the calibration
-        has no usable one (missing, not 12 values, or zero), with a warning once per folder."""
+        has no usable one (missing, not 12 values, or zero), with a warning once per folder. ``cal``: the
+        frame's calibration already read."""
         name = self.names[index]
-        path = self.base / "calib" / f"{name}.txt"
-        P = read_calib(path).get("P2")
+        path = self._calib_path(index)
+        P = (read_calib(path) if cal is None else cal).get("P2")
         if P is None or P.size != 12 or not np.isfinite(P).all() or not np.abs(P[:9]).any():
             warn_once(self.path, "no P2", "%s: no usable P2 in the calibration (frame %s): no camera crop, "
                       "every point of the scan counts as labelled", path, name)
             return None
         return P.reshape(3, 4)
 
-    def calib(self, index: int) -> np.ndarray:
-        """``T_rect_velo`` (4x4) = R0_rect * Tr_velo_to_cam of frame ``index``."""
+    def calib(self, index: int, cal: dict[str, np.ndarray] | None = None) -> np.ndarray:
+        """``T_rect_velo`` (4x4) = R0_rect * Tr_velo_to_cam of frame ``index`` (``cal``: its calibration
+        already read)."""
         name = self.names[index]
-        path = self.base / "calib" / f"{name}.txt"
-        cal = read_calib(path)
+        path = self._calib_path(index)
+        cal = read_calib(path) if cal is None else cal
         r0 = next((cal[k] for k in ("R0_rect", "R_rect") if k in cal), None)
         tr = next((cal[k] for k in ("Tr_velo_to_cam", "Tr_velo_cam") if k in cal), None)
         if r0 is None or r0.size != 9:
@@ -319,7 +324,8 @@ class KittiObject:
         if not self.has_labels:
             return Frame(index, stamp, pts, rings=rings, source=source)
         objects = read_object_labels(self.base / "label_2" / f"{name}.txt", name)
-        T_rect_velo = self.calib(index)
+        cal = read_calib(self._calib_path(index))  # once for both matrices
+        T_rect_velo = self.calib(index, cal)
         p_rect = pts[:, :3].astype(np.float64) @ T_rect_velo[:3, :3].T + T_rect_velo[:3, 3]
         labels = np.zeros(len(pts), dtype=np.uint32)
         ignore = np.zeros(len(pts), dtype=bool)
@@ -339,7 +345,7 @@ class KittiObject:
                 ignore |= inside
             elif obj.type in prof.static:
                 static |= inside
-        P2 = self.camera_matrix(index)
+        P2 = self.camera_matrix(index, cal)
         if P2 is not None:  # the labels cover the camera's image only: elsewhere a point is unlabelled
             ignore |= ~camera_view_mask(pts[:, :3], P2, T_rect_velo, prof.image_size)
         ignore &= (labels == 0) & ~static

@@ -11,7 +11,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from slam_movable import labels as sk
 from slam_movable.errors import DataError
 from slam_movable.geodesy import LocalENU
 from slam_movable.io.base import DatasetInfo
@@ -30,7 +29,7 @@ from slam_movable.io.common import (
 )
 from slam_movable.io.kitti_common import frame_files, read_calib, rigid_3x4
 from slam_movable.io.rings import ScanOrganiser, describe_first
-from slam_movable.io.semantickitti import read_label
+from slam_movable.io.semantickitti import read_label, unlabelled_mask
 from slam_movable.types import Box3D, Frame, GpsFix, invert
 
 if TYPE_CHECKING:
@@ -239,13 +238,9 @@ class KittiOdometry:
             rings = None if rings is None else rings[ok]
             labels = None if labels is None else labels[ok]
         rings, times = self.organiser.organise(points[:, :3], rings, times)
-        # SemanticKITTI's "unlabeled" (0) and "outlier" (1) points carry no class: left out of every
-        # score and training target, as its own benchmark leaves them out
-        ignore = None
-        if labels is not None:
-            cls = labels & 0xFFFF
-            unl = (cls == sk.UNLABELED) | (cls == sk.OUTLIER)
-            ignore = unl if unl.any() else None
+        # points without a class count in no score and no training target
+        unl = None if labels is None else unlabelled_mask(labels)
+        ignore = unl if unl is not None and unl.any() else None
         return Frame(
             index=index,
             stamp=float(self.stamps[index]),

@@ -229,10 +229,7 @@ class ScanOrganiser:
             times = None  # never deskew a compensated scan a second time
         if rings is not None or not self.options.enabled:
             return rings, times
-        o = self.options
-        got = rings_from_order(xyz, self.sensor.n_lasers, self.sensor.period_s, jitter_deg=o.jitter_deg,
-                               jump_deg=o.jump_deg, far_m=o.far_m, min_share=o.min_share,
-                               reference_deg=self.sensor.elevations_deg, spin=o.spin)
+        got = self.recover(xyz)
         if self.first is None:
             self.first = got
         if not got.ok:
@@ -240,6 +237,13 @@ class ScanOrganiser:
             return None, times
         self.recovered += 1
         return got.rings, (times if times is not None or self.compensated else got.times)
+
+    def recover(self, xyz: np.ndarray) -> RingRecovery:
+        """:func:`rings_from_order` of the finite (N, 3) points ``xyz`` with the sensor's settings."""
+        o, s = self.options, self.sensor
+        return rings_from_order(xyz, s.n_lasers, s.period_s, jitter_deg=o.jitter_deg, jump_deg=o.jump_deg,
+                                far_m=o.far_m, min_share=o.min_share, reference_deg=s.elevations_deg,
+                                spin=o.spin)
 
     def summary(self) -> dict[str, object]:
         """For a run's ``metrics.json``: how the scans read so far got their rings, and the deskew."""

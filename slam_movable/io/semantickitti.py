@@ -40,6 +40,13 @@ def movable_mask(labels: np.ndarray) -> np.ndarray:
     return sk.is_movable(labels)
 
 
+def unlabelled_mask(labels: np.ndarray) -> np.ndarray:
+    """Which points carry no class: SemanticKITTI's "unlabeled" (0) and "outlier" (1), which its own
+    benchmark leaves out of every score."""
+    cls = sk.semantic(labels)
+    return (cls == sk.UNLABELED) | (cls == sk.OUTLIER)
+
+
 def class_histogram(labels: np.ndarray) -> dict[str, int]:
     """Point count per class name (unknown ids as their number), largest first."""
     ids, counts = np.unique(sk.semantic(labels), return_counts=True)

@@ -8,13 +8,13 @@ cell, the keyframes' filtered scans (``static`` clouds, cut to their ground band
 there, and the median difference between it and the scan's ground points (placed by a pose) is that
 pose's height error. It reaches as far as the scan sees ground, so it works from outside the keyframes.
 
-A cell's ground is a low quantile (``quantile``) of the points of the keyframes that saw it from
-nearest (within ``nearest_m`` of the nearest one), not the lowest point of every keyframe: the lowest of
-thousands of noisy returns lies several centimetres under the ground (it put every pose ~6 cm low on
-real KITTI scans), and a keyframe's small pitch error lifts or lowers the ground it sees far away by
-distance x angle: over 15 m of a real street the lowest of all keyframes drifted 0.29 m under the
-ground each frame's own scan shows (docs/real-data.md). Without the keyframes' positions (``origins``),
-every point counts as seen from nearest.
+A cell's ground is the ``quantile`` (configs/graph.yaml: the median) of the z of the points of the
+keyframes that saw it from nearest (within ``nearest_m`` of the nearest one), not the lowest point of
+every keyframe: the lowest of thousands of noisy returns lies several centimetres under the ground (it
+put every pose ~6 cm low on real KITTI scans), and a keyframe's small pitch error lifts or lowers the
+ground it sees far away by distance x angle: over 15 m of a real street the lowest of all keyframes
+drifted 0.29 m under the ground each frame's own scan shows (docs/real-data.md). Without the keyframes'
+positions (``origins``), every point counts as seen from nearest.
 """
 
 from __future__ import annotations
@@ -68,8 +68,6 @@ class GroundGrid:
         xyz = np.asarray(xyz_world, dtype=np.float64).reshape(-1, 3)
         finite = np.all(np.isfinite(xyz), axis=1)
         xyz = xyz[finite]
-        dist = (np.zeros(len(xyz)) if origins is None else
-                np.hypot(*(xyz[:, :2] - np.asarray(origins, dtype=np.float64).reshape(-1, 2)[finite]).T))
         if len(xyz) == 0:
             self.keys = np.zeros(0, np.int64)
             self.z = np.zeros(0)
@@ -81,6 +79,7 @@ class GroundGrid:
         self._ny = int(ij[:, 1].max() - self._origin[1] + 2)
         keys = self._key(ij)
         if np.isfinite(nearest_m) and origins is not None:
+            dist = np.hypot(*(xyz[:, :2] - np.asarray(origins, dtype=np.float64).reshape(-1, 2)[finite]).T)
             order = np.lexsort((dist, keys))  # by cell, then distance: the first of each cell is the nearest
             k_sorted = keys[order]
             first = np.r_[True, k_sorted[1:] != k_sorted[:-1]]

@@ -49,6 +49,7 @@ if TYPE_CHECKING:
     from slam_movable.config import Config
 
 NO_RING = 255
+VIEWS = ("fv", "bev")  # a frame's ``views`` when its description names none
 
 
 def object_ids(frame: Frame) -> np.ndarray:
@@ -88,7 +89,7 @@ def cache_point_frames(items: Iterable[tuple[Frame, dict, str]], cfg: Config, ou
             if split == "train":
                 gt, keep = obj >= 0, obj != -2
                 for key, grid in (("fv", fv_grid), ("bev", bev_grid)):
-                    if key not in desc.get("views", ("fv", "bev")):
+                    if key not in desc.get("views", VIEWS):
                         continue
                     t = view_target(grid.project(frame), gt, keep)
                     counts[key][0] += int((t == 0).sum())
@@ -139,7 +140,7 @@ class PointSet:
     path: Path
     kitti: object = None  # cfg.sim.kitti: the simulator profile kitti's reflectivity model
     small_weight: float = 1.0  # segmentation.small_object_weight: != 1 marks small objects' pixels 2
-    train_p: np.ndarray | None = None  # sampling probability of each training frame (None: uniform)
+    train_p: np.ndarray | None = None  # sampling probability of each training frame (None: all alike)
 
     @property
     def train_idx(self) -> np.ndarray:
@@ -167,7 +168,7 @@ class PointSet:
             grid = replace(grid, reflectivity=cfg.segmentation.bev_reflectivity)
         arrays = {n: np.load(d / f"{n}.npy", mmap_mode="r") for n in ("points", "rings", "obj")}
         offsets = np.load(d / "offsets.npy")
-        in_view = np.array([view in f.get("views", ("fv", "bev")) for f in index["frames"]])
+        in_view = np.array([view in f.get("views", VIEWS) for f in index["frames"]])
         val = np.flatnonzero((split == "val") & in_view)
         if len(val) > max_val_frames:
             val = val[np.linspace(0, len(val) - 1, max_val_frames).astype(int)]
@@ -178,7 +179,8 @@ class PointSet:
                    train, val, np.zeros(0), np.zeros(0),
                    tuple(index["counts"][view]), grid, aug, len(cfg.sensor.elevations_deg), d, cfg.sim.kitti,
                    cfg.segmentation.small_object_weight)
-        self.train_p = weight / weight.sum() if len(weight) and weight.sum() > 0 else None
+        uniform = not len(weight) or weight.sum() <= 0 or np.allclose(weight, weight[0])
+        self.train_p = None if uniform else weight / weight.sum()
         imgs, tgts = [], []
         for k in val:
             scan = self.scan(int(k))
@@ -290,7 +292,7 @@ class PointSet:
               flip_probability: float) -> tuple[np.ndarray, np.ndarray]:
         """A random augmented batch: images (B, C, h, w) float32, targets (B, h, w) int64, crops around a
         random point of each scan (FV crops wrap around the 360 deg image)."""
-        if self.train_p is not None and not np.allclose(self.train_p, self.train_p[0]):
+        if self.train_p is not None:
             picks = rng.choice(self.train_idx, size=size, replace=True, p=self.train_p)
         else:  # uniform: the shipped recipe's draw, unchanged
             picks = rng.choice(self.train_idx, size=size, replace=len(self.train_idx) < size)

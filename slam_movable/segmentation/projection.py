@@ -27,17 +27,14 @@ the test off).
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from slam_movable.errors import DataError
+from slam_movable.io.common import warn_once
 from slam_movable.types import Frame, finite_rows
-
-log = logging.getLogger("slam_movable.segmentation")
-_OUTSIDE_REPORTED: set[str] = set()
 
 if TYPE_CHECKING:
     from slam_movable.config import Config
@@ -174,12 +171,12 @@ class FrontViewGrid:
                 f"segmentation.ring_fallback_max_outside = {100 * self.max_outside:.0f} %), so it is another "
                 f"sensor's; the front-view net was trained for this one (supply rings, configure "
                 f"configs/sensor.yaml for that sensor, or set ring_fallback_max_outside: 1.0 to go on)")
-        if share > 0 and "outside" not in _OUTSIDE_REPORTED:
-            _OUTSIDE_REPORTED.add("outside")
-            log.warning("%s #%d: %.1f %% of the points of this scan without rings lie outside the elevation "
-                        "span [%.1f, %.1f] deg of the laser table; they are left out of the front view and "
-                        "keep the bird's-eye view (said once per run)", frame.source or "frame",
-                        frame.index, 100 * share, table[-1], table[0])
+        if share > 0:
+            warn_once("front view", "outside the table",
+                      "%s #%d: %.1f %% of the points of this scan without rings lie outside the elevation "
+                      "span [%.1f, %.1f] deg of the laser table; they are left out of the front view and "
+                      "keep the bird's-eye view (said once per run)", frame.source or "frame",
+                      frame.index, 100 * share, table[-1], table[0])
         asc = table[::-1]
         pos = np.clip(np.searchsorted(asc, elev), 1, len(asc) - 1)
         nearer_low = (elev - asc[pos - 1]) < (asc[pos] - elev)

@@ -76,3 +76,25 @@ def spread_frames(cfg: Config, seed: int, sequence: str, n: int) -> list[Frame]:
     items = plan_sim_frames(cfg, [seed], 1, sequences=[sequence])
     picks = [items[i] for i in np.linspace(0, len(items) - 1, n).astype(int)]
     return list(sim_frames(cfg, picks))
+
+
+def val_split(items: Sequence[tuple[int, str, int]], val_fraction: float) -> list[str]:
+    """"train" / "val" per planned frame: the last ``val_fraction`` of each (seed, sequence)'s frames
+    validate (a block at the route's end, not frames interleaved with the training ones)."""
+    groups: dict[tuple[int, str], list[int]] = {}
+    for k, (seed, name, _) in enumerate(items):
+        groups.setdefault((seed, name), []).append(k)
+    val: set[int] = set()
+    for ks in groups.values():
+        val.update(ks[len(ks) - round(len(ks) * val_fraction):])
+    return ["val" if k in val else "train" for k in range(len(items))]
+
+
+def split_sim_frames(cfg: Config, items: Sequence[tuple[int, str, int]]
+                     ) -> Iterator[tuple[Frame, dict, str]]:
+    """The planned frames cast, each with its description (seed, sequence, index) and split
+    (:func:`val_split` at ``segmentation.val_fraction``), as the training caches take them."""
+    split = val_split(items, cfg.segmentation.val_fraction)
+    for k, frame in enumerate(sim_frames(cfg, items)):
+        seed, name, i = items[k]
+        yield frame, {"seed": seed, "sequence": name, "index": i}, split[k]
