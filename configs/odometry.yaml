@@ -7,8 +7,9 @@ scan_to_scan: true
 
 # ours: odometry for any cloud (slam_movable/odometry/cloud.py, docs/frontend.md "Any cloud"). A scan
 # the range image cannot hold (slam_movable/features/layout.py), or a feature set too small, switches
-# the run to scan-to-local-map GICP (small_gicp) with KISS-ICP's adaptive correspondence threshold; the
-# switch is logged once. Organised 64-beam scans never reach it.
+# the run to scan-to-local-map GICP (small_gicp) with KISS-ICP's adaptive correspondence threshold,
+# until return_after_scans scans in a row allow the features again; each switch is logged. Organised
+# 64-beam scans never reach it.
 cloud:
   mode: auto                  # auto | features | gicp
   # no rings: an organised HDL-64E scan has 100 % of its points within 1/4 beam spacing of a laser of
@@ -18,6 +19,12 @@ cloud:
   min_row_continuity: 0.85
   min_edges: 30               # the issue's thinned real KITTI pair gave 12 edges
   min_surfaces: 300
+  # ours: a switch to GICP is a local event (issue 34). On GICP each scan takes the same test
+  # (organised, >= min_edges, >= min_surfaces); after this many in a row the feature path is re-seeded
+  # from the current pose (its previous scan and local map: these scans, registered by GICP) and takes
+  # the run again. One passing scan amid degenerate ones does not (no flapping). >= 1; 3 = 0.3 s at 10 Hz.
+  # Scans that are never organised (other sensors, thinned clouds, mode gicp) stay on GICP.
+  return_after_scans: 3
   rescue_failed_frames: true  # a frame whose feature registration is rejected (jump, < 6 rows) gets GICP
   features_voxel_m: 0.4       # the surfaces a GICP run hands to mapping / matching
   # measured (tools/bench_odometry.py --thin 0.15 --no-kiss, bench seq 01, first 100 frames, RTE %):

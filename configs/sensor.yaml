@@ -46,6 +46,16 @@ rings_from_order:
   far_m: 5.0            # a ring's elevation is the median over its points beyond this horizontal range
   spin: clockwise       # the HDL-64E's head turns clockwise seen from above: a point's time grows as its
                         # azimuth (atan2(y, x), counter-clockwise) falls from the cut
+# Plausibility of the input, checked where it is read (docs/formats.md "Bad input and output paths").
+# A point farther than this from the sensor is no measurement (a coordinate of 1e18, a scan shifted by
+# 1e6 m): dropped where the scan is read, with one warning naming the scan and the count; a scan left
+# empty is skipped as any empty scan. 8x the HDL-64E's 120 m; raise it for a longer-range sensor.
+max_point_range_m: 1000.0
+gps:
+  altitude_m: [-1000.0, 10000.0]  # a fix outside this altitude (m, WGS84) is refused where it is read
+  # localize / extend-map refuse to start when every GPS fix lies farther than this (x/y) from the
+  # map's keyframes: GPS that far off (a degree of latitude is 111 km) is in another frame or place
+  max_map_distance_m: 1000.0
 # null: as the reader knows its data set; true: never deskew these scans; false: deskew them with the
 # per-point times (recovered from the azimuth when the scans store none)
 motion_compensated: null

@@ -164,6 +164,14 @@ class RingsFromOrder(Strict):
     spin: Literal["clockwise", "counterclockwise"]  # seen from above: sets the per-point times
 
 
+class SensorGps(Strict):
+    """``sensor.gps``: what a GPS fix must be to be used (checked where fixes are read, and against the
+    map before ``localize`` / ``extend-map`` run; docs/formats.md "Bad input and output paths")."""
+
+    altitude_m: tuple[float, float]  # [lowest, highest] altitude of a fix (m, WGS84 ellipsoid)
+    max_map_distance_m: float  # a run whose every fix lies farther than this from the map is refused
+
+
 class SensorConfig(Strict):
     name: str
     # sensor.models[model] replaces name, n_lasers, the blocks, columns and azimuth step when given
@@ -181,6 +189,9 @@ class SensorConfig(Strict):
     max_range_m: float
     range_noise_m: float
     rings_from_order: RingsFromOrder
+    #: points farther than this from the sensor are not measurements: dropped where scans are read
+    max_point_range_m: float
+    gps: SensorGps
     # null: what the reader knows of its data set (KITTI odometry / SemanticKITTI scans are compensated;
     # KITTI raw / tracking, folders and bags are not); true / false: the user's word for these scans
     motion_compensated: bool | None = None
@@ -237,12 +248,22 @@ def _model(section: str) -> type[BaseModel]:
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
+    """The mapping a config file holds; a ConfigError names the file when it cannot be read, is not
+    UTF-8 text (a binary file), or is not YAML."""
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from exc
+        raise ConfigError(f"{path}: cannot read config ({exc.strerror or exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a YAML config file: not UTF-8 text (byte "
+                          f"0x{exc.object[exc.start]:02x} at offset {exc.start}); is it a binary "
+                          f"file?") from None
+    try:
+        data = yaml.safe_load(text) or {}
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    except RecursionError:
+        raise ConfigError(f"{path}: not a YAML config file: nested too deeply") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a config file must hold a mapping of keys, not {type(data).__name__}")
     return data

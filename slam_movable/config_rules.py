@@ -72,6 +72,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("sensor.upper_block_deg", ELEVATION),
     ("sensor.lower_block_deg", ELEVATION),
     ("sensor.models.*_block_deg", ELEVATION),
+    ("sensor.gps.altitude_m", SIGNED.as_pair()),  # metres above the WGS84 ellipsoid, [lowest, highest]
     ("sensor.rings_from_order.min_share", UNIT),  # the fewest laser turns accepted, a share of n_lasers
     ("graph.height.ground_quantile", UNIT),  # the quantile of a ground cell's points taken as its ground
     ("sensor.rings_from_order.jitter_deg", Range(0.0, 90.0, lo_open=True, what="an azimuth step in degrees")),
@@ -206,6 +207,7 @@ RULES: tuple[tuple[str, Range], ...] = (
 #: (section, smaller key, larger key): the first must not exceed the second.
 ORDERED: tuple[tuple[str, str, str], ...] = (
     ("sensor", "min_range_m", "max_range_m"),
+    ("sensor", "max_range_m", "max_point_range_m"),  # a point the sensor can measure is never dropped
     ("graph", "map_match.min_rot_sigma_rad", "map_match.max_rot_sigma_rad"),
     ("graph", "map_match.min_trans_sigma_m", "map_match.max_trans_sigma_m"),
 )
@@ -286,8 +288,12 @@ def check_ranges(section: str, data: dict[str, Any], where: Callable[[str], Path
     problems = range_problems(section, data)
     if not problems:
         return
+    larger = {f"{sec}.{small}": f"{sec}.{large}" for sec, small, large in ORDERED}
     by_file: dict[Path, list[str]] = {}
     for key, what in problems:
+        other = larger.get(key)
+        if other is not None and f"exceeds '{other}'" in what and where(other) != where(key):
+            what += f" (set in {where(other)})"  # the pair comes from two files: name both
         by_file.setdefault(where(key), []).append(f"'{key}' {what}")
     raise ConfigError("; ".join(f"{path}: " + "; ".join(items) for path, items in by_file.items()))
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 class SlamMovableError(Exception):
     """Base class: a message that names the file, the frame and what is wrong."""
@@ -22,3 +24,21 @@ class MapStoreError(SlamMovableError):
 class OutputError(SlamMovableError):
     """An output path cannot be written: a file where a folder is wanted (or the reverse), an existing
     output without ``--overwrite``, a folder that cannot be written."""
+
+
+class DiskFullError(OutputError):
+    """No space left on the device (ENOSPC, a disk quota, SQLite's "database or disk is full") while an
+    output was written; the message names the output (``path``), and nothing half-written is left of it."""
+
+    def __init__(self, message: str, path: Path | str | None = None):
+        super().__init__(message)
+        self.path = None if path is None else Path(path)
+
+
+class InUseError(OutputError):
+    """An output folder or a map file is being written by another process (which holds its OS lock):
+    the message names the path and the holder."""
+
+
+class ArgumentError(SlamMovableError):
+    """A command-line value out of its range or given twice (``--voxel -1``, ``-s 03,03``)."""

@@ -3,6 +3,9 @@
 Exact (non-approximated) transforms through ECEF; the inverse uses Bowring's method iterated to
 convergence, so a round trip is well below a millimetre anywhere on Earth. All functions are
 vectorised over arrays of points.
+
+:func:`fix_problem` says whether a fix can be on this planet (what the readers check where GPS is read);
+:func:`describe_distance` words a distance for the messages that compare GPS with a map.
 """
 
 from __future__ import annotations
@@ -17,6 +20,36 @@ WGS84_F = 1.0 / 298.257223563
 WGS84_B = WGS84_A * (1.0 - WGS84_F)
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 WGS84_EP2 = WGS84_E2 / (1.0 - WGS84_E2)
+
+#: Altitude (m above the WGS84 ellipsoid) a ground vehicle's fix may have when no configuration says
+#: otherwise (``sensor.gps.altitude_m`` in configs/sensor.yaml): the Dead Sea shore is at -430 m, the
+#: highest roads near 5,800 m.
+DEFAULT_ALTITUDE_M = (-1000.0, 10000.0)
+
+
+def fix_problem(lat: float, lon: float, alt: float,
+                altitude_m: tuple[float, float] = DEFAULT_ALTITUDE_M) -> str | None:
+    """Why a geodetic fix (degrees, degrees, metres) cannot be on this planet -- a value that is not
+    finite, a latitude outside [-90, 90], a longitude outside [-180, 180], an altitude outside
+    ``altitude_m`` -- or None when it can."""
+    values = {"latitude": lat, "longitude": lon, "altitude": alt}
+    for name, v in values.items():
+        if not np.isfinite(v):
+            return f"{name} {v} is not a finite number"
+    if not -90.0 <= lat <= 90.0:
+        return f"latitude {lat:g} deg is outside [-90, 90]: not a place on this planet"
+    if not -180.0 <= lon <= 180.0:
+        return f"longitude {lon:g} deg is outside [-180, 180]: not a place on this planet"
+    lo, hi = altitude_m
+    if not lo <= alt <= hi:
+        return (f"altitude {alt:g} m is outside [{lo:g}, {hi:g}] m (sensor.gps.altitude_m): not a "
+                f"plausible place for the sensor")
+    return None
+
+
+def describe_distance(d_m: float) -> str:
+    """``d_m`` metres in words: "850 m", "111 km", "4,867 km"."""
+    return f"{d_m:,.0f} m" if d_m < 1000.0 else f"{d_m / 1000.0:,.0f} km"
 
 
 def geodetic_to_ecef(lat_deg: ArrayLike, lon_deg: ArrayLike, alt: ArrayLike) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The per-frame stages of every loop, as Protocols: what :class:`slam_movable.pipeline.FrontEnd` holds.
+"""The per-frame stages of every loop, as Protocols: what :class:`slam_movable.loops.frontend.FrontEnd` holds.
 
 A loop filters a frame (:class:`FrameFilter`), deskews it and registers its features
 (:class:`FrameOdometry`, after a :class:`FeatureExtraction`), then asks :class:`KeyframeRule` whether the
@@ -15,6 +15,10 @@ from typing import Protocol
 import numpy as np
 
 from slam_movable.types import FeatureSet, Frame, OdometryResult
+
+#: the movable filter's modes (``--filter``): the learned nets (the paper's), the ground-truth labels
+#: (a labelled upper bound, never a silent substitute for the nets) or none
+FILTER_MODES = ("learned", "oracle", "none")
 
 
 class FilteredFrame(Protocol):

@@ -11,7 +11,7 @@ Conventions
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -88,9 +88,10 @@ class Box3D:
         return Box3D(center, self.size, yaw, self.label, self.track_id, self.moving)
 
 
-@dataclass
+@dataclass(frozen=True)
 class Frame:
-    """One LiDAR sweep with everything a dataset may know about it."""
+    """One LiDAR sweep with everything a dataset may know about it (frozen: a changed frame is a new
+    one, ``dataclasses.replace(frame, points=...)``)."""
 
     index: int
     stamp: float
@@ -107,7 +108,7 @@ class Frame:
     ignore: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        self.points = np.ascontiguousarray(self.points, dtype=np.float32).reshape(-1, 4)
+        object.__setattr__(self, "points", np.ascontiguousarray(self.points, dtype=np.float32).reshape(-1, 4))
         n = len(self.points)
         for name in ("times", "rings", "labels", "ignore"):
             arr = getattr(self, name)
@@ -139,8 +140,8 @@ class Frame:
         def pick(a: np.ndarray | None) -> np.ndarray | None:
             return None if a is None else a[mask]
 
-        return Frame(self.index, self.stamp, self.points[mask], pick(self.times), pick(self.rings),
-                     self.gps, self.gt_pose, pick(self.labels), self.boxes, self.source, pick(self.ignore))
+        return replace(self, points=self.points[mask], times=pick(self.times), rings=pick(self.rings),
+                       labels=pick(self.labels), ignore=pick(self.ignore))
 
 
 @dataclass

@@ -5,6 +5,7 @@ files and folders left as they were; no temporary file left behind). Through the
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from slam_movable.errors import MapStoreError
+from slam_movable.eval.rows import match_rows
 from slam_movable.mapping.store import MapStore, PriorRecord
 from slam_movable.types import GpsFix, make_pose
 
@@ -86,7 +88,7 @@ def data(simulated):
 @pytest.fixture(scope="module")
 def sim_map(data, tmp_path_factory, slow_start_cfg) -> Path:
     from slam_movable.io import open_dataset
-    from slam_movable.pipeline import build_map
+    from slam_movable.loops.mapping import build_map
 
     path = tmp_path_factory.mktemp("badmap") / "map03.db"
     with MapStore(path, create=True) as store:
@@ -287,7 +289,8 @@ class GpsOff:
         if f.gps is not None:
             enu = self.origin.to_enu(f.gps.lat, f.gps.lon, f.gps.alt) + np.array([50.0, 0.0, 0.0])
             lat, lon, alt = self.origin.to_geodetic(enu)
-            f.gps = GpsFix(f.gps.stamp, float(lat), float(lon), float(alt), f.gps.covariance)
+            f = dataclasses.replace(f, gps=GpsFix(f.gps.stamp, float(lat), float(lon), float(alt),
+                                                  f.gps.covariance))
         return f
 
     def __iter__(self):
@@ -301,14 +304,14 @@ def test_gps_never_agreeing_with_the_map_is_warned_once_and_recorded(data, sim_m
                                                                      slow_start_cfg):
     from slam_movable.eval.run_folder import write_run
     from slam_movable.io import open_dataset
+    from slam_movable.loops.localization import localize
     from slam_movable.mapping.prior_map import PriorMap
-    from slam_movable.pipeline import localize
 
     cfg = slow_start_cfg
     with MapStore(sim_map) as store:
         prior = PriorMap(store, voxel_m=cfg.localization.map_voxel_m)
     res = localize(GpsOff(open_dataset(data, sequence="01"), 6), prior, cfg, "oracle", show_progress=False)
-    attempts = [m for m in res.matches if m["kind"] == "initial"]
+    attempts = [m for m in match_rows(res.attempts) if m["kind"] == "initial"]
     assert len(attempts) >= 2 and not any(m["fitness_ok"] for m in attempts)
     with caplog.at_level(logging.WARNING):
         m = write_run(tmp_path / "run", res, cfg, prior, {"run": "gps off"})
@@ -417,7 +420,7 @@ def test_nan_reflectivity_is_not_called_nan_coordinates(tmp_path, caplog):
 
 
 def test_skip_warning_names_the_frame_once(caplog):
-    from slam_movable.pipeline import warn_empty
+    from slam_movable.loops.frontend import warn_empty
     from slam_movable.types import Frame
 
     with caplog.at_level(logging.WARNING):

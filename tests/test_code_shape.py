@@ -5,6 +5,7 @@ parent too, and on its own)."""
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import slam_movable
@@ -61,8 +62,29 @@ def upward_imports(package: Path, layer: str, above: tuple[str, ...]) -> list[st
 
 def test_mapping_and_graph_import_no_later_layer():
     """Layers point one way (io/types -> features/odometry/segmentation/registration -> graph/mapping ->
-    localization -> pipeline -> eval -> cli): the map store and the graph never import the loops, the
+    localization -> loops -> eval -> cli): the map store and the graph never import the loops, the
     evaluation or the commands."""
-    later = ("localization", "pipeline", "eval", "cli")
+    later = ("localization", "loops", "eval", "cli")
     found = upward_imports(PACKAGE, "mapping", later) + upward_imports(PACKAGE, "graph", later)
     assert not found, "imports against the layers:\n" + "\n".join(found)
+
+
+def test_no_machine_path_in_docs_help_or_committed_results():
+    """Docs, help texts, configs, tools and committed results name paths relative to an output folder
+    or the repository, never one machine's folders."""
+    root = PACKAGE.parent
+    files = [root / "README.md", *(root / "docs").rglob("*.md"), *(root / "docs").rglob("*.json"),
+             *PACKAGE.rglob("*.py"), *PACKAGE.rglob("*.json"), *(root / "configs").glob("*.yaml"),
+             *(root / "tools").glob("*.py")]
+    found = [f"{f.relative_to(root)}:{i}" for f in files
+             for i, line in enumerate(f.read_text(errors="replace").splitlines(), 1)
+             if re.search(r"(?<![\w.])/(work|home|Users|mnt)/\w", line)]
+    assert not found, "machine paths:\n" + "\n".join(found[:20])
+
+
+def test_no_module_over_600_lines_outside_the_simulator():
+    """A module a newcomer reads in one sitting; the simulator's world description is the exception."""
+    long = [f"{p.relative_to(PACKAGE.parent)}: {n} lines" for p in sorted(PACKAGE.rglob("*.py"))
+            if "sim" not in p.relative_to(PACKAGE).parts[:1]
+            and (n := len(p.read_text().splitlines())) > 600]
+    assert not long, "split these:\n" + "\n".join(long)

@@ -44,12 +44,12 @@ def test_a_failure_says_where_in_the_project_it_was_raised(tmp_path):
     import numpy as np
 
     from slam_movable.eval.experiments import keep_traceback
-    from slam_movable.odometry.odometry import rigid
+    from slam_movable.odometry.matching import rigid
 
     nan = np.full((4, 4), np.nan)  # a pose without a value: rigid() refuses it (Kabsch now drops NaN rows)
     out = SerialExecutor().run([Task("run 01 02 full", rigid, (nan,))])
     o = out["run 01 02 full"]
-    assert not o.ok and "at slam_movable/odometry/odometry.py:" in o.error and "in rigid" in o.error
+    assert not o.ok and "at slam_movable/odometry/matching.py:" in o.error and "in rigid" in o.error
     path = keep_traceback(tmp_path, Task("run 01 02 full", abs), o)
     assert path == tmp_path / "failed" / "run_01_02_full.txt"
     assert "Traceback (most recent call last)" in path.read_text()

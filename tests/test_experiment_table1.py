@@ -43,7 +43,7 @@ def test_table_files_and_run_folders(result):
         assert (run / "trajectory_online.tum").exists() and (run / "relocalization.csv").exists()
         assert json.loads((run / "metrics.json").read_text())["method"] == method
     md = (out / "table1.md").read_text()
-    assert "slam-movable experiment table1 test" in md and "| GT-Map 01 | 02 |" in md
+    assert "slam-movable experiment table1 test" in md and "| 01 | 02 |" in md
     assert "LeGO-LOAM (odometry only): 1st_r" in md and "Reloc. Full: #_r" in md
     rows = list(csv.DictReader((out / "table1.csv").open()))
     assert len(rows) == 1 and rows[0]["sequence"] == "02"
@@ -90,7 +90,9 @@ def test_improvements_and_markdown_columns():
     assert r["improvement_vs_full_pct"] == pytest.approx(50.0)
     assert r["improvement_vs_odometry_pct"] == pytest.approx(75.0)
     md = markdown(t)
-    assert "| GT-Map 01 | 02 | 3 | 2.000 | 7 | 3 | 1.000 | 0 | – | 0.500 | 50.00 % | 75.00 % |" in md
+    # z MAE after each localizing method's MAE after 1st_r: "–" where the run did not measure it
+    assert "| 01 | 02 | 3 | 2.000 | 7 | 3 | 1.000 | – | – | 0 | – | 0.500 | – | – | 50.0 % | 75.0 % |" in md
+    assert "Ours (Reloc. Filtered): MAE after 1st_r" in md and "LeGO-LOAM (odometry only): 1st_r" in md
 
 
 def test_cli_rejects_a_map_the_paper_does_not_have(data, tmp_path):

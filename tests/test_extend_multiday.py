@@ -17,9 +17,9 @@ from slam_movable.eval.extension import extend_map, extension_fitness
 from slam_movable.graph.backend import GraphBackend
 from slam_movable.graph.map_factors import map_session_factors
 from slam_movable.io import open_dataset, read_ply, read_tum
+from slam_movable.loops.extension import extend_session
 from slam_movable.mapping.merge import merge_maps
 from slam_movable.mapping.store import MapMatchRecord, MapStore, OdometryRecord, PriorRecord
-from slam_movable.pipeline import extend_session
 from slam_movable.types import make_pose
 
 FRAMES = 20
@@ -290,7 +290,7 @@ def test_extension_run_folder_leaves_out_frames_without_a_pose(tmp_path):
     stamps = 0.1 * np.arange(10)
     online = Trajectory.from_list(stamps, [np.full((4, 4), np.nan)] * 3 + poses[3:])
     run = SimpleNamespace(online=online, final=online, groundtruth=Trajectory.from_list(stamps, poses),
-                          matches=[])
+                          attempts=[])
     kf = Trajectory.from_list(stamps[3:], poses[3:])
     result = ExtensionResult(0.01, [SessionMetrics("01", "seq01", "b", 7, 10, 0.01, "extended")],
                              tmp_path / "m.db", "oracle", {"fitness": 0.01})

@@ -14,17 +14,18 @@ ROOT = Path(slam_movable.__file__).parent
 
 #: lowest first; a module may import from its own layer and from any layer below it
 LAYERS: list[set[str]] = [
-    {"__init__", "errors", "outputs", "jsonio", "geodesy", "labels", "types", "config_rules", "config",
-     "stages", "child"},
+    {"errors", "outputs", "jsonio", "geodesy", "labels", "types", "config_rules", "config", "stages",
+     "child"},
     {"io"},
     {"features", "segmentation", "registration", "sim"},
     {"odometry"},
     {"mapping"},
     {"graph", "localization"},
     {"viz"},
-    {"pipeline"},
+    {"loops"},
     {"eval"},
     {"cli"},
+    {"__init__"},  # the package's facade: the public API of ``loops.api``, imported on first use
 ]
 LAYER_OF = {name: i for i, layer in enumerate(LAYERS) for name in layer}
 
@@ -44,7 +45,11 @@ def _runtime_imports(tree: ast.AST) -> list[tuple[str, int]]:
                 visit(n)
             return
         names = []
-        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+        if isinstance(node, ast.ImportFrom) and node.module == "slam_movable" and node.level == 0:
+            # ``from slam_movable import labels`` imports the module ``labels``, not the facade
+            names = [f"slam_movable.{a.name}" if (ROOT / a.name).with_suffix(".py").is_file()
+                     or (ROOT / a.name).is_dir() else "slam_movable" for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             names = [node.module]
         elif isinstance(node, ast.Import):
             names = [a.name for a in node.names]
@@ -80,3 +85,19 @@ def test_the_check_sees_an_upward_import_in_a_function_body():
                      "    from slam_movable.cli import app\n"
                      "def f():\n    from slam_movable.eval.report import x\n")
     assert _runtime_imports(tree) == [("eval", 5)]
+
+
+#: parts of one layer that must not import each other: (importer, imported)
+APART = [("segmentation", "sim"), ("features", "sim"), ("registration", "sim")]
+
+
+def test_the_nets_and_the_front_end_import_nothing_of_the_simulator():
+    """The simulator shares the nets' layer (it writes what they train on) but the filter, the features
+    and the registration run on real scans: they take simulated scans (int8 calibration) from above."""
+    found = []
+    for path in sorted(ROOT.rglob("*.py")):
+        me = _part(path)
+        for target, line in _runtime_imports(ast.parse(path.read_text(), str(path))):
+            if (me, target) in APART:
+                found.append(f"{path.relative_to(ROOT.parent)}:{line}: {me} imports {target}")
+    assert not found, "\n".join(found)

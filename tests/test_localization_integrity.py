@@ -5,6 +5,7 @@ without GPS localizes by place recognition; frames before any pose are left out,
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -12,11 +13,13 @@ import pytest
 from test_localization_pipeline import FRAMES, EmptiedScan, GpsJump
 
 from slam_movable.config import default_config
+from slam_movable.eval.rows import match_rows
 from slam_movable.eval.run_folder import write_run
 from slam_movable.io import open_dataset
+from slam_movable.loops.localization import localize
+from slam_movable.loops.mapping import build_map
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore
-from slam_movable.pipeline import build_map, localize
 from slam_movable.types import Frame
 
 
@@ -41,7 +44,7 @@ class NoGpsUntil(EmptiedScan):
     def __getitem__(self, i: int) -> Frame:
         f = self.ds[i]
         if i < self.index:
-            f.gps = None
+            f = dataclasses.replace(f, gps=None)
         return f
 
 
@@ -88,7 +91,7 @@ def test_start_without_gps_is_held_to_its_own_fitness_bound(data, prior):
                    use_gps=False)
     assert not any(r.accepted for r in res.records)
     assert not any(np.all(np.isfinite(r.online)) for r in res.records)  # never placed at an origin
-    tried = [m for m in res.matches if m["kind"] == "initial"]
+    tried = [m for m in match_rows(res.attempts) if m["kind"] == "initial"]
     assert tried and not any(m["accepted"] for m in tried)
     assert min(float(m["fitness"]) for m in tried) < base.paper.localization.init_fitness_max
 

@@ -3,6 +3,7 @@ the run folder is what evo reads; an emptied scan is skipped with a warning, nev
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 
@@ -13,9 +14,11 @@ from typer.testing import CliRunner
 
 from slam_movable.config import default_config
 from slam_movable.io import open_dataset
+from slam_movable.loops.frontend import map_clouds
+from slam_movable.loops.localization import localize
+from slam_movable.loops.mapping import build_map
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore
-from slam_movable.pipeline import build_map, localize, map_clouds
 from slam_movable.types import FeatureSet, Frame, GpsFix
 
 FRAMES = 30
@@ -69,7 +72,7 @@ def test_localize_with_an_emptied_scan(data, map_db, caplog):
     with MapStore(map_db) as store:
         prior = PriorMap(store, voxel_m=cfg.localization.map_voxel_m)
     ds = EmptiedScan(open_dataset(data, sequence="01"), 6)
-    with caplog.at_level(logging.WARNING, logger="slam_movable.pipeline"):
+    with caplog.at_level(logging.WARNING, logger="slam_movable.loops"):
         res = localize(ds, prior, cfg, "oracle", show_progress=False)
     assert any("frame 6" in r.getMessage() and "skipped" in r.getMessage() for r in caplog.records)
     assert len(res.online) == len(res.final) == FRAMES
@@ -88,7 +91,8 @@ class GpsJump(EmptiedScan):
         if i >= self.index and f.gps is not None and self.origin is not None:
             enu = self.origin.to_enu(f.gps.lat, f.gps.lon, f.gps.alt) + np.array([50.0, 0.0, 0.0])
             lat, lon, alt = self.origin.to_geodetic(enu)
-            f.gps = GpsFix(f.gps.stamp, float(lat), float(lon), float(alt), f.gps.covariance)
+            f = dataclasses.replace(f, gps=GpsFix(f.gps.stamp, float(lat), float(lon), float(alt),
+                                                  f.gps.covariance))
         return f
 
 

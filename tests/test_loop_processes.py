@@ -12,11 +12,16 @@ from scenes.wrappers import EmptiedScan
 
 from slam_movable.child import Child
 from slam_movable.config import default_config
+from slam_movable.eval.rows import match_rows
 from slam_movable.io import open_dataset
+from slam_movable.localization.localizer import MapLocalizer
 from slam_movable.localization.worker import MatchWorker, WorkerError
+from slam_movable.loops.frontend import FrontEnd
+from slam_movable.loops.localization import localize
+from slam_movable.loops.mapping import build_map
+from slam_movable.loops.processes import loop_processes
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore
-from slam_movable.pipeline import FrontEnd, Localizer, build_map, localize, loop_processes
 from slam_movable.segmentation.filter import MovableFilter, reflectivity_median
 from slam_movable.segmentation.gap import zero_reflectivity
 from slam_movable.segmentation.process import FilterProcess
@@ -38,7 +43,7 @@ def scene(simulated, tmp_path_factory, slow_start_cfg):
 
 
 def _rows(res) -> list[dict]:
-    return [{k: v for k, v in m.items() if k != "icp_ms"} for m in res.matches]  # icp_ms: a timing
+    return [{k: v for k, v in m.items() if k != "icp_ms"} for m in match_rows(res.attempts)]  # icp_ms: timing
 
 
 def test_the_children_give_the_in_process_results_bit_for_bit(scene, monkeypatch):
@@ -99,38 +104,32 @@ class _Viewer(Recorder):
     enabled = True
 
 
-class _Sized:
-    def __init__(self, n: int):
-        self.n = n
-
-    def __len__(self) -> int:
-        return self.n
 
 
 def test_auto_starts_the_children_for_long_runs_without_a_viewer(scene):
     _, prior = scene
     cfg = default_config().replace("execution", processes={"filter": "auto"})  # the default: "off"
     n = cfg.execution.processes.min_frames
-    fe, loc = FrontEnd.build(cfg, "learned"), Localizer(cfg, prior)
+    fe, loc = FrontEnd.build(cfg, "learned"), MapLocalizer(cfg, prior)
     inline = fe.movable_filter
-    with loop_processes(fe, loc, _Sized(n - 1)):
+    with loop_processes(fe, loc, n - 1):
         assert fe.movable_filter is inline and loc.relocalizer.registrar is loc.relocalizer
-    with loop_processes(fe, loc, _Sized(n), _Viewer()):  # a viewer shows this process's submap
+    with loop_processes(fe, loc, n, _Viewer()):  # a viewer shows this process's submap
         assert fe.movable_filter is inline and loc.relocalizer.registrar is loc.relocalizer
-    with loop_processes(fe, loc, _Sized(n)):
+    with loop_processes(fe, loc, n):
         child, worker = fe.movable_filter, loc.relocalizer.registrar
         assert isinstance(child, FilterProcess) and isinstance(worker, MatchWorker)
         # both built before the block: their start-up is not the loop's
         assert child._pending is None and worker._pending is None
     assert fe.movable_filter is inline and loc.relocalizer.registrar is loc.relocalizer
     assert child._closed and worker._closed
-    oracle, no_reloc = FrontEnd.build(cfg, "oracle"), Localizer(cfg, prior, reloc=False)
-    with loop_processes(oracle, no_reloc, _Sized(n)):  # nothing worth a process
+    oracle, no_reloc = FrontEnd.build(cfg, "oracle"), MapLocalizer(cfg, prior, reloc=False)
+    with loop_processes(oracle, no_reloc, n):  # nothing worth a process
         assert not isinstance(oracle.movable_filter, FilterProcess)
         assert no_reloc.relocalizer.registrar is no_reloc.relocalizer
     inline_cfg = cfg.replace("segmentation", prefetch_frames=0)  # the filter runs in the loop's thread
-    fe0, loc0 = FrontEnd.build(inline_cfg, "learned"), Localizer(inline_cfg, prior)
-    with loop_processes(fe0, loc0, _Sized(n)):
+    fe0, loc0 = FrontEnd.build(inline_cfg, "learned"), MapLocalizer(inline_cfg, prior)
+    with loop_processes(fe0, loc0, n):
         assert isinstance(fe0.movable_filter, MovableFilter)
         assert isinstance(loc0.relocalizer.registrar, MatchWorker)
 

@@ -9,11 +9,11 @@ import pytest
 from test_registration_icp import scene, yaw_pose
 
 from slam_movable.config import default_config
+from slam_movable.localization.localizer import MapLocalizer
 from slam_movable.localization.relocalize import Match
 from slam_movable.mapping.ground import GroundGrid
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore
-from slam_movable.pipeline import Localizer
 from slam_movable.types import OdometryResult, invert, transform_points
 
 SLOPE = 0.04  # the lot rises 4 cm per metre eastwards: 1.6 m over the keyframes' 40 m
@@ -98,16 +98,18 @@ def test_an_accepted_match_too_high_is_put_on_the_ground_and_the_graph_follows(s
     scan_ground = in_view(ground, T_true)
     T_match = T_true.copy()
     T_match[2, 3] += 2.0  # map matching left z 2 m too high
-    loc = Localizer(cfg, prior)
+    loc = MapLocalizer(cfg, prior)
     loc.add_odometry(OdometryResult(np.eye(4), np.eye(6) * 1e-6), np.eye(4))
     letter, kf, _ = prior.nearest_keyframe(T_match[:2, 3])
     match = Match(T_match, 0.05, 0.9, True, letter, kf.idx, kf.pose, kind="initial", reason="accepted")
     assert loc.height(T_match, None)[2] == "keyframes"  # no scan ground: the keyframes' z, 22 m off
     z, sigma, source = loc.height(T_match, scan_ground)
     assert source == "ground" and z == pytest.approx(T_true[2, 3], abs=0.05) and sigma < 0.1
-    assert loc.add_map_match(match, scan_ground)
+    ok, added = loc.add_map_match(match, scan_ground)
+    assert ok
     loc.update()
-    assert match.T[2, 3] == pytest.approx(T_true[2, 3], abs=0.05)
+    assert match.T[2, 3] == pytest.approx(T_true[2, 3] + 2.0)  # the match itself is left as it was
+    assert added.T[2, 3] == pytest.approx(T_true[2, 3], abs=0.05)
     assert loc.graph.predicted_pose()[2, 3] == pytest.approx(T_true[2, 3], abs=0.05)
     assert loc.height_sources["ground"] == 1 and loc.height_sources["keyframes"] == 0
 
@@ -118,11 +120,11 @@ def test_without_a_map_height_a_match_keeps_the_predicted_z(sloped_lot):
     _, _, prior, _ = sloped_lot
     cfg = default_config()
     T0 = yaw_pose(0.0, [0.0, -10.0, 1.7 + ground_z(0.0)])
-    loc = Localizer(cfg, prior)
+    loc = MapLocalizer(cfg, prior)
     loc.add_odometry(OdometryResult(np.eye(4), np.eye(6) * 1e-6), np.eye(4))
     letter, kf, _ = prior.nearest_keyframe(T0[:2, 3])
     assert loc.add_map_match(Match(T0, 0.05, 0.9, True, letter, kf.idx, kf.pose, kind="initial",
-                                   reason="accepted"))
+                                   reason="accepted"))[0]
     loc.update()
     T_true = yaw_pose(0.0, [95.0, -10.0, 1.7 + ground_z(95.0)])
     step = invert(T0) @ T_true
@@ -135,9 +137,10 @@ def test_without_a_map_height_a_match_keeps_the_predicted_z(sloped_lot):
     T_match[2, 3] += 1.0  # map matching left z 1 m too high
     letter, kf, _ = prior.nearest_keyframe(T_match[:2, 3])
     match = Match(T_match, 0.05, 0.9, True, letter, kf.idx, kf.pose, kind="reloc", reason="accepted")
-    assert loc.add_map_match(match, None)
+    ok, added = loc.add_map_match(match, None)
+    assert ok
     loc.update()
-    assert match.T[2, 3] == pytest.approx(predicted_z, abs=1e-9)
+    assert added.T[2, 3] == pytest.approx(predicted_z, abs=1e-9)
     assert loc.graph.predicted_pose()[2, 3] == pytest.approx(T_true[2, 3], abs=0.05)
 
 

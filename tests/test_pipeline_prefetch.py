@@ -7,7 +7,8 @@ import pytest
 from slam_movable import labels as sk
 from slam_movable.config import default_config
 from slam_movable.errors import DataError
-from slam_movable.pipeline import StageClock, filtered_frames
+from slam_movable.loops.frontend import StageClock
+from slam_movable.loops.prefetch import FilteredFrames
 from slam_movable.segmentation.filter import MovableFilter
 from slam_movable.types import Frame
 
@@ -42,9 +43,9 @@ class ListDataset:
 def test_prefetch_gives_the_inline_frames_in_order(prefetch):
     filt = MovableFilter.from_config(default_config(), "oracle")
     ds = ListDataset(7)
-    inline = [(f.index, len(s)) for f, s in filtered_frames(ds, filt, StageClock(), False, "t", 0)]
+    inline = [(f.index, len(s)) for f, s in FilteredFrames(ds, filt, StageClock(), False, "t", 0)]
     clock = StageClock()
-    ahead = [(f.index, len(s)) for f, s in filtered_frames(ds, filt, clock, False, "t", prefetch)]
+    ahead = [(f.index, len(s)) for f, s in FilteredFrames(ds, filt, clock, False, "t", prefetch)]
     assert ahead == inline and [i for i, _ in ahead] == list(range(7))
     assert all(n < 500 for _, n in ahead)  # the oracle removed the cars
     assert clock.ms["filter"] > 0 and "filter_wait" in clock.ms
@@ -55,7 +56,7 @@ def test_prefetch_raises_the_bad_frame_and_stops_reading():
     ds = ListDataset(9, bad=4)
     seen = []
     with pytest.raises(DataError, match=r"scan_004\.bin"):
-        for f, _ in filtered_frames(ds, filt, StageClock(), False, "t", 2):
+        for f, _ in FilteredFrames(ds, filt, StageClock(), False, "t", 2):
             seen.append(f.index)
     assert seen == [0, 1, 2, 3]
     assert max(ds.reads) <= 4 + 2  # nothing read far past the failure
@@ -68,9 +69,9 @@ def test_the_learned_filter_in_two_threads_keeps_what_it_keeps_inline(simulated)
     filt = MovableFilter.from_config(default_config(), "learned")
     assert filt.stages() is not None
     ds = open_dataset(simulated(["01", "03"], 30), sequence="01")
-    inline = [s.points for _, s in filtered_frames(ds, filt, StageClock(), False, "t", 0)]
+    inline = [s.points for _, s in FilteredFrames(ds, filt, StageClock(), False, "t", 0)]
     clock = StageClock()
-    ahead = [s.points for _, s in filtered_frames(ds, filt, clock, False, "t", 1)]
+    ahead = [s.points for _, s in FilteredFrames(ds, filt, clock, False, "t", 1)]
     assert len(ahead) == len(inline) == 30
     assert all(np.array_equal(a, b) for a, b in zip(ahead, inline, strict=True))
     assert any(len(a) < len(f) for a, f in zip(ahead, ds, strict=True))  # it removed points
@@ -92,6 +93,6 @@ def test_a_fusion_error_reaches_the_caller():
     filt = Broken(default_config(), "none")
     seen = []
     with pytest.raises(DataError, match=r"scan_003\.bin: fusion failed"):
-        for f, _ in filtered_frames(ListDataset(8), filt, StageClock(), False, "t", 1):
+        for f, _ in FilteredFrames(ListDataset(8), filt, StageClock(), False, "t", 1):
             seen.append(f.index)
     assert seen == [0, 1, 2]

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from slam_movable.eval.rows import match_rows
+
 rr = pytest.importorskip("rerun")
 
 FRAMES = 25
@@ -27,9 +29,9 @@ def data(simulated):
 def run(data, slow_start_cfg, tmp_path_factory):
     from slam_movable.eval.batch import build_map_file
     from slam_movable.io import open_dataset
+    from slam_movable.loops.localization import localize
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore
-    from slam_movable.pipeline import localize
     from slam_movable.viz.recorder import recording
 
     cfg = slow_start_cfg
@@ -80,7 +82,7 @@ def test_the_recording_verifies_and_holds_every_entity(run):
     cs = chunks(path)
     have = set(cs)
     for name in ENTITIES:
-        if name == "matches/rejected" and all(m["accepted"] for m in res.matches):
+        if name == "matches/rejected" and all(m["accepted"] for m in match_rows(res.attempts)):
             continue  # no rejected match in this run: nothing to draw
         assert f"/world/{name}" in have, name
     for stage in ("filter", "features", "odometry", "matching", "graph"):
@@ -106,7 +108,7 @@ def test_the_recording_agrees_with_the_run(run):
     expected = [int(ds[r.index].movable_mask().sum()) for r in frames]
     assert n_removed == expected and sum(expected) > 0
     # every match attempt with a finite fitness, accepted and rejected apart, with its value
-    finite = [m for m in res.matches if np.isfinite(m["fitness"])]
+    finite = [m for m in match_rows(res.attempts) if np.isfinite(m["fitness"])]
     acc = [m["fitness"] for m in finite if m["accepted"]]
     rej = [m["fitness"] for m in finite if not m["accepted"]]
     got_acc = [v[0] if isinstance(v, list) else v for v in column(cs, "/plots/fitness/accepted", "scalars")]
@@ -117,7 +119,8 @@ def test_the_recording_agrees_with_the_run(run):
 
 
 def test_without_rerun_nothing_is_imported():
-    code = ("import sys; import slam_movable.pipeline, slam_movable.eval.experiments, "
+    code = ("import sys; import slam_movable.loops.localization, slam_movable.loops.api, "
+            "slam_movable.eval.experiments, "
             "slam_movable.eval.extension, slam_movable.eval.batch; "
             "from slam_movable.cli import _load_commands; _load_commands(); "
             "print(sorted(m for m in ('rerun', 'ray') if m in sys.modules))")

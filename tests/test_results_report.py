@@ -40,7 +40,9 @@ def write_results(folder: Path) -> None:
 def test_report_states_the_targets_from_the_data(tmp_path):
     write_results(tmp_path / "results")
     md = render(tmp_path / "results")
-    assert "Command: `slam-movable experiment table1 BENCH --out T`" in md
+    assert "- Table I: `slam-movable experiment table1 BENCH --out T`" in md
+    # the summary and the tables come first, the provenance after them
+    assert md.index("Filtered beats Full") < md.index("## Table I") < md.index("## Provenance")
     assert "Filtered beats Full: **1 / 2** pairs with both runs (target 11 / 11); not on 01/06" in md
     assert "**1 / 2** pairs; missed on 01/06 (0.500 m)" in md
     assert "off in 01/06 filtered (12 frames, max 12.10 m)" in md
@@ -61,8 +63,9 @@ def test_report_adds_the_worlds_of_other_seeds(tmp_path):
     notes = json.loads((tmp_path / "results" / "notes.json").read_text()) | {"_seed7": "A world never seen."}
     (tmp_path / "results" / "notes.json").write_text(json.dumps(notes))
     md = render(tmp_path / "results")
-    sec = md[md.index("## Table I on the world of seed 7"):md.index("## Multi-day map extension")]
-    assert "A world never seen." in sec and "`slam-movable experiment table1 BENCH7 --out T7`" in sec
+    sec = md[md.index("## Table I on the world of seed 7"):md.index("## Per pair")]
+    assert "`slam-movable experiment table1 BENCH7 --out T7`" in sec
+    assert "**Seed 7.** A world never seen." in md[md.index("## Provenance"):]
     assert "Filtered beats Full: **0 / 1** pairs with both runs (target 11 / 11); not on 01/02" in sec
     assert "off in 01/02 filtered (2 frames, max 2.10 m)" in sec and "Map extension" not in sec
 

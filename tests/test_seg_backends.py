@@ -11,6 +11,8 @@ import pytest
 from scenes.toy import toy_parking_frame
 
 from slam_movable.config import default_config
+from slam_movable.errors import ConfigError
+from slam_movable.loops.frontend import int8_calibration
 from slam_movable.segmentation.filter import MovableFilter
 
 # float32 against float32: the runtimes fuse and reorder the convolutions' sums, nothing else (measured:
@@ -69,10 +71,10 @@ INT8_MEAN_DP = 0.015
 INT8_MASK_DIFF = 0.01
 
 
-def _int8_filter(backend: str, views: tuple[str, ...] = ("fv",)) -> MovableFilter:
+def _int8_filter(backend: str, views: tuple[str, ...] = ("fv",), calibration=None) -> MovableFilter:
     cfg = default_config().replace("segmentation", inference_backend=backend, inference_dtype="float32",
                                    inference_int8=views, int8_calibration_frames=2)
-    return MovableFilter.from_config(cfg, "learned")
+    return MovableFilter.from_config(cfg, "learned", calibration=calibration or int8_calibration(cfg))
 
 
 def test_int8_nets_agree_with_float32_and_are_cached(frame, tmp_path, monkeypatch):
@@ -93,13 +95,10 @@ def test_int8_nets_agree_with_float32_and_are_cached(frame, tmp_path, monkeypatc
     int8_files = sorted(p.name for p in (tmp_path / "nets").glob("*int8*.onnx"))
     assert len(int8_files) == 1
     # a second load finds the int8 graphs in the cache: no calibration scans are cast
-    import slam_movable.segmentation.quantize as quantize
-
-    def no_cast(cfg):
+    def no_cast():
         raise AssertionError("calibration scans cast although the int8 graphs are cached")
 
-    monkeypatch.setattr(quantize, "calibration_frames", no_cast)
-    again = _int8_filter("openvino")(frame)
+    again = _int8_filter("openvino", calibration=no_cast)(frame)
     np.testing.assert_array_equal(again.removed, got.removed)
 
 
@@ -113,6 +112,12 @@ def test_int8_falls_back_to_float32_when_quantization_fails(frame, tmp_path, mon
     assert filt.predictor.precision == {"fv": "float32", "bev": "float32"}
     assert "int8 quantization" in caplog.text and "float32" in caplog.text
     np.testing.assert_array_equal(got.removed, _filter("openvino")(frame).removed)
+
+
+def test_int8_without_calibration_scans_is_a_config_error():
+    cfg = default_config().replace("segmentation", inference_backend="onnxruntime", inference_int8=["fv"])
+    with pytest.raises(ConfigError, match=r"inference_int8.*calibration scans"):
+        MovableFilter.from_config(cfg, "learned")
 
 
 def test_int8_on_torch_is_float32_and_says_so(frame, caplog):

@@ -1,6 +1,8 @@
 """MovableFilter: oracle / none modes, and the paper's fusion (clusters >= 50 points, weighted mean
 probability vs 0.13, 10 cm removal) on a cast scene with a car, a wall and a pole."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scenes.toy import ToyBox, ToyCylinder, toy_frame
@@ -42,8 +44,7 @@ def test_oracle_and_none(scene):
     assert not np.any(sk.is_movable(res.static.labels))
     res = MovableFilter.from_config(cfg, "none")(frame)
     assert not res.removed.any() and len(res.static) == len(frame)
-    bare = frame.select(np.ones(len(frame), bool))
-    bare.labels, bare.boxes = None, None
+    bare = dataclasses.replace(frame, labels=None, boxes=None)
     with pytest.raises(DataError, match="#3"):
         MovableFilter.from_config(cfg, "oracle")(bare)
     with pytest.raises(ConfigError, match="unknown mode"):

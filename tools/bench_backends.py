@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Inference backends of the movable filter's two nets: torch, ONNX Runtime, OpenVINO (not a test).
 
-    .venv/bin/python tools/bench_backends.py --data /work/data/bench --sequence 04 --frames 10 \\
+    .venv/bin/python tools/bench_backends.py --data bench --sequence 04 --frames 10 \\
         [--reps 3] [--json PATH]
 
 For each backend and precision (int8: segmentation/quantize.py, both nets per net; the whole filter with
@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 from slam_movable.config import default_config  # noqa: E402
 from slam_movable.io import open_dataset  # noqa: E402
 from slam_movable.jsonio import write_json  # noqa: E402
+from slam_movable.loops.frontend import int8_calibration  # noqa: E402
 from slam_movable.segmentation.backends import make_runner  # noqa: E402
 from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter  # noqa: E402
 from slam_movable.segmentation.nets import fold_batchnorm, inference_dtype, load_net  # noqa: E402
@@ -68,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
             if prec == "int8":  # both nets quantized (segmentation/quantize.py), calibrated as configured
                 qcfg = cfg.replace("segmentation", inference_backend=backend, inference_dtype="float32",
                                    inference_int8=("fv", "bev"))
-                int8_views = dict(MovableFilter.from_config(qcfg, "learned").predictor.runners)
+                qfilt = MovableFilter.from_config(qcfg, "learned", calibration=int8_calibration(qcfg))
+                int8_views = dict(qfilt.predictor.runners)
             for view in ("fv", "bev"):
                 net = fold_batchnorm(load_net(paths[view], view)[0].eval())
                 run = int8_views.get(view) or make_runner(backend, net, paths[view], torch.device("cpu"),
@@ -98,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
             for views in ((("fv",), ("fv", "bev")) if prec == "int8" else ((),)):
                 fcfg = cfg.replace("segmentation", inference_backend=backend, inference_int8=views,
                                    inference_dtype="bfloat16" if prec == "bfloat16" else "float32")
-                filt = MovableFilter.from_config(fcfg, "learned")
+                filt = MovableFilter.from_config(fcfg, "learned", calibration=int8_calibration(fcfg))
                 if set(filt.predictor.backend.values()) != {backend}:
                     continue
                 filt(frames[0])

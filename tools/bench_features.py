@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Time the LeGO-LOAM front-end stage by stage (range image, ground, segmentation, features).
 
-    .venv/bin/python tools/bench_features.py --data /work/data/bench_small --sequence 03 --json out.json
+    .venv/bin/python tools/bench_features.py --data bench_small --sequence 03 --json out.json
     .venv/bin/python tools/bench_features.py --synthetic 20          # ray-cast scans, no data needed
 
 Prints per-stage wall milliseconds (mean / median / p90) per scan, the total in process CPU time (less

@@ -2,7 +2,7 @@
 """Process CPU time per frame of the whole front-end, stage by stage: deskew -> range image -> layout
 test -> ground -> segmentation -> features -> registration, on the frames of a dataset.
 
-    .venv/bin/python tools/bench_frontend.py --data /work/data/bench --sequence 04 --frames 40 \\
+    .venv/bin/python tools/bench_frontend.py --data bench --sequence 04 --frames 40 \\
         [--start 0] [--save out.npz] [--json out.json] [--profile out.prof]
 
 Frames are read before the clock starts; the first frame is left out of the means (warm-up). CPU time

@@ -2,7 +2,7 @@
 """Does a stage run beside a busy Python thread? The two probes behind docs/frontend.md "Processes"
 (not a test; the figures are printed).
 
-    .venv/bin/python tools/bench_gil.py [--data /work/data/bench --sequence 03 --frames 20]
+    .venv/bin/python tools/bench_gil.py [--data bench --sequence 03 --frames 20]
 
 1. small_gicp: a pure-Python counting loop alone, then beside a thread running GICP (5 registrations
    of 20k points against 200k, one thread). Printed: the loop's speed beside it as a share of alone

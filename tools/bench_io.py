@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Time the dataset readers: opening a dataset and reading frames (random access), any supported path.
 
-    .venv/bin/python tools/bench_io.py /work/data/sim --sequence 01 --frames 50 --json out.json
+    .venv/bin/python tools/bench_io.py runs/sim --sequence 01 --frames 50 --json out.json
 
 Prints open time (ms), mean / median / max frame read time (ms), points per frame and the read rate
 in frames and million points per second. The machine may be shared: say so when quoting figures.

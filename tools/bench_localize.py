@@ -1,7 +1,7 @@
 """Benchmark of the issue's target: map from one sequence, localize another, report MAE (online / final),
 first_reloc, n_reloc against the frames that overlap the map, fps per stage and iSAM2 update times.
 
-    .venv/bin/python tools/bench_localize.py /work/data/bench --map-seq 01 --seq 03 --filter oracle \
+    .venv/bin/python tools/bench_localize.py bench --map-seq 01 --seq 03 --filter oracle \
         --out /tmp/bench_loc --json /tmp/bench_loc.json
 
 Builds ``OUT/map.db`` (unless ``--map`` names an existing one), writes the run folder ``OUT/run`` as
@@ -21,9 +21,10 @@ from slam_movable.config import load_config
 from slam_movable.eval.run_folder import write_run
 from slam_movable.io import open_dataset
 from slam_movable.jsonio import write_json
+from slam_movable.loops.localization import localize
+from slam_movable.loops.mapping import build_map
 from slam_movable.mapping.prior_map import PriorMap
 from slam_movable.mapping.store import MapStore
-from slam_movable.pipeline import build_map, localize
 
 TARGETS = {"mae_online_max_m": 0.30, "first_reloc_max": 10, "reloc_ratio_overlap_min": 0.80}
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Benchmark our LeGO-LOAM-style odometry against KISS-ICP on the very same frames, in the same run.
 
-    .venv/bin/python tools/bench_odometry.py --data /work/data/bench --sequence 03 --json out.json
+    .venv/bin/python tools/bench_odometry.py --data bench --sequence 03 --json out.json
 
 For each method: KITTI-style relative translation error (% of the segment length) and rotation error
 (deg/m) over the KITTI segment lengths 100..800 m that the sequence allows (shorter sequences use

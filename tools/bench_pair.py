@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """A pair registration from ONE real scan moved by a known transform: ours vs KISS-ICP (not a test).
 
-    .venv/bin/python tools/bench_pair.py /work/shared/real/kitti-object-dev/training/velodyne/*.bin \\
+    .venv/bin/python tools/bench_pair.py ../shared/real/kitti-object-dev/training/velodyne/*.bin \\
         [--thin 0.15] [--move 1.0 0.2 2.0] [--json OUT]
 
 The KITTI object frames are single scans, not sequences: there is no real second scan to register. So

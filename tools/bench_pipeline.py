@@ -2,7 +2,7 @@
 """The whole localization loop with the learned filter vs KISS-ICP's odometry alone, on the same frames,
 one after the other in one process (not a test; the figures are printed).
 
-    .venv/bin/python tools/bench_pipeline.py --data /work/data/bench --map-seq 01 --seq 03 \\
+    .venv/bin/python tools/bench_pipeline.py --data bench --map-seq 01 --seq 03 \\
         --frames 100 [--reps 2] [--filter learned] [--json OUT]
 
 1. a map is built from the first ``--map-frames`` frames of ``--map-seq`` (DGPS poses, the given
@@ -38,9 +38,10 @@ sys.path.insert(0, str(ROOT))
 from slam_movable.config import load_config  # noqa: E402
 from slam_movable.io import FirstFrames, open_dataset  # noqa: E402
 from slam_movable.jsonio import write_json  # noqa: E402
+from slam_movable.loops.localization import localize  # noqa: E402
+from slam_movable.loops.mapping import build_map  # noqa: E402
 from slam_movable.mapping.prior_map import PriorMap  # noqa: E402
 from slam_movable.mapping.store import MapStore  # noqa: E402
-from slam_movable.pipeline import build_map, localize  # noqa: E402
 
 
 def children_cpu_s() -> float:

@@ -2,7 +2,7 @@
 they do in re-localization: a filtered scan's features against the map submap, from the DGPS pose
 perturbed by a drift-sized error. Prints time per match and the remaining error; ``--json`` saves them.
 
-    .venv/bin/python tools/bench_registration.py /work/data/bench --map MAP.db --sequence 03 --frames 40
+    .venv/bin/python tools/bench_registration.py bench --map MAP.db --sequence 03 --frames 40
 
 The machine is shared: read the times as relative (same run, same load).
 """
@@ -62,7 +62,7 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
 
-    from slam_movable.pipeline import FrontEnd, match_source
+    from slam_movable.loops.frontend import FrontEnd, match_source
 
     cfg = default_config()
     ds = open_dataset(args.data, sequence=args.sequence)

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """What a Rerun recording costs the localization loop: the same run with and without ``--rerun``.
 
-    .venv/bin/python tools/bench_rerun.py --data /work/data/bench --map-sequence 01 --sequence 02 \\
+    .venv/bin/python tools/bench_rerun.py --data bench --map-sequence 01 --sequence 02 \\
         --frames 60 --filter learned --repeats 3 --work /tmp/bench_rerun
 
 Builds (once, cached in ``--work``) the GT-Map of ``--map-sequence`` from its first ``--map-frames``
@@ -56,9 +56,9 @@ def main(argv: list[str] | None = None) -> int:
 def run(args) -> int:
     from slam_movable.eval.batch import build_map_file, map_file
     from slam_movable.io import FirstFrames, open_dataset
+    from slam_movable.loops.localization import localize
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore
-    from slam_movable.pipeline import localize
     from slam_movable.viz.recorder import recording
 
     cfg = load_config(args.config)

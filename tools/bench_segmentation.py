@@ -3,7 +3,7 @@
     .venv/bin/python tools/bench_segmentation.py latency [--data DIR --sequence NN] [--weights DIR]
                                                  [--no-reflectivity]
     .venv/bin/python tools/bench_segmentation.py grid --data DIR --sequence NN
-    .venv/bin/python tools/bench_segmentation.py fusion --val-of /work/data/segtrain/cache --weights DIR
+    .venv/bin/python tools/bench_segmentation.py fusion --val-of runs/segtrain/cache --weights DIR
     .venv/bin/python tools/bench_segmentation.py real [--weights DIR | --fv F --bev B] [--real DIR]
     .venv/bin/python tools/bench_segmentation.py objects [--weights DIR | --fv F --bev B] [--real DIR]
     .venv/bin/python tools/bench_segmentation.py classes [--weights DIR | --fv F --bev B] [--seed S]
@@ -14,7 +14,7 @@
 real scans (``--data``) or cast toy scenes; the two views run concurrently as in the config
 (``parallel_views``), or one after the other with ``--serial`` on ``--threads`` torch threads.
 Then, unless ``--serial``, the same frames *streamed* as the localization loop runs the filter
-(``pipeline.filtered_frames``: the views of frame k+1 beside the fusion of frame k, in two threads):
+(``loops.prefetch.FilteredFrames``: the views of frame k+1 beside the fusion of frame k, in two threads):
 ``streamed_ms_per_frame`` is the time between two filtered frames, the rate the filter sustains.
 ``--no-reflectivity``: the same scans with reflectivity 0, which the filter sends to its geometry-only
 pair (``pair`` in the figures says which pair ran).
@@ -160,15 +160,16 @@ def bench_latency(args, cfg) -> dict:
 
 
 def bench_streamed(filt, frames: list) -> dict:
-    """The filter as the localization loop runs it (``pipeline.filtered_frames`` with prefetch): the
+    """The filter as the localization loop runs it (``loops.prefetch.FilteredFrames`` with prefetch): the
     views of frame k+1 in one thread beside the fusion of frame k in another, nothing else running.
     Wall ms between consecutive filtered frames (so the first frame, whose views start alone, is left
     out), and the process CPU of the whole run per frame."""
-    from slam_movable.pipeline import StageClock, filtered_frames
+    from slam_movable.loops.frontend import StageClock
+    from slam_movable.loops.prefetch import FilteredFrames
 
     stamps = []
     c0 = time.process_time()
-    for _ in filtered_frames(frames, filt, StageClock(), False, "filter", prefetch=2):
+    for _ in FilteredFrames(frames, filt, StageClock(), False, "filter", prefetch=2):
         stamps.append(time.perf_counter())
     cpu = (time.process_time() - c0) * 1e3
     gaps = np.diff(stamps)
@@ -463,7 +464,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-range", type=float, default=20.0, help="classes: points within this range (m)")
     ap.add_argument("--min-cluster", type=int, default=30, help="objects: smallest false-positive cluster")
     ap.add_argument("--real", type=Path, default=None, help="real: KITTI object folder")
-    ap.add_argument("--val-of", type=Path, default=Path("/work/data/segtrain/cache"))
+    ap.add_argument("--val-of", type=Path, default=Path("runs/segtrain/cache"))
     ap.add_argument("--candidates", type=float, nargs="+", default=[0.1, 0.15, 0.2, 0.22, 0.25])
     ap.add_argument("--paper-rule", action="store_true",
                     help="fusion: also the paper's rule (candidates: either view p >= 0.5)")

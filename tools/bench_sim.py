@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         type=Path,
         default=None,
         metavar="DATASET",
-        help="also run the ICP probe on a simulated data set (e.g. /work/data/bench)",
+        help="also run the ICP probe on a simulated data set (e.g. bench)",
     )
     ap.add_argument("--out", type=Path, default=None, help="scratch folder (default: a temp folder, removed)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")

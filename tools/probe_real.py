@@ -1,4 +1,4 @@
-"""Probes of why the learned filter misses objects on the real KITTI object frames (docs/sim-to-real.md,
+"""Probes of why the learned filter misses objects on the real KITTI object frames (docs/lab/sim-to-real.md,
 "The simulator's own shortcuts"). Figures printed, ``--json PATH`` writes them. Not a test; skips with
 a note when the real frames (``../shared/real/kitti-object-dev`` beside the checkout) are absent.
 

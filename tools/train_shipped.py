@@ -15,7 +15,7 @@ Stages (``--stage`` runs one, ``all`` runs them in order, skipping what is alrea
    / ``WORK/bev_ft.pt`` (skipped when the budget is 0). The two views are independent: run them as
    two processes (``--stage fv`` and ``--stage bev``, then ``--stage fv_ft`` / ``--stage bev_ft``).
 3. ``eval``: held-out evaluation of the learned filter on the benchmark world (``--bench``, default
-   ``/work/data/bench`` if ready, else ``/work/data/bench_small``), every ``--eval-stride``-th frame of
+   ``bench`` if ready, else ``bench_small``), every ``--eval-stride``-th frame of
    every sequence -> ``WORK/heldout.json``.
 4. ``ship``: copy the weights into ``slam_movable/segmentation/weights/`` with ``card.json``.
 """
@@ -116,9 +116,9 @@ def stage_train(cfg, work: Path, view: str, phase2: bool = False) -> dict | None
 
 
 def default_bench() -> Path:
-    if Path("/work/data/READY_bench").exists():
-        return Path("/work/data/bench")
-    return Path("/work/data/bench_small")
+    if Path("runs/READY_bench").exists():
+        return Path("bench")
+    return Path("bench_small")
 
 
 def stage_eval(cfg, work: Path, bench: Path, stride: int) -> dict:
@@ -261,7 +261,7 @@ def plot_curves(card: dict, path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", type=Path, default=Path("/work/data/segtrain2"))
+    ap.add_argument("--work", type=Path, default=Path("runs/segtrain2"))
     ap.add_argument("--bench", type=Path, default=None)
     ap.add_argument("--eval-stride", type=int, default=5)
     ap.add_argument("--stage", choices=[*STAGES, "all", "train"], default="all")

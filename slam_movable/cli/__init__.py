@@ -4,7 +4,6 @@ its commands to :data:`slam_movable.cli.app.app`; they parse arguments and call 
 from __future__ import annotations
 
 import importlib
-import logging
 import pkgutil
 import sys
 
@@ -22,12 +21,10 @@ def _load_commands() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point: user errors are printed as one message and exit with status 2, no traceback."""
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    logging.getLogger("matplotlib").setLevel(logging.WARNING)
     _load_commands()
-    try:
+    try:  # the command group turns a SlamMovableError into one message and status 2 (cli/app.py)
         app(args=argv, prog_name="slam-movable")  # standalone: typer prints usage errors and exits
-    except SlamMovableError as exc:
+    except SlamMovableError as exc:  # raised outside a command (while the group is built)
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except FileNotFoundError as exc:

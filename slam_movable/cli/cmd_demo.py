@@ -51,16 +51,11 @@ def demo(
 ) -> None:
     """Simulate two days of the parking lot, build a map on day 1, re-localize day 2 with and without
     the learned movable filter, and print the paper's metrics (1st_r, #_r, MAE)."""
-    from slam_movable.errors import SlamMovableError
     from slam_movable.outputs import check_folder
     from slam_movable.viz.recorder import check_rerun_options, recording
 
-    try:
-        check_rerun_options(rerun, rerun_spawn)
-        check_folder(out, "--out", reuse=True)  # a workspace: the simulated data is reused
-    except SlamMovableError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+    check_rerun_options(rerun, rerun_spawn)
+    check_folder(out, "--out", reuse=True)  # a workspace: the simulated data is reused
     t0 = time.perf_counter()
     cfg = load_config(config)
     data = out / "data"
@@ -75,9 +70,11 @@ def demo(
 def _runs(data: Path, out: Path, cfg, rec) -> list:
     from slam_movable.eval.run_folder import write_run
     from slam_movable.io import open_dataset
+    from slam_movable.loops.frontend import FrontEnd
+    from slam_movable.loops.localization import localize
+    from slam_movable.loops.mapping import build_map
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore
-    from slam_movable.pipeline import FrontEnd, build_map, localize
 
     rows = []
     for mode, label in METHODS:

@@ -11,7 +11,7 @@ import typer
 
 from slam_movable.cli.app import app
 from slam_movable.config import load_config
-from slam_movable.errors import ConfigError, SlamMovableError
+from slam_movable.errors import ConfigError
 
 experiment = typer.Typer(help="The paper's experiments, one command each.", no_args_is_help=True)
 app.add_typer(experiment, name="experiment")
@@ -19,6 +19,11 @@ app.add_typer(experiment, name="experiment")
 
 WORKERS_HELP = "Runs at a time: 1 = in this process, serially; N > 1 = a local Ray with N CPUs."
 ADDRESS_HELP = "Run on the Ray cluster at this address (e.g. 10.0.0.1:6379 or auto; see docs/experiments.md)."
+DATA_HELP = ("Data set(s) with DGPS ground truth (e.g. bench). Several: one world each, tables in "
+             "OUT/<folder name>/ and a summary over worlds in OUT/summary.{md,json}.")
+SEEDS_HELP = ("Instead of DATA: the worlds of these simulator seeds (e.g. 11,12,13), each simulated once "
+              "into OUT/worlds/seed<S>, its tables in OUT/seed<S>/, a summary over worlds in "
+              "OUT/summary.{md,json}.")
 
 
 def _command() -> str:
@@ -27,8 +32,9 @@ def _command() -> str:
 
 @experiment.command("table1")
 def table1_cmd(
-    data: Path = typer.Argument(..., help="Data set with DGPS ground truth (e.g. /work/data/bench)."),
+    data: list[Path] | None = typer.Argument(None, help=DATA_HELP, show_default=False, metavar="DATA..."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (maps cached, runs resumed)."),
+    seeds: str | None = typer.Option(None, "--seeds", help=SEEDS_HELP),
     maps: str = typer.Option("01,03", "--maps", help="GT-Maps: 01 (localizes 02..07), 03 (01, 04..07)."),
     sequences: str | None = typer.Option(None, "--sequences", help="Only these localized sequences."),
     methods: str = typer.Option("odometry,full,filtered,oracle", "--methods",
@@ -42,22 +48,28 @@ def table1_cmd(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Table I of the paper: 1st_r, #_r and MAE per GT-Map, sequence and method, and the MAE improvement
-    of the filtered re-localization; writes table1.md/.json/.csv, table1_mae.png and every run folder."""
+    of the filtered re-localization; writes table1.md/.json/.csv, table1_mae.png and every run folder.
+    Over several worlds (--seeds, or several DATA folders): one such table per world and a summary."""
     from slam_movable.eval.executor import make_executor
     from slam_movable.eval.experiments import METHODS, paper_pairs, parse_list, table1
+    from slam_movable.eval.worlds import table1_worlds, worlds_of
     from slam_movable.outputs import check_folder
 
-    try:
-        check_folder(out, "--out", reuse=True)  # a workspace: maps cached, runs resumed
-        cfg = load_config(config)
-        args = dict(maps=parse_list(maps, list(paper_pairs(cfg)), "map"), sequences=parse_list(sequences),
-                    methods=parse_list(methods, list(METHODS), "method"))
-        with make_executor(1 if report_only else workers, ray_address, cfg) as executor:
-            table = table1(data, out, cfg, **args, frames=frames, map_frames=map_frames, command=_command(),
-                           progress=not quiet, report_only=report_only, executor=executor)
-    except SlamMovableError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+    worlds = worlds_of(out, data, seeds)
+    check_folder(out, "--out", reuse=True)  # a workspace: maps cached, runs resumed
+    cfg = load_config(config)
+    args = dict(maps=parse_list(maps, list(paper_pairs(cfg)), "map"), sequences=parse_list(sequences),
+                methods=parse_list(methods, list(METHODS), "method"))
+    with make_executor(1 if report_only else workers, ray_address, cfg) as executor:
+        if worlds is not None:
+            summary = table1_worlds(worlds, out, cfg, **args, frames=frames, map_frames=map_frames,
+                                    command=_command(), progress=not quiet, report_only=report_only,
+                                    executor=executor)
+            _echo_worlds(out, summary)
+            return
+        assert data  # worlds_of: one DATA folder
+        table = table1(data[0], out, cfg, **args, frames=frames, map_frames=map_frames, command=_command(),
+                       progress=not quiet, report_only=report_only, executor=executor)
     failed = [m for m in table["missing"] if len(m) > 3]
     ex = table["execution"]
     typer.echo(f"{out / 'table1.md'}: {len(table['rows'])} rows, {ex['engine']} on {ex['workers']} "
@@ -67,10 +79,22 @@ def table1_cmd(
         raise typer.Exit(1)
 
 
+def _echo_worlds(out: Path, summary: dict) -> None:
+    """One line on the summary over worlds; exit status 1 when a world or a run failed."""
+    bad = [w["name"] for w in summary["worlds"] if w.get("error")]
+    failed = sum(w.get("failed_runs") or 0 for w in summary["worlds"])
+    typer.echo(f"{out / 'summary.md'}: {len(summary['worlds'])} world(s)"
+               + (f"; FAILED: {', '.join(bad)} (see the summary)" if bad else "")
+               + (f"; {failed} run(s) FAILED (listed in the world's table)" if failed else ""))
+    if bad or failed:
+        raise typer.Exit(1)
+
+
 @experiment.command("map-extension")
 def map_extension_cmd(
-    data: Path = typer.Argument(..., help="Data set with DGPS ground truth (e.g. /work/data/bench)."),
+    data: list[Path] | None = typer.Argument(None, help=DATA_HELP, show_default=False, metavar="DATA..."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
+    seeds: str | None = typer.Option(None, "--seeds", help=SEEDS_HELP),
     sequences: str = typer.Option("01,03,07", "--sequences", help="Days in order (paper: 01, 03, 07)."),
     frames: int | None = typer.Option(None, "--frames", min=1, help="First N frames of each sequence."),
     filters: str = typer.Option("none,learned,oracle", "--filters", help="none, learned, oracle."),
@@ -79,24 +103,30 @@ def map_extension_cmd(
     ray_address: str | None = typer.Option(None, "--ray-address", help=ADDRESS_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
-    """The multi-day map extension: trajectory fitness (m^2) unfiltered vs filtered (and oracle)."""
+    """The multi-day map extension: trajectory fitness (m^2) unfiltered vs filtered (and oracle).
+    Over several worlds (--seeds, or several DATA folders): one per world and a summary of the fitness
+    per world against the targets."""
     from slam_movable.eval.executor import make_executor
     from slam_movable.eval.experiments import EXTENSION_METHODS, map_extension, parse_list
+    from slam_movable.eval.worlds import map_extension_worlds, worlds_of
     from slam_movable.outputs import check_folder
 
-    try:
-        check_folder(out, "--out", reuse=True)  # a workspace: finished filters are kept
-        cfg = load_config(config)
-        chosen = parse_list(filters, list(EXTENSION_METHODS), "filter")
-        with make_executor(workers, ray_address, cfg) as executor:
-            days = parse_list(sequences)
-            if not days:
-                raise ConfigError("--sequences: name the days to extend the map with (e.g. 01,03,07)")
-            table = map_extension(data, out, cfg, days, frames=frames, filters=chosen,
-                                  command=_command(), progress=not quiet, executor=executor)
-    except SlamMovableError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+    worlds = worlds_of(out, data, seeds)
+    check_folder(out, "--out", reuse=True)  # a workspace: finished filters are kept
+    cfg = load_config(config)
+    chosen = parse_list(filters, list(EXTENSION_METHODS), "filter")
+    days = parse_list(sequences)
+    if not days:
+        raise ConfigError("--sequences: name the days to extend the map with (e.g. 01,03,07)")
+    with make_executor(workers, ray_address, cfg) as executor:
+        if worlds is not None:
+            summary = map_extension_worlds(worlds, out, cfg, days, frames=frames, filters=chosen,
+                                           command=_command(), progress=not quiet, executor=executor)
+            _echo_worlds(out, summary)
+            return
+        assert data  # worlds_of: one DATA folder
+        table = map_extension(data[0], out, cfg, days, frames=frames, filters=chosen,
+                              command=_command(), progress=not quiet, executor=executor)
     n_failed = len(table["missing"])
     typer.echo(f"{out / 'map_extension.md'}: improvement {table['improvement_pct']}"
                + (f"; {n_failed} filter(s) FAILED (listed in the table)" if n_failed else ""))
@@ -114,13 +144,9 @@ def report_cmd(
     """docs/RESULTS.md generated from the experiments' JSON (Table I and the map extension)."""
     from slam_movable.eval.report import render, write_report
 
-    try:
-        if check:
-            same = out.exists() and out.read_text() == render(results)
-            typer.echo(f"{out}: {'matches' if same else 'differs from'} {results}")
-            raise typer.Exit(0 if same else 1)
-        write_report(results, out)
-    except SlamMovableError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+    if check:
+        same = out.exists() and out.read_text() == render(results)
+        typer.echo(f"{out}: {'matches' if same else 'differs from'} {results}")
+        raise typer.Exit(0 if same else 1)
+    write_report(results, out)
     typer.echo(f"{out}: written from {results}")

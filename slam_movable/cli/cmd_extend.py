@@ -3,22 +3,13 @@ See docs/multiday.md."""
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import typer
 
-from slam_movable.cli.app import app
+from slam_movable.cli.app import app, check_filter, distinct
 from slam_movable.config import load_config
-from slam_movable.errors import SlamMovableError
 from slam_movable.viz.recorder import SPAWN_HELP
-
-FILTERS = ("learned", "oracle", "none")
-
-
-def _fail(exc: SlamMovableError) -> None:
-    typer.echo(f"error: {exc}", err=True)
-    raise typer.Exit(2)
 
 
 def _f(v: float | None, spec: str = ".3f") -> str:
@@ -47,29 +38,27 @@ def extend_map_cmd(
     """Multi-day map extension: localize each next sequence in the map so far, with the map's sessions
     free in the same iSAM2 graph (the first anchored), and append it with our optimised poses. Prints
     the map-extension fitness (composed trajectories ICP-aligned to DGPS, m^2) and per-session MAE."""
-    if filter_mode not in FILTERS:
-        raise typer.BadParameter(f"--filter must be one of {', '.join(FILTERS)}, not '{filter_mode}'")
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
+    check_filter(filter_mode)
     seqs = [s.strip() for s in sequences.split(",") if s.strip()]
-    try:
-        from slam_movable.eval.extension import extend_map, nothing_to_extend
-        from slam_movable.outputs import check_folder, check_map
-        from slam_movable.viz.recorder import check_rerun_options, recording
+    distinct(seqs, "--sequences")  # before any work: a day given twice is added once
+    from slam_movable.eval.extension import extend_map, nothing_to_extend
+    from slam_movable.localization.checks import check_extension_gps
+    from slam_movable.outputs import check_folder, check_map
+    from slam_movable.viz.recorder import check_rerun_options, recording
 
-        # every output checked before the map is touched
-        replace = check_map(map_path, "--map", overwrite)
-        if out is not None:
-            check_folder(out, "--out", overwrite)
-        check_rerun_options(rerun, rerun_spawn)
-        cfg = load_config(config)
-        nothing_to_extend(seqs, map_path, fresh=replace)
-        if replace:
-            map_path.unlink()  # not a map (checked above), replaced as --overwrite asks
-        with recording(rerun, rerun_spawn, cfg, f"extend-map {','.join(seqs)} into {map_path.name}") as rec:
-            res = extend_map(data, seqs, map_path, cfg, filter_mode, frames, out, progress=not quiet,
-                             joint=not tight_map, recorder=rec)
-    except SlamMovableError as exc:
-        _fail(exc)
+    # every output checked before the map is touched
+    replace = check_map(map_path, "--map", overwrite)
+    if out is not None:
+        check_folder(out, "--out", overwrite)
+    check_rerun_options(rerun, rerun_spawn)
+    cfg = load_config(config)
+    nothing_to_extend(seqs, map_path, fresh=replace)
+    check_extension_gps(data, seqs, map_path, cfg, frames, fresh=replace)  # GPS far from the map
+    if replace:
+        map_path.unlink()  # not a map (checked above), replaced as --overwrite asks
+    with recording(rerun, rerun_spawn, cfg, f"extend-map {','.join(seqs)} into {map_path.name}") as rec:
+        res = extend_map(data, seqs, map_path, cfg, filter_mode, frames, out, progress=not quiet,
+                         joint=not tight_map, recorder=rec)
     for s in res.sessions:
         extra = "" if s.mode != "extended" else (f", n_reloc {s.n_reloc}/{s.frames}, first_reloc "
                                                  f"{s.first_reloc}, localization MAE online "
@@ -90,14 +79,11 @@ def merge_maps_cmd(
 ) -> None:
     """Merge two map files session by session into a new one (one transaction per session; the new file
     appears only when complete). A map is never merged with itself (the same file, or a copy)."""
-    try:
-        from slam_movable.mapping.merge import merge_maps
-        from slam_movable.outputs import check_file
+    from slam_movable.mapping.merge import merge_maps
+    from slam_movable.outputs import check_file
 
-        check_file(out, "--out", overwrite)
-        r = merge_maps(a, b, out, overwrite=overwrite)
-    except SlamMovableError as exc:
-        _fail(exc)
+    check_file(out, "--out", overwrite)
+    r = merge_maps(a, b, out, overwrite=overwrite)
     for old, new in r.renamed.items():
         typer.echo(f"  session {old} renamed to '{new}' (name taken)")
     letters = ", ".join(f"{k}={v}" for k, v in r.letters.items())
@@ -118,20 +104,18 @@ def export_cmd(
 ) -> None:
     """Export the optimised keyframe trajectory of each session (TUM or KITTI, ENU T_world_sensor) and
     the map cloud."""
-    try:
-        from slam_movable.mapping.export import export_map
-        from slam_movable.mapping.store import MapStore
-        from slam_movable.outputs import check_file, check_folder
+    from slam_movable.mapping.export import check_voxel, export_map
+    from slam_movable.mapping.store import MapStore
+    from slam_movable.outputs import check_file, check_folder
 
-        check_folder(out, "--out", overwrite)
-        if cloud is not None:  # a relative --cloud lands in --out, replaced whole
-            check_file(cloud if cloud.is_absolute() else out / cloud, "--cloud",
-                       overwrite or not cloud.is_absolute())
-        with MapStore(map_path) as store:
-            r = export_map(store, out, session.split(",") if session else None, fmt, cloud,
-                           tuple(k.strip() for k in kinds.split(",") if k.strip()), voxel)
-    except SlamMovableError as exc:
-        _fail(exc)
+    check_voxel(voxel, "--voxel")  # as a config voxel size: finite, >= 0
+    check_folder(out, "--out", overwrite)
+    if cloud is not None:  # a relative --cloud lands in --out, replaced whole
+        check_file(cloud if cloud.is_absolute() else out / cloud, "--cloud",
+                   overwrite or not cloud.is_absolute())
+    with MapStore(map_path) as store:
+        r = export_map(store, out, session.split(",") if session else None, fmt, cloud,
+                       tuple(k.strip() for k in kinds.split(",") if k.strip()), voxel)
     typer.echo(f"{out}: {len(r.files)} files, {r.keyframes} keyframes"
                + (f", cloud {r.cloud_points} points" if cloud else ""))
 
@@ -150,34 +134,31 @@ def graph_info_cmd(
     """Sessions, keyframes, factors by type (count, whitened-residual chi2 mean and max), the worst
     factors, per-session position sigma from the marginals, connected parts, map-match fitness and
     extent of a map file (after extend-map: the joint graph)."""
-    try:
-        from slam_movable.graph.diagnostics import format_info, graph_info, write_g2o
-        from slam_movable.graph.factor_diagnostics import format_diagnostics, map_diagnostics, plot_graph
-        from slam_movable.jsonio import write_json
-        from slam_movable.mapping.prior_map import PriorMap
-        from slam_movable.mapping.store import MapStore
-        from slam_movable.outputs import check_file
+    from slam_movable.graph.diagnostics import format_info, graph_info, write_g2o
+    from slam_movable.graph.factor_diagnostics import format_diagnostics, map_diagnostics, plot_graph
+    from slam_movable.jsonio import write_json
+    from slam_movable.mapping.prior_map import PriorMap
+    from slam_movable.mapping.store import MapStore
+    from slam_movable.outputs import check_file
 
-        if g2o is not None:
-            check_file(g2o, "--g2o", overwrite)
-            check_file(Path(f"{g2o}.keys.csv"), "--g2o", overwrite)
-        if as_json is not None:
-            check_file(as_json, "--json", overwrite)
+    if g2o is not None:
+        check_file(g2o, "--g2o", overwrite)
+        check_file(Path(f"{g2o}.keys.csv"), "--g2o", overwrite)
+    if as_json is not None:
+        check_file(as_json, "--json", overwrite)
+    if png is not None:
+        check_file(png, "--png", overwrite)
+    cfg = load_config(config)
+    with MapStore(map_path) as store:
+        info = graph_info(store)
+        diag, graph, values = map_diagnostics(store, cfg, worst)
+        info.update(diag)
+        n = write_g2o(store, cfg, g2o) if g2o is not None else None
         if png is not None:
-            check_file(png, "--png", overwrite)
-        cfg = load_config(config)
-        with MapStore(map_path) as store:
-            info = graph_info(store)
-            diag, graph, values = map_diagnostics(store, cfg, worst)
-            info.update(diag)
-            n = write_g2o(store, cfg, g2o) if g2o is not None else None
-            if png is not None:
-                cloud = PriorMap(store, voxel_m=max(cfg.localization.map_voxel_m, 0.5)).cloud
-                plot_graph(png, graph, values, diag, cloud, title=f"Graph of {map_path.name}")
-        if as_json is not None:
-            write_json(as_json, info)
-    except SlamMovableError as exc:
-        _fail(exc)
+            cloud = PriorMap(store, voxel_m=max(cfg.localization.map_voxel_m, 0.5)).cloud
+            plot_graph(png, graph, values, diag, cloud, title=f"Graph of {map_path.name}")
+    if as_json is not None:
+        write_json(as_json, info)
     typer.echo(format_info(info))
     typer.echo(format_diagnostics(diag))
     if n is not None:

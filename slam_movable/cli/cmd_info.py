@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from slam_movable.cli.app import app
+from slam_movable.config import load_config
 from slam_movable.io import DatasetInfo, open_dataset
 from slam_movable.io.detect import detect_kind
 from slam_movable.io.kitti_odometry import kitti_sequences
@@ -60,50 +61,75 @@ def info(
     topic: str | None = typer.Option(None, "--topic", "-t", help="PointCloud2 topic of a bag."),
     gps_topic: str | None = typer.Option(None, "--gps-topic", help="NavSatFix topic of a bag."),
     verify: int = typer.Option(0, "--verify", min=0, help="Also read N evenly spaced frames in full "
-                               "(scan, times, rings, labels) and report those that fail."),
+                               "(scan, times, rings, labels) and report those that fail or hold points "
+                               "farther than sensor.max_point_range_m."),
+    config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults "
+                                       "(the sensor section's checks: sensor.max_point_range_m, "
+                                       "sensor.gps)."),
 ) -> None:
     """Print the kind of dataset, frame count, time span, point-count range, topics and GPS presence.
-    Every scan file's size is checked; a bad scan is listed by path and the exit status is 2."""
+    Every scan file's size is checked, and the poses, calibration and GPS fixes as the reader opens the
+    dataset; a bad scan is listed by path, a bad pose / calibration / fix named by file and line, and
+    the exit status is 2."""
+    sensor = load_config(config).sensor
     reader = kind or detect_kind(path)
     if reader in ("kitti", "kitti-odometry", "sim") and sequence is None and len(kitti_sequences(path)) > 1:
-        blocks, problems = [], []
+        blocks, problems, far = [], [], []
         for s in kitti_sequences(path):
-            text, bad = _describe(open_dataset(path, kind=kind, sequence=s), verify)
+            text, bad, beyond = _describe(open_dataset(path, kind=kind, sequence=s, sensor=sensor), verify)
             blocks.append(text)
             problems += bad
+            far += beyond
         typer.echo("\n\n".join(blocks))
-        _report(problems)
+        _report(problems, far)
         return
-    ds = open_dataset(path, kind=kind, sequence=sequence, topic=topic, gps_topic=gps_topic)
+    ds = open_dataset(path, kind=kind, sequence=sequence, topic=topic, gps_topic=gps_topic, sensor=sensor)
     try:
-        text, problems = _describe(ds, verify)
+        text, problems, far = _describe(ds, verify)
     finally:
         if isinstance(ds, RosbagDataset):
             ds.close()
     typer.echo(text)
-    _report(problems)
+    _report(problems, far)
 
 
-def _describe(ds, verify: int) -> tuple[str, list[str]]:
+def _describe(ds, verify: int) -> tuple[str, list[str], list[str]]:
+    """(the text of :func:`format_info`, bad scans, scans whose points beyond the configured range were
+    dropped); the poses, calibration and GPS were checked when ``ds`` was opened."""
     from slam_movable.io.verify import verify_frames
 
     info = ds.info()
     problems = list(info.problems)
+    far: list[str] = []
     if verify:
-        counts, bad = verify_frames(ds, verify)
-        problems += [p for p in bad if p not in problems]
+        v = verify_frames(ds, verify)
+        problems += [p for p in v.problems if p not in problems]
+        far = v.far
+        counts = v.counts
         info.extra["verified"] = (f"{len(counts)} of {min(verify, info.frames)} frames read in full"
-                                  + (f", {min(counts)} .. {max(counts)} finite points" if counts else ""))
-    return format_info(info), problems
+                                  + (f", {min(counts)} .. {max(counts)} usable points" if counts else ""))
+        if far:
+            info.extra["far points"] = f"in {len(far)} of the frames read (dropped)"
+    return format_info(info), problems, far
 
 
-def _report(problems: list[str], shown: int = 20) -> None:
-    if not problems:
+def _report(problems: list[str], far: list[str] | None = None, shown: int = 20) -> None:
+    """Every problem on stderr and exit status 2, or nothing when there is none. ``far``: scans that
+    held points farther than ``sensor.max_point_range_m`` from the sensor (dropped when read: the data
+    is suspect, not unreadable)."""
+    far = far or []
+    if not problems and not far:
         return
-    for p in problems[:shown]:
+    lines = problems + far
+    for p in lines[:shown]:
         typer.echo(f"error: {p}", err=True)
-    if len(problems) > shown:
-        typer.echo(f"error: ... and {len(problems) - shown} more", err=True)
-    typer.echo(f"error: {len(problems)} bad scan{'s' if len(problems) > 1 else ''}; the counts above leave "
-               f"{'them' if len(problems) > 1 else 'it'} out", err=True)
+    if len(lines) > shown:
+        typer.echo(f"error: ... and {len(lines) - shown} more", err=True)
+    if problems:
+        typer.echo(f"error: {len(problems)} bad scan{'s' if len(problems) > 1 else ''}; the counts above "
+                   f"leave {'them' if len(problems) > 1 else 'it'} out", err=True)
+    if far:
+        typer.echo(f"error: {len(far)} scan{'s' if len(far) > 1 else ''} with points farther from the "
+                   f"sensor than sensor.max_point_range_m (not measurements: dropped when the scan is read)",
+                   err=True)
     raise typer.Exit(2)

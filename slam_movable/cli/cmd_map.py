@@ -7,31 +7,13 @@ The run folder of ``localize`` holds ``trajectory_online.tum``, ``trajectory_fin
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import typer
 
-from slam_movable.cli.app import app
+from slam_movable.cli.app import app, check_filter, distinct
 from slam_movable.config import load_config
-from slam_movable.errors import SlamMovableError
 from slam_movable.viz.recorder import RERUN_HELP, SPAWN_HELP
-
-FILTERS = ("learned", "oracle", "none")
-
-
-def _fail(exc: SlamMovableError) -> None:
-    typer.echo(f"error: {exc}", err=True)
-    raise typer.Exit(2)
-
-
-def _check_filter(mode: str) -> None:
-    if mode not in FILTERS:
-        raise typer.BadParameter(f"--filter must be one of {', '.join(FILTERS)}, not '{mode}'")
-
-
-def _setup_logging() -> None:
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
 
 
 @app.command("build-map")
@@ -65,31 +47,29 @@ def build_map_cmd(
         return
     if map_path is None:
         raise typer.BadParameter("give --map FILE (one sequence), or --sequences and --map-dir (a batch)")
-    _check_filter(filter_mode)
-    _setup_logging()
-    try:
-        from slam_movable.io import open_dataset
-        from slam_movable.mapping.store import MapStore
-        from slam_movable.outputs import check_map
-        from slam_movable.pipeline import FrontEnd, build_map
+    check_filter(filter_mode)
+    from slam_movable.io import open_dataset
+    from slam_movable.loops.frontend import FrontEnd
+    from slam_movable.loops.mapping import build_map
+    from slam_movable.mapping.store import MapStore
+    from slam_movable.outputs import check_map
 
-        replace = check_map(map_path, "--map", overwrite)
-        cfg = load_config(config)
-        ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)
-        fe = FrontEnd.build(cfg, filter_mode)  # a missing learned filter fails before the map is touched
-        name = session or f"seq{sequence or Path(data).name}"
-        if replace:
-            map_path.unlink()  # not a map (checked above), replaced as --overwrite asks
-        created = not map_path.exists()
-        try:
-            with MapStore(map_path, create=True, zlib_level=cfg.mapping.zlib_level) as store:
-                res = build_map(ds, store, cfg, filter_mode, name, show_progress=not quiet, front_end=fe)
-        except BaseException:
-            if created and map_path.exists():
-                map_path.unlink()  # nothing of ours was in it
-            raise
-    except SlamMovableError as exc:
-        _fail(exc)
+    replace = check_map(map_path, "--map", overwrite)
+    cfg = load_config(config)
+    ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)
+    fe = FrontEnd.build(cfg, filter_mode)  # a missing learned filter fails before the map is touched
+    name = session or f"seq{sequence or Path(data).name}"
+    if replace:
+        map_path.unlink()  # not a map (checked above), replaced as --overwrite asks
+    created = not map_path.exists()
+    try:
+        with MapStore(map_path, create=True, zlib_level=cfg.mapping.zlib_level) as store:
+            res = build_map(ds, store, cfg, filter_mode, name, show_progress=not quiet, front_end=fe)
+    except BaseException:
+        if created:  # nothing of ours was in it
+            for p in (map_path, map_path.with_name(map_path.name + "-journal")):
+                p.unlink(missing_ok=True)
+        raise
     typer.echo(f"{map_path}: session '{res.session}' (letter {res.letter}) with {res.keyframes} keyframes "
                f"from {res.frames} frames, poses from {res.pose_source}, {res.seconds:.1f} s"
                + (f", {len(res.skipped)} empty scans skipped" if res.skipped else ""))
@@ -106,30 +86,28 @@ def _build_maps_batch(data: Path, sequences: str | None, map_dir: Path | None, f
                                  "maps DIR/map<NN>_<filter>.db")
     chosen = [f.strip() for f in filters.split(",") if f.strip()]
     for f in chosen:
-        _check_filter(f)
+        check_filter(f)
     seqs = [s.strip() for s in sequences.split(",") if s.strip()]
-    _setup_logging()
-    try:
-        from tqdm import tqdm
+    distinct(seqs, "--sequences")
+    distinct(chosen, "--filter")
+    from tqdm import tqdm
 
-        from slam_movable.eval.batch import build_maps
-        from slam_movable.eval.executor import make_executor
-        from slam_movable.io import open_dataset
+    from slam_movable.eval.batch import build_maps
+    from slam_movable.eval.executor import make_executor
+    from slam_movable.io import open_dataset
 
-        cfg = load_config(config)
-        for s in seqs:  # a wrong name fails now, not after the other maps
-            open_dataset(data, sequence=s, sensor=cfg.sensor)
-        bar = tqdm(total=len(seqs) * len(chosen), desc="build-map", unit=" map", disable=quiet)
+    cfg = load_config(config)
+    for s in seqs:  # a wrong name fails now, not after the other maps
+        open_dataset(data, sequence=s, sensor=cfg.sensor)
+    bar = tqdm(total=len(seqs) * len(chosen), desc="build-map", unit=" map", disable=quiet)
 
-        def done(task, o) -> None:
-            bar.update(1)
-            bar.write(f"{task.key}: " + (f"FAILED: {o.error}" if not o.ok else _built(o.value)))
+    def done(task, o) -> None:
+        bar.update(1)
+        bar.write(f"{task.key}: " + (f"FAILED: {o.error}" if not o.ok else _built(o.value)))
 
-        with make_executor(workers, ray_address, cfg) as executor:
-            outcomes = build_maps(data, seqs, chosen, map_dir, cfg, executor, frames, done)
-        bar.close()
-    except SlamMovableError as exc:
-        _fail(exc)
+    with make_executor(workers, ray_address, cfg) as executor:
+        outcomes = build_maps(data, seqs, chosen, map_dir, cfg, executor, frames, done)
+    bar.close()
     failed = [k for k, o in outcomes.items() if not o.ok]
     typer.echo(f"{map_dir}: {len(outcomes) - len(failed)} of {len(outcomes)} maps ready"
                + (f"; FAILED: {', '.join(f'{s} {f}' for s, f in failed)}" if failed else ""))
@@ -166,34 +144,33 @@ def localize_cmd(
 ) -> None:
     """Localize a sequence in a map: initial pose (GPS + 45 deg rotation sweep + ICP, fitness < 0.4),
     then continuous re-localization (fitness < 0.3) as factors of one iSAM2 graph."""
-    _check_filter(filter_mode)
-    _setup_logging()
-    try:
-        from slam_movable.eval.run_folder import write_run
-        from slam_movable.io import open_dataset
-        from slam_movable.io.rings import scan_layout
-        from slam_movable.mapping.prior_map import PriorMap
-        from slam_movable.mapping.store import MapStore
-        from slam_movable.outputs import check_folder
-        from slam_movable.pipeline import localize
-        from slam_movable.viz.recorder import check_rerun_options, recording
+    check_filter(filter_mode)
+    from slam_movable.eval.run_folder import write_run
+    from slam_movable.io import open_dataset
+    from slam_movable.io.rings import scan_layout
+    from slam_movable.localization.checks import check_gps_near_map
+    from slam_movable.loops.localization import localize
+    from slam_movable.mapping.prior_map import PriorMap
+    from slam_movable.mapping.store import MapStore
+    from slam_movable.outputs import check_folder
+    from slam_movable.viz.recorder import check_rerun_options, recording
 
-        check_folder(out, "--out", overwrite)
-        check_rerun_options(rerun, rerun_spawn)
-        cfg = load_config(config)
-        with MapStore(map_path) as store:
-            prior = PriorMap.for_localization(store, cfg, sessions.split(",") if sessions else None)
-        ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)
-        name = f"localize {data.name} seq {sequence} in {map_path.name}"
-        with recording(rerun, rerun_spawn, cfg, name) as rec:
-            res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet, reloc=not no_reloc,
-                           use_gps=not no_gps, recorder=rec)
-        m = write_run(out, res, cfg, prior, {"run": f"{data.name} seq {sequence} in {map_path.name}",
-                                             "filter": filter_mode, "map": str(map_path),
-                                             "sequence": sequence, "reloc": not no_reloc,
-                                             "gps": not no_gps, "scans": scan_layout(ds)})
-    except SlamMovableError as exc:
-        _fail(exc)
+    check_folder(out, "--out", overwrite)
+    check_rerun_options(rerun, rerun_spawn)
+    cfg = load_config(config)
+    with MapStore(map_path) as store:
+        prior = PriorMap.for_localization(store, cfg, sessions.split(",") if sessions else None)
+    ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)
+    if not no_gps:  # GPS as far from the map as another place: refused before the run
+        check_gps_near_map(ds, prior.positions, cfg, data, map_path)
+    name = f"localize {data.name} seq {sequence} in {map_path.name}"
+    with recording(rerun, rerun_spawn, cfg, name) as rec:
+        res = localize(ds, prior, cfg, filter_mode, show_progress=not quiet, reloc=not no_reloc,
+                       use_gps=not no_gps, recorder=rec)
+    m = write_run(out, res, cfg, prior, {"run": f"{data.name} seq {sequence} in {map_path.name}",
+                                         "filter": filter_mode, "map": str(map_path),
+                                         "sequence": sequence, "reloc": not no_reloc,
+                                         "gps": not no_gps, "scans": scan_layout(ds)})
 
     def f(v: float | None) -> str:
         return "n/a" if v is None else f"{v:.3f}"

@@ -6,17 +6,13 @@ Writes ``odometry.tum``, ``odometry.kitti``, ``groundtruth.tum`` (when the data 
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import typer
 
-from slam_movable.cli.app import app
+from slam_movable.cli.app import app, check_filter
 from slam_movable.config import load_config
-from slam_movable.errors import SlamMovableError
 from slam_movable.viz.recorder import RERUN_HELP, SPAWN_HELP
-
-FILTERS = ("none", "learned", "oracle")
 
 
 @app.command("odometry")
@@ -38,30 +34,24 @@ def odometry_cmd(
 ) -> None:
     """LiDAR odometry (LeGO-LOAM features on organised scans, scan-to-map GICP on any other cloud):
     trajectory as TUM and KITTI poses, fps and per-stage ms, RTE/ATE when the data has ground truth."""
-    if filter_mode not in FILTERS:
-        raise typer.BadParameter(f"--filter must be one of {', '.join(FILTERS)}, not '{filter_mode}'")
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
-    try:
-        from slam_movable.eval.odometry_run import run_odometry
-        from slam_movable.eval.run_folder import write_odometry_run
-        from slam_movable.io import FirstFrames, open_dataset
-        from slam_movable.io.rings import scan_layout
-        from slam_movable.outputs import check_folder
-        from slam_movable.viz.recorder import check_rerun_options, recording
+    check_filter(filter_mode)
+    from slam_movable.eval.odometry_run import run_odometry
+    from slam_movable.eval.run_folder import write_odometry_run
+    from slam_movable.io import FirstFrames, open_dataset
+    from slam_movable.io.rings import scan_layout
+    from slam_movable.outputs import check_folder
+    from slam_movable.viz.recorder import check_rerun_options, recording
 
-        check_folder(out, "--out", overwrite)  # before any work
-        check_rerun_options(rerun, rerun_spawn)
-        cfg = load_config(config)
-        ds = open_dataset(data, kind=kind, sequence=sequence, topic=topic, sensor=cfg.sensor)
-        if frames is not None:
-            ds = FirstFrames(ds, frames)
-        with recording(rerun, rerun_spawn, cfg, f"odometry {data.name} seq {sequence}") as rec:
-            run = run_odometry(ds, cfg, filter_mode, show_progress=not quiet, recorder=rec)
-        m = write_odometry_run(out, run, {"data": str(data), "sequence": sequence, "filter": filter_mode,
-                                          "scans": scan_layout(ds)})
-    except SlamMovableError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+    check_folder(out, "--out", overwrite)  # before any work
+    check_rerun_options(rerun, rerun_spawn)
+    cfg = load_config(config)
+    ds = open_dataset(data, kind=kind, sequence=sequence, topic=topic, sensor=cfg.sensor)
+    if frames is not None:
+        ds = FirstFrames(ds, frames)
+    with recording(rerun, rerun_spawn, cfg, f"odometry {data.name} seq {sequence}") as rec:
+        run = run_odometry(ds, cfg, filter_mode, show_progress=not quiet, recorder=rec)
+    m = write_odometry_run(out, run, {"data": str(data), "sequence": sequence, "filter": filter_mode,
+                                      "scans": scan_layout(ds)})
     d = m["drift"]
     drift = (f", RTE {d['rte_percent']:.3f} %, ATE {d['ate_m']:.3f} m over {d['path_length_m']:.1f} m"
              if d else ", no ground truth")

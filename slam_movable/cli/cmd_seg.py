@@ -104,12 +104,13 @@ def segment_cmd(
 
     from slam_movable import labels as sk
     from slam_movable.io.detect import open_dataset
+    from slam_movable.loops.frontend import int8_calibration
     from slam_movable.outputs import atomic_folder, check_folder
     from slam_movable.segmentation.filter import MovableFilter
 
     check_folder(out, "--out", overwrite)
     cfg = load_config(config)
-    filt = MovableFilter.from_config(cfg, mode, weights)
+    filt = MovableFilter.from_config(cfg, mode, weights, calibration=int8_calibration(cfg))
     ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)
     idx, frames = _frames(ds, max_frames, stride)
     n_removed = n_points = n_geometry = 0
@@ -172,6 +173,7 @@ def eval_seg_cmd(
     points (the share of them is printed: points a data set leaves unlabelled count in no figure)."""
     from slam_movable.io.detect import open_dataset
     from slam_movable.jsonio import write_json
+    from slam_movable.loops.frontend import int8_calibration
     from slam_movable.outputs import check_file
     from slam_movable.segmentation.evaluate import evaluate_frames
     from slam_movable.segmentation.filter import MovableFilter
@@ -179,7 +181,7 @@ def eval_seg_cmd(
     if json_out is not None:
         check_file(json_out, "--json", overwrite)
     cfg = load_config(config)
-    filt = MovableFilter.from_config(cfg, "learned", weights)
+    filt = MovableFilter.from_config(cfg, "learned", weights, calibration=int8_calibration(cfg))
     ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)
     idx, frames = _frames(ds, max_frames, stride)
     res = evaluate_frames(filt, frames, total=len(idx))

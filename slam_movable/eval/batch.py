@@ -24,8 +24,9 @@ def build_map_file(data: Path, sequence: str, filter_mode: str, path: Path, cfg:
     """Build the GT-Map of ``sequence`` (its first ``frames`` frames) with ``filter_mode`` into ``path``
     as session ``seq<NN>``, unless ``path`` exists. Returns what was built (``built`` False: kept)."""
     from slam_movable.io import open_sequence
+    from slam_movable.loops.frontend import FrontEnd
+    from slam_movable.loops.mapping import build_map
     from slam_movable.mapping.store import MapStore
-    from slam_movable.pipeline import FrontEnd, build_map
 
     path = Path(path)
     if path.exists():

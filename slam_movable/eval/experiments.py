@@ -104,9 +104,9 @@ def run_one(data: Path, map_path: Path, seq: str, method: Method, run_dir: Path,
     from slam_movable.eval.run_folder import write_run
     from slam_movable.io import FirstFrames, open_dataset
     from slam_movable.io.rings import scan_layout
+    from slam_movable.loops.localization import localize
     from slam_movable.mapping.prior_map import PriorMap
     from slam_movable.mapping.store import MapStore
-    from slam_movable.pipeline import localize
 
     ds = FirstFrames(open_dataset(data, sequence=seq, sensor=cfg.sensor), frames)
     with MapStore(map_path) as store:
@@ -134,6 +134,106 @@ def _cached(metrics_path: Path, frames: int | None) -> dict | None:
     return m if m.get("frames_limit", "absent") == frames else None
 
 
+def check_table1_args(cfg: Config, maps: list[str] | None, methods: list[str] | None
+                      ) -> tuple[list[str], list[str]]:
+    """``maps`` (default the paper's 01 and 03) and ``methods`` (default all), each checked: a
+    ConfigError names one the paper (or :data:`METHODS`) does not have."""
+    pairs_of = paper_pairs(cfg)
+    maps = maps or list(pairs_of)
+    methods = methods or list(METHODS)
+    for m in maps:
+        if m not in pairs_of:
+            raise ConfigError(f"--maps: the paper's GT-Maps are {', '.join(pairs_of)}, not '{m}'")
+    for k in methods:
+        if k not in METHODS:
+            raise ConfigError(f"--methods: unknown method '{k}' (known: {', '.join(METHODS)})")
+    return maps, methods
+
+
+def table1_pairs(cfg: Config, maps: list[str], sequences: list[str] | None) -> list[tuple[str, str]]:
+    """(GT-Map, localized sequence) of the paper's list for ``maps``, restricted to ``sequences``."""
+    pairs_of = paper_pairs(cfg)
+    return [(m, s) for m in maps for s in pairs_of[m] if sequences is None or s in sequences]
+
+
+class Table1Run:
+    """One Table I to run or resume in ``out``: its executor tasks (:attr:`tasks`; the runs whose
+    ``metrics.json`` exists are taken as they are), what to do as each ends (:meth:`done`: rewrites
+    the table files), and the table (:meth:`tabulate`). :func:`table1` runs one;
+    :func:`slam_movable.eval.worlds.table1_worlds` runs the tasks of several worlds on one executor.
+    ``name``: the world, in the progress messages. Arguments as :func:`table1`."""
+
+    def __init__(self, data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
+                 sequences: list[str] | None = None, methods: list[str] | None = None,
+                 frames: int | None = None, map_frames: int | None = None, command: str = "",
+                 report_only: bool = False, executor: Executor | None = None, name: str = ""):
+        from slam_movable.io import open_dataset
+
+        maps, methods = check_table1_args(cfg, maps, methods)
+        data = Path(data)
+        if not data.exists():
+            raise DataError(f"{data}: no such data set")
+        self.pairs = table1_pairs(cfg, maps, sequences)
+        for m, s in self.pairs:  # fail before hours of work, not after
+            open_dataset(data, sequence=m)
+            open_dataset(data, sequence=s)
+        out.mkdir(parents=True, exist_ok=True)
+        self.data, self.out, self.methods, self.command = data, out, methods, command
+        self.frames, self.map_frames, self.name = frames, map_frames, name
+        self.jobs = [(m, s, METHODS[k]) for m, s in self.pairs for k in methods]
+        self.results: dict[tuple[str, str, str], dict] = {}
+        self.errors: dict[tuple[str, str, str], str] = {}
+        self.executor = executor or SerialExecutor()
+        self.t_start = time.perf_counter()
+        self.tasks: list[Task] = []
+        for map_seq, seq, method in self.jobs:
+            run_dir = out / "runs" / f"map{map_seq}" / f"seq{seq}" / method.key
+            cached = _cached(run_dir / "metrics.json", frames)
+            if cached is not None:
+                self.results[(map_seq, seq, method.key)] = cached
+            elif not report_only:
+                self.tasks += _run_tasks(self.tasks, data, out, cfg, map_seq, seq, method, run_dir, frames,
+                                         map_frames)
+
+    @property
+    def n_runs(self) -> int:
+        """The localization runs among :attr:`tasks` (the others build maps)."""
+        return sum(1 for t in self.tasks if t.key.startswith("run "))
+
+    def tabulate(self) -> dict:
+        """The table so far, written to ``out`` (table1.md/.json/.csv, table1_mae.png) and returned."""
+        table = build_table(self.pairs, self.methods, self.results)
+        missing = [[m, s, k.key] + ([self.errors[(m, s, k.key)]] if (m, s, k.key) in self.errors else [])
+                   for m, s, k in self.jobs if (m, s, k.key) not in self.results]
+        table.update(command=self.command,
+                     date_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+                     data=str(self.data), frames=self.frames, map_frames=self.map_frames, missing=missing,
+                     execution=execution_info(self.executor, time.perf_counter() - self.t_start))
+        write_table(self.out, table)
+        return table
+
+    def done(self, task: Task, o: Outcome, bar: Any) -> None:
+        """One of :attr:`tasks` ended: keep its result (or error), say so on ``bar`` (tqdm), rewrite
+        the table (after a run; a map build only says when it failed)."""
+        keep_traceback(self.out, task, o)
+        who = f"{self.name}: " if self.name else ""
+        if not task.key.startswith("run "):
+            if not o.ok:
+                bar.write(f"{who}{task.key}: FAILED: {o.error}")
+            return
+        map_seq, seq, key = task.key.split()[1:]
+        bar.update(1)
+        if o.error is None:  # o.ok
+            res = o.value
+            self.results[(map_seq, seq, key)] = res
+            bar.write(f"{who}map {map_seq} seq {seq} {key:9s}: 1st_r {res['first_reloc']}, "
+                      f"#_r {res['n_reloc']}, MAE {_fmt(res['mae_online'])} m, {res['fps']:.1f} fps")
+        else:
+            self.errors[(map_seq, seq, key)] = o.error
+            bar.write(f"{who}map {map_seq} seq {seq} {key:9s}: FAILED: {o.error}")
+        self.tabulate()
+
+
 def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
            sequences: list[str] | None = None, methods: list[str] | None = None, frames: int | None = None,
            map_frames: int | None = None, command: str = "", progress: bool = True,
@@ -148,74 +248,12 @@ def table1(data: Path, out: Path, cfg: Config, maps: list[str] | None = None,
     map builds and runs execute (default serial, in this process; :mod:`slam_movable.eval.executor`).
     A run that fails is listed in ``missing`` with its error, the others finish. Returns the table as
     a dict (what ``table1.json`` holds)."""
-    from slam_movable.io import open_dataset
-
-    pairs_of = paper_pairs(cfg)
-    maps = maps or list(pairs_of)
-    methods = methods or list(METHODS)
-    for m in maps:
-        if m not in pairs_of:
-            raise ConfigError(f"--maps: the paper's GT-Maps are {', '.join(pairs_of)}, not '{m}'")
-    for k in methods:
-        if k not in METHODS:
-            raise ConfigError(f"--methods: unknown method '{k}' (known: {', '.join(METHODS)})")
-    data = Path(data)
-    if not data.exists():
-        raise DataError(f"{data}: no such data set")
-    pairs = [(m, s) for m in maps for s in pairs_of[m] if sequences is None or s in sequences]
-    for m, s in pairs:  # fail before hours of work, not after
-        open_dataset(data, sequence=m)
-        open_dataset(data, sequence=s)
-    out.mkdir(parents=True, exist_ok=True)
-    jobs = [(m, s, METHODS[k]) for m, s in pairs for k in methods]
-    results: dict[tuple[str, str, str], dict] = {}
-    errors: dict[tuple[str, str, str], str] = {}
-    t_start = time.perf_counter()
-    executor = executor or SerialExecutor()
-
-    def tabulate() -> dict:
-        table = build_table(pairs, methods, results)
-        missing = [[m, s, k.key] + ([errors[(m, s, k.key)]] if (m, s, k.key) in errors else [])
-                   for m, s, k in jobs if (m, s, k.key) not in results]
-        table.update(command=command, date_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-                     data=str(data), frames=frames, map_frames=map_frames,
-                     methods={k: METHODS[k].label for k in methods}, missing=missing,
-                     execution=execution_info(executor, time.perf_counter() - t_start))
-        write_table(out, table)
-        return table
-
-    tasks: list[Task] = []
-    for map_seq, seq, method in jobs:
-        run_dir = out / "runs" / f"map{map_seq}" / f"seq{seq}" / method.key
-        cached = _cached(run_dir / "metrics.json", frames)
-        if cached is not None:
-            results[(map_seq, seq, method.key)] = cached
-        elif not report_only:
-            tasks += _run_tasks(tasks, data, out, cfg, map_seq, seq, method, run_dir, frames, map_frames)
-    runs = [t for t in tasks if t.key.startswith("run ")]
-    bar = tqdm(total=len(runs), desc="table1", unit=" run", disable=not progress, dynamic_ncols=True)
-
-    def done(task: Task, o: Outcome) -> None:
-        keep_traceback(out, task, o)
-        if not task.key.startswith("run "):
-            if not o.ok:
-                bar.write(f"{task.key}: FAILED: {o.error}")
-            return
-        map_seq, seq, key = task.key.split()[1:]
-        bar.update(1)
-        if o.error is None:  # o.ok
-            res = o.value
-            results[(map_seq, seq, key)] = res
-            bar.write(f"map {map_seq} seq {seq} {key:9s}: 1st_r {res['first_reloc']}, "
-                      f"#_r {res['n_reloc']}, MAE {_fmt(res['mae_online'])} m, {res['fps']:.1f} fps")
-        else:
-            errors[(map_seq, seq, key)] = o.error
-            bar.write(f"map {map_seq} seq {seq} {key:9s}: FAILED: {o.error}")
-        tabulate()
-
-    executor.run(tasks, done)
+    job = Table1Run(data, out, cfg, maps, sequences, methods, frames, map_frames, command, report_only,
+                    executor)
+    bar = tqdm(total=job.n_runs, desc="table1", unit=" run", disable=not progress, dynamic_ncols=True)
+    job.executor.run(job.tasks, lambda task, o: job.done(task, o, bar))
     bar.close()
-    return tabulate()
+    return job.tabulate()
 
 
 def keep_traceback(out: Path, task: Task, o: Outcome) -> Path | None:
@@ -259,14 +297,27 @@ def _row(m: dict | None) -> dict:
             "mae_final": m.get("mae_final"),
             "mae_after_first_reloc": m.get("mae_online_after_first_reloc"), "frames": m.get("frames"),
             "n_overlap": m.get("n_overlap"),
-            "fps": m.get("fps"), **_integrity_row(m)}
+            "fps": m.get("fps"), **_axis_row(m), **_integrity_row(m)}
+
+
+#: Table I row key -> metrics.json key: the online errors in x/y and in z apart (eval.metrics); "mae"
+#: and "mae_after_first_reloc" stay the 3D errors. None in a table made before they were measured.
+AXIS_KEYS = {"mae_xy": "mae_online_xy", "mae_z": "mae_online_z", "z_error_max": "z_error_max_online",
+             "mae_xy_after_first_reloc": "mae_online_xy_after_first_reloc",
+             "mae_z_after_first_reloc": "mae_online_z_after_first_reloc",
+             "z_error_max_after_first_reloc": "z_error_max_online_after_first_reloc"}
+
+
+def _axis_row(m: dict) -> dict:
+    return {k: m.get(key) for k, key in AXIS_KEYS.items()}
 
 
 def _integrity_row(m: dict) -> dict:
     """What the aliasing-safe initial pose and the integrity monitor did (docs/backend.md)."""
     integ = m.get("integrity") or {}
-    keys = ("first_overlap", "accepted_error_max_m", "accepted_over_1m", "frames_without_pose",
-            "frames_not_localized", "frames_lost")
+    # accepted_error_max_m / accepted_over_1m: 3D errors (a wrong z counts); the xy / z maxima say where
+    keys = ("first_overlap", "accepted_error_max_m", "accepted_over_1m", "accepted_error_xy_max_m",
+            "accepted_error_z_max_m", "frames_without_pose", "frames_not_localized", "frames_lost")
     return {**{k: m.get(k) for k in keys},
             "integrity_lost": integ.get("integrity_lost"), "reinitialised": integ.get("reinitialised"),
             "ambiguous": integ.get("ambiguous")}
@@ -281,14 +332,15 @@ def build_table(pairs: list[tuple[str, str]], methods: list[str], results: dict)
         for k in methods:
             r[k] = _row(results.get((map_seq, seq, k)))
         rows.append(r)
-    return {"rows": rows, "means": summarise(rows, methods), "method_keys": methods}
+    return {"rows": rows, "means": summarise(rows, methods), "method_keys": methods,
+            "methods": {k: METHODS[k].label for k in methods}}
 
 
 def summarise(rows: list[dict[str, Any]], methods: list[str]) -> list[dict[str, Any]]:
     """Set each row's improvements of Filtered over Full and over LeGO-LOAM (in place) and return the
-    mean row per map (maps in the rows' order): mean MAE per method, and the mean of the per-sequence
-    improvements. :func:`build_table` and ``tools/results_replace_method.py`` (one method's rows
-    replaced) both tabulate through it."""
+    mean row per map (maps in the rows' order): mean MAE and mean z MAE (``mae_z``, None without
+    any) per method, and the mean of the per-sequence improvements. :func:`build_table` and
+    ``tools/results_replace_method.py`` (one method's rows replaced) both tabulate through it."""
     for r in rows:
         filt = r.get("filtered", {}).get("mae")
         r["improvement_vs_full_pct"] = improvement(r.get("full", {}).get("mae"), filt)
@@ -298,13 +350,17 @@ def summarise(rows: list[dict[str, Any]], methods: list[str]) -> list[dict[str, 
         mine = [r for r in rows if r["map"] == map_seq]
         mean: dict[str, Any] = {"map": map_seq, "sequences": [r["sequence"] for r in mine]}
         for k in methods:
-            v = [r[k]["mae"] for r in mine if r[k].get("mae") is not None]
-            mean[k] = {"mae": float(np.mean(v)) if v else None}
+            mean[k] = {key: _mean_of([r[k].get(key) for r in mine]) for key in ("mae", "mae_z")}
         for key in ("improvement_vs_full_pct", "improvement_vs_odometry_pct"):
             v = [r[key] for r in mine if r[key] is not None]
             mean[key] = float(np.mean(v)) if v else None
         means.append(mean)
     return means
+
+
+def _mean_of(values: list) -> float | None:
+    v = [x for x in values if x is not None]
+    return float(np.mean(v)) if v else None
 
 
 def _fmt(v, spec: str = ".3f") -> str:
@@ -316,50 +372,19 @@ def _pct(v) -> str:
 
 
 def markdown(table: dict) -> str:
-    methods = table["method_keys"]
-    cols = {"odometry": ("1st_r", "MAE (m)"), "full": ("#_r", "1st_r", "MAE (m)"),
-            "filtered": ("#_r", "1st_r", "MAE (m)"), "oracle": ("#_r", "1st_r", "MAE (m)")}
-    head = ["GT-Map", "Curr. Seq"]
-    for k in methods:
-        head += [f"{METHODS[k].label}: {c}" for c in cols[k]]
-    imp = "filtered" in methods
-    if imp and "full" in methods:
-        head.append("MAE impr. to Reloc. Full")
-    if imp and "odometry" in methods:
-        head.append("MAE impr. to LeGO-LOAM")
-
-    def cells(r: dict, k: str) -> list[str]:
-        c = r.get(k, {})
-        vals = {"#_r": _fmt(c.get("n_reloc"), "d"), "1st_r": _fmt(c.get("first_reloc"), "d"),
-                "MAE (m)": _fmt(c.get("mae"))}
-        return [vals[x] for x in cols[k]]
+    """table1.md: what was run, the table (:func:`slam_movable.eval.report.table_markdown`, the one
+    renderer of Table I, also used by docs/RESULTS.md), and what was not run."""
+    from slam_movable.eval.report import table_markdown
 
     lines = ["# Table I (regenerated): re-localization in dynamic environments", "",
              f"Command: `{table.get('command', '')}`", "", f"Date: {table.get('date_utc', '')}", "",
              f"Data: `{table.get('data', '')}`; frames per localized sequence: "
              f"{table.get('frames') or 'all'}; map frames: {table.get('map_frames') or 'all'}. "
              "MAE = online mean absolute position error (m) vs DGPS, no alignment; 1st_r = frame index "
-             "of the initial pose; #_r = frames with an accepted map match; improvement = "
-             "100 (MAE_ref - MAE_filtered) / MAE_ref.", "",
-             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in table["rows"]:
-        row = [f"GT-Map {r['map']}", r["sequence"]]
-        for k in methods:
-            row += cells(r, k)
-        if imp and "full" in methods:
-            row.append(_pct(r["improvement_vs_full_pct"]))
-        if imp and "odometry" in methods:
-            row.append(_pct(r["improvement_vs_odometry_pct"]))
-        lines.append("| " + " | ".join(row) + " |")
-    for mean in table["means"]:
-        row = [f"GT-Map {mean['map']}", "**mean**"]
-        for k in methods:
-            row += ["" for _ in cols[k][:-1]] + [_fmt(mean[k]["mae"])]
-        if imp and "full" in methods:
-            row.append(_pct(mean["improvement_vs_full_pct"]))
-        if imp and "odometry" in methods:
-            row.append(_pct(mean["improvement_vs_odometry_pct"]))
-        lines.append("| " + " | ".join(row) + " |")
+             "of the initial pose; #_r = frames with an accepted map match; MAE after 1st_r = from the "
+             "initial pose on; z MAE = mean |z| error (m) of the same frames as MAE (x/y and z apart in "
+             "table1.json / .csv); improvement = 100 (MAE_ref - MAE_filtered) / MAE_ref.", "",
+             *table_markdown(table)]
     not_run = [m for m in table.get("missing", []) if len(m) == 3]
     failed = [m for m in table.get("missing", []) if len(m) > 3]
     if not_run:
@@ -380,7 +405,7 @@ def write_table(out: Path, table: dict) -> None:
     fields = ["map", "sequence"]
     for k in methods:
         fields += [f"{k}_first_reloc", f"{k}_n_reloc", f"{k}_mae", f"{k}_mae_final",
-                   f"{k}_mae_after_first_reloc", f"{k}_frames"]
+                   f"{k}_mae_after_first_reloc", f"{k}_frames", *(f"{k}_{a}" for a in AXIS_KEYS)]
     fields += ["improvement_vs_full_pct", "improvement_vs_odometry_pct"]
     with (out / "table1.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=fields)
@@ -394,7 +419,8 @@ def write_table(out: Path, table: dict) -> None:
                 flat.update({f"{k}_first_reloc": c.get("first_reloc"), f"{k}_n_reloc": c.get("n_reloc"),
                              f"{k}_mae": c.get("mae"), f"{k}_mae_final": c.get("mae_final"),
                              f"{k}_mae_after_first_reloc": c.get("mae_after_first_reloc"),
-                             f"{k}_frames": c.get("frames")})
+                             f"{k}_frames": c.get("frames"),
+                             **{f"{k}_{a}": c.get(a) for a in AXIS_KEYS}})
             w.writerow(flat)
     plot_table(out / "table1_mae.png", table)
 
@@ -446,6 +472,69 @@ def extension_job(data: Path, sequences: list[str], store: Path, cfg: Config, fi
     return clean(summary)
 
 
+class MapExtensionRun:
+    """One map extension to run or resume in ``out`` (a filter whose ``extension.json`` exists is taken
+    as it is): its executor tasks (one per filter), :meth:`done`, and the table (:meth:`tabulate`,
+    writes map_extension.md/.json). :func:`map_extension` runs one; eval.worlds runs several worlds'
+    tasks on one executor. Arguments as :func:`map_extension`; ``name``: the world, in messages."""
+
+    def __init__(self, data: Path, out: Path, cfg: Config, sequences: list[str], frames: int | None = None,
+                 filters: list[str] | None = None, command: str = "", executor: Executor | None = None,
+                 name: str = ""):
+        out.mkdir(parents=True, exist_ok=True)
+        self.out, self.sequences, self.frames, self.command, self.name = out, sequences, frames, command, name
+        self.filters = filters or list(EXTENSION_METHODS)
+        self.executor = executor or SerialExecutor()
+        self.t_start = time.perf_counter()
+        self.results: dict[str, dict] = {}
+        self.errors: dict[str, str] = {}
+        self.tasks: list[Task] = []
+        for f in self.filters:
+            summary = out / f / "extension.json"
+            if summary.exists():
+                self.results[f] = json.loads(summary.read_text())
+            else:
+                args = (Path(data), sequences, out / f"extended_{f}.db", cfg, f, frames, out / f)
+                self.tasks.append(Task(f, extension_job, args, cfg.execution.cpus_per_task.extend_map))
+
+    def done(self, task: Task, o: Outcome, bar: Any) -> None:
+        bar.update(1)
+        keep_traceback(self.out, task, o)
+        if o.ok:
+            self.results[task.key] = o.value
+        else:
+            self.errors[task.key] = str(o.error)
+            who = f"{self.name}: " if self.name else ""
+            bar.write(f"{who}map extension, filter {task.key}: FAILED: {o.error}")
+
+    def tabulate(self) -> dict:
+        """map_extension.json (returned) and map_extension.md under ``out``."""
+        results, command, sequences, frames = self.results, self.command, self.sequences, self.frames
+        missing = [[k, e] for k, e in self.errors.items()]
+        filters_done = [f for f in self.filters if f in results]
+        full, filt = results.get("none", {}).get("fitness"), results.get("learned", {}).get("fitness")
+        table = {"command": command,
+                 "date_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+                 "sequences": sequences, "frames": frames, "results": results,
+                 "improvement_pct": improvement(full, filt), "missing": missing,
+                 "execution": execution_info(self.executor, time.perf_counter() - self.t_start)}
+        lines = ["# Multi-day map extension (regenerated)", "", f"Command: `{command}`", "",
+                 f"Date: {table['date_utc']}", "", f"Sequences {', '.join(sequences)}; frames per sequence: "
+                 f"{frames or 'all'}. Fitness = mean squared distance (m^2) of the composed trajectories to "
+                 "the ground truth after ICP alignment (paper: 0.26 unfiltered, 0.13 filtered).", "",
+                 "| method | fitness (m^2) | keyframe MAE per session (m) |", "|---|---|---|"]
+        for f in filters_done:
+            per = ", ".join(f"{s['sequence']}: {_fmt(s.get('mae'))}" for s in results[f]["sessions"])
+            lines.append(f"| {EXTENSION_METHODS[f]} | {_fmt(results[f]['fitness'], '.4f')} | {per} |")
+        lines += ["", f"Improvement filtered vs unfiltered: {_pct(table['improvement_pct'])}", ""]
+        if missing:
+            lines += ["Failed (re-run the command to retry): " + "; ".join(f"{k}: {e}" for k, e in missing),
+                      ""]
+        (self.out / "map_extension.md").write_text("\n".join(lines))
+        write_json(self.out / "map_extension.json", table)
+        return table
+
+
 def map_extension(data: Path, out: Path, cfg: Config, sequences: list[str], frames: int | None = None,
                   filters: list[str] | None = None, command: str = "", progress: bool = True,
                   executor: Executor | None = None) -> dict:
@@ -453,48 +542,8 @@ def map_extension(data: Path, out: Path, cfg: Config, sequences: list[str], fram
     ``sequences``, one map file per filter under ``out``, one task per filter on ``executor`` (default
     serial); writes ``map_extension.{md,json}``. A filter that fails is listed in ``missing`` with its
     error, the others finish."""
-    out.mkdir(parents=True, exist_ok=True)
-    filters = filters or list(EXTENSION_METHODS)
-    executor = executor or SerialExecutor()
-    t_start = time.perf_counter()
-    results: dict[str, dict] = {}
-    tasks = []
-    for f in filters:
-        summary = out / f / "extension.json"
-        if summary.exists():
-            results[f] = json.loads(summary.read_text())
-        else:
-            args = (Path(data), sequences, out / f"extended_{f}.db", cfg, f, frames, out / f)
-            tasks.append(Task(f, extension_job, args, cfg.execution.cpus_per_task.extend_map))
-    bar = tqdm(total=len(tasks), desc="map-extension", unit=" filter", disable=not progress)
-
-    def done(task: Task, o: Outcome) -> None:
-        bar.update(1)
-        keep_traceback(out, task, o)
-        if not o.ok:
-            bar.write(f"map extension, filter {task.key}: FAILED: {o.error}")
-
-    outcomes = executor.run(tasks, done)
+    job = MapExtensionRun(data, out, cfg, sequences, frames, filters, command, executor)
+    bar = tqdm(total=len(job.tasks), desc="map-extension", unit=" filter", disable=not progress)
+    job.executor.run(job.tasks, lambda task, o: job.done(task, o, bar))
     bar.close()
-    results.update({k: o.value for k, o in outcomes.items() if o.ok})
-    missing = [[k, o.error] for k, o in outcomes.items() if not o.ok]
-    filters_done = [f for f in filters if f in results]
-    full, filt = results.get("none", {}).get("fitness"), results.get("learned", {}).get("fitness")
-    table = {"command": command, "date_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-             "sequences": sequences, "frames": frames, "results": results,
-             "improvement_pct": improvement(full, filt), "missing": missing,
-             "execution": execution_info(executor, time.perf_counter() - t_start)}
-    lines = ["# Multi-day map extension (regenerated)", "", f"Command: `{command}`", "",
-             f"Date: {table['date_utc']}", "", f"Sequences {', '.join(sequences)}; frames per sequence: "
-             f"{frames or 'all'}. Fitness = mean squared distance (m^2) of the composed trajectories to "
-             "the ground truth after ICP alignment (paper: 0.26 unfiltered, 0.13 filtered).", "",
-             "| method | fitness (m^2) | keyframe MAE per session (m) |", "|---|---|---|"]
-    for f in filters_done:
-        per = ", ".join(f"{s['sequence']}: {_fmt(s.get('mae'))}" for s in results[f]["sessions"])
-        lines.append(f"| {EXTENSION_METHODS[f]} | {_fmt(results[f]['fitness'], '.4f')} | {per} |")
-    lines += ["", f"Improvement filtered vs unfiltered: {_pct(table['improvement_pct'])}", ""]
-    if missing:
-        lines += ["Failed (re-run the command to retry): " + "; ".join(f"{k}: {e}" for k, e in missing), ""]
-    (out / "map_extension.md").write_text("\n".join(lines))
-    write_json(out / "map_extension.json", table)
-    return table
+    return job.tabulate()

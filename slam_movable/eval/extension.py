@@ -1,6 +1,6 @@
 """Multi-day map extension (paper Sec. IV-C) as an experiment: map the first sequence, then localize
 every next one in the map so far and append it to the map as a new session
-(:func:`slam_movable.pipeline.extend_session`), and score the result with the paper's map-extension
+(:func:`slam_movable.loops.extension.extend_session`), and score the result with the paper's map-extension
 fitness.
 
 Poses are T_world_sensor in the map's ENU world frame (metres). A keyframe without a finite pose or
@@ -22,8 +22,10 @@ from slam_movable.errors import DataError, OutputError, SlamMovableError
 from slam_movable.io import open_sequence
 from slam_movable.localization.checks import run_warnings
 from slam_movable.localization.config import IcpParams
+from slam_movable.loops.extension import extend_session
+from slam_movable.loops.frontend import FrontEnd
+from slam_movable.loops.mapping import build_map
 from slam_movable.mapping.store import MapStore
-from slam_movable.pipeline import FrontEnd, build_map, extend_session
 from slam_movable.registration.align import apply, finite_pairs, kabsch
 from slam_movable.registration.icp import Target, register
 from slam_movable.types import Trajectory, finite_rows

@@ -4,7 +4,8 @@ Its run folder is written by :func:`slam_movable.eval.run_folder.write_odometry_
 The run folder holds ``odometry.tum`` (T_world_sensor, world = the first scan's sensor frame, one pose
 per frame), ``odometry.kitti`` (the same poses as KITTI 3x4 rows), ``groundtruth.tum`` (when every
 frame has a ground-truth pose, expressed in its first pose's frame), ``metrics.json`` (fps, per-stage
-ms, the registration mode, RTE / RRE / ATE against ground truth) and ``trajectory.png`` (top view).
+ms, the registration mode, the frames on each path and the switches between them, RTE / RRE / ATE
+against ground truth) and ``trajectory.png`` (top view).
 """
 
 from __future__ import annotations
@@ -36,13 +37,20 @@ class OdometryRun:
     switch: dict | None  # frame and reason of the switch to GICP, None when there was none
     skipped: list[int] = field(default_factory=list)
     rescued: list[int] = field(default_factory=list)  # frames the features could not place, GICP did
+    #: frames registered by each path, {"features": n, "gicp": m} (None: an odometry that does not
+    #: count them)
+    frames_on_path: dict[str, int] | None = None
+    #: every change of path: {"frame" (the first on the new path), "to", "reason"}
+    path_switches: list[dict] | None = None
 
 
 def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_progress: bool = True,
                  recorder: Recorder = NO_RECORDER) -> OdometryRun:
     """Filter, deskew, extract and register every frame of ``dataset``; ``recorder`` (slam_movable.viz)
     records each scan and pose in the first scan's frame (default: nothing)."""
-    from slam_movable.pipeline import FrontEnd, StageClock, filtered_frames
+    from slam_movable.loops.frontend import FrontEnd, StageClock
+    from slam_movable.loops.prefetch import FilteredFrames
+    from slam_movable.odometry.odometry import path_report
 
     fe = FrontEnd.build(cfg, filter_mode)
     recorder.attach(fe, None, dataset)
@@ -51,7 +59,7 @@ def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_
     poses: list[np.ndarray] = []
     gts: list[np.ndarray | None] = []
     skipped: list[int] = []
-    for frame, static in filtered_frames(dataset, fe.movable_filter, clock, show_progress, "odometry",
+    for frame, static in FilteredFrames(dataset, fe.movable_filter, clock, show_progress, "odometry",
                                          cfg.segmentation.prefetch_frames if filter_mode == "learned" else 0):
         stamps.append(frame.stamp)
         gts.append(frame.gt_pose)
@@ -78,4 +86,4 @@ def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_
         g = np.stack([g for g in gts if g is not None])
         gt = Trajectory(traj.stamps.copy(), invert(g[0])[None] @ g)
     return OdometryRun(traj, gt, dict(clock.ms), seconds, fe.odometry.mode, fe.odometry.switch, skipped,
-                       list(fe.odometry.rescued))
+                       list(fe.odometry.rescued), **path_report(fe.odometry))

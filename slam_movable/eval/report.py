@@ -21,9 +21,16 @@ TARGET_ACCEPTED_ERROR_M = 1.0
 TARGET_FIRST_RELOC = 10
 TARGET_EXTENSION_FITNESS = 0.05
 TARGET_EXTENSION_IMPROVEMENT_PCT = 50.0
+TARGET_EXTENSION_SESSION_MAE_M = 0.20
+#: over worlds: Filtered beats Full on at least this share of the pairs of every world (10 / 11), and on
+#: every pair on the mean over worlds
+TARGET_BEATS_FULL_PER_WORLD = 10 / 11
 
-LABELS = {"odometry": "LeGO-LOAM", "full": "Reloc. Full", "filtered": "Ours (Filtered)",
-          "oracle": "Oracle (upper bound)"}
+
+
+def label(t: dict, key: str) -> str:
+    """A method's name as the table that ran it wrote it (``methods``: eval.experiments.METHODS)."""
+    return (t.get("methods") or {}).get(key, key)
 
 
 def _f(v, spec: str = ".3f") -> str:
@@ -40,11 +47,14 @@ def _load(path: Path) -> dict | None:
 
 
 def table_markdown(t: dict) -> list[str]:
+    """Table I as markdown rows (the one renderer: table1.md and docs/RESULTS.md). The localizing
+    methods (all but odometry) also show ``z MAE``, the mean |z| error of the same frames as MAE
+    ("–" in a table made before it was measured)."""
     methods = t["method_keys"]
     head = ["GT-Map", "seq"]
     for k in methods:
-        cols = ["1st_r", "MAE"] if k == "odometry" else ["#_r", "1st_r", "MAE", "MAE after 1st_r"]
-        head += [f"{LABELS.get(k, k)} {c}" for c in cols]
+        cols = ["1st_r", "MAE"] if k == "odometry" else ["#_r", "1st_r", "MAE", "MAE after 1st_r", "z MAE"]
+        head += [f"{label(t, k)}: {c}" for c in cols]
     head += ["impr. vs Full", "impr. vs LeGO-LOAM"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in t["rows"]:
@@ -53,17 +63,16 @@ def table_markdown(t: dict) -> list[str]:
             c = r.get(k) or {}
             vals = [_f(c.get("first_reloc"), "d"), _f(c.get("mae"))] if k == "odometry" else [
                 _f(c.get("n_reloc"), "d"), _f(c.get("first_reloc"), "d"), _f(c.get("mae")),
-                _f(c.get("mae_after_first_reloc"))]
+                _f(c.get("mae_after_first_reloc")), _f(c.get("mae_z"))]
             row += vals
         row += [_pct(r.get("improvement_vs_full_pct")), _pct(r.get("improvement_vs_odometry_pct"))]
         lines.append("| " + " | ".join(row) + " |")
     for m in t.get("means", []):
         row = [m["map"], "**mean**"]
         for k in methods:
-            n = 2 if k == "odometry" else 4
-            cells = [""] * n
-            cells[1 if k == "odometry" else 2] = _f((m.get(k) or {}).get("mae"))
-            row += cells
+            mk = m.get(k) or {}
+            row += ["", _f(mk.get("mae"))] if k == "odometry" else ["", "", _f(mk.get("mae")), "",
+                                                                     _f(mk.get("mae_z"))]
         row += [_pct(m.get("improvement_vs_full_pct")), _pct(m.get("improvement_vs_odometry_pct"))]
         lines.append("| " + " | ".join(row) + " |")
     return lines
@@ -92,7 +101,7 @@ def targets(t: dict, ext: dict | None, extension: bool = True) -> list[str]:
     known = [(r, k, c) for r, k, c in runs if c.get("accepted_over_1m") is not None]
     off = [f"{r['map']}/{r['sequence']} {k} ({c['accepted_over_1m']} frames, "
            f"max {c['accepted_error_max_m']:.2f} m)" for r, k, c in known if c["accepted_over_1m"] > 0]
-    out.append(f"- No accepted pose more than {TARGET_ACCEPTED_ERROR_M:.0f} m off: "
+    out.append(f"- No accepted pose more than {TARGET_ACCEPTED_ERROR_M:.0f} m off (3D error): "
                f"**{len(known) - len(off)} / {len(known)}** runs clean"
                + (f"; off in {'; '.join(off)}" if off else ""))
     starts = [(r, k, c) for r, k, c in runs if c.get("first_overlap") == 0]
@@ -130,7 +139,7 @@ def pair_lines(t: dict, notes: dict) -> list[str]:
                 continue
             ev = [f"{c[e]} {e.replace('_', ' ')}" for e in ("integrity_lost", "reinitialised", "ambiguous")
                   if c.get(e)]
-            parts.append(f"{LABELS.get(k, k)} MAE {_f(c.get('mae'))} m (1st_r "
+            parts.append(f"{label(t, k)} MAE {_f(c.get('mae'))} m (1st_r "
                          f"{_f(c.get('first_reloc'), 'd')}, #_r {_f(c.get('n_reloc'), 'd')}"
                          + (f"; {', '.join(ev)}" if ev else "") + ")")
         note = notes.get(pair, "")
@@ -141,8 +150,8 @@ def pair_lines(t: dict, notes: dict) -> list[str]:
 def extension_lines(ext: dict) -> list[str]:
     labels = {"none": "Reloc. Full (unfiltered)", "learned": "Ours (filtered)",
               "oracle": "Oracle (upper bound)"}
-    lines = [f"Command: `{ext.get('command', '')}`", "", f"Date: {ext.get('date_utc', '')}; sequences "
-             f"{', '.join(ext.get('sequences', []))}; frames per sequence: {ext.get('frames') or 'all'}.", "",
+    lines = [f"Sequences {', '.join(ext.get('sequences', []))} in day order, jointly optimised; frames per "
+             f"sequence: {ext.get('frames') or 'all'}.", "",
              "| method | fitness (m^2) | keyframe MAE per session (m) |", "|---|---|---|"]
     for f, res in ext.get("results", {}).items():
         per = ", ".join(f"{s['sequence']}: {_f(s.get('mae'))}" for s in res.get("sessions", []))
@@ -153,7 +162,8 @@ def extension_lines(ext: dict) -> list[str]:
 
 
 def render(results: Path) -> str:
-    """The Markdown of ``results`` (a folder with table1.json, map_extension.json, PNGs, notes.json)."""
+    """The Markdown of ``results`` (a folder with table1.json, map_extension.json, PNGs, notes.json):
+    the summary (the targets) and the tables first, the per-pair notes, then the provenance."""
     results = Path(results)
     t = _load(results / "table1.json")
     if t is None:
@@ -162,49 +172,55 @@ def render(results: Path) -> str:
     notes = _load(results / "notes.json") or {}
     rel = results.name
     lines = ["# Results: the paper's experiments, whole sequences", "",
-             f"Generated by `slam-movable experiment report` from `{rel}/table1.json` and "
-             f"`{rel}/map_extension.json` (and `{rel}/notes.json`, the per-pair notes); do not edit by hand: "
-             "`tests/test_results_report.py` checks that this file matches them. The 150-frame table of "
-             "docs/experiments.md (`--frames 150`) is the quick mode, not the result.", "",
-             *([notes["_context"], ""] if notes.get("_context") else []),
+             f"Simulated HDL-64E parking lot (world `{t.get('data', '')}`), every sequence at full length; "
+             "the targets, as the data says:", "", *targets(t, ext), "",
              "## Table I: re-localization in dynamic environments (Sec. IV-B)", "",
-             f"Command: `{t.get('command', '')}`", "",
-             f"Date: {t.get('date_utc', '')}; data `{t.get('data', '')}`; frames per sequence: "
-             f"{t.get('frames') or 'all'}; map frames: {t.get('map_frames') or 'all'}.", "",
              "MAE = online mean position error (m) vs DGPS over the frames with a pose; 1st_r = frame of the "
              "initial pose; #_r = frames with an accepted map match; MAE after 1st_r = from the initial pose "
-             "on. Frames before any pose (no GPS fix, no map match) are left out and counted in "
-             "`frames_without_pose` of table1.json.", ""]
-    lines += table_markdown(t)
+             "on; z MAE = mean |z| error (m) of the frames of MAE (x/y and z apart in table1.json: "
+             "`mae_xy`, `mae_z`, `z_error_max`, also `..._after_first_reloc`; '–': not measured when the "
+             "table was made). Frames before any pose (no GPS fix, no map match) are left out and counted in "
+             "`frames_without_pose` of table1.json.", "", *table_markdown(t)]
     if t.get("missing"):
         lines += ["", "Not run (yet): " + ", ".join(f"{m}/{s} {k}" for m, s, k in t["missing"])]
     if (results / "table1_mae.png").exists():
         lines += ["", f"![Table I MAE]({rel}/table1_mae.png)"]
-    lines += ["", "## Targets (whole sequences, simulated benchmark)", "", *targets(t, ext)]
-    lines += ["", "## Per pair: what made the difference", "",
-              "Run folders are under the table's output folder (the command above); each holds "
-              "`metrics.json` (with `integrity`), `relocalization.csv` (every hypothesis test and integrity "
-              "event), `graph_diagnostics.json`, `error.png`, `graph.png`.", "", *pair_lines(t, notes)]
-    for other in sorted(results.glob("table1_seed*.json")):
-        seed = other.stem.removeprefix("table1_seed")
-        o = _load(other) or {}
-        lines += ["", f"## Table I on the world of seed {seed} (never tuned on)", "",
-                  *([notes[f"_seed{seed}"], ""] if notes.get(f"_seed{seed}") else []),
-                  f"Command: `{o.get('command', '')}`", "",
-                  f"Date: {o.get('date_utc', '')}; data `{o.get('data', '')}`; frames per sequence: "
-                  f"{o.get('frames') or 'all'}.", "", *table_markdown(o)]
-        if o.get("missing"):
-            lines += ["", "Not run (yet): " + ", ".join(f"{m}/{s} {k}" for m, s, k in o["missing"])]
-        lines += ["", "Targets:", "", *targets(o, None, extension=False)]
     lines += ["", "## Multi-day map extension (Sec. IV-C)", ""]
-    if notes.get("_map_extension"):  # what happened to the run, written by hand like the pair notes
-        lines += [notes["_map_extension"], ""]
     if ext is None:
         lines.append("Not run yet (no map_extension.json).")
     else:
         lines += extension_lines(ext)
         for png in sorted(p.name for p in results.glob("map_extension*.png")):
             lines += ["", f"![{png}]({rel}/{png})"]
+    others = sorted(results.glob("table1_seed*.json"))
+    for other in others:
+        seed = other.stem.removeprefix("table1_seed")
+        o = _load(other) or {}
+        lines += ["", f"## Table I on the world of seed {seed} (never tuned on)", "",
+                  f"Command: `{o.get('command', '')}`; {o.get('date_utc', '')}; data `{o.get('data', '')}`; "
+                  f"frames per sequence: {o.get('frames') or 'all'}.", "", *table_markdown(o)]
+        if o.get("missing"):
+            lines += ["", "Not run (yet): " + ", ".join(f"{m}/{s} {k}" for m, s, k in o["missing"])]
+        lines += ["", "Targets:", "", *targets(o, None, extension=False)]
+    lines += ["", "## Per pair: what made the difference", "",
+              "Run folders are under the table's output folder (the command below); each holds "
+              "`metrics.json` (with `integrity` and `states`), `relocalization.csv` (every hypothesis test "
+              "and integrity event), `graph_diagnostics.json`, `error.png`, `graph.png`.", "",
+              *pair_lines(t, notes)]
+    lines += ["", "## Provenance", "",
+              f"Generated by `slam-movable experiment report` from `{rel}/table1.json` and "
+              f"`{rel}/map_extension.json` (and `{rel}/notes.json`, the notes written by hand); do not edit "
+              "by hand: `tests/test_results_report.py` checks that this file matches them. The 150-frame "
+              "table of docs/experiments.md (`--frames 150`) is the quick mode, not the result.", "",
+              f"- Table I: `{t.get('command', '')}`; {t.get('date_utc', '')}; frames per sequence: "
+              f"{t.get('frames') or 'all'}; map frames: {t.get('map_frames') or 'all'}."]
+    if ext is not None:
+        lines.append(f"- Map extension: `{ext.get('command', '')}`; {ext.get('date_utc', '')}.")
+    for key, what in (("_context", "Table I"), ("_map_extension", "Map extension"),
+                      *((f"_seed{o.stem.removeprefix('table1_seed')}",
+                         f"Seed {o.stem.removeprefix('table1_seed')}") for o in others)):
+        if notes.get(key):
+            lines += ["", f"**{what}.** {notes[key]}"]
     return "\n".join(lines) + "\n"
 
 

@@ -2,7 +2,11 @@
 map extension (:func:`write_extension_run`) and of the odometry alone (:func:`write_odometry_run`).
 
 One writer for ``slam-movable localize``, ``extend-map``, ``odometry``, the demo, the experiment runners
-and the benchmarks. Frames without a pose (NaN: before any GPS fix or map match) are left out of every TUM
+and the benchmarks. Each run folder is written whole under a temporary name and renamed into place
+(:func:`slam_movable.outputs.atomic_folder`): it replaces only what was at its path when the command
+claimed it (a folder created there meanwhile, or files added to it, are kept, and the run is left beside
+it as ``NAME.new-PID``, named in the error); a full disk is an error naming the folder, nothing of it left.
+Frames without a pose (NaN: before any GPS fix or map match) are left out of every TUM
 file (:meth:`slam_movable.types.Trajectory.to_tum` drops them).
 """
 
@@ -16,18 +20,19 @@ import numpy as np
 
 from slam_movable.config import Config
 from slam_movable.eval.odometry_run import OdometryRun
+from slam_movable.eval.rows import MATCH_COLUMNS, match_rows
 from slam_movable.jsonio import write_json
 from slam_movable.outputs import atomic_folder
 
 if TYPE_CHECKING:
     from slam_movable.eval.extension import ExtensionResult
-    from slam_movable.pipeline import LocalizationResult
+    from slam_movable.loops.localization import LocalizationResult
     from slam_movable.types import Trajectory
 
 
 def write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
-    """Write the run folder (complete, under a temporary name, then renamed to ``out``, replacing an
-    existing one); returns the metrics."""
+    """Write the run folder (complete, under a temporary name, then renamed to ``out``, replacing only what
+    was there when ``out`` was claimed, see the module's doc); returns the metrics."""
     from slam_movable.localization.checks import run_warnings
 
     warnings = run_warnings(res, cfg, str(extra.get("run", "")))
@@ -44,7 +49,7 @@ def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
     write_tum(out / "trajectory_final.tum", res.final)
     if res.groundtruth is not None:
         write_tum(out / "groundtruth.tum", res.groundtruth)
-    write_matches(out / "relocalization.csv", res.matches)
+    write_matches(out / "relocalization.csv", match_rows(res.attempts))
     accepted = np.array([r.accepted for r in res.records], dtype=bool)
     m = localization_metrics(res.online, res.final, res.groundtruth, accepted, res.overlap)
     n = max(len(res.records), 1)
@@ -68,8 +73,12 @@ def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
         "graph": res.diagnostics,
         "paper_thresholds": cfg.paper.localization.model_dump(),
         "integrity": res.extra.get("integrity"),
+        # the localization state machine: the state at the end, frames per state, every transition
+        "states": res.extra.get("states"),
         # height priors by source: "ground" (scan ground over the map's ground grid), "keyframes"
         "height_priors": res.extra.get("height_priors"),
+        # the odometry's frames on each path (features / gicp) and its switches between them
+        "odometry_paths": res.extra.get("odometry_paths"),
         **extra,
     })
     diag = write_graph_diagnostics(out, res, prior_map)
@@ -91,8 +100,6 @@ def _write_run(out: Path, res, cfg: Config, prior_map, extra: dict) -> dict:
 
 def write_matches(path: Path, rows: list[dict]) -> None:
     """relocalization.csv: one row per match attempt and per integrity event (``MATCH_COLUMNS``)."""
-    from slam_movable.pipeline import MATCH_COLUMNS
-
     with path.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=MATCH_COLUMNS)
         w.writeheader()
@@ -121,7 +128,7 @@ def write_extension_run(out: Path, result: ExtensionResult,
             write_tum(tmp / f"{name}_final.tum", res.final)
             if res.groundtruth is not None:
                 write_tum(tmp / f"{name}_frames_gt.tum", res.groundtruth)
-            write_matches(tmp / f"{name}_relocalization.csv", res.matches)
+            write_matches(tmp / f"{name}_relocalization.csv", match_rows(res.attempts))
         write_json(tmp / "metrics.json", result.metrics)
         maes = {s.session: s.mae for s in result.sessions}
         plot_extension(tmp / "map_extension.png", trajs, maes, result.filter_mode, result.fitness)
@@ -192,6 +199,9 @@ def odometry_metrics(run: OdometryRun) -> dict:
         "registration": run.mode,
         "switch_to_gicp": run.switch,
         "rescued_frames": run.rescued,
+        # frames registered by each path ({"features": n, "gicp": m}) and the switches between them
+        "frames_on_path": run.frames_on_path,
+        "path_switches": run.path_switches,
         "skipped_frames": run.skipped,
     }
     if run.groundtruth is not None and len(run.trajectory) >= 2:

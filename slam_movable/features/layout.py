@@ -13,7 +13,7 @@ A scan is *organised* for ``cfg.sensor`` when
   filled left or right neighbour (an organised 64-beam scan: 0.98-0.99; the same scan thinned to a
   0.15 m voxel: 0.59; a real KITTI scan thinned alike: 0.64-0.76).
 
-Measured with ``/work/data/issue-11/layout_probe.py`` style checks on 2026-12-16 (docs/frontend.md).
+Measured with ``runs/issue-11/layout_probe.py`` style checks on 2026-12-16 (docs/frontend.md).
 """
 
 from __future__ import annotations

@@ -77,7 +77,9 @@ class GraphBackend:
         self._values = gtsam.Values()
         self._had_match = False
         self.n = 0  # keyframes of the driven session
-        self._estimates: dict[int, np.ndarray] = {}  # idx -> last T_world_sensor after an update
+        #: T_world_sensor of the newest keyframe: iSAM2's after an update, odometry-predicted since.
+        #: Only this one is kept per update (the whole estimate is computed once, by :meth:`estimates`)
+        self._newest = np.eye(4)
         self._cov: np.ndarray = np.diag(np.square(cfg.prior.first_sigmas))  # 6x6 of the newest key
         self._pending_cov = np.zeros((6, 6))  # odometry covariance added since the last update
         #: (index in the pending graph, measurement) of the newest odometry link until the next update
@@ -110,7 +112,7 @@ class GraphBackend:
             self._cov = np.diag(np.square(sig))
         else:
             self._cov = np.diag(np.full(6, 1e4))
-        self._estimates[0] = np.asarray(pose, dtype=np.float64).copy()
+        self._newest = np.asarray(pose, dtype=np.float64).copy()
         self.n = 1
         return k
 
@@ -127,9 +129,9 @@ class GraphBackend:
         noise, cov = self.odometry_noise(odo.covariance)
         delta = gtsam.Pose3(np.asarray(odo.delta, dtype=np.float64))
         self._graph.add(gtsam.BetweenFactorPose3(self.key(i - 1), self.key(i), delta, noise))
-        pred = self._estimates[i - 1] @ np.asarray(odo.delta, dtype=np.float64)
+        pred = self._newest @ np.asarray(odo.delta, dtype=np.float64)
         self._values.insert(self.key(i), gtsam.Pose3(pred))
-        self._estimates[i] = pred
+        self._newest = pred
         self._pending_cov = self._pending_cov + cov
         self._pending_odometry = (int(self._graph.size()) - 1, delta)
         self.diag.factors["odometry"] += 1
@@ -150,7 +152,7 @@ class GraphBackend:
         self._graph.replace(idx, gtsam.BetweenFactorPose3(k0, k1, delta, loose))
         T = np.asarray(pose, dtype=np.float64)
         self._values.update(k1, gtsam.Pose3(T))
-        self._estimates[self.n - 1] = T.copy()
+        self._newest = T.copy()
         self._pending_cov = np.diag(np.square(sig))
         self._pending_odometry = None
         self.diag.factors["odometry_cut"] = self.diag.factors.get("odometry_cut", 0) + 1
@@ -158,7 +160,7 @@ class GraphBackend:
 
     def predicted_pose(self) -> np.ndarray:
         """Current estimate of the newest keyframe (T_world_sensor)."""
-        return self._estimates[self.n - 1].copy()
+        return self._newest.copy()
 
     def predicted_covariance(self) -> np.ndarray:
         """6x6 covariance of the newest keyframe: its last marginal plus odometry added since."""
@@ -290,9 +292,8 @@ class GraphBackend:
             self.isam.update(self._graph, self._values)
             for _ in range(self.cfg.isam2.extra_updates if self._had_match else 0):
                 self.isam.update()
-            est = self.isam.calculateEstimate()
             newest = self.key(self.n - 1)
-            pose = est.atPose3(newest).matrix()
+            pose = self.isam.calculateEstimatePose3(newest).matrix()  # this key alone: O(1) per update
             if marginal:
                 self._cov = np.asarray(self.isam.marginalCovariance(newest))
         except IndexError:
@@ -313,11 +314,18 @@ class GraphBackend:
             self._had_match = False
             self._pending_odometry = None
         self._pending_cov = np.zeros((6, 6))
-        for i in range(self.n):
-            self._estimates[i] = est.atPose3(self.key(i)).matrix()
+        self._newest = pose
         self.diag.update_ms.append((time.perf_counter() - t0) * 1e3)
         return np.asarray(pose)
 
     def estimates(self) -> dict[int, np.ndarray]:
         """idx -> T_world_sensor of every keyframe of the driven session (after the last update)."""
-        return {i: T.copy() for i, T in self._estimates.items()}
+        est = self.isam.calculateEstimate()
+        out = {}
+        for i in range(self.n):
+            k = self.key(i)
+            if est.exists(k):
+                out[i] = est.atPose3(k).matrix()
+            elif self._values.exists(k):  # added since the last update: the odometry's prediction
+                out[i] = self._values.atPose3(k).matrix()
+        return out

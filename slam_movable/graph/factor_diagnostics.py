@@ -129,12 +129,28 @@ def diagnose(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, sessions: 
     worst = sorted(res, key=lambda r: -r["chi2"])[:k]
     for w in worst:
         w["sessions"] = [sessions.get(n[0], n[0]) for n in w["keys"]]
+        w["gate"] = chi2_gate(_dof(w["type"]))
+        w["above_gate"] = bool(w["chi2"] > w["gate"])
     keys = keys_of(values)
     sig = session_sigmas(graph, values, keys) if marginals else {}
     letters = sorted({key_letter(x) for x in keys})
     sess = {c: {"name": sessions.get(c, c), **sig.get(c, {})} for c in letters}
     return {"n_factors": len(res), "factor_types": types, "worst": worst, "session_position_sigma": sess,
             "components": components(graph, keys)}
+
+
+#: a factor is an outlier when its whitened chi2 lies beyond this quantile of chi2(dof)
+OUTLIER_QUANTILE = 0.99
+
+
+def chi2_gate(dof: int) -> float:
+    """The chi2 a factor with ``dof`` degrees of freedom exceeds with probability 1 - OUTLIER_QUANTILE
+    when its noise model is right (inf for an unknown factor type: never marked)."""
+    if dof <= 0:
+        return float("inf")
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(OUTLIER_QUANTILE, dof))
 
 
 def _dof(t: str) -> int:
@@ -165,8 +181,9 @@ COLOURS = {"odometry": "tab:blue", "map_match": "tab:orange", "gps": "tab:green"
 
 def plot_graph(path: Path, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, diag: dict,
                cloud: np.ndarray | None = None, title: str = "Pose graph") -> None:
-    """Top view: the map cloud (grey), keyframes, factors coloured by type (unary ones as dots), the
-    worst factors circled in red with their chi2."""
+    """Top view: the map cloud (grey), keyframes, factors coloured by type (unary ones as dots), and
+    the worst factors above their chi2 gate (:func:`chi2_gate`) circled in red, each labelled with its
+    type and chi2 in a column beside the plot, a leader line to its circle (labels never overlap)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -193,12 +210,19 @@ def plot_graph(path: Path, graph: gtsam.NonlinearFactorGraph, values: gtsam.Valu
         elif ks and t in ("gps", "prior"):
             a = pos[ks[0]]
             ax.plot(a[0], a[1], ".", color=col, ms=2, label=lab)
+    marked = []
     for w in diag.get("worst", [])[:10]:
-        f = graph.at(w["index"])
-        ks = [k for k in keys_of(f) if k in pos]
-        p = np.mean([pos[k] for k in ks], axis=0)
+        gate = chi2_gate(_dof(w["type"]))
+        ks = [k for k in keys_of(graph.at(w["index"])) if k in pos]
+        if w["chi2"] > gate and ks:
+            marked.append((np.mean([pos[k] for k in ks], axis=0), w, gate))
+    marked.sort(key=lambda m: -m[0][1])  # top to bottom, as the label column reads
+    for i, (p, w, gate) in enumerate(marked):
         ax.plot(p[0], p[1], "o", mfc="none", mec="red", ms=10)
-        ax.annotate(f"{w['type']} {w['chi2']:.3g}", p[:2], fontsize=6, color="red")
+        ax.annotate(f"{w['type']} chi2 {w['chi2']:.3g} (gate {gate:.3g})", p[:2],
+                    xytext=(1.02, 1.0 - (i + 0.5) / max(len(marked), 10)), textcoords="axes fraction",
+                    fontsize=6, color="red", va="center",
+                    arrowprops={"arrowstyle": "-", "color": "red", "lw": 0.4})
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -206,7 +230,7 @@ def plot_graph(path: Path, graph: gtsam.NonlinearFactorGraph, values: gtsam.Valu
     ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight")  # the label column lies right of the axes
     plt.close(fig)
 
 

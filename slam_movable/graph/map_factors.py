@@ -1,6 +1,6 @@
 """The stored map as a factor graph: the store's typed records (:mod:`slam_movable.mapping.store`)
 turned into gtsam factors with the back-end's noise models (:mod:`slam_movable.graph.noise`). Map
-extension optimises this graph jointly with the new day (:func:`slam_movable.pipeline.extend_session`);
+extension optimises this graph jointly with the new day (:func:`slam_movable.loops.extension.extend_session`);
 ``graph-info --g2o`` and the factor diagnostics read it too.
 
 Keys are ``gtsam.symbol(session letter, keyframe index)``; poses T_world_sensor in the map's ENU frame.

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 
 from slam_movable.errors import DataError
 from slam_movable.io.base import Dataset, DatasetInfo
-from slam_movable.types import Frame
+from slam_movable.types import Frame, GpsFix
 
 if TYPE_CHECKING:
     from slam_movable.config import SensorConfig
@@ -146,7 +146,7 @@ def open_dataset(path: Path | str, kind: str | None = None, sequence: str | int 
     if reader == "rosbag":
         from slam_movable.io.rosbag import RosbagDataset
 
-        return RosbagDataset(path, topic=topic, gps_topic=gps_topic)
+        return RosbagDataset(path, topic=topic, gps_topic=gps_topic, sensor=sensor)
     from slam_movable.io.folder import ScanFolder
 
     return ScanFolder(path, sensor=sensor)
@@ -179,6 +179,13 @@ class FirstFrames:
             yield frame
             if i + 1 >= self.n:
                 return
+
+    @property
+    def frame_gps(self) -> list[GpsFix | None] | None:
+        """The GPS fix of each of the first ``n`` frames, as the dataset's ``frame_gps`` (None when the
+        dataset cannot tell without reading its frames)."""
+        fixes = getattr(self.dataset, "frame_gps", None)
+        return None if fixes is None else list(fixes)[: self.n]
 
     def info(self) -> DatasetInfo:
         return self.dataset.info()

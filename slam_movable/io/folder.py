@@ -125,7 +125,7 @@ class ScanFolder:
         path = self.files[index]
         source = f"{path} (frame {index})"
         points, times, rings = read_scan_file(path)
-        ok = finite_mask(points, source)
+        ok = finite_mask(points, source, max_range_m=self.organiser.sensor.max_point_range_m)
         if ok is not None:
             points = points[ok]
             times = None if times is None else times[ok]

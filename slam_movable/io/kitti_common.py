@@ -26,14 +26,15 @@ from scipy.spatial.transform import Rotation
 
 from slam_movable import labels as sk
 from slam_movable.errors import DataError
-from slam_movable.geodesy import LocalENU
+from slam_movable.geodesy import DEFAULT_ALTITUDE_M, LocalENU, fix_problem
 from slam_movable.io.base import DatasetInfo
 from slam_movable.io.common import (
     bin_point_counts,
     finite_mask,
     frame_index,
-    load_text_table,
+    load_text_rows,
     read_bin_scan,
+    rigid_problem,
     size_note,
 )
 from slam_movable.io.rings import ScanOrganiser, describe_first
@@ -72,12 +73,21 @@ def read_calib(path: Path) -> dict[str, np.ndarray]:
 
 def rigid_3x4(values: np.ndarray, path: Path, key: str) -> np.ndarray:
     """The 4x4 rigid transform of a calibration entry of 12 values (3x4 row-major); ``path`` and ``key``
-    name it in the error."""
+    name it in the error (not 12 values, or not a rigid transform: NaN, all zeros, a rotation that is
+    not orthonormal or a reflection)."""
     if values.size != 12:
         raise DataError(f"{path}: '{key}' has {values.size} values, expected 12 (3x4 row-major)")
     T = np.eye(4)
     T[:3, :4] = values.reshape(3, 4)
+    check_rigid(T, path, key)
     return T
+
+
+def check_rigid(T: np.ndarray, path: Path, key: str, what: str = "calibration") -> None:
+    """DataError naming ``path`` and ``key`` when ``T`` (3x3 rotation or 4x4 transform) is not rigid."""
+    problem = rigid_problem(T)
+    if problem is not None:
+        raise DataError(f"{path}: {what} '{key}' {problem}")
 
 
 def frame_files(folder: Path, suffix: str) -> list[Path]:
@@ -118,17 +128,35 @@ KITTI_CLASSES: dict[str, int] = {
 MOVING_SPAN_M = 1.0
 
 
-def read_oxts_rows(files: list[Path] | Path) -> np.ndarray:
+def read_oxts_rows(files: list[Path] | Path,
+                   altitude_m: tuple[float, float] = DEFAULT_ALTITUDE_M) -> np.ndarray:
     """(N, 30) OXTS packets: lat lon alt roll pitch yaw vn ve vf vl vu ax ay az af al au wx wy wz wf wl wu
     pos_accuracy vel_accuracy navstat numsats posmode velmode orimode (KITTI raw: one file per frame;
-    tracking: one file per sequence)."""
+    tracking: one file per sequence). A packet whose fix is not on this planet (``altitude_m``: the
+    altitudes accepted) or whose attitude is not finite is a DataError naming the file and line."""
     if isinstance(files, Path):
-        return load_text_table(files, 30, "OXTS")
-    rows = [load_text_table(f, 30, "OXTS") for f in files]
-    for f, r in zip(files, rows, strict=True):
+        rows, lines = load_text_rows(files, 30, "OXTS")
+        for r, line in zip(rows, lines, strict=True):
+            _check_oxts(r, f"{files}: line {line}", altitude_m)
+        return rows
+    out = []
+    for f in files:
+        r, _ = load_text_rows(f, 30, "OXTS")
         if len(r) != 1:
             raise DataError(f"{f}: expected one OXTS packet (30 values), found {len(r)} lines")
-    return np.vstack(rows) if rows else np.zeros((0, 30))
+        _check_oxts(r[0], str(f), altitude_m)
+        out.append(r)
+    return np.vstack(out) if out else np.zeros((0, 30))
+
+
+def _check_oxts(row: np.ndarray, where: str, altitude_m: tuple[float, float]) -> None:
+    """DataError naming ``where`` when an OXTS packet's fix is not on this planet or its roll, pitch or
+    yaw is not finite (its pose would be NaN)."""
+    problem = fix_problem(float(row[0]), float(row[1]), float(row[2]), altitude_m)
+    if problem is not None:
+        raise DataError(f"{where}: the OXTS fix's {problem}")
+    if not np.all(np.isfinite(row[3:6])):
+        raise DataError(f"{where}: the OXTS roll / pitch / yaw {row[3:6].tolist()} are not all finite")
 
 
 def oxts_poses(rows: np.ndarray, origin: LocalENU) -> np.ndarray:
@@ -176,6 +204,11 @@ class KittiSequenceBase:
         # KITTI raw / tracking scans are stored as the sensor turned: not motion-compensated
         self.organiser = ScanOrganiser(sensor, compensated=False, dataset=self.kind)
 
+    @property
+    def frame_gps(self) -> list[GpsFix | None]:
+        """The GPS fix of each frame (None where there is none), known on open: no scan is read."""
+        return list(self._gps)
+
     def __len__(self) -> int:
         return len(self._scans)
 
@@ -188,7 +221,7 @@ class KittiSequenceBase:
         scan = self._scans[index]
         source = f"{scan} (frame {index})"
         points = read_bin_scan(scan)
-        ok = finite_mask(points, source)
+        ok = finite_mask(points, source, max_range_m=self.organiser.sensor.max_point_range_m)
         if ok is not None:
             points = points[ok]
         rings, times = self.organiser.organise(points[:, :3], None, None)

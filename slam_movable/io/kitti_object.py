@@ -40,7 +40,7 @@ from slam_movable.errors import DataError
 from slam_movable.geodesy import LocalENU
 from slam_movable.io.base import DatasetInfo
 from slam_movable.io.common import DEFAULT_PERIOD_S, finite_mask, frame_index, read_bin_scan, warn_once
-from slam_movable.io.kitti_common import read_calib
+from slam_movable.io.kitti_common import check_rigid, read_calib
 from slam_movable.io.rings import ScanOrganiser, describe_first
 from slam_movable.types import Box3D, Frame, invert
 
@@ -304,6 +304,8 @@ class KittiObject:
         R[:3, :3] = r0.reshape(3, 3)
         T = np.eye(4)
         T[:3, :4] = tr.reshape(3, 4)
+        for key, M in (("R0_rect", R), ("Tr_velo_to_cam", T)):
+            check_rigid(M, path, key, f"calibration (frame {name})")
         return R @ T
 
     def __getitem__(self, index: int) -> Frame:
@@ -311,7 +313,7 @@ class KittiObject:
         scan_path = self._scans[index]
         name = self.names[index]
         pts = read_bin_scan(scan_path)
-        keep = finite_mask(pts, str(scan_path))
+        keep = finite_mask(pts, str(scan_path), max_range_m=self.organiser.sensor.max_point_range_m)
         if keep is not None:
             pts = pts[keep]
         scale = self.profile.reflectivity_scale

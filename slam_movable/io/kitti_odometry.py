@@ -12,19 +12,23 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from slam_movable.errors import DataError
-from slam_movable.geodesy import LocalENU
+from slam_movable.geodesy import LocalENU, fix_problem
 from slam_movable.io.base import DatasetInfo
 from slam_movable.io.common import (
     DEFAULT_PERIOD_S,
     assign_gps,
     bin_point_counts,
+    check_fixes,
+    check_poses,
     check_stamps,
     finite_mask,
     frame_index,
     frame_period,
+    load_text_rows,
     load_text_table,
     read_array,
     read_bin_scan,
+    sensor_config,
     size_note,
 )
 from slam_movable.io.kitti_common import frame_files, read_calib, rigid_3x4
@@ -40,11 +44,15 @@ log = logging.getLogger("slam_movable.io")
 __all__ = ["KittiOdometry", "kitti_sequences", "read_kitti_pose_file"]
 
 
-def read_kitti_pose_file(path: Path) -> np.ndarray:
-    """(N, 4, 4) poses of a KITTI pose file (12 values per line: a 3x4 row-major matrix)."""
-    rows = load_text_table(path, 12, "KITTI poses")
+def read_kitti_pose_file(path: Path, names: list[str] | None = None) -> np.ndarray:
+    """(N, 4, 4) poses of a KITTI pose file (12 values per line: a 3x4 row-major matrix). A pose that is
+    not a rigid transform (NaN, a rotation that is not orthonormal, det not +1) is a DataError naming
+    the file, the line and the frame (``names``: the frames' file names)."""
+    rows, lines = load_text_rows(path, 12, "KITTI poses")
     poses = np.tile(np.eye(4), (len(rows), 1, 1))
     poses[:, :3, :4] = rows.reshape(-1, 3, 4)
+    check_poses(poses, path, "camera", lines, names if names is not None and len(names) == len(poses)
+                else None)
     return poses
 
 
@@ -87,6 +95,15 @@ def _gps_fixes(rows: np.ndarray) -> list[GpsFix]:
                    covariance=r[4:13].reshape(3, 3)) for r in rows]
 
 
+def read_gps_file(path: Path, altitude_m: tuple[float, float]) -> list[GpsFix]:
+    """The fixes of a gps.txt; a fix that cannot be on this planet (latitude 95, NaN, an altitude outside
+    ``altitude_m``) is a DataError naming the file and the line."""
+    rows, lines = load_text_rows(path, 13, "GPS fixes")
+    fixes = _gps_fixes(rows)
+    check_fixes(fixes, [f"{path}: line {n}" for n in lines], altitude_m)
+    return fixes
+
+
 class KittiOdometry:
     """KITTI odometry ``sequences/NN`` (real, or the simulator's extended layout).
 
@@ -127,6 +144,7 @@ class KittiOdometry:
                             f"sequences/NN/velodyne/ inside)")
         self.path = str(path)
         self.root = root
+        self.sensor = sensor_config(sensor)
         self.sequence = seq_dir.name
         self.seq_dir = seq_dir
         self.kind = "sim" if (root / "manifest.json").is_file() else "kitti-odometry"
@@ -171,7 +189,7 @@ class KittiOdometry:
                 raise DataError(f"{calib_file}: no 'Tr' (velodyne-to-camera) entry; it is needed for "
                                 f"{pose_file}")
             Tr = rigid_3x4(calib["Tr"], calib_file, "Tr")
-            cam = read_kitti_pose_file(pose_file)
+            cam = read_kitti_pose_file(pose_file, self._names)
             if len(cam) != n:
                 raise DataError(f"{pose_file}: {len(cam)} poses for {n} scans")
             self.poses = invert(Tr) @ cam @ Tr
@@ -183,11 +201,14 @@ class KittiOdometry:
             o = load_text_table(origin_file, 3, "geodetic origin")
             if len(o) != 1:
                 raise DataError(f"{origin_file}: expected one line 'lat0 lon0 alt0', found {len(o)}")
+            bad = fix_problem(float(o[0, 0]), float(o[0, 1]), float(o[0, 2]), self.sensor.gps.altitude_m)
+            if bad is not None:
+                raise DataError(f"{origin_file}: the geodetic origin's {bad}")
             self.origin = LocalENU(float(o[0, 0]), float(o[0, 1]), float(o[0, 2]))
         gps_file = seq_dir / "gps.txt"
         self.gps_fixes: list[GpsFix] = []
         if gps_file.is_file():
-            self.gps_fixes = _gps_fixes(load_text_table(gps_file, 13, "GPS fixes"))
+            self.gps_fixes = read_gps_file(gps_file, self.sensor.gps.altitude_m)
         self._gps = assign_gps(self.stamps, self.gps_fixes, self.period)
         boxes_file = seq_dir / "boxes.txt"
         self._boxes: list[list[Box3D]] | None = None
@@ -200,8 +221,13 @@ class KittiOdometry:
         # real KITTI odometry (and SemanticKITTI) scans are motion-compensated; the simulator's are not
         # and ship their point times, as does any folder with point_times/
         own_times = self.kind == "sim" or self._times_dir.is_dir()
-        self.organiser = ScanOrganiser(sensor, compensated=not own_times,
+        self.organiser = ScanOrganiser(self.sensor, compensated=not own_times,
                                        dataset="simulated" if self.kind == "sim" else "KITTI odometry")
+
+    @property
+    def frame_gps(self) -> list[GpsFix | None]:
+        """The GPS fix of each frame (None where there is none), known on open: no scan is read."""
+        return list(self._gps)
 
     def __len__(self) -> int:
         return len(self._scans)
@@ -231,7 +257,7 @@ class KittiOdometry:
         if self._labels_dir.is_dir():
             labels = read_label(self._labels_dir / f"{name}.label", m)
         source = f"{scan_file} (frame {index})"
-        ok = finite_mask(points, source)
+        ok = finite_mask(points, source, max_range_m=self.sensor.max_point_range_m)
         if ok is not None:
             points = points[ok]
             times = None if times is None else times[ok]

@@ -12,10 +12,11 @@ import numpy as np
 
 from slam_movable.errors import DataError
 from slam_movable.geodesy import LocalENU
-from slam_movable.io.common import DEFAULT_PERIOD_S, check_stamps
+from slam_movable.io.common import DEFAULT_PERIOD_S, check_stamps, sensor_config
 from slam_movable.io.kitti_common import (
     KITTI_CLASSES,
     KittiSequenceBase,
+    check_rigid,
     frame_files,
     mark_moving,
     oxts_fixes,
@@ -125,7 +126,7 @@ class KittiRaw(KittiSequenceBase):
         gps: list[GpsFix | None] = [None] * n
         oxts_dir = drive / "oxts" / "data"
         if oxts_dir.is_dir():
-            rows = read_oxts_rows(frame_files(oxts_dir, ".txt"))
+            rows = read_oxts_rows(frame_files(oxts_dir, ".txt"), sensor_config(sensor).gps.altitude_m)
             if len(rows) != n:
                 raise DataError(f"{oxts_dir}: {len(rows)} OXTS packets for {n} scans")
             self.origin = LocalENU(float(rows[0, 0]), float(rows[0, 1]), float(rows[0, 2]))
@@ -143,6 +144,7 @@ class KittiRaw(KittiSequenceBase):
                 raise DataError(f"{calib_file}: needs 'R' (9 values) and 'T' (3 values)")
             T_velo_imu = np.eye(4)
             T_velo_imu[:3, :3], T_velo_imu[:3, 3] = calib["R"].reshape(3, 3), calib["T"]
+            check_rigid(T_velo_imu, calib_file, "R, T")
             poses = oxts_poses(rows, self.origin) @ invert(T_velo_imu)
         boxes = None
         if (drive / "tracklet_labels.xml").is_file():

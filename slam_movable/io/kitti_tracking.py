@@ -10,10 +10,11 @@ import numpy as np
 
 from slam_movable.errors import DataError
 from slam_movable.geodesy import LocalENU
-from slam_movable.io.common import DEFAULT_PERIOD_S
+from slam_movable.io.common import DEFAULT_PERIOD_S, sensor_config
 from slam_movable.io.kitti_common import (
     KITTI_CLASSES,
     KittiSequenceBase,
+    check_rigid,
     frame_files,
     mark_moving,
     oxts_fixes,
@@ -83,7 +84,7 @@ class KittiTracking(KittiSequenceBase):
         poses = None
         gps: list[GpsFix | None] = [None] * n
         if oxts_file.is_file():
-            rows = read_oxts_rows(oxts_file)
+            rows = read_oxts_rows(oxts_file, sensor_config(sensor).gps.altitude_m)
             if len(rows) < max(frame_ids) + 1:
                 raise DataError(f"{oxts_file}: {len(rows)} OXTS packets for frames up to {max(frame_ids)}")
             rows = rows[frame_ids]
@@ -96,6 +97,7 @@ class KittiTracking(KittiSequenceBase):
             T_cam_velo = rigid_3x4(get(("Tr_velo_cam", "Tr_velo_to_cam"), 12), calib_file, "Tr_velo_cam")
             R_rect = np.eye(4)
             R_rect[:3, :3] = get(("R_rect", "R0_rect"), 9).reshape(3, 3)
+            check_rigid(R_rect, calib_file, "R_rect")
             T_velo_rect = invert(T_cam_velo) @ np.linalg.inv(R_rect)
             boxes = mark_moving(self._read_labels(label_file, frame_ids, T_velo_rect), poses)
         self._setup(scans, stamps, poses, gps, boxes, name, sensor)

@@ -9,9 +9,12 @@
   from ``t``, ``time`` or ``timestamp``: integers are nanoseconds after the header stamp (Ouster),
   floats above 1e6 are absolute seconds, other floats seconds after the header stamp (Velodyne).
   Points with a NaN/inf coordinate are dropped together with their times and rings, counted in one
-  warning per frame.
+  warning per frame; so are points farther than ``sensor.max_point_range_m`` from the sensor (one
+  warning per scan).
 * GPS: ``sensor_msgs/msg/NavSatFix`` with its ``position_covariance`` (ENU, m^2; the default GpsFix
-  covariance when its type is unknown). Fixes with status NO_FIX or non-finite numbers are skipped.
+  covariance when its type is unknown). Fixes with status NO_FIX or non-finite numbers are skipped, and
+  so are fixes that cannot be on this planet (latitude outside [-90, 90], longitude outside
+  [-180, 180], altitude outside ``sensor.gps.altitude_m``), named in a warning.
   A frame gets the first fix stamped in ``[stamp, stamp + period)``; ``origin`` is the first fix.
 * Stamps are the message ``header.stamp`` (the bag's record time where a header stamp is zero).
 
@@ -24,14 +27,25 @@ import logging
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from slam_movable.errors import DataError
-from slam_movable.geodesy import LocalENU
+from slam_movable.geodesy import LocalENU, fix_problem
 from slam_movable.io.base import DatasetInfo
-from slam_movable.io.common import assign_gps, check_stamps, finite_mask, frame_index, frame_period
+from slam_movable.io.common import (
+    assign_gps,
+    check_stamps,
+    finite_mask,
+    frame_index,
+    frame_period,
+    sensor_config,
+)
 from slam_movable.types import Frame, GpsFix, finite_rows
+
+if TYPE_CHECKING:
+    from slam_movable.config import SensorConfig
 
 log = logging.getLogger("slam_movable.io")
 
@@ -129,10 +143,10 @@ def _layout(rec: np.ndarray, source: str) -> CloudLayout:
     return CloudLayout(refl, scale, tfield, ring, flip)
 
 
-def decode_cloud(msg, stamp: float, layout: CloudLayout, source: str) -> tuple[np.ndarray, np.ndarray | None,
-                                                                             np.ndarray | None]:
+def decode_cloud(msg, stamp: float, layout: CloudLayout, source: str, max_range_m: float | None = None
+                 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """(points (N, 4) float32, times (N,) float32 s after ``stamp`` or None, rings (N,) int16 or None),
-    non-finite points dropped."""
+    non-finite points dropped, and points farther than ``max_range_m`` from the sensor."""
     rec = _structured(msg, source)
     n = len(rec)
     points = np.empty((n, 4), dtype=np.float32)
@@ -158,7 +172,7 @@ def decode_cloud(msg, stamp: float, layout: CloudLayout, source: str) -> tuple[n
         if layout.ring_flip is not None:
             r = np.clip(layout.ring_flip - 1 - r, 0, None)
         rings = r.astype(np.int16)
-    ok = finite_mask(points[:, :3], source)
+    ok = finite_mask(points[:, :3], source, max_range_m=max_range_m)
     if ok is not None:
         points = points[ok]
         times = None if times is None else times[ok]
@@ -173,10 +187,12 @@ class RosbagDataset:
     message ``i`` alone. Use as a context manager or call :meth:`close` to release the bag.
     """
 
-    def __init__(self, path: Path | str, topic: str | None = None, gps_topic: str | None = None):
+    def __init__(self, path: Path | str, topic: str | None = None, gps_topic: str | None = None,
+                 sensor: SensorConfig | None = None):
         from rosbags.highlevel import AnyReader, AnyReaderError
         from rosbags.typesys import Stores, get_typestore
 
+        self.sensor = sensor_config(sensor)
         path = Path(path)
         if not path.exists():
             raise DataError(f"{path}: no such file or folder")
@@ -252,6 +268,7 @@ class RosbagDataset:
 
         self.gps_fixes: list[GpsFix] = []
         skipped = 0
+        off: list[str] = []  # fixes that cannot be on this planet: "message i: why"
         if gps_topic is not None:
             gconns = [c for c in reader.connections if c.topic == gps_topic]
             for i, (conn, t_ns, raw) in enumerate(reader.messages(connections=gconns)):
@@ -263,10 +280,18 @@ class RosbagDataset:
                 if msg.status.status < 0 or not fix.valid:
                     skipped += 1
                     continue
+                problem = fix_problem(fix.lat, fix.lon, fix.alt, self.sensor.gps.altitude_m)
+                if problem is not None:
+                    off.append(f"message {i}: {problem}")
+                    continue
                 self.gps_fixes.append(fix)
+            total = skipped + len(off) + len(self.gps_fixes)
             if skipped:
                 log.warning("%s: skipped %d of %d NavSatFix messages on %s (no fix or invalid numbers)",
-                            bag_path, skipped, skipped + len(self.gps_fixes), gps_topic)
+                            bag_path, skipped, total, gps_topic)
+            if off:
+                log.warning("%s: skipped %d of %d NavSatFix messages on %s that cannot be on this planet "
+                            "(first: %s)", bag_path, len(off), total, gps_topic, off[0])
         self._gps = assign_gps(self.stamps, self.gps_fixes, self.period)
         f0 = self.gps_fixes[0] if self.gps_fixes else None
         self.origin: LocalENU | None = None if f0 is None else LocalENU(f0.lat, f0.lon, f0.alt)
@@ -309,6 +334,11 @@ class RosbagDataset:
                 return self._deserialize(raw, conn.msgtype, self._source(index))
         raise DataError(f"{self._source(index)}: message vanished from the bag since it was indexed")
 
+    @property
+    def frame_gps(self) -> list[GpsFix | None]:
+        """The GPS fix of each frame (None where there is none), known on open: no cloud is read."""
+        return list(self._gps)
+
     def __getitem__(self, index: int) -> Frame:
         index = frame_index(index, len(self), self._bag_path)
         return self._frame(index, self._message(index))
@@ -326,7 +356,8 @@ class RosbagDataset:
     def _frame(self, index: int, msg) -> Frame:
         source = self._source(index)
         stamp = float(self.stamps[index])
-        points, times, rings = decode_cloud(msg, stamp, self._ensure_layout(index, msg), source)
+        points, times, rings = decode_cloud(msg, stamp, self._ensure_layout(index, msg), source,
+                                            self.sensor.max_point_range_m)
         return Frame(index=index, stamp=stamp, points=points, times=times, rings=rings,
                      gps=self._gps[index], source=source)
 

@@ -24,7 +24,7 @@ from slam_movable import labels as sk
 from slam_movable.errors import DataError
 from slam_movable.geodesy import LocalENU
 from slam_movable.io.base import DatasetInfo
-from slam_movable.io.common import DEFAULT_PERIOD_S, frame_index
+from slam_movable.io.common import DEFAULT_PERIOD_S, finite_mask, frame_index, sensor_config
 from slam_movable.types import Frame
 
 if TYPE_CHECKING:
@@ -94,6 +94,7 @@ class SqueezeSegFolder:
         if not path.is_dir():
             raise DataError(f"{path}: a SqueezeSeg data set is a folder of .npy files")
         self.path = str(path)
+        self.sensor = sensor_config(sensor)
         self._files = _npy_files(path)
         if not self._files:
             raise DataError(f"{path}: no .npy files")
@@ -120,6 +121,10 @@ class SqueezeSegFolder:
         ret = finite & np.isfinite(arr[..., 4]) & (arr[..., 4] > 0)
         rows, _ = np.nonzero(ret)  # row-major: row by row, i.e. laser by laser, as a KITTI .bin
         px = arr[ret]
+        near = finite_mask(px[:, :3].copy(), f"{path} (frame {index})",
+                           max_range_m=self.sensor.max_point_range_m)
+        if near is not None:
+            rows, px = rows[near], px[near]
         raw = px[:, 5]
         cls = np.rint(np.nan_to_num(raw, nan=-1.0)).astype(np.int64)
         bad = (cls < 0) | (cls >= len(_LUT)) | (np.abs(raw - cls) > 1e-3)

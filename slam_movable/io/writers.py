@@ -6,10 +6,15 @@
 * PLY (binary little-endian or ASCII) and PCD (binary or ASCII) clouds of x, y, z and any extra
   per-point fields (``reflectivity``, ``label``, ``time``, ``ring``, ...).
 * SemanticKITTI ``.label`` (see :mod:`slam_movable.io.semantickitti`).
+
+A full disk (ENOSPC, a quota) while writing is a :class:`~slam_movable.errors.DiskFullError` naming the
+file, and the half-written file is removed.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +22,7 @@ import numpy as np
 from slam_movable.errors import DataError
 from slam_movable.io.common import load_text_table
 from slam_movable.io.semantickitti import read_label, write_label
+from slam_movable.outputs import disk_full, is_disk_full
 from slam_movable.types import Trajectory
 
 __all__ = [
@@ -35,8 +41,21 @@ __all__ = [
 
 def _prepare(path: Path | str) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    with _writing(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
     return path
+
+
+@contextmanager
+def _writing(path: Path) -> Iterator[None]:
+    """A full disk while writing ``path``: the half-written file removed, a DiskFullError naming it."""
+    try:
+        yield
+    except OSError as exc:
+        if not is_disk_full(exc):
+            raise
+        path.unlink(missing_ok=True)
+        raise disk_full(path, exc) from exc
 
 
 # ---------------------------------------------------------------------------------------------
@@ -47,7 +66,7 @@ def write_tum(path: Path | str, trajectory: Trajectory) -> None:
     """Write ``trajectory`` (stamps s, poses T_world_sensor) as a TUM file readable by evo."""
     rows = trajectory.to_tum()
     path = _prepare(path)
-    with path.open("w") as fh:
+    with _writing(path), path.open("w") as fh:
         for r in rows:
             fh.write(f"{r[0]:.9f} {r[1]:.9f} {r[2]:.9f} {r[3]:.9f} "
                      f"{r[4]:.12f} {r[5]:.12f} {r[6]:.12f} {r[7]:.12f}\n")
@@ -70,7 +89,8 @@ def write_kitti_poses(path: Path | str, poses: Trajectory | np.ndarray) -> None:
     arr = poses.poses if isinstance(poses, Trajectory) else np.asarray(poses, dtype=np.float64)
     arr = arr.reshape(-1, 4, 4)
     path = _prepare(path)
-    np.savetxt(path, arr[:, :3, :4].reshape(-1, 12), fmt="%.9e", delimiter=" ")
+    with _writing(path):
+        np.savetxt(path, arr[:, :3, :4].reshape(-1, 12), fmt="%.9e", delimiter=" ")
 
 
 def read_kitti_poses(path: Path | str) -> np.ndarray:
@@ -156,7 +176,7 @@ def write_ply(path: Path | str, points: np.ndarray, fields: dict[str, np.ndarray
 
 def _write_cloud(path: Path, header: list[str], rec: np.ndarray, binary: bool) -> None:
     """Write a PLY/PCD text header, then the records as binary or ASCII rows."""
-    with path.open("wb") as fh:
+    with _writing(path), path.open("wb") as fh:
         fh.write(("\n".join(header) + "\n").encode("ascii"))
         if binary:
             fh.write(rec.tobytes())

@@ -4,7 +4,7 @@ pose) against a prior map, paper Sec. III-B. Poses are T_world_sensor (map ENU f
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -12,11 +12,12 @@ import numpy as np
 from slam_movable.config import Config
 from slam_movable.localization.hypotheses import Hypothesis, decide, unique
 from slam_movable.mapping.prior_map import PriorMap, Submap
+from slam_movable.registration.align import kabsch_yaw, rot_z
 from slam_movable.registration.icp import Source, register
 from slam_movable.types import make_pose
 
 
-@dataclass
+@dataclass(frozen=True)
 class Match:
     """One registration against the map: ``T`` = T_world_sensor found, ``accepted`` by the paper's
     fitness threshold, with the map keyframe nearest to it (the other end of the map-match factor)."""
@@ -36,12 +37,6 @@ class Match:
     gps_chi2: float = float("nan")  # squared Mahalanobis distance to the recent GPS fixes
     rival_fitness: float = float("nan")  # fitness of the best distinct rival hypothesis
     hypotheses: int = 0  # distinct hypotheses scored
-
-
-def rot_z(deg: float) -> np.ndarray:
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    return make_pose(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]))
 
 
 def crop_range(xyz: np.ndarray, max_range_m: float) -> np.ndarray:
@@ -83,7 +78,7 @@ class Relocalizer:
         ok = bool(np.isfinite(fitness) and fitness < threshold and overlap >= self.cfg.fitness.min_overlap)
         m = Match(T, fitness, overlap, ok, letter, kf.idx, kf.pose, rot, ms, kind)
         if n_source is not None and n_source < self.cfg.fitness.min_points:
-            m.accepted, m.reason = False, "few_points"
+            m = replace(m, accepted=False, reason="few_points")
         return m
 
     def initial(self, source: np.ndarray, gps_xyz: np.ndarray | None, threshold: float | None = None,
@@ -189,13 +184,10 @@ class Relocalizer:
             return Match(T_fallback, float("inf"), 0.0, False, "", -1, T_fallback, 0.0, ms, kind,
                          v.reason, hypotheses=len(hyps))
         m = self._finish(h.T, h.fitness, h.overlap, thr, h.rotation_deg, ms, kind, n_source)
-        m.accepted = bool(m.accepted and v.accepted)
-        if m.reason != "few_points":
-            m.reason = v.reason
-        m.gps_chi2 = h.gps_chi2
-        m.rival_fitness = float("nan") if v.rival is None else v.rival.fitness
-        m.hypotheses = len(hyps)
-        return m
+        return replace(m, accepted=bool(m.accepted and v.accepted),
+                       reason=m.reason if m.reason == "few_points" else v.reason, gps_chi2=h.gps_chi2,
+                       rival_fitness=float("nan") if v.rival is None else v.rival.fitness,
+                       hypotheses=len(hyps))
 
     def recover(self, source: np.ndarray, T_pred: np.ndarray,
                 gps_chi2: Callable[[np.ndarray], float] | None = None) -> Match:
@@ -264,16 +256,7 @@ class GpsDeadReckoning:
         self._gps.append(np.asarray(gps_xyz, dtype=np.float64).copy())
         g = np.asarray(self._gps)
         if np.ptp(g[:, 0]) ** 2 + np.ptp(g[:, 1]) ** 2 >= self.min_span_m ** 2:
-            self._fit = self._kabsch2d(np.asarray(self._odo), g)
-
-    @staticmethod
-    def _kabsch2d(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-        ms, md = src.mean(axis=0), dst.mean(axis=0)
-        H = (src[:, :2] - ms[:2]).T @ (dst[:, :2] - md[:2])
-        yaw = np.arctan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1])
-        T = rot_z(np.degrees(yaw))
-        T[:3, 3] = md - T[:3, :3] @ ms
-        return T
+            self._fit = kabsch_yaw(np.asarray(self._odo), g)
 
     @property
     def has_fix(self) -> bool:

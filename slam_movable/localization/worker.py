@@ -5,7 +5,7 @@ re-localization's ICP (about a third of the loop's main-thread time) with the ne
 odometry. :class:`MatchWorker` runs a copy of the :class:`~slam_movable.localization.relocalize.Relocalizer`
 (its prior map and its submap cache) in a child interpreter (:mod:`slam_movable.child`); the loop hands
 it frame k's registration, extracts frame k+1's features and odometry meanwhile, and only then takes
-the match (``pipeline.localization_steps``). Every registration of a run goes to the worker, in the
+the match (``loops.localization.LocalizationRun``). Every registration of a run goes to the worker, in the
 loop's order, so its submap cache evolves as in-process and the results are the same, bit for bit
 (``tests/test_loop_processes.py``). The GPS consistency and ambiguity checks stay in the loop's
 process.

@@ -1,6 +1,11 @@
 """Exporting a map file: the optimised (stored) keyframe trajectory of each session as TUM or KITTI
 poses (T_world_sensor, ENU metres; ``<session>_dgps.*`` beside it when the keyframes hold DGPS), and the
-map cloud (every keyframe's clouds moved to the world frame, voxelled) as PLY with a ``session`` field."""
+map cloud (every keyframe's clouds moved to the world frame, voxelled) as PLY with a ``session`` field.
+
+The voxel size is range-checked as a config voxel size is (finite, >= 0; 0 keeps every point). The
+output folder and an absolute cloud file are written whole or not at all
+(:func:`slam_movable.outputs.atomic_folder` / :func:`~slam_movable.outputs.atomic_file`): a full disk is a
+DiskFullError naming the output, with nothing of it left."""
 
 from __future__ import annotations
 
@@ -9,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from slam_movable.errors import ConfigError
+from slam_movable.config_rules import VOXEL
+from slam_movable.errors import ArgumentError, ConfigError
 from slam_movable.io.writers import write_kitti_poses, write_ply, write_tum
 from slam_movable.mapping.store import CLOUD_KINDS, MapStore
 from slam_movable.outputs import atomic_file, atomic_folder
@@ -17,6 +23,16 @@ from slam_movable.registration.icp import voxel_downsample
 from slam_movable.types import Trajectory, transform_points
 
 FORMATS = ("tum", "kitti")
+
+
+def check_voxel(voxel_m: float, option: str = "voxel_m") -> float:
+    """``voxel_m`` (m) checked as a voxel size: finite and >= 0 (0 keeps every point); an
+    ArgumentError naming ``option`` and the value otherwise."""
+    v = float(voxel_m)
+    problem = VOXEL.problem(v)
+    if problem is not None:
+        raise ArgumentError(f"{option} = {v:g} {problem}")
+    return v
 
 
 @dataclass
@@ -34,6 +50,7 @@ def map_cloud(store: MapStore, sessions: list[str] | None = None,
     for k in kinds:
         if k not in CLOUD_KINDS:
             raise ConfigError(f"cloud kind '{k}' unknown (kinds: {', '.join(CLOUD_KINDS)})")
+    voxel_m = check_voxel(voxel_m)
     pts, ids = [], []
     for n, s in enumerate(store.sessions()):
         if sessions is not None and s.name not in sessions:
@@ -59,6 +76,7 @@ def export_map(store: MapStore, out: Path, sessions: list[str] | None = None, fm
     renamed to ``out`` when complete (replacing an existing one); an absolute ``cloud`` likewise."""
     if fmt not in FORMATS:
         raise ConfigError(f"--format must be one of {', '.join(FORMATS)}, not '{fmt}'")
+    voxel_m = check_voxel(voxel_m)
     for k in kinds:
         if k not in CLOUD_KINDS:
             raise ConfigError(f"cloud kind '{k}' unknown (kinds: {', '.join(CLOUD_KINDS)})")

@@ -4,7 +4,9 @@ every session of B, into the new file C.
 Sessions get the next free letter of C (A's keep theirs when C is new; B's are re-lettered after them)
 and the gtsam keys of stored map-match factors are rewritten with the new letters. A session name of B
 already used by A gets the suffix ``@<B's file stem>``. C is written to a temporary file beside it, one
-transaction per session, and renamed into place at the end: C never exists half written. Both inputs
+transaction per session, and renamed into place at the end: C never exists half written (a full disk is
+an error naming C, with nothing of it left), and never replaces a file that was not there at the start
+or without ``overwrite``; C is locked for writing meanwhile (a second writer fails at once). Both inputs
 are opened (and checked: schema version, tables, integrity) before anything is written, so a schema
 mismatch fails with the store's message naming both versions. A map is never merged with itself: A and
 B may not be one file (path, symlink or hard link), nor hold the same session (same keyframes).
@@ -19,8 +21,9 @@ from pathlib import Path
 
 import gtsam
 
-from slam_movable.errors import MapStoreError
-from slam_movable.mapping.store import CLOUD_KINDS, MapStore, SessionInfo
+from slam_movable.errors import DiskFullError, MapStoreError
+from slam_movable.mapping.store import CLOUD_KINDS, MapStore, SessionInfo, journal_of
+from slam_movable.outputs import disk_full, is_disk_full, locked, make_parents, remove_empty, rename_noreplace
 
 
 @dataclass
@@ -121,7 +124,10 @@ def check_distinct(a: Path, b: Path, sa: MapStore, sb: MapStore) -> None:
 
 
 def merge_maps(a: Path, b: Path, out: Path, overwrite: bool = False) -> MergeResult:
-    """Write the sessions of map ``a`` then those of map ``b`` into the new map file ``out``."""
+    """Write the sessions of map ``a`` then those of map ``b`` into the new map file ``out`` (its missing
+    folders created). ``out`` is locked for writing meanwhile (InUseError when another process writes
+    it); it appears when complete, replacing only with ``overwrite`` a file that was there at the start.
+    A full disk is a DiskFullError naming ``out``: nothing of it is left."""
     a, b, out = Path(a), Path(b), Path(out)
     if out.is_dir():
         raise MapStoreError(f"{out}: --out is a folder, not a map file")
@@ -131,6 +137,17 @@ def merge_maps(a: Path, b: Path, out: Path, overwrite: bool = False) -> MergeRes
         raise MapStoreError(f"{out}: the output must differ from the inputs")
     with MapStore(a) as sa, MapStore(b) as sb:  # checked before the output is created
         check_distinct(a, b, sa, sb)
+    made = make_parents(out)
+    try:
+        with locked(out, "the map", "wait for it to end, or choose another --out"):
+            return _merge_into(a, b, out, overwrite)
+    except BaseException:
+        remove_empty(made)
+        raise
+
+
+def _merge_into(a: Path, b: Path, out: Path, overwrite: bool) -> MergeResult:
+    existed = out.exists()
     tmp = out.with_name(f".{out.name}.merging-{os.getpid()}")
     if tmp.exists():
         tmp.unlink()
@@ -142,9 +159,22 @@ def merge_maps(a: Path, b: Path, out: Path, overwrite: bool = False) -> MergeRes
             ka, fa = copy_sessions(sa, dst, a.stem, renamed, letters)
             kb, fb = copy_sessions(sb, dst, b.stem, renamed, letters)
             n = len(dst.sessions())
-        os.replace(tmp, out)
+        if overwrite and existed:
+            os.replace(tmp, out)
+        else:  # never over a file that appeared meanwhile
+            try:
+                rename_noreplace(tmp, out)
+            except FileExistsError:
+                side = out.with_name(f"{out.stem}.new-{os.getpid()}{out.suffix}")
+                os.replace(tmp, side)
+                raise MapStoreError(f"{out}: a file was created there while merge-maps ran; it was left as "
+                                    f"it is, not replaced. The merged map is in {side}") from None
+    except (DiskFullError, OSError) as exc:
+        if not (isinstance(exc, DiskFullError) or is_disk_full(exc)):
+            raise
+        raise disk_full(out, exc, "the merged map was not written") from exc
     finally:
-        for p in (tmp, Path(str(tmp) + "-journal")):
+        for p in (tmp, journal_of(tmp)):
             if p.exists():
                 p.unlink()
     return MergeResult(out, n, ka + kb, fa + fb, letters, renamed)

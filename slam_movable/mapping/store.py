@@ -22,14 +22,23 @@ A session is written inside ONE transaction (:meth:`MapStore.session_writer`): a
 rolls it back on the next open and leaves every earlier session intact. A file of another schema
 version, or one that is not a map (a 0-byte file included), fails with :class:`MapStoreError` before
 anything is written.
+
+Writing is exclusive: a session writer holds the map's OS lock (``.NAME.lock`` beside it,
+:func:`slam_movable.outputs.acquire_lock`; the CLI holds it for the whole of ``build-map`` /
+``extend-map``), so a second process writing the map fails at once with
+:class:`~slam_movable.errors.InUseError` naming the map and the holder. A full disk (SQLite's "database
+or disk is full", ENOSPC) is a :class:`~slam_movable.errors.DiskFullError` naming the map: the
+transaction rolled back once, the map as it was, no journal left; a new map file that could not be
+created is removed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import sqlite3
 import time
 import zlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,12 +46,27 @@ from typing import ClassVar
 
 import numpy as np
 
-from slam_movable.errors import MapStoreError
+from slam_movable.errors import MapStoreError, SlamMovableError
+from slam_movable.outputs import (
+    acquire_lock,
+    disk_full,
+    is_disk_full,
+    make_parents,
+    release_lock,
+    remove_empty,
+)
 
 SCHEMA_VERSION = 1
 CLOUD_KINDS = ("edge", "surface", "static")
 CODEC = "zlib-shuffle-f32"
 LETTERS = "abcdefghijklmnopqrstuvwyz"  # 'x' is left for scratch keys
+
+
+def next_letter(used: Iterable[str]) -> str | None:
+    """The letter the next session of a map whose sessions hold ``used`` gets (None: none left): the
+    one rule, for the map store and for the graph of a run that becomes a session."""
+    taken = set(used)
+    return next((c for c in LETTERS if c not in taken), None)
 
 _SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -66,6 +90,20 @@ _DESCRIPTORS = """CREATE TABLE IF NOT EXISTS descriptors (
     keyframe_id INTEGER NOT NULL REFERENCES keyframes(id), kind TEXT NOT NULL, shape TEXT NOT NULL,
     data BLOB NOT NULL, PRIMARY KEY (keyframe_id, kind))"""
 _SCHEMA += _DESCRIPTORS + ";\n"
+SQLITE_FULL = 13  # "database or disk is full"
+
+
+def is_sqlite_full(exc: BaseException) -> bool:
+    """SQLite's SQLITE_FULL (a full disk, a quota, ``max_page_count``), or an OSError ENOSPC/EDQUOT."""
+    if isinstance(exc, sqlite3.Error):
+        code = getattr(exc, "sqlite_errorcode", None)
+        return (code is not None and code & 0xFF == SQLITE_FULL) or "disk is full" in str(exc)
+    return is_disk_full(exc)
+
+
+def journal_of(path: Path) -> Path:
+    """SQLite's rollback journal beside a map file."""
+    return path.with_name(path.name + "-journal")
 
 
 def encode_cloud(xyz: np.ndarray, level: int = 1) -> tuple[int, bytes]:
@@ -339,9 +377,11 @@ class MapStore:
             raise MapStoreError(f"{self.path}: map file not found")
         if exists and self.path.stat().st_size == 0:  # never quietly turned into a new map
             raise MapStoreError(f"{self.path}: empty or not a map file (0 bytes)")
+        made = [] if exists else make_parents(self.path)  # a new map's folders, as for a run folder
         try:
             self._con = sqlite3.connect(str(self.path), isolation_level=None, timeout=30.0)
         except sqlite3.Error as exc:
+            remove_empty(made)
             raise MapStoreError(f"{self.path}: cannot open map file ({exc})") from exc
         try:
             if exists:
@@ -350,6 +390,10 @@ class MapStore:
                 self._create()
         except BaseException:
             self._con.close()
+            if not exists:  # nothing of a half-created file is left
+                for p in (self.path, journal_of(self.path)):
+                    p.unlink(missing_ok=True)
+                remove_empty(made)
             raise
 
     # ------------------------------------------------------------------ open / create
@@ -391,6 +435,9 @@ class MapStore:
             self._con.execute("INSERT INTO meta VALUES ('created_by', 'slam-movable')")
             self._con.execute("COMMIT")
         except sqlite3.Error as exc:
+            self._rollback()
+            if is_sqlite_full(exc):
+                raise disk_full(self.path, exc, "the map file was not created") from exc
             raise MapStoreError(f"{self.path}: cannot create map file ({exc})") from exc
 
     def close(self) -> None:
@@ -408,30 +455,56 @@ class MapStore:
                        config_hash: str | None = None, pose_source: str | None = None,
                        source: str | None = None) -> Iterator[SessionWriter]:
         """``with store.session_writer("day1") as w: w.add_keyframe(...)``: one transaction, committed
-        when the block ends, rolled back if it raises (or if the process dies)."""
+        when the block ends, rolled back if it raises (or if the process dies). The map's OS lock is
+        held meanwhile (InUseError when another process holds it); a full disk or another SQLite error
+        is a DiskFullError / MapStoreError naming the map and the session, rolled back once."""
+        acquire_lock(self.path, "the map", "wait for it to end")
         try:
-            self._con.execute("BEGIN IMMEDIATE")
-        except sqlite3.Error as exc:
-            raise MapStoreError(f"{self.path}: cannot write the map ({exc})") from exc
-        try:
-            if self._con.execute("SELECT 1 FROM sessions WHERE name=?", (name,)).fetchone():
-                raise MapStoreError(f"{self.path}: a session named '{name}' is already in the map")
-            used = {r[0] for r in self._con.execute("SELECT letter FROM sessions")}
-            free = [c for c in LETTERS if c not in used]
-            if not free:
-                raise MapStoreError(f"{self.path}: no free session letter left ({len(used)} sessions)")
-            cur = self._con.execute(
-                "INSERT INTO sessions (name, letter, day, sensor, config_hash, pose_source, source, created) "
-                "VALUES (?,?,?,?,?,?,?,?)", (name, free[0], day, sensor, config_hash, pose_source, source,
-                                             time.time()))
-            if cur.lastrowid is None:
-                raise MapStoreError(f"{self.path}: the new session '{name}' got no id")
-            writer = SessionWriter(self, int(cur.lastrowid), free[0], self.zlib_level)
-            yield writer
-            self._con.execute("COMMIT")
-        except BaseException:
-            self._con.execute("ROLLBACK")
-            raise
+            try:
+                self._con.execute("BEGIN IMMEDIATE")
+            except sqlite3.Error as exc:
+                raise self._write_error(exc, name) from exc
+            try:
+                yield self._new_session(name, day, sensor, config_hash, pose_source, source)
+                self._con.execute("COMMIT")
+            except BaseException as exc:
+                self._rollback()
+                if isinstance(exc, sqlite3.Error) or is_disk_full(exc):
+                    raise self._write_error(exc, name) from exc
+                raise
+        finally:
+            release_lock(self.path)
+
+    def _new_session(self, name: str, day: str | None, sensor: str | None, config_hash: str | None,
+                     pose_source: str | None, source: str | None) -> SessionWriter:
+        if self._con.execute("SELECT 1 FROM sessions WHERE name=?", (name,)).fetchone():
+            raise MapStoreError(f"{self.path}: a session named '{name}' is already in the map")
+        used = {r[0] for r in self._con.execute("SELECT letter FROM sessions")}
+        letter = next_letter(used)
+        if letter is None:
+            raise MapStoreError(f"{self.path}: no free session letter left ({len(used)} sessions)")
+        cur = self._con.execute(
+            "INSERT INTO sessions (name, letter, day, sensor, config_hash, pose_source, source, created) "
+            "VALUES (?,?,?,?,?,?,?,?)", (name, letter, day, sensor, config_hash, pose_source, source,
+                                         time.time()))
+        if cur.lastrowid is None:
+            raise MapStoreError(f"{self.path}: the new session '{name}' got no id")
+        return SessionWriter(self, int(cur.lastrowid), letter, self.zlib_level)
+
+    def _rollback(self) -> None:
+        """Roll the open transaction back, once: SQLite may have rolled it back itself (a full disk does)."""
+        if self._con.in_transaction:
+            with contextlib.suppress(sqlite3.Error):
+                self._con.execute("ROLLBACK")
+        if journal_of(self.path).exists():  # a read rolls a journal left behind back, and deletes it
+            with contextlib.suppress(sqlite3.Error):
+                self._con.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
+
+    def _write_error(self, exc: BaseException, session: str) -> SlamMovableError:
+        if is_sqlite_full(exc):
+            return disk_full(self.path, exc, f"session '{session}' was not written, the map is as it was")
+        return MapStoreError(f"{self.path}: cannot write the map ({exc}); session '{session}' was not "
+                             f"written, the map is as it was")
 
     # ------------------------------------------------------------------ reading
     def sessions(self) -> list[SessionInfo]:

@@ -56,6 +56,7 @@ class CloudConfig(Strict):
     min_row_continuity: float  # share of range-image pixels with a filled row neighbour
     min_edges: int  # a feature set with fewer edges ...
     min_surfaces: int  # ... or fewer planar points sends the run to GICP
+    return_after_scans: int  # back to the features after this many scans in a row that allow them
     rescue_failed_frames: bool  # a frame the feature registration rejects is registered by GICP
     features_voxel_m: float  # GICP run: the FeatureSet's surfaces are the scan voxelled at this
     source_voxel_m: float  # scan downsampling before GICP

@@ -15,6 +15,15 @@ One step (:meth:`Odometry.register`):
    degenerate: the update keeps the prediction there (LOAM's solution
    remapping) and the covariance reports ``degenerate_sigma`` along them.
 
+A scan the feature path cannot take (not organised, or too few features: ``configs/odometry.yaml
+cloud``) sends the run to scan-to-map GICP (:mod:`slam_movable.odometry.cloud`); after
+``cloud.return_after_scans`` scans in a row that it can take again, the feature path is re-seeded from
+the current pose and takes the run back. ``frames_on_path`` counts the frames of each path,
+``switches`` lists the changes.
+
+The registration kernels (the SO(3) x R^3 chart, the k-d tree, the Gauss-Newton of step 2-3, the
+closed-form PCA) are in :mod:`slam_movable.odometry.matching`.
+
 Poses are ``T_world_sensor`` with the world frame = the first scan's sensor frame. Perturbations are
 on the right in the body frame, tangent order (rx, ry, rz, tx, ty, tz) -- gtsam's ``Pose3``
 (``T * Expmap(xi)``), so the covariance is the between-factor's noise as is.
@@ -23,12 +32,10 @@ on the right in the body frame, tangent order (rx, ry, rz, tx, ty, tz) -- gtsam'
 from __future__ import annotations
 
 import logging
-import os
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import replace
 
 import numpy as np
-import small_gicp
 from scipy.spatial.transform import Rotation
 
 from slam_movable.config import Config, default_config
@@ -36,6 +43,13 @@ from slam_movable.features.extractor import voxel_centroids
 from slam_movable.features.range_image import columns_from_azimuth
 from slam_movable.odometry.cloud import CloudOdometry
 from slam_movable.odometry.config import OdometryConfig
+from slam_movable.odometry.matching import KdTree as KdTree  # re-exported, as the kernels below (tests)
+from slam_movable.odometry.matching import Solution, Target, exp_so3_r3, log_so3_r3, rigid, solve
+from slam_movable.odometry.matching import _dot3 as _dot3
+from slam_movable.odometry.matching import _null_vector as _null_vector
+from slam_movable.odometry.matching import _pca as _pca
+from slam_movable.odometry.matching import sym3_eig as sym3_eig
+from slam_movable.stages import FrameOdometry
 from slam_movable.types import (
     FeatureSet,
     Frame,
@@ -50,100 +64,6 @@ from slam_movable.types import adjoint as adjoint  # re-exported: odometry.keyfr
 log = logging.getLogger("slam_movable.odometry")
 
 
-# ------------------------------------------------------------------------------------ SE(3) helpers
-# The odometry's increments live on SO(3) x R^3, not SE(3): a tangent vector (rx, ry, rz, tx, ty, tz)
-# is the rotation vector and the translation as they are. This is not SE(3)'s exponential
-# (``gtsam.Pose3.Expmap``, whose translation is V(w) t); the two agree to first order, so the Gauss-Newton
-# steps and the covariance keep gtsam's tangent order and meaning, but the odometry's results depend on
-# this chart (the constant-velocity prediction, the deskew, the yaw search): it is kept on purpose.
-def exp_so3_r3(xi: np.ndarray) -> np.ndarray:
-    """(4, 4) of the tangent vector (rx, ry, rz, tx, ty, tz) of SO(3) x R^3: the rotation of the
-    rotation vector, the translation as is (not SE(3)'s exponential; see above)."""
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
-    T[:3, 3] = xi[3:]
-    return T
-
-
-def rigid(T: np.ndarray) -> np.ndarray:
-    """``T`` with its rotation block projected back onto SO(3) (products of many poses drift off it,
-    and the rigid-inverse formula amplifies that drift). ValueError for a non-finite ``T`` (an SVD of it
-    would fail with an opaque ``LinAlgError``)."""
-    T = np.asarray(T, dtype=np.float64)
-    if not np.all(np.isfinite(T)):
-        raise ValueError(f"rigid: the pose holds non-finite values ({int(np.sum(~np.isfinite(T)))} of "
-                         f"{T.size} entries NaN or inf): it cannot be projected onto SE(3)")
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        U[:, -1] *= -1
-        R = U @ Vt
-    out = np.eye(4)
-    out[:3, :3] = R
-    out[:3, 3] = T[:3, 3]
-    return out
-
-
-def log_so3_r3(T: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`exp_so3_r3`: (rotation vector, translation) = (rx, ry, rz, tx, ty, tz)."""
-    return np.concatenate([Rotation.from_matrix(T[:3, :3]).as_rotvec(), T[:3, 3]])
-
-
-# ------------------------------------------------------------------------------------ targets
-class KdTree:
-    """Exact k nearest neighbours of (N, 3) float64 points: small_gicp's C++ k-d tree (nanoflann), one
-    thread. Its 5-NN queries take about half the CPU time of scipy's ``cKDTree`` on our feature clouds
-    and return the same neighbours in the same (ascending distance) order."""
-
-    def __init__(self, points: np.ndarray):
-        self.points = np.ascontiguousarray(points, dtype=np.float64)
-        self._tree = small_gicp.KdTree(self.points, num_threads=1)
-
-    def __len__(self) -> int:
-        return len(self.points)
-
-    def query(self, q: np.ndarray, k: int, distance_upper_bound: float = np.inf, workers: int = 1
-              ) -> tuple[np.ndarray, np.ndarray]:
-        """As ``cKDTree.query`` for k >= 1 (always 2-D results): distances (M, k), ``inf`` where a
-        neighbour is not strictly closer than ``distance_upper_bound``, and indices (M, k) int64,
-        ``len(self)`` there. ``workers``: query threads (-1: every core)."""
-        threads = (os.cpu_count() or 1) if workers < 0 else max(1, workers)
-        idx, sq = self._tree.batch_knn_search(np.ascontiguousarray(q, dtype=np.float64), k,
-                                              num_threads=threads)
-        idx = np.asarray(idx).astype(np.int64)
-        d = np.sqrt(np.asarray(sq))
-        far = ~(sq < distance_upper_bound * distance_upper_bound)
-        if far.any():
-            d[far] = np.inf
-            idx[far] = len(self.points)
-        return d, idx
-
-
-@dataclass
-class _Target:
-    """Edge and surface clouds (float64 (N, 3)) with their k-d trees."""
-
-    edges: np.ndarray
-    surfaces: np.ndarray
-
-    def __post_init__(self) -> None:
-        self.edge_tree = KdTree(self.edges) if len(self.edges) >= 5 else None
-        self.surf_tree = KdTree(self.surfaces) if len(self.surfaces) >= 5 else None
-        # x, y, z as separate contiguous arrays: neighbourhoods are gathered one coordinate at a time
-        self.edge_xyz = tuple(np.ascontiguousarray(self.edges[:, d], dtype=np.float64) for d in range(3))
-        self.surf_xyz = tuple(np.ascontiguousarray(self.surfaces[:, d], dtype=np.float64) for d in range(3))
-
-
-@dataclass
-class _Solution:
-    T: np.ndarray
-    H: np.ndarray  # information J^T W J (6, 6)
-    rows: int
-    sigma2: float  # weighted mean squared residual (m^2)
-    degenerate: np.ndarray  # (k, 6) unit vectors
-    converged: bool
-
-
 class Odometry:
     """Frame-to-frame feature odometry. ``deskew(frame)`` before extraction, then
     ``register(features)`` once per frame; ``pose`` is the accumulated ``T_world_sensor``."""
@@ -156,9 +76,9 @@ class Odometry:
         self.velocity = np.eye(4)  # T_prev_curr of the last step
         self._last_dt = self.period
         self._last_stamp: float | None = None
-        self._prev: _Target | None = None
+        self._prev: Target | None = None
         self._map_frames: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self.cfg.local_map.frames)
-        self._map: _Target | None = None
+        self._map: Target | None = None
         self._last_map_pose: np.ndarray | None = None
         self._time_of_column: np.ndarray | None = None  # sweep time fraction per azimuth bin
         self._deskew_xi = np.zeros(6)  # motion the last deskew assumed (zero: not deskewed)
@@ -166,11 +86,19 @@ class Odometry:
         self._columns = cfg.sensor.columns
         self.frames = 0
         self.workers = self.cfg.workers  # KD-tree query threads (-1: all cores)
-        self.mode = "features"  # "gicp" once the run switched to scan-to-map GICP (any cloud)
-        self.switch: dict | None = None  # frame and reason of that switch
+        self.mode = "features"  # "gicp" while the run is on scan-to-map GICP (any cloud)
+        self.switch: dict | None = None  # frame and reason of the first switch to GICP
+        #: every change of path, in order: {"frame": the first frame on the new path (frames counted
+        #: from 0 as registered), "to": "gicp" or "features", "reason"}
+        self.switches: list[dict] = []
+        #: frames registered by each path (the first frame counts on the path that took it)
+        self.frames_on_path: dict[str, int] = {"features": 0, "gicp": 0}
         self.rescued: list[int] = []  # frames the feature registration rejected and GICP registered
         self._gicp: CloudOdometry | None = None
         self._prev_cloud: np.ndarray | None = None
+        # on GICP: the latest scans in a row that the feature path could take (edges, surfaces in the
+        # sensor frame, the pose GICP gave them): they re-seed the feature path (_return_to_features)
+        self._usable: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
     # -------------------------------------------------------------------------------- deskew
     def deskew(self, frame: Frame) -> Frame:
@@ -217,8 +145,7 @@ class Odometry:
             out[2] += sn * (k[0] * y - k[1] * x) + omc * (k[2] * kdp - z)
         # the motion assumed over one inter-frame step: register() needs it (see _mid_sweep)
         self._deskew_xi = xi
-        return Frame(frame.index, frame.stamp, pts, frame.times, frame.rings, frame.gps, frame.gt_pose,
-                     frame.labels, frame.boxes, frame.source)
+        return replace(frame, points=pts)  # every other field kept (ignore, labels, boxes, ...)
 
     def _learn_time_of_column(self, frame: Frame) -> None:
         if frame.times is None:
@@ -260,7 +187,7 @@ class Odometry:
             self._map_frames.append((transform_points(T, e_loc), transform_points(T, s_loc)))
         if self._prev is not None:
             prev = self._prev
-            self._prev = _Target(self._undistort(prev.edges, xi), self._undistort(prev.surfaces, xi))
+            self._prev = Target(self._undistort(prev.edges, xi), self._undistort(prev.surfaces, xi))
         self._mid_prev = self.pose @ exp_so3_r3(0.5 * xi)
         self._rebuild_map()
 
@@ -279,9 +206,13 @@ class Odometry:
         else:
             dt = self._last_dt
         if self.mode == "gicp" or self._switch_to_cloud(features):
-            return self._register_cloud(features, dt, stamp)
+            self.frames_on_path["gicp"] += 1
+            result = self._register_cloud(features, dt, stamp)
+            self._maybe_return(features, edges, surfs)
+            return result
+        self.frames_on_path["features"] += 1
         if self.frames == 0:
-            self._prev = _Target(edges, surfs)
+            self._prev = Target(edges, surfs)
             self._add_to_map(edges, surfs, self.pose, force=True)
             return self._first_frame(features, stamp)
 
@@ -311,7 +242,7 @@ class Odometry:
 
         delta = self._advance(delta, dt, stamp)
         self._prev_cloud = features.cloud
-        self._prev = _Target(edges, surfs)
+        self._prev = Target(edges, surfs)
         self._add_to_map(edges, surfs, self.pose, force=self.frames == 1)
         self.frames += 1
         if self.frames == 2 and self.cfg.deskew and self._time_of_column is not None:
@@ -362,26 +293,70 @@ class Odometry:
         return delta
 
     # -------------------------------------------------------------------------------- any cloud (GICP)
+    def _unusable(self, features: FeatureSet) -> str | None:
+        """Why the feature path cannot take this scan (not organised, or a feature set below
+        ``cloud.min_edges`` / ``min_surfaces``), None when it can: the one test of both the switch to
+        GICP and the return from it."""
+        c = self.cfg.cloud
+        if not features.organised:
+            return features.layout or "scan not organised"
+        if len(features.edges) < c.min_edges or len(features.surfaces) < c.min_surfaces:
+            return (f"feature set too small ({len(features.edges)} edges < {c.min_edges} or "
+                    f"{len(features.surfaces)} planar points < {c.min_surfaces})")
+        return None
+
     def _switch_to_cloud(self, features: FeatureSet) -> bool:
-        """Send the rest of the run to GICP when the scan is not organised or its feature set is too
-        small (``configs/odometry.yaml cloud``); logged once."""
+        """Send the run to GICP when the feature path cannot take the scan (:meth:`_unusable`,
+        ``configs/odometry.yaml cloud``), until ``cloud.return_after_scans`` scans in a row allow it
+        again (:meth:`_maybe_return`); each switch is logged."""
         c = self.cfg.cloud
         if c.mode == "features" or features.cloud is None:
             return False
-        if not features.organised:
-            reason = features.layout or "scan not organised"
-        elif len(features.edges) < c.min_edges or len(features.surfaces) < c.min_surfaces:
-            reason = (f"feature set too small ({len(features.edges)} edges < {c.min_edges} or "
-                      f"{len(features.surfaces)} planar points < {c.min_surfaces})")
-        else:
+        reason = self._unusable(features)
+        if reason is None:
             return False
         self.mode = "gicp"
-        self.switch = {"frame": self.frames, "reason": reason}
-        log.info("odometry: scan-to-map GICP from frame %d on (%s)", self.frames, reason)
+        self.switches.append({"frame": self.frames, "to": "gicp", "reason": reason})
+        if self.switch is None:
+            self.switch = {"frame": self.frames, "reason": reason}
+        log.info("odometry: frame %d: scan-to-map GICP (%s)", self.frames, reason)
         self._gicp = CloudOdometry(c)
+        self._usable = []
         if self.frames > 0 and self._prev_cloud is not None:
             self._gicp.seed(self._prev_cloud, self.pose)
         return True
+
+    def _maybe_return(self, features: FeatureSet, edges: np.ndarray, surfs: np.ndarray) -> None:
+        """After a scan registered by GICP: when it is the ``cloud.return_after_scans``-th in a row
+        that the feature path can take, return to the feature path (:meth:`_return_to_features`).
+        Never with ``cloud.mode`` gicp."""
+        c = self.cfg.cloud
+        if c.mode != "auto" or self._unusable(features) is not None:
+            self._usable = []
+            return
+        self._usable.append((edges, surfs, self.pose.copy()))
+        if len(self._usable) >= c.return_after_scans:
+            self._return_to_features()
+
+    def _return_to_features(self) -> None:
+        """Re-seed the feature path from the current pose: its previous scan is the latest one, its
+        local map the scans of the passing run at the poses GICP gave them (the map from before the
+        switch is dropped: its frames were placed before the degenerate scans). Motion, deskew and
+        stamps carry on; the GICP map is dropped (a later switch starts a fresh one)."""
+        usable, self._usable = self._usable, []
+        edges, surfs, _ = usable[-1]
+        self._prev = Target(edges, surfs)
+        self._map_frames.clear()
+        self._last_map_pose = None
+        for k, (e, s, T) in enumerate(usable):
+            self._add_to_map(e, s, T, force=k == 0)
+        self._gicp = None
+        self.mode = "features"
+        since = next(e["frame"] for e in reversed(self.switches) if e["to"] == "gicp")
+        reason = f"{len(usable)} scans in a row with enough features"
+        self.switches.append({"frame": self.frames, "to": "features", "reason": reason})
+        log.info("odometry: frame %d: back to the feature odometry (%s; GICP for frames %d-%d)",
+                 self.frames, reason, since, self.frames - 1)
 
     def _register_cloud(self, features: FeatureSet, dt: float, stamp: float) -> OdometryResult:
         gicp = self._gicp
@@ -442,11 +417,11 @@ class Odometry:
         centre = self._last_map_pose[:3, 3] if self._last_map_pose is not None else np.zeros(3)
         e = _within_range(np.vstack([f[0] for f in self._map_frames]), centre, lm.max_range_m)
         s = _within_range(np.vstack([f[1] for f in self._map_frames]), centre, lm.max_range_m)
-        self._map = _Target(voxel_centroids(e, lm.voxel_m).astype(np.float64),
+        self._map = Target(voxel_centroids(e, lm.voxel_m).astype(np.float64),
                             voxel_centroids(s, lm.voxel_m).astype(np.float64))
 
-    def _redeskew(self, edges: np.ndarray, surfs: np.ndarray, sol: _Solution
-                  ) -> tuple[np.ndarray, np.ndarray, _Solution]:
+    def _redeskew(self, edges: np.ndarray, surfs: np.ndarray, sol: Solution
+                  ) -> tuple[np.ndarray, np.ndarray, Solution]:
         """When the motion found differs much from the one the deskew assumed (the yaw rate jumped),
         deskew the features again with the difference (sweep time from the azimuth) and refine."""
         rd = self.cfg.redeskew
@@ -467,7 +442,7 @@ class Odometry:
             sol = new
         return edges, surfs, sol
 
-    def _yaw_search(self, src: np.ndarray, target: _Target, T0: np.ndarray) -> np.ndarray:
+    def _yaw_search(self, src: np.ndarray, target: Target, T0: np.ndarray) -> np.ndarray:
         """The prediction, or a yaw-rotated copy of it that fits the target clearly better.
 
         Constant velocity fails when the yaw rate jumps (a vehicle pivoting at a lane end turns
@@ -499,98 +474,12 @@ class Odometry:
             return cands[best]
         return T0
 
-    def _solve(self, src_edges: np.ndarray, src_surfs: np.ndarray, target: _Target | None,
-               T0: np.ndarray, anneal: bool = True) -> _Solution:
-        """Robust Gauss-Newton of ``T`` (target <- source) from ``T0``; ``anneal`` starts with a wide
-        robust kernel (for a prediction that may be far off) and narrows it to ``kernel_m``."""
-        rc = self.cfg.registration
-        T = T0.copy()
-        H = np.zeros((6, 6))
-        rows, sigma2, degenerate, converged = 0, 0.0, np.zeros((0, 6)), False
-        if target is None:
-            return _Solution(T, H, 0, 0.0, np.eye(6), False)
-        corr, small_step = None, False
-        for it in range(rc.max_iterations):
-            # re-associate while the steps are large; near the optimum a Gauss-Newton step on the
-            # same pairs is as good and skips the KD-tree queries and the PCA
-            if corr is None or not small_step:
-                corr = self._correspondences(src_edges, src_surfs, target, T)
-            n, c, p = corr
-            rows = len(n)
-            if rows < 6:
-                break
-            R, t = T[:3, :3], T[:3, 3]
-            q = p @ R.T + t
-            r = np.einsum("ij,ij->i", n, q - c)
-            m = n @ R  # R^T n, row-wise
-            J = np.hstack([_cross(p, m), m])
-            # annealed kernel: wide while the prediction may be far off, kernel_m once close
-            k2 = max(rc.kernel_m, rc.max_correspondence_m * 0.5 ** (it + 1) if anneal else 0.0) ** 2
-            w = (k2 / (k2 + r * r)) ** 2  # Geman-McClure
-            Jw = J * w[:, None]
-            H = Jw.T @ J
-            g = Jw.T @ r
-            sigma2 = float(np.sum(w * r * r) / max(np.sum(w), 1e-9))
-            lam, V = np.linalg.eigh(H)
-            good = lam > rc.degeneracy_threshold
-            degenerate = V[:, ~good].T
-            dx = -(V[:, good] @ ((V[:, good].T @ g) / lam[good]))
-            T = rigid(T @ exp_so3_r3(dx))
-            rot_deg, trans_m = np.degrees(np.linalg.norm(dx[:3])), np.linalg.norm(dx[3:])
-            small_step = bool(rot_deg < 10 * rc.stop_rotation_deg and trans_m < 10 * rc.stop_translation_m)
-            if k2 <= rc.kernel_m ** 2 and rot_deg < rc.stop_rotation_deg and trans_m < rc.stop_translation_m:
-                converged = True
-                break
-        return _Solution(T, H, rows, sigma2, degenerate, converged)
+    def _solve(self, src_edges: np.ndarray, src_surfs: np.ndarray, target: Target | None,
+               T0: np.ndarray, anneal: bool = True) -> Solution:
+        """:func:`slam_movable.odometry.matching.solve` with this odometry's settings."""
+        return solve(self.cfg.registration, self.workers, src_edges, src_surfs, target, T0, anneal)
 
-    def _correspondences(self, src_edges: np.ndarray, src_surfs: np.ndarray, target: _Target,
-                         T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Rows (normal n, point c on the target feature, source point p): residual n . (T p - c).
-        An edge gives two rows (the two directions across its line)."""
-        rc = self.cfg.registration
-        ns, cs, ps = [], [], []
-        if target.edge_tree is not None and len(src_edges):
-            nb, ok, p = self._neighbours(target.edge_tree, target.edge_xyz, src_edges, T)
-            if ok.any():
-                p = p[ok]
-                mean, lam, _, direction, d = _pca(*(c[ok] for c in nb))
-                along = _dot3(d, [u[:, None] for u in direction.T])
-                off = np.sqrt(np.maximum(_dot3(d, d) - along ** 2, 0.0)).max(axis=1)
-                line = (lam[:, 1] < rc.line_max_ratio * lam[:, 2]) & (off < rc.line_max_distance_m)
-                for across in _perpendiculars(direction[line]):  # two directions across the line
-                    ns.append(across)
-                    cs.append(mean[line])
-                    ps.append(p[line])
-        if target.surf_tree is not None and len(src_surfs):
-            nb, ok, p = self._neighbours(target.surf_tree, target.surf_xyz, src_surfs, T)
-            if ok.any():
-                p = p[ok]
-                mean, lam, normal, _, d = _pca(*(c[ok] for c in nb))
-                thick = np.abs(_dot3(d, [u[:, None] for u in normal.T])).max(axis=1)
-                plane = (lam[:, 0] < rc.plane_max_ratio * lam[:, 1]) & (thick < rc.plane_max_thickness_m)
-                ns.append(normal[plane])
-                cs.append(mean[plane])
-                ps.append(p[plane])
-        if not ns:
-            z = np.zeros((0, 3))
-            return z, z, z
-        return np.vstack(ns), np.vstack(cs), np.vstack(ps)
-
-    def _neighbours(self, tree: KdTree, cloud: tuple[np.ndarray, ...], src: np.ndarray, T: np.ndarray
-                    ) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
-        """The ``knn`` nearest target points of each source point moved by ``T``, as x, y, z arrays
-        (M, k) gathered from ``cloud`` (the target's coordinates); ``ok``: all k within
-        ``max_correspondence_m``."""
-        rc = self.cfg.registration
-        p = src.astype(np.float64)
-        q = p @ T[:3, :3].T + T[:3, 3]
-        k = min(rc.knn, len(tree))
-        d, idx = tree.query(q, k=k, distance_upper_bound=rc.max_correspondence_m, workers=self.workers)
-        ok = np.isfinite(d[:, -1])
-        idx = np.where(ok[:, None], idx, 0)
-        return tuple(np.take(c, idx) for c in cloud), ok, p  # np.take: several times faster than c[idx]
-
-    def _covariance(self, sol: _Solution) -> np.ndarray:
+    def _covariance(self, sol: Solution) -> np.ndarray:
         rc = self.cfg.registration
         lam, V = np.linalg.eigh(sol.H)
         good = lam > rc.degeneracy_threshold
@@ -605,6 +494,16 @@ class Odometry:
         floor = np.array([rc.min_sigma_rotation_rad] * 3 + [rc.min_sigma_translation_m] * 3) ** 2
         cov = 0.5 * (cov + cov.T) + np.diag(floor)
         return cov
+
+
+def path_report(odometry: FrameOdometry) -> dict:
+    """What metrics.json reports of a run's paths: ``frames_on_path`` ({"features": n, "gicp": m},
+    frames registered by each) and ``path_switches`` (:attr:`Odometry.switches`); None for both for
+    an odometry that does not count them (a test double of the stage)."""
+    if not isinstance(odometry, Odometry):
+        return {"frames_on_path": None, "path_switches": None}
+    return {"frames_on_path": dict(odometry.frames_on_path),
+            "path_switches": [dict(e) for e in odometry.switches]}
 
 
 def _finite(xyz: np.ndarray | None) -> np.ndarray:
@@ -629,86 +528,3 @@ def _stride(xyz: np.ndarray, n_max: int) -> np.ndarray:
     if len(xyz) <= n_max:
         return xyz
     return xyz[:: int(np.ceil(len(xyz) / n_max))]
-
-
-def _pca(nx: np.ndarray, ny: np.ndarray, nz: np.ndarray
-         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
-    """Mean (M, 3), eigenvalues ascending (M, 3), smallest and largest eigenvector (M, 3) each, and the
-    deviations from the mean (x, y, z, (M, k) each) of the neighbourhoods given by their coordinates
-    ``nx``, ``ny``, ``nz`` (M, k) each."""
-    m = [c.mean(axis=1) for c in (nx, ny, nz)]
-    x, y, z = (c - mc[:, None] for c, mc in zip((nx, ny, nz), m, strict=True))
-    cov = ((x * x).mean(1), (y * y).mean(1), (z * z).mean(1), (x * y).mean(1), (x * z).mean(1),
-           (y * z).mean(1))
-    lam, v_small, v_large = sym3_eig(cov)
-    return np.stack(m, axis=1), lam, v_small, v_large, (x, y, z)
-
-
-def _dot3(a: tuple[np.ndarray, ...] | list[np.ndarray], b: tuple[np.ndarray, ...] | list[np.ndarray]
-          ) -> np.ndarray:
-    """Dot products of 3-vectors given by their components, summed as ``(x + z) + y``: the order
-    ``np.einsum`` sums three products in (its pairwise SIMD loop), so the results are bit-identical
-    to the einsum on (..., 3) arrays this replaces."""
-    return (a[0] * b[0] + a[2] * b[2]) + a[1] * b[1]
-
-
-def _null_vector(a: tuple[np.ndarray, ...], lam: np.ndarray) -> np.ndarray:
-    """Unit vector spanning the null space of ``A - lam I`` (A given by its six entries a00, a11, a22,
-    a01, a02, a12): the largest cross product of two of its rows."""
-    a00, a11, a22, a01, a02, a12 = a
-    r0 = (a00 - lam, a01, a02)
-    r1 = (a01, a11 - lam, a12)
-    r2 = (a02, a12, a22 - lam)
-    def cross(u: tuple, v: tuple) -> tuple:
-        return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
-
-    best = cross(r0, r1)
-    best_n = _dot3(best, best)
-    for u, v in ((r0, r2), (r1, r2)):
-        c = cross(u, v)
-        n = _dot3(c, c)
-        take = n > best_n
-        best = tuple(np.where(take, ci, bi) for ci, bi in zip(c, best, strict=True))
-        best_n = np.where(take, n, best_n)
-    norm = np.sqrt(best_n)
-    ok = norm > 1e-30
-    div = np.maximum(norm, 1e-30)
-    return np.stack([np.where(ok, b / div, fill) for b, fill in zip(best, (0.0, 0.0, 1.0), strict=True)],
-                    axis=1)
-
-
-def sym3_eig(A: np.ndarray | tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closed-form eigen-decomposition of symmetric 3x3 matrices (M, 3, 3), or their six entries
-    (a00, a11, a22, a01, a02, a12) (trigonometric method, ~10x faster than a LAPACK call per matrix):
-    eigenvalues ascending (M, 3), the eigenvectors of the smallest and of the largest. Vectors are
-    arbitrary where those eigenvalues repeat."""
-    if isinstance(A, np.ndarray):
-        A = (A[:, 0, 0], A[:, 1, 1], A[:, 2, 2], A[:, 0, 1], A[:, 0, 2], A[:, 1, 2])
-    a00, a11, a22, a01, a02, a12 = A
-    q = (a00 + a11 + a22) / 3.0
-    p1 = a01 * a01 + a02 * a02 + a12 * a12
-    p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
-    p = np.sqrt(np.maximum(p2, 0.0) / 6.0)
-    ps = np.where(p > 1e-30, p, 1.0)
-    b00, b11, b22 = (a00 - q) / ps, (a11 - q) / ps, (a22 - q) / ps
-    b01, b02, b12 = a01 / ps, a02 / ps, a12 / ps
-    det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) + b02 * (b01 * b12 - b11 * b02)
-    phi = np.arccos(np.clip(det / 2.0, -1.0, 1.0)) / 3.0
-    big = q + 2.0 * p * np.cos(phi)
-    small = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-    mid = 3.0 * q - big - small
-    lam = np.stack([small, mid, big], axis=1)
-    return lam, _null_vector(A, small), _null_vector(A, big)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
-
-
-def _perpendiculars(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors (M, 3) perpendicular to the unit directions ``d`` and to each other."""
-    helper = np.where(np.abs(d[:, [0]]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-    e1 = _cross(d, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    return e1, _cross(d, e1)

@@ -39,6 +39,26 @@ def kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return T
 
 
+def kabsch_yaw(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """4x4 ``T`` (a rotation about z and a translation) minimising ``sum |T src_i - dst_i|^2`` over the
+    x/y of corresponding rows of two finite (N, 3) arrays, the z offset from their means: a track
+    fitted to another when only the heading is unknown (odometry to GPS)."""
+    ms, md = src.mean(axis=0), dst.mean(axis=0)
+    H = (src[:, :2] - ms[:2]).T @ (dst[:, :2] - md[:2])
+    T = rot_z(np.degrees(np.arctan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1])))
+    T[:3, 3] = md - T[:3, :3] @ ms
+    return T
+
+
+def rot_z(deg: float) -> np.ndarray:
+    """4x4 rotation by ``deg`` degrees about z."""
+    a = np.radians(deg)
+    c, s = np.cos(a), np.sin(a)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    return T
+
+
 def apply(T: np.ndarray, xyz: np.ndarray) -> np.ndarray:
     """(N, 3) points moved by the 4x4 ``T``."""
     return np.asarray(xyz, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]

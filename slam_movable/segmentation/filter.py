@@ -32,7 +32,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -43,14 +43,18 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from slam_movable.errors import ConfigError, DataError
+from slam_movable.stages import FILTER_MODES
 from slam_movable.types import Frame, finite_rows, unique_inverse
+
+#: the scans int8 inference is calibrated on, cast when called (slam_movable.segmentation.quantize)
+Calibration = Callable[[], Sequence[Frame]]
 
 if TYPE_CHECKING:
     from slam_movable.config import Config
 
 log = logging.getLogger("slam_movable.segmentation")
 
-MODES = ("learned", "oracle", "none")
+MODES = FILTER_MODES
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 
@@ -303,6 +307,8 @@ class MovableFilter:
         #: the geometry-only pair for scans without reflectivity or outside the first pair's reflectivity
         #: domain (None: such scans go to ``predictor``); loaded on the first such scan
         self.geometry_weights: tuple[Path, Path] | None = None
+        #: the scans int8 inference is calibrated on (``segmentation.inference_int8``), cast on demand
+        self.calibration: Calibration | None = None
         self._geometry: Any = None
         self._geometry_lock = threading.Lock()
         self._warned_no_geometry = False
@@ -312,14 +318,17 @@ class MovableFilter:
     def from_config(cls, cfg: Config | None = None, mode: str = "learned",
                     weights_dir: Path | str | None = None, *,
                     weights: tuple[Path | str, Path | str] | None = None,
-                    geometry_weights: tuple[Path | str, Path | str] | None = None) -> MovableFilter:
+                    geometry_weights: tuple[Path | str, Path | str] | None = None,
+                    calibration: Calibration | None = None) -> MovableFilter:
         """A filter in ``mode``; learned mode loads ``fv.pt`` and ``bev.pt`` (names from
         ``cfg.segmentation``) from ``weights_dir`` (default: the weights shipped in the package), or
         the two files ``weights = (fv_file, bev_file)``. Scans without reflectivity, or outside the
         first pair's ``reflectivity_domain``, go to the geometry-only pair ``geometry_weights``;
         without it, to ``geometry_fv_weights`` / ``geometry_bev_weights`` of ``weights_dir`` when
         ``weights`` is not given and both files exist. A filter with neither sends every scan to the
-        first pair."""
+        first pair. ``calibration``: the scans int8 inference is calibrated on, needed when
+        ``segmentation.inference_int8`` names a view (the loops pass the simulator's,
+        :func:`slam_movable.sim.training_frames.int8_calibration_frames`)."""
         if cfg is None:
             from slam_movable.config import default_config
 
@@ -351,10 +360,11 @@ class MovableFilter:
             elif weights is None and seg.geometry_fv_weights and seg.geometry_bev_weights:
                 both = (wdir / seg.geometry_fv_weights, wdir / seg.geometry_bev_weights)
                 geo = both if all(p.is_file() for p in both) else None
-            predictor = DualViewPredictor.load(cfg, fv_path, bev_path)
+            predictor = DualViewPredictor.load(cfg, fv_path, bev_path, calibration)
             filt = cls(cfg, mode, predictor)
             filt.weights = (fv_path, bev_path)
             filt.geometry_weights = geo
+            filt.calibration = calibration
             return filt
         return cls(cfg, mode, predictor)
 
@@ -421,7 +431,7 @@ class MovableFilter:
                     raise ConfigError("movable filter: no geometry-only pair of nets was loaded")
                 log.info("%s: the movable filter loads its geometry-only nets %s / %s", why,
                          *self.geometry_weights)
-                self._geometry = DualViewPredictor.load(self.cfg, *self.geometry_weights)
+                self._geometry = DualViewPredictor.load(self.cfg, *self.geometry_weights, self.calibration)
             return self._geometry
 
     def stages(self) -> tuple[Callable[[Frame], Any], Callable[[Frame, Any], FilterResult]] | None:

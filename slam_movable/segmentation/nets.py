@@ -397,7 +397,10 @@ class DualViewPredictor:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bev-view")
 
     @classmethod
-    def load(cls, cfg: Config, fv_path: Path | str, bev_path: Path | str) -> DualViewPredictor:
+    def load(cls, cfg: Config, fv_path: Path | str, bev_path: Path | str,
+             calibration: Callable[[], Sequence[Frame]] | None = None) -> DualViewPredictor:
+        """The pair of nets in ``fv_path`` / ``bev_path``, run as ``cfg.segmentation`` says;
+        ``calibration``: the scans int8 inference is calibrated on (needed with ``inference_int8``)."""
         fv_net, fv_grid, fv_meta = load_net(fv_path, "fv")
         bev_net, bev_grid, bev_meta = load_net(bev_path, "bev")
         seg = cfg.segmentation
@@ -420,9 +423,12 @@ class DualViewPredictor:
         dtype = inference_dtype(seg.inference_dtype, device)
         int8 = None
         if seg.inference_int8:
-            from slam_movable.segmentation.quantize import calibration_frames, calibration_tag
+            from slam_movable.segmentation.quantize import calibration_tag
 
-            int8 = (partial(calibration_frames, cfg), calibration_tag(cfg), seg.inference_int8)
+            if calibration is None:
+                raise ConfigError(f"segmentation.inference_int8 {list(seg.inference_int8)}: int8 inference "
+                                  "needs calibration scans, and none were given to the filter")
+            int8 = (calibration, calibration_tag(cfg), seg.inference_int8)
         return cls(fv_net, fv_grid, bev_net, run_grid, device, {"fv": fv_meta, "bev": bev_meta}, parallel,
                    dtype, seg.inference_backend, (fv_path, bev_path), int8)
 

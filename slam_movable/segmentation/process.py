@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from slam_movable.child import Child, serve
-from slam_movable.segmentation.filter import FilterResult, MovableFilter, keep_points
+from slam_movable.segmentation.filter import Calibration, FilterResult, MovableFilter, keep_points
 from slam_movable.types import Frame
 
 if TYPE_CHECKING:
@@ -28,19 +28,20 @@ if TYPE_CHECKING:
 
 class FilterProcess(Child):
     """A child running ``MovableFilter.from_config(cfg, mode, weights=weights,
-    geometry_weights=geometry_weights)``."""
+    geometry_weights=geometry_weights, calibration=calibration)`` (``calibration`` is sent to the child:
+    a picklable callable, such as a ``functools.partial`` of a module-level function)."""
 
     def __init__(self, cfg: Config, mode: str, weights: tuple[Path, Path] | None = None,
-                 geometry_weights: tuple[Path, Path] | None = None):
+                 geometry_weights: tuple[Path, Path] | None = None, calibration: Calibration | None = None):
         super().__init__("slam_movable.segmentation.process", "movable-filter", cfg, mode, weights,
-                         geometry_weights)
+                         geometry_weights, calibration)
         self.mode = mode
 
     @classmethod
     def like(cls, filt: MovableFilter) -> FilterProcess:
         """A child holding the same filter as ``filt`` (a learned filter built by ``from_config``), its
         geometry-only pair included."""
-        return cls(filt.cfg, filt.mode, filt.weights, filt.geometry_weights)
+        return cls(filt.cfg, filt.mode, filt.weights, filt.geometry_weights, filt.calibration)
 
     def __call__(self, frame: Frame) -> FilterResult:
         t0 = time.perf_counter()
@@ -57,8 +58,9 @@ class _Served:
     """The child's side: the filter, answering with the removed mask and the timings only."""
 
     def __init__(self, cfg: Config, mode: str, weights: tuple[Path, Path] | None,
-                 geometry_weights: tuple[Path, Path] | None):
-        self.filt = MovableFilter.from_config(cfg, mode, weights=weights, geometry_weights=geometry_weights)
+                 geometry_weights: tuple[Path, Path] | None, calibration: Calibration | None):
+        self.filt = MovableFilter.from_config(cfg, mode, weights=weights, geometry_weights=geometry_weights,
+                                              calibration=calibration)
 
     def removed(self, frame: Frame) -> tuple[np.ndarray, dict[str, float], bool]:
         res = self.filt(frame)

@@ -30,7 +30,6 @@ import numpy as np
 
 if TYPE_CHECKING:
     from slam_movable.config import Config
-    from slam_movable.types import Frame
 
 log = logging.getLogger("slam_movable.segmentation")
 #: Version of the quantization recipe (part of the cache file name).
@@ -48,14 +47,6 @@ def calibration_tag(cfg: Config) -> str:
                        "sim": cfg.sim.model_dump(mode="json"),
                        "sensor": cfg.sensor.model_dump(mode="json"), "v": QUANT_VERSION}, sort_keys=True)
     return f"int8q{QUANT_VERSION}-{hashlib.sha256(text.encode()).hexdigest()[:8]}"
-
-
-def calibration_frames(cfg: Config) -> list[Frame]:
-    """The simulator scans the activation ranges are calibrated on (cast in memory, a few seconds)."""
-    from slam_movable.sim.training_frames import spread_frames
-
-    seg = cfg.segmentation
-    return spread_frames(cfg, seg.int8_calibration_seed, "01", seg.int8_calibration_frames)
 
 
 def _quiet_quantizer(record: logging.LogRecord) -> bool:

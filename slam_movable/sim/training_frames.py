@@ -98,3 +98,11 @@ def split_sim_frames(cfg: Config, items: Sequence[tuple[int, str, int]]
     for k, frame in enumerate(sim_frames(cfg, items)):
         seed, name, i = items[k]
         yield frame, {"seed": seed, "sequence": name, "index": i}, split[k]
+
+
+def int8_calibration_frames(cfg: Config) -> list[Frame]:
+    """The simulator scans int8 inference is calibrated on (segmentation/quantize.py): world
+    ``segmentation.int8_calibration_seed`` (a training world, never the benchmark's), sequence 01,
+    ``int8_calibration_frames`` scans spread along the route, cast in memory (a few seconds)."""
+    seg = cfg.segmentation
+    return spread_frames(cfg, seg.int8_calibration_seed, "01", seg.int8_calibration_frames)

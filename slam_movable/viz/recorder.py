@@ -4,7 +4,7 @@ method call per frame); :class:`slam_movable.viz.rerun_recorder.RerunRecorder` w
 The loops call, in this order::
 
     rec.attach(front_end, prior_map, dataset)   # before the loop: the map, the filter's removed points
-    rec.localized(step, record, localizer, clock)   # every localized frame (pipeline.localization_steps)
+    rec.localized(step, record, localizer, clock)   # every localized frame (loops.localization)
     rec.pose(index, stamp, T_world_sensor, ...)     # or, for a loop without a map (odometry), per frame
     rec.finished(result)                            # after it: the final trajectory
 
@@ -39,7 +39,8 @@ class Recorder:
         """Before the loop: the map cloud, and a hook on the front end's movable filter."""
 
     def localized(self, step: Any, record: Any, localizer: Any, clock: Any) -> None:
-        """One frame of the localization loop (a ``pipeline.LocalizedFrame`` and its ``FrameRecord``)."""
+        """One frame of the localization loop (a ``loops.localization.LocalizedFrame``, its
+        ``FrameRecord``)."""
 
     def pose(self, index: int, stamp: float, T_world_sensor: Any, *, frame: Any = None, static: Any = None,
              gt: Any = None, gps: Any = None, clock: Any = None) -> None:
