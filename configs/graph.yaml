@@ -57,6 +57,12 @@ height:                         # map-height prior (ours): map matching without 
   ground_sigma_m: 0.05           # 1-sigma of that height prior ...
   ground_sigma_per_mad: 1.0      # ... plus this times the median absolute deviation of the residuals
   ground_max_mad_m: 0.3          # residuals more spread than this (a ramp, a wrong cell): no prior
+  # 1b) the scan's ground against the map's ground PLANE (fitted to the grid) where the scan sees no
+  #    mapped cell: on an unseen world (seed 4101, seq 07 in GT-Map 03) a start outside the map took
+  #    the nearby keyframes' z, 1.5 m off on the lot's grade, and kept it for 100 frames; the sigma
+  #    grows with the distance to the nearest mapped cell (an undulation or a grade change unseen)
+  plane_sigma_per_m: 0.01
+  plane_max_distance_m: 150.0
   # 2) without a ground grid (a map stored without static clouds) or scan ground: z of the nearby map
   #    keyframes (mount height on the same road)
   sigma_m: 0.05

@@ -20,6 +20,11 @@ reloc:
   every_n_keyframes: 1
   lost_after: 3
   reinit_every: 10
+  # While lost, a re-localization at the prediction still passes the graph's gate: only the recovery
+  # and the re-initialisation (ambiguity-checked) enter ungated. Ungated, an unseen world (seed 4101,
+  # seq 06 in GT-Map 03) had its track pulled 4.4 m along an aisle in 3 s by every fourth match
+  # (fitness 0.03-0.09, each rejected by the gate three times, then taken ungated), and held there.
+  gate_while_lost: true
   refine_above: 0.1             # good matches score 0.02-0.06 here; a wrong heading 0.15-0.3 (still < 0.3)
   refine_yaw_deg: [-6.0, -4.0, -2.0, 2.0, 4.0, 6.0]
 fitness:

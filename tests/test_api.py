@@ -213,3 +213,36 @@ def test_a_localize_run_reports_its_states(world):
     assert states["final"] == "tracking" and sum(states["frames"].values()) == FRAMES
     assert states["transitions"][0]["from"] == "initializing" and states["transitions"][0]["frame"] >= 0
     assert [r.state for r in res.records][-1] == "tracking"
+
+
+@pytest.mark.parametrize("gated", [True, False])
+def test_while_lost_a_match_at_the_prediction_still_passes_the_gate(world, gated):
+    """A lost track takes a recovery or a re-initialisation ungated (the prediction may be what is
+    wrong), but a re-localization at the prediction 2.5 m along the aisle is gated: ungated, such matches
+    pulled an unseen world's track 4.4 m in 3 s (``reloc.gate_while_lost``)."""
+    data, path = world
+    cfg = default_config()
+    cfg = cfg.replace("localization", reloc={**cfg.localization.reloc.model_dump(), "gate_while_lost": gated})
+    with MapStore(path) as store:
+        prior = PriorMap.for_localization(store, cfg)
+    truth = [f.gt_pose for f in open_dataset(data, sequence="03")]
+    loc = MapLocalizer(cfg, prior)
+    loc.add_odometry(OdometryResult(np.eye(4), np.eye(6) * 1e-6), truth[0])
+    loc.add_gps(0.0, None, truth[0])
+    loc.add_map_match(_match(prior, truth[0], "initial"))
+    loc.update()
+    for i in range(1, 2 + cfg.localization.reloc.lost_after):
+        step = np.linalg.inv(truth[i - 1]) @ truth[i]
+        loc.add_odometry(OdometryResult(step, np.eye(6) * 1e-6), truth[i])
+        loc.add_gps(0.1 * i, None, truth[i])
+        if i <= cfg.localization.reloc.lost_after:
+            loc.add_map_match(_match(prior, truth[i], "reloc", ok=False))
+            loc.update()
+    assert loc.state is State.LOST
+    off = truth[i].copy()
+    off[1, 3] += 2.5
+    ok, _ = loc.add_map_match(_match(prior, off, "reloc"))
+    assert ok is (not gated)
+    assert loc.state is (State.LOST if gated else State.TRACKING)
+    assert loc._passes_gate(_match(prior, truth[i], "reloc"), loc.graph.predicted_pose())
+    assert not loc._passes_gate(_match(prior, off, "reloc"), loc.graph.predicted_pose())

@@ -163,3 +163,32 @@ def test_ground_from_the_nearest_keyframes_is_unbiased_by_noise_and_far_pitch_er
     nearest = GroundGrid(pts, 1.0, origins, quantile=0.5, nearest_m=2.0).heights(probe)
     assert np.min(lowest - truth) < -0.15  # the lowest of all keyframes' returns: far under the ground
     assert np.max(np.abs(nearest - truth)) < 0.03
+
+
+def test_beyond_the_mapped_cells_the_ground_plane_gives_the_height_with_a_growing_sigma(sloped_lot):
+    """A scan whose ground the map never saw (70-90 m east, the grid ends near 30 m): the plane fitted to
+    the grid carries the lot's grade there; the keyframes' z (22 m at the last one) would be 2 m off."""
+    _, _, prior, _ = sloped_lot
+    grid = prior.ground
+    a, b, c = grid.plane()
+    assert a == pytest.approx(SLOPE, abs=0.003) and abs(b) < 0.003 and abs(c) < 0.05
+    rng = np.random.default_rng(7)
+    xy = np.column_stack([rng.uniform(70.0, 90.0, 3000), rng.uniform(-20.0, 0.0, 3000)])
+    far_ground = np.column_stack([xy, ground_z(xy[:, 0]) + rng.normal(0, 0.01, len(xy))])
+    T_true = yaw_pose(0.0, [80.0, -10.0, 1.7 + ground_z(80.0)])
+    T_test = T_true.copy()
+    T_test[2, 3] -= 1.5  # the pose under test 1.5 m low
+    local = transform_points(invert(T_true), far_ground)
+    assert grid.offset(transform_points(T_test, local), 50) is None  # no mapped cell under it
+    cfg = default_config()
+    loc = MapLocalizer(cfg, prior)
+    z, sigma, source = loc.height(T_test, local)
+    assert source == "plane" and z == pytest.approx(T_true[2, 3], abs=0.1)
+    d = grid.distance(T_test[:2, 3])
+    h = cfg.graph.height
+    assert 40.0 < d < 60.0 and sigma == pytest.approx(h.ground_sigma_m + h.plane_sigma_per_m * d, abs=0.02)
+    near = yaw_pose(0.0, [35.0, -10.0, 1.7 + ground_z(35.0)])
+    assert loc.height(near, in_view(far_ground, near, 5.0))[2] != "plane"  # not when nothing is in view
+    T_far = yaw_pose(0.0, [300.0, -10.0, 0.0])  # beyond plane_max_distance_m: the plane says nothing
+    far = transform_points(invert(T_far), far_ground + np.array([220.0, 0.0, 0.0]))
+    assert (loc.height(T_far, far) or (0, 0, "none"))[2] != "plane"

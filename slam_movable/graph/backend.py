@@ -266,6 +266,10 @@ class GraphBackend:
         est = self.isam.calculateEstimate()
         return {k: est.atPose3(k).matrix() for k in self._map_keys if est.exists(k)}
 
+    def gate(self, T_match: np.ndarray, fitness: float) -> Decision:
+        """Would :meth:`add_map_match` with ``gate=True`` take a match at ``T_match`` of ``fitness``?"""
+        return self._match_gate(np.asarray(T_match, dtype=np.float64), self.match_noise(fitness))
+
     def _match_gate(self, T_match: np.ndarray, sig: np.ndarray) -> Decision:
         m = self.cfg.map_match
         pred = self.predicted_pose()

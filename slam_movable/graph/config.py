@@ -79,6 +79,10 @@ class HeightParams(Strict):
     ground_sigma_m: float  # 1-sigma (m) of the ground height prior ...
     ground_sigma_per_mad: float  # ... plus this times the residuals' median absolute deviation
     ground_max_mad_m: float  # no ground prior when the residuals spread more than this (m)
+    #: beyond the mapped cells, the scan's ground against the map's ground plane: 1-sigma as the ground
+    #: prior's plus this per metre (x/y) to the nearest mapped cell, up to plane_max_distance_m
+    plane_sigma_per_m: float
+    plane_max_distance_m: float
     sigma_m: float  # 1-sigma (m) at a map keyframe
     sigma_per_m: float  # ... plus this per metre of x/y distance to it
     max_distance_m: float  # no prior farther than this from every map keyframe

@@ -39,6 +39,9 @@ class RelocParams(Strict):
     lost_after: int
     #: ... and the full initial-pose sweep around the GPS fix every this many keyframes while lost
     reinit_every: int
+    #: while lost, a match at the prediction must pass the graph's gate (the recovery and the
+    #: re-initialisation, ambiguity-checked, still enter ungated); False: every match enters ungated
+    gate_while_lost: bool
     refine_above: float  # fitness (m^2) above which the match is retried from other headings
     refine_yaw_deg: tuple[float, ...]  # heading offsets (deg) of those retries, about the sensor
 

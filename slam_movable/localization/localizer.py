@@ -248,9 +248,9 @@ class MapLocalizer:
             return None
         rc, paper = self.cfg.localization.reloc, self.cfg.paper.localization
         m = self._at_prediction(source, early)
-        if m.accepted:
-            return m
         pred = self.graph.predicted_pose()
+        if m.accepted and (not rc.gate_while_lost or self._passes_gate(m, pred)):
+            return m
         m = self.relocalizer.recover(source, pred, self.gps_chi2)
         if m.accepted or (self.keys_since_match - rc.lost_after) % rc.reinit_every:
             return m
@@ -259,6 +259,12 @@ class MapLocalizer:
         thr = self._bound(paper.reloc_fitness_max, gps=guess is not None)
         r = self.relocalizer.initial(source, guess, thr, self.gps_chi2, seeds)
         return replace(r, kind="reinit") if r is not None else m
+
+    def _passes_gate(self, m: Match, pred: np.ndarray) -> bool:
+        """The graph's gate on ``m`` in x/y and heading (its z is the map's height's to give, later)."""
+        T = m.T.copy()
+        T[2, 3] = pred[2, 3]
+        return self.graph.gate(T, m.fitness).accepted
 
     def _on_initializing(self, source: np.ndarray, stamp: float, early: PendingMatch | None
                          ) -> Match | None:
@@ -329,9 +335,15 @@ class MapLocalizer:
         if not h.use:
             return None
         if grid is not None and ground is not None and len(ground):
-            off = grid.offset(transform_points(T, ground), h.ground_min_points)
+            world = transform_points(T, ground)
+            off = grid.offset(world, h.ground_min_points)
             if off is not None and off.spread <= h.ground_max_mad_m:
                 return T[2, 3] + off.dz, h.ground_sigma_m + h.ground_sigma_per_mad * off.spread, "ground"
+            d = grid.distance(T[:2, 3])
+            off = grid.plane_offset(world, h.ground_min_points) if d <= h.plane_max_distance_m else None
+            if off is not None and off.spread <= h.ground_max_mad_m:
+                return (T[2, 3] + off.dz, h.ground_sigma_m + h.ground_sigma_per_mad * off.spread
+                        + h.plane_sigma_per_m * d, "plane")
         z, d = self.relocalizer.map.height_at(T[:2, 3], h.neighbours)
         if d <= h.max_distance_m:
             return z, h.sigma_m + h.sigma_per_m * d, "keyframes"
@@ -385,10 +397,12 @@ class MapLocalizer:
                                             match.fitness, gate=False, robust=False).accepted
         if match.kind == "reinit":
             self._cut_if_distinct(match)
-        # while lost, the prediction is what is wrong: no graph gate, no kernel against the map
-        # (the match passed the GPS consistency gate, and a re-initialisation the ambiguity check)
+        # a recovery or re-initialisation says the prediction is what is wrong: no graph gate, no kernel
+        # against the map (it passed the GPS consistency gate, a re-initialisation the ambiguity check);
+        # a match at the prediction is gated also while lost (``reloc.gate_while_lost``)
         pred = self.graph.predicted_pose()
-        normal = match.kind == "reloc" and self.state is State.TRACKING
+        normal = match.kind == "reloc" and (self.state is State.TRACKING
+                                            or self.cfg.localization.reloc.gate_while_lost)
         ok = self.graph.add_map_match(match.map_letter, match.map_idx, match.map_pose, match.T,
                                       match.fitness, gate=normal, robust=normal).accepted
         if ok:

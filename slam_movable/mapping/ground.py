@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,8 @@ class GroundGrid:
         xyz = np.asarray(xyz_world, dtype=np.float64).reshape(-1, 3)
         finite = np.all(np.isfinite(xyz), axis=1)
         xyz = xyz[finite]
+        self._plane: np.ndarray | None = None
+        self._tree: cKDTree | None = None
         if len(xyz) == 0:
             self.keys = np.zeros(0, np.int64)
             self.z = np.zeros(0)
@@ -129,3 +132,45 @@ class GroundGrid:
         r = h[ok] - g[ok, 2]
         dz = float(np.median(r))
         return HeightOffset(dz, int(ok.sum()), float(np.median(np.abs(r - dz))))
+
+    def centres(self) -> np.ndarray:
+        """(K, 2) x/y of the mapped cells' centres."""
+        i = self.keys // self._ny + self._origin[0]
+        j = self.keys % self._ny + self._origin[1]
+        return (np.c_[i, j].astype(np.float64) + 0.5) * self.cell_m
+
+    def plane(self) -> np.ndarray | None:
+        """(a, b, c) of the ground plane z = a x + b y + c fitted to the mapped cells (least squares, then
+        again without the cells more than 3 median absolute deviations off it: kerbs, ramps); None with
+        fewer than 3 cells (fitted once, on first use)."""
+        if self._plane is None and len(self.keys) >= 3:
+            xy = self.centres()
+            A = np.c_[xy, np.ones(len(xy))]
+            coef = np.linalg.lstsq(A, self.z, rcond=None)[0]
+            r = self.z - A @ coef
+            keep = np.abs(r - np.median(r)) <= 3.0 * max(float(np.median(np.abs(r - np.median(r)))), 1e-3)
+            if keep.sum() >= 3:
+                coef = np.linalg.lstsq(A[keep], self.z[keep], rcond=None)[0]
+            self._plane = coef
+        return self._plane
+
+    def distance(self, xy: np.ndarray) -> float:
+        """x/y distance (m) from ``xy`` to the nearest mapped cell's centre (inf without cells)."""
+        if len(self.keys) == 0:
+            return float("inf")
+        if self._tree is None:
+            self._tree = cKDTree(self.centres())
+        return float(self._tree.query(np.asarray(xy, dtype=np.float64).reshape(2))[0])
+
+    def plane_offset(self, ground_world: np.ndarray, min_points: int) -> HeightOffset | None:
+        """As :meth:`offset`, against the map's ground plane (:meth:`plane`) extended beyond the mapped
+        cells: for a scan whose ground the map never saw. None without a plane or with fewer than
+        ``min_points`` ground points."""
+        coef = self.plane()
+        g = np.asarray(ground_world, dtype=np.float64).reshape(-1, 3)
+        g = g[np.all(np.isfinite(g), axis=1)]
+        if coef is None or len(g) < max(int(min_points), 1):
+            return None
+        r = g[:, 0] * coef[0] + g[:, 1] * coef[1] + coef[2] - g[:, 2]
+        dz = float(np.median(r))
+        return HeightOffset(dz, len(g), float(np.median(np.abs(r - dz))))
