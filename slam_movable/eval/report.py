@@ -2,8 +2,9 @@
 (as ``slam-movable experiment table1`` / ``map-extension`` write them) in a results folder, with their
 PNGs and an optional ``notes.json`` (``{"01/06": "what made the difference ..."}``, written by hand
 after reading the run folders; ``"_context"``: a paragraph on how and when the data was made).
-``table1_seed<N>.json``: Table I on a world of another seed (a benchmark simulated with ``--seed N``,
-never tuned on), each with its table, its targets and the note ``"_seed<N>"``.
+``table1_seed<N>.json``: Table I on a world of another seed (a benchmark simulated with ``--seed N``),
+each with its table, its targets and the note ``"_seed<N>"``; ``"_roles"`` names what each world was
+for (``{"4101": "tuned on"}``; default: never tuned on).
 Deterministic: the same files give the same Markdown (a test checks
 that the committed RESULTS.md matches the committed data).
 """
@@ -193,10 +194,11 @@ def render(results: Path) -> str:
         for png in sorted(p.name for p in results.glob("map_extension*.png")):
             lines += ["", f"![{png}]({rel}/{png})"]
     others = sorted(results.glob("table1_seed*.json"))
+    roles = notes.get("_roles") or {}  # seed -> what the world was for ("tuned on", "never tuned on")
     for other in others:
         seed = other.stem.removeprefix("table1_seed")
         o = _load(other) or {}
-        lines += ["", f"## Table I on the world of seed {seed} (never tuned on)", "",
+        lines += ["", f"## Table I on the world of seed {seed} ({roles.get(seed, 'never tuned on')})", "",
                   f"Command: `{o.get('command', '')}`; {o.get('date_utc', '')}; data `{o.get('data', '')}`; "
                   f"frames per sequence: {o.get('frames') or 'all'}.", "", *table_markdown(o)]
         if o.get("missing"):
