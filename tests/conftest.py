@@ -34,3 +34,17 @@ def slow_start_cfg() -> Config:
     """The default config with keyframes every 0.3 m: the simulated car starts slowly, and short test
     runs need several keyframes."""
     return default_config().replace("mapping", keyframe_distance_m=0.3)
+
+
+@pytest.fixture
+def run(capsys) -> Callable[..., tuple[int, str]]:
+    """``run(*args) -> (exit status, stdout + stderr)`` through the console entry point
+    (``slam_movable.cli.main``), as a user's shell calls it."""
+    from slam_movable.cli import main
+
+    def call(*args: object) -> tuple[int, str]:
+        code = main([str(a) for a in args])
+        cap = capsys.readouterr()
+        return code, cap.out + cap.err
+
+    return call

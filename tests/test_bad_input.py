@@ -24,19 +24,6 @@ FRAMES = 20  # the session fixture's data set of test_extend_multiday: simulated
 
 
 # ---------------------------------------------------------------------------------------------- helpers
-@pytest.fixture
-def run(capsys):
-    """``run(*args) -> (exit status, stdout + stderr)`` through the console entry point."""
-    from slam_movable.cli import main
-
-    def call(*args) -> tuple[int, str]:
-        code = main([str(a) for a in args])
-        cap = capsys.readouterr()
-        return code, cap.out + cap.err
-
-    return call
-
-
 def snapshot(root: Path) -> dict[str, bytes]:
     """Every file under ``root`` (hidden ones too) with its bytes."""
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(Path(root).rglob("*")) if p.is_file()}

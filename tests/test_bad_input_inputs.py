@@ -15,6 +15,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from test_bad_input import refused, snapshot
 
 from slam_movable.config import default_config, load_config
 from slam_movable.errors import ConfigError, DataError
@@ -27,31 +28,6 @@ POINTS = 40
 
 
 # ---------------------------------------------------------------------------------------------- helpers
-@pytest.fixture
-def run(capsys):
-    """``run(*args) -> (exit status, stdout + stderr)`` through the console entry point."""
-    from slam_movable.cli import main
-
-    def call(*args) -> tuple[int, str]:
-        code = main([str(a) for a in args])
-        cap = capsys.readouterr()
-        return code, cap.out + cap.err
-
-    return call
-
-
-def snapshot(root: Path) -> dict[str, bytes]:
-    """Every file under ``root`` (hidden ones too) with its bytes."""
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(Path(root).rglob("*")) if p.is_file()}
-
-
-def refused(code: int, text: str, *names: object) -> None:
-    assert code == 2, text
-    assert "Traceback" not in text, text
-    for n in names:
-        assert str(n) in text, (n, text)
-
-
 def _line(T: np.ndarray) -> str:
     return " ".join(f"{v:.12e}" for v in T[:3, :4].reshape(-1))
 

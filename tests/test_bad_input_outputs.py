@@ -33,19 +33,6 @@ from slam_movable.types import make_pose
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture
-def run(capsys):
-    """``run(*args) -> (exit status, stdout + stderr)`` through the console entry point."""
-    from slam_movable.cli import main
-
-    def call(*args) -> tuple[int, str]:
-        code = main([str(a) for a in args])
-        cap = capsys.readouterr()
-        return code, cap.out + cap.err
-
-    return call
-
-
 @pytest.fixture(scope="module")
 def data(simulated) -> Path:
     return simulated(["01", "03"], FRAMES)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -208,9 +209,7 @@ def table1_worlds(worlds: list[World], out: Path, cfg: Config, maps: list[str] |
     tables = {name: job.tabulate() for name, job in jobs.items()}
     summary = summarise_worlds(tables, worlds, errors)
     summary.update(command=command, date_utc=_now(), frames=frames, map_frames=map_frames)
-    write_json(out / "summary.json", summary)
-    (out / "summary.md").write_text(summary_markdown(summary))
-    return summary
+    return _write_summary(out, summary, summary_markdown)
 
 
 def _now() -> str:
@@ -438,9 +437,7 @@ def map_extension_worlds(worlds: list[World], out: Path, cfg: Config, sequences:
     tables = {name: job.tabulate() for name, job in jobs.items()}
     summary = summarise_extension_worlds(tables, worlds, errors)
     summary.update(command=command, date_utc=_now(), sequences=sequences, frames=frames)
-    write_json(out / "summary.json", summary)
-    (out / "summary.md").write_text(extension_summary_markdown(summary))
-    return summary
+    return _write_summary(out, summary, extension_summary_markdown)
 
 
 def summarise_extension_worlds(tables: dict[str, dict], worlds: list[World],
@@ -506,3 +503,10 @@ def extension_summary_markdown(s: dict) -> str:
                      f"{_f(w['fitness'].get('none'), '.4f')} | {_pct(w['improvement_pct'])} | "
                      f"{_f(w['session_mae_max'])} | {'met' if not miss else 'missed: ' + ', '.join(miss)} |")
     return "\n".join(lines) + "\n"
+
+
+def _write_summary(out: Path, summary: dict, markdown: Callable[[dict], str]) -> dict:
+    """``out/summary.json`` and ``out/summary.md`` (rendered by ``markdown``); returns ``summary``."""
+    write_json(out / "summary.json", summary)
+    (out / "summary.md").write_text(markdown(summary))
+    return summary
