@@ -123,6 +123,25 @@ augment:
   # recipe). A 256-column front-view crop holds a given pedestrian in 13 % of random crops.
   small_object_anchor_probability: 0.0
   small_object_extent_m: 1.5
+  # Copy-paste of labelled movable objects cut from the real training scans (of >= paste_min_points
+  # points) into other real and simulated training scans: with this probability per scan, 1 ..
+  # paste_max_objects objects, each turned about z to a free azimuth, hiding what lies behind it
+  # (augment.paste_objects). Only where the training set holds real scans (train --real,
+  # tools/train_real.py); 0: the shipped weights' recipe.
+  paste_probability: 0.0
+  paste_max_objects: 3
+  paste_min_points: 50
+# `slam-movable train --real DIR`: the geometry-only pair (the nets real scans go to) fine-tuned on a
+# user's real labelled scans mixed with simulator frames of train_seeds (segmentation/finetune.py;
+# docs/segmentation.md, "Fine-tune it on your own labelled scans"). The recipe of the cross-validation
+# in docs/segmentation.md ("Real labelled scans in the training"): 1000 iterations per net from the
+# shipped geometry pair, half of every batch real, 280 simulator frames.
+real_finetune:
+  iterations: 1000
+  real_share: 0.5
+  sim_stride: 5
+  sim_per_sequence: 10
+  paste_probability: 0.5   # per scan: 1 .. augment.paste_max_objects real objects pasted
 seed: 7
 device: auto                 # cuda when present, else cpu
 # torch threads for training and for serial inference (parallel_views: false): 1. On the shared 2-core

@@ -114,6 +114,9 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("localization.placerec.max_distance", UNIT),  # Scan Context distance, in [0, 1]
     # ---- training augmentation (configs/segmentation.yaml augment): [min, max] draws
     ("segmentation.augment.*probability", UNIT),
+    ("segmentation.real_finetune.real_share", Range(0.0, 1.0, lo_open=True, hi_open=True,
+                                                    what="a share of every batch, in (0, 1)")),
+    ("segmentation.real_finetune.*probability", UNIT),
     ("segmentation.augment.sensor_height_m", SIGNED.as_pair()),
     ("segmentation.augment.pitch_deg", SIGNED_ANGLE.as_pair()),
     ("segmentation.augment.roll_deg", SIGNED_ANGLE.as_pair()),

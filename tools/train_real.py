@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -36,47 +35,36 @@ sys.path.insert(0, str(ROOT))
 
 from slam_movable.config import Config, load_config  # noqa: E402
 from slam_movable.jsonio import write_json  # noqa: E402
+from slam_movable.segmentation import finetune as ft  # noqa: E402
 
-#: The real training scans: group -> (folder under the root, sequences or None, views). Groups are
-#: places and sensors: a fold leaves one out whole (leave-one-group-out).
-REAL_SETS: dict[str, list[tuple[str, str | None, tuple[str, ...]]]] = {
-    "kitti-residential": [("semantickitti-train", "00", ("fv", "bev")),
-                          ("squeezeseg-kitti-raw", None, ("fv", "bev"))],
-    "kitti-object": [("kitti-object-train", None, ("fv", "bev"))],
-    "other-sensors": [("vod-train", None, ("fv", "bev")), ("av2-train", "7fab2350", ("bev",)),
-                      ("av2-train", "adcf7d18", ("bev",))],
+#: The real training scans: group -> (folder under the root, sequence or None). Groups are places and
+#: sensors: a fold leaves one out whole (leave-one-group-out). Which views a scan trains is the
+#: reader's and the front view's business (finetune.frame_views).
+REAL_SETS: dict[str, list[tuple[str, str | None]]] = {
+    "kitti-residential": [("semantickitti-train", "00"), ("squeezeseg-kitti-raw", None)],
+    "kitti-object": [("kitti-object-train", None)],
+    "other-sensors": [("vod-train", None), ("av2-train", "7fab2350"), ("av2-train", "adcf7d18")],
 }
 DEV = "kitti-object-dev"
 
 
 def geometry_config(cfg: Config) -> Config:
-    """The geometry-only pair's recipe: both reflectivity channels held at 0, the simulator's kitti
-    profile with a street's clutter (as the shipped pair was trained, card_geometry.json)."""
-    cfg = cfg.replace("segmentation", fv_reflectivity=False, bev_reflectivity=False)
-    cfg = cfg.replace("sim", profile="kitti")
-    return cfg.replace("sim", street=cfg.sim.street.model_copy(update={"enabled": True}))
+    """The geometry-only pair's recipe (finetune.recipe_config)."""
+    return ft.recipe_config(cfg)
 
 
-def real_frames(root: Path, cfg: Config):
-    """(frame, description) of every real training scan under ``root``."""
-    from slam_movable.io import open_dataset
-
+def training_sets(root: Path) -> list[ft.RealSet]:
+    out = []
     for group, sets in REAL_SETS.items():
-        for folder, seq, views in sets:
-            path = root / folder
-            if not path.is_dir():
-                print(f"skipped (absent): {path}")
-                continue
-            ds = open_dataset(path, sequence=seq, sensor=cfg.sensor)
-            for i in range(len(ds)):
-                f = ds[i]
-                scene = f"{folder}/{seq}" if seq else f"{folder}/{Path(f.source.split(' ')[0]).stem}"
-                yield f, {"real": folder, "group": group, "scene": scene, "views": list(views),
-                          "source": f.source}
+        for folder, seq in sets:
+            if (root / folder).is_dir():
+                out.append(ft.RealSet(root / folder, seq, group))
+            else:
+                print(f"skipped (absent): {root / folder}")
+    return out
 
 
 def stage_data(cfg: Config, work: Path, root: Path, stride: int, per_sequence: int) -> Path:
-    from slam_movable.segmentation.pointdata import cache_point_frames
     from slam_movable.sim.training_frames import plan_sim_frames, split_sim_frames
 
     out = work / "cache_points"
@@ -85,61 +73,24 @@ def stage_data(cfg: Config, work: Path, root: Path, stride: int, per_sequence: i
         return out
     seeds = list(cfg.segmentation.train_seeds)
     items = plan_sim_frames(cfg, seeds, stride, per_sequence)
-
-    def frames():
-        yield from split_sim_frames(cfg, items)
-        for frame, desc in real_frames(root, cfg):
-            yield frame, desc, "train"
-
     t0 = time.perf_counter()
-    cache_point_frames(frames(), cfg, out,
-                       extra={"seeds": seeds, "stride": stride, "per_sequence": per_sequence,
-                              "benchmark_seed": cfg.sim.seed, "real_root": str(root)})
+    ft.build_cache(cfg, out, training_sets(root), split_sim_frames(cfg, items),
+                   extra={"seeds": seeds, "stride": stride, "per_sequence": per_sequence,
+                          "benchmark_seed": cfg.sim.seed, "real_root": str(root)})
     print(f"cached in {time.perf_counter() - t0:.0f} s: {out}", flush=True)
     return out
 
 
-def fold_dir(work: Path, hold: str, real_share: float) -> Path:
-    """``work/fold-HOLD``: the cache's arrays (linked) with this fold's split and sampling weights."""
-    src = work / "cache_points"
+def stage_train(cfg: Config, work: Path, view: str, hold: str, iterations: int, real_share: float) -> None:
     fold = work / f"fold-{hold}"
-    cache = fold / "cache_points"
-    cache.mkdir(parents=True, exist_ok=True)
-    for name in ("points.npy", "rings.npy", "obj.npy", "offsets.npy"):
-        if not (cache / name).exists():
-            os.symlink(src / name, cache / name)
-    index = json.loads((src / "index.json").read_text())
-    frames = index["frames"]
-    real_train = [f for f in frames if f.get("real") and f.get("group") != hold]
-    n_sim = sum(1 for f in frames if not f.get("real") and f["split"] == "train")
-    w = real_share / (1.0 - real_share) * n_sim / max(len(real_train), 1)
-    for f in frames:
-        if f.get("real"):
-            if f.get("group") == hold:
-                f["views"] = []  # neither trained on nor validated on: the fold's test scans
-            f["weight"] = w
-    index["fold"] = {"hold": hold, "real_share": real_share, "real_weight": w, "real_train": len(real_train)}
-    write_json(cache / "index.json", index)
-    return fold
-
-
-def stage_train(cfg: Config, work: Path, view: str, hold: str, iterations: int, real_share: float,
-                snapshot_every: int) -> None:
-    from slam_movable.segmentation.filter import WEIGHTS_DIR
-    from slam_movable.segmentation.train import train_view
-
-    fold = fold_dir(work, hold, real_share)
-    seg = cfg.segmentation
-    init = WEIGHTS_DIR / str(getattr(seg, f"geometry_{view}_weights"))
+    cache = ft.weigh_real(work / "cache_points", fold, real_share, hold=None if hold == "all" else hold)
     with open(fold / f"train_{view}.log", "a") as log:
         def say(msg: str) -> None:
             print(msg, flush=True)
             log.write(f"{time.strftime('%H:%M:%S')} {msg}\n")
             log.flush()
 
-        train_view(cfg, view, fold / "cache_points", fold / f"{view}.pt", iterations=iterations, resume=True,
-                   log=say, init=init, lr0=seg.finetune_learning_rate, val_every=snapshot_every,
-                   snapshot_every=snapshot_every)
+        ft.train_views(cfg, cache, fold, iterations, views=(view,), log=say)
 
 
 def _score(filt, ds_list) -> dict:
@@ -167,7 +118,7 @@ def stage_eval(cfg: Config, work: Path, root: Path, hold: str, iterations: int |
     out: dict = {"pair": [str(p) for p in pair], "hold": hold}
     if hold != "all":
         sets = [open_dataset(root / folder, sequence=seq, sensor=cfg.sensor)
-                for folder, seq, _ in REAL_SETS[hold] if (root / folder).is_dir()]
+                for folder, seq in REAL_SETS[hold] if (root / folder).is_dir()]
         held = filt
         if hold == "other-sensors":  # two 32-beam units: the front view leaves most of their points out
             held = MovableFilter.from_config(cfg.replace("segmentation", ring_fallback_max_outside=1.0),
@@ -201,7 +152,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hold", default="all", choices=("all", *REAL_SETS))
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--real-share", type=float, default=0.5)
-    ap.add_argument("--snapshot-every", type=int, default=250)
     ap.add_argument("--sim", action="store_true", help="eval: also the unseen simulator world")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
@@ -212,8 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     elif args.stage in ("fv", "bev"):
         if args.iterations is None:
             raise SystemExit("--iterations is needed")
-        stage_train(cfg, args.work, args.stage, args.hold, args.iterations, args.real_share,
-                    args.snapshot_every)
+        stage_train(cfg, args.work, args.stage, args.hold, args.iterations, args.real_share)
     else:
         res = stage_eval(cfg, args.work, args.real_root, args.hold, args.iterations, args.sim)
         if args.json:

@@ -43,28 +43,48 @@ def ensure_cache(data: list[Path], cfg, cache: Path | None, stride: int, progres
 
 @app.command("train")
 def train_cmd(
-    data: list[Path] = typer.Option(..., "--data", help="Training dataset(s) (KITTI layout / simulated); "
-                                    "repeat for several. Never the benchmark world."),
-    view: str = typer.Option(..., "--view", help="fv (front view) or bev (bird's-eye view)."),
-    out: Path = typer.Option(..., "--out", help="Weights file (.pt) to write; OUT.ckpt = resume state."),
+    data: list[Path] | None = typer.Option(None, "--data", help="Training dataset(s) (KITTI layout / "
+                                           "simulated); repeat for several. Never the benchmark world."),
+    real: list[Path] | None = typer.Option(None, "--real", help="Instead of --data: real labelled scans "
+                                           "(SemanticKITTI, KITTI object, View-of-Delft, SqueezeSeg, "
+                                           "Argoverse 2 as SemanticKITTI); repeat for several. Fine-tunes "
+                                           "the geometry-only pair (the nets real scans go to) on them "
+                                           "mixed with simulator frames; --out is then a weights folder "
+                                           "for --weights."),
+    sequences: str | None = typer.Option(None, "--sequences", help="With --real: only these sequences of "
+                                         "KITTI-layout sets (e.g. 00,01,02; default: every one)."),
+    view: str | None = typer.Option(None, "--view", help="fv (front view) or bev (bird's-eye view); with "
+                                    "--real: both (default) or one of them."),
+    out: Path = typer.Option(..., "--out", help="Weights file (.pt) to write; OUT.ckpt = resume state. "
+                             "With --real: the weights folder (OUT.work: its cache and resume state)."),
     iterations: int | None = typer.Option(None, "--iterations", help="Iteration budget (default: config)."),
-    resume: bool = typer.Option(False, "--resume", help="Continue from OUT.ckpt."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from OUT.ckpt (with --real: OUT.work)."),
     init: Path | None = typer.Option(None, "--init", help="Warm start (a second phase) from these weights "
                                      "of the same architecture: fresh Adam, the schedule restarted."),
     lr: float | None = typer.Option(None, "--lr", help="Starting learning rate (default: the paper's 1e-3; "
                                     "with --init: the config's finetune_learning_rate)."),
+    real_share: float | None = typer.Option(None, "--real-share", help="With --real: the share of every "
+                                            "batch drawn from the real scans (default: config)."),
     cache: Path | None = typer.Option(None, "--cache", help="Folder for the projected training cache."),
     stride: int = typer.Option(1, "--stride", help="Use every k-th frame."),
     device: str | None = typer.Option(None, "--device", help="cpu, cuda or auto (default: config)."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it exists (else --resume)."),
 ) -> None:
-    """Train the front-view or BEV segmentation net (paper Sec. III-A) on labelled scans."""
+    """Train the front-view or BEV segmentation net (paper Sec. III-A) on labelled scans, or (--real)
+    fine-tune the filter on your own real labelled scans."""
     from slam_movable.outputs import check_file
     from slam_movable.segmentation.train import train_view
 
-    check_file(out, "--out", overwrite or resume)
     cfg = load_config(config)
+    if bool(data) == bool(real):
+        raise DataError("give --data (train a net) or --real (fine-tune on real labelled scans), not both "
+                        "and not neither")
+    if real:
+        _train_real(cfg, list(real), sequences, view, out, iterations, real_share, resume, overwrite, device)
+        return
+    assert data is not None
+    check_file(out, "--out", overwrite or resume)
     if view not in ("fv", "bev"):
         raise DataError(f"--view must be fv or bev, not '{view}'")
     cache_dir = ensure_cache(data, cfg, cache, stride)
@@ -74,6 +94,70 @@ def train_cmd(
                       log=typer.echo, init=init, lr0=lr)
     typer.echo(f"wrote {out}: best validation IoU {meta.get('best_val_iou', float('nan')):.4f} at iteration "
                f"{meta.get('best_iteration')} ({meta.get('train_time_s', 0.0) / 60:.1f} min)")
+
+
+def _train_real(cfg, real: list[Path], sequences: str | None, view: str | None, out: Path,
+                iterations: int | None, real_share: float | None, resume: bool, overwrite: bool,
+                device: str | None) -> None:
+    """``train --real``: segmentation/finetune.py's recipe, the simulator frames cast here."""
+    import shutil
+
+    from slam_movable.outputs import check_folder
+    from slam_movable.segmentation import finetune as ft
+    from slam_movable.sim.training_frames import plan_sim_frames, split_sim_frames
+
+    views = ft.VIEWS if view in (None, "both") else (view,)
+    if any(v not in ft.VIEWS for v in views):
+        raise DataError(f"--view must be fv, bev or both, not '{view}'")
+    check_folder(out, "--out", overwrite)
+    seqs = [s.strip() for s in sequences.split(",") if s.strip()] if sequences else None
+    sets = ft.real_sets(real, seqs)
+    typer.echo(f"real labelled sets: {', '.join(s.name for s in sets)}")
+    work = out.with_name(out.name + ".work")
+    if work.exists() and not resume:
+        if not overwrite:
+            raise DataError(f"{work}: an earlier run's work folder; --resume continues it, --overwrite "
+                            f"starts afresh")
+        shutil.rmtree(work)
+    rf = cfg.segmentation.real_finetune
+    if device is not None:
+        cfg = cfg.replace("segmentation", device=device)
+    rcfg = ft.recipe_config(cfg)
+    cache = work / "cache_points"
+    if not (cache / "index.json").is_file():
+        seeds = list(cfg.segmentation.train_seeds)
+        items = plan_sim_frames(rcfg, seeds, rf.sim_stride, rf.sim_per_sequence)
+        typer.echo(f"caching {len(items)} simulator frames (worlds {', '.join(map(str, seeds))}) and the "
+                   f"real scans into {cache}")
+        fresh = not work.exists()
+        try:
+            ft.build_cache(rcfg, cache, sets, split_sim_frames(rcfg, items),
+                           extra={"seeds": seeds, "sim_stride": rf.sim_stride,
+                                  "sim_per_sequence": rf.sim_per_sequence})
+        except BaseException:
+            shutil.rmtree(work if fresh else cache, ignore_errors=True)  # a bad scan leaves nothing behind
+            raise
+    share = rf.real_share if real_share is None else real_share
+    weighted = ft.weigh_real(cache, work / "weighted", share)
+    n_it = iterations or rf.iterations
+    trained = ft.train_views(rcfg, weighted, work, n_it, views=views, log=typer.echo)
+    seg = cfg.segmentation
+    pair = {v: trained.get(v, ft.geometry_init(cfg, v)) for v in ft.VIEWS}
+    index = json.loads((weighted / "index.json").read_text())
+    card = {"recipe": "segmentation/finetune.py (configs/segmentation.yaml real_finetune)",
+            "command": " ".join(["slam-movable train", *(f"--real {p}" for p in real),
+                                 *([f"--sequences {sequences}"] if sequences else []), f"--out {out}",
+                                 f"--iterations {n_it}", f"--real-share {share}"]),
+            "real_sets": [{"path": str(s.path), "sequence": s.sequence} for s in sets],
+            "real_scans": index["fold"]["real_train"], "real_share": share, "iterations": n_it,
+            "views_trained": list(views), "init": {v: str(ft.geometry_init(cfg, v)) for v in ft.VIEWS},
+            "sim_seeds": list(seg.train_seeds), "sim_stride": rf.sim_stride,
+            "sim_per_sequence": rf.sim_per_sequence, "paste_probability": rf.paste_probability,
+            "geometry_candidate_score": seg.geometry_candidate_score}
+    ft.write_weights(cfg, pair, out, card)
+    shutil.rmtree(work, ignore_errors=True)
+    typer.echo(f"wrote {out}: the fine-tuned geometry-only pair ({', '.join(views)}) beside the shipped "
+               f"first pair; use it with --weights {out} (segment, eval-seg, build-map, localize)")
 
 
 def _frames(ds, max_frames: int | None, stride: int):

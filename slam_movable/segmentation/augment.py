@@ -4,6 +4,12 @@ under ``augment`` (:class:`AugmentConfig`); ranges are ``[low, high]`` drawn uni
 
 Applied in this order to one scan (points in the sensor frame, laser rings, per-point object ids):
 
+0. **pasted objects** (copy-paste), with ``paste_probability`` and an :class:`ObjectBank` of labelled
+   movable objects cut from real training scans: up to ``paste_max_objects`` of them, each turned
+   about the sensor's z axis to a free azimuth (so its range, its elevations, hence its laser rows and
+   its point density stay those the sensor saw) where no movable object and no static structure above
+   the ground stands, and the scan's returns it hides (behind it, in its pixels) dropped; so that a
+   handful of real scans are not memorised scene by scene;
 1. **field-of-view crop**, with ``fov_crop_probability``: only the points within ``fov_half_deg`` of
    an azimuth drawn from ``fov_center_deg`` and above ``fov_min_elevation_deg`` (the KITTI object
    scans are cropped to the front camera's frustum: about +-41 deg, elevation >= about -15 deg);
@@ -42,7 +48,7 @@ Applied in this order to one scan (points in the sensor frame, laser rings, per-
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,11 +90,14 @@ class AugmentConfig(Strict):
     ringless_vertical_offset_m: tuple[float, float] = (0.0, 0.0)
     small_object_anchor_probability: float
     small_object_extent_m: float
+    paste_probability: float = 0.0
+    paste_max_objects: int = 0
+    paste_min_points: int = 50
 
     @field_validator("resize_probability", "drop_beams_probability", "fov_crop_probability",
                      "reflectivity_zero_probability", "ringless_probability",
                      "reflectivity_kitti_probability", "small_object_anchor_probability",
-                     "static_patch_probability")
+                     "static_patch_probability", "paste_probability")
     @classmethod
     def _probability(cls, v: float) -> float:
         if not 0.0 <= v <= 1.0:
@@ -320,13 +329,18 @@ def small_object_points(scan: PointScan, extent_m: float) -> np.ndarray:
 
 
 def augment(scan: PointScan, cfg: AugmentConfig, rng: np.random.Generator, n_beams: int,
-            select: Callable[[PointScan], np.ndarray] | None = None, kitti=None) -> PointScan:
+            select: Callable[[PointScan], np.ndarray] | None = None, kitti=None,
+            bank: ObjectBank | None = None) -> PointScan:
     """The whole chain of the module docstring, drawn from ``cfg`` with ``rng`` (``kitti``: the
     simulator's ``cfg.sim.kitti`` settings, for the kitti-like reflectivity). ``select`` (optional)
     picks the points to keep after the field-of-view crop (a training crop's window: the rest of the
-    chain then works on those only)."""
+    chain then works on those only). ``bank``: the objects to paste (nothing is drawn for the paste
+    without one, or with ``paste_probability`` 0: the chain's draws are then the shipped recipe's)."""
     if not cfg.enabled:
         return scan if select is None else scan.select(select(scan))
+    if (bank is not None and len(bank) and cfg.paste_probability > 0 and cfg.paste_max_objects > 0
+            and rng.random() < cfg.paste_probability):
+        scan = paste_objects(scan, bank, rng, int(rng.integers(1, cfg.paste_max_objects + 1)))
     if rng.random() < cfg.fov_crop_probability:
         scan = fov_crop(scan, _u(rng, cfg.fov_center_deg), _u(rng, cfg.fov_half_deg),
                         _u(rng, cfg.fov_min_elevation_deg))
@@ -387,3 +401,123 @@ def real_like(scan: PointScan, cfg: AugmentConfig, kitti=None) -> PointScan:
     pts = scan.points.copy()
     pts[:, 3] = 0.0
     return PointScan(pts, scan.rings, scan.obj, ringless=True)
+
+
+@dataclass(frozen=True)
+class ObjectBank:
+    """Labelled movable objects for copy-paste: object ``i`` is ``points[offsets[i]:offsets[i + 1]]``
+    (x, y, z, reflectivity in its scan's sensor frame) with its laser ``rings`` (-1: its scan had
+    none)."""
+
+    points: np.ndarray
+    rings: np.ndarray
+    offsets: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.offsets) - 1
+
+    def get(self, i: int) -> tuple[np.ndarray, np.ndarray | None]:
+        a, b = int(self.offsets[i]), int(self.offsets[i + 1])
+        rings = self.rings[a:b]
+        return self.points[a:b], (None if len(rings) and rings[0] < 0 else rings)
+
+    @classmethod
+    def from_scans(cls, scans: Iterable[PointScan], min_points: int) -> ObjectBank:
+        """Every movable object of ``scans`` with at least ``min_points`` points (a far car of a few
+        returns would teach nothing, and would be pasted as noise)."""
+        pts: list[np.ndarray] = []
+        rings: list[np.ndarray] = []
+        offsets = [0]
+        for scan in scans:
+            mov = np.flatnonzero(scan.obj >= 0)
+            if not len(mov):
+                continue
+            ids, inv, counts = unique_inverse(scan.obj[mov])
+            order = np.argsort(inv, kind="stable")
+            bounds = np.concatenate([[0], np.cumsum(counts)])
+            for j in range(len(ids)):
+                if counts[j] < min_points:
+                    continue
+                idx = mov[order[bounds[j]:bounds[j + 1]]]
+                pts.append(np.asarray(scan.points[idx], np.float32))
+                rings.append(np.full(len(idx), -1, np.int64) if scan.rings is None
+                             else np.asarray(scan.rings[idx], np.int64))
+                offsets.append(offsets[-1] + len(idx))
+        if not pts:
+            return cls(np.zeros((0, 4), np.float32), np.zeros(0, np.int64), np.zeros(1, np.int64))
+        return cls(np.concatenate(pts), np.concatenate(rings), np.asarray(offsets, np.int64))
+
+
+#: Pixel of the occlusion test of a pasted object: azimuth bins (deg) and, without rings, elevation
+#: bins (deg) -- about an HDL-64E's spacing, so that a pasted car hides the returns it would hide.
+_PASTE_AZ_DEG = 0.2
+_PASTE_EL_DEG = 0.4
+_PASTE_TRIES = 6
+_PASTE_CLEARANCE_M = 0.5
+
+
+def _pixels(xyz: np.ndarray, rings: np.ndarray | None) -> np.ndarray:
+    az = np.floor((np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0])) + 180.0) / _PASTE_AZ_DEG).astype(np.int64)
+    if rings is not None:
+        row = rings.astype(np.int64)
+    else:
+        el = np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
+        row = np.floor((el + 90.0) / _PASTE_EL_DEG).astype(np.int64)
+    return row * 100_000 + az
+
+
+def paste_objects(scan: PointScan, bank: ObjectBank, rng: np.random.Generator, count: int) -> PointScan:
+    """``count`` objects of ``bank`` pasted into ``scan`` (step 0 of the module docstring). An object is
+    turned about z to a random azimuth; the spot is refused (another is drawn, up to a few tries) where
+    a movable point or a static point above the object's lowest point + 0.3 m lies within its
+    footprint (its xy radius + 0.5 m). The scan's returns in the object's pixels and farther away are
+    dropped. Rings are kept when both the scan and the object have them; an object without rings is
+    not pasted into a scan with rings (its rows are unknown) and vice versa the object's rings are
+    dropped. Each pasted object gets a new object id."""
+    if count <= 0 or not len(bank) or not len(scan.points):
+        return scan
+    for _ in range(count):
+        obj_pts, obj_rings = bank.get(int(rng.integers(len(bank))))
+        if scan.rings is not None and obj_rings is None:
+            continue
+        xyz0 = obj_pts[:, :3].astype(np.float64)
+        c0 = xyz0[:, :2].mean(axis=0)
+        radius = float(np.max(np.hypot(*(xyz0[:, :2] - c0).T))) + _PASTE_CLEARANCE_M
+        bottom = float(xyz0[:, 2].min())
+        sxy = scan.points[:, :2].astype(np.float64)
+        blocking = (scan.obj >= 0) | (scan.points[:, 2] > bottom + 0.3)
+        for _try in range(_PASTE_TRIES):
+            t = float(rng.uniform(-np.pi, np.pi))
+            c, s = np.cos(t), np.sin(t)
+            centre = np.array([c * c0[0] - s * c0[1], s * c0[0] + c * c0[1]])
+            near = np.hypot(sxy[:, 0] - centre[0], sxy[:, 1] - centre[1]) < radius
+            if not np.any(near & blocking):
+                break
+        else:
+            continue
+        xyz = xyz0.copy()
+        xyz[:, 0], xyz[:, 1] = c * xyz0[:, 0] - s * xyz0[:, 1], s * xyz0[:, 0] + c * xyz0[:, 1]
+        rings = obj_rings if scan.rings is not None else None
+        # the object's pixels, each widened by one azimuth bin either side (its returns are spaced by
+        # the sensor's azimuth step, which the bins need not share once it is turned)
+        pix = _pixels(xyz, rings)
+        n_az = round(360.0 / _PASTE_AZ_DEG)
+        row, az = pix // 100_000, pix % 100_000
+        pix_obj = np.concatenate([row * 100_000 + (az + d) % n_az for d in (-1, 0, 1)])
+        pix_scan = _pixels(scan.points[:, :3].astype(np.float64), scan.rings)
+        rng_obj = np.tile(np.linalg.norm(xyz, axis=1), 3)
+        order = np.argsort(pix_obj)
+        u, first = np.unique(pix_obj[order], return_index=True)
+        nearest = np.minimum.reduceat(rng_obj[order], first)
+        pos = np.searchsorted(u, pix_scan)
+        pos = np.minimum(pos, len(u) - 1)
+        hit = u[pos] == pix_scan
+        rng_scan = np.linalg.norm(scan.points[:, :3], axis=1)
+        hidden = hit & (rng_scan > nearest[pos] - 0.2)
+        kept = scan.select(~hidden)
+        new = np.concatenate([xyz.astype(np.float32), obj_pts[:, 3:4]], axis=1)
+        new_id = int(kept.obj.max(initial=-1)) + 1
+        scan = PointScan(np.concatenate([kept.points, new]),
+                         None if kept.rings is None else np.concatenate([kept.rings, rings]),
+                         np.concatenate([kept.obj, np.full(len(new), new_id, kept.obj.dtype)]), kept.ringless)
+    return scan

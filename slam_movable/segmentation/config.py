@@ -9,6 +9,16 @@ from slam_movable.config import Strict
 from slam_movable.segmentation.augment import AugmentConfig
 
 
+class RealFinetuneConfig(Strict):
+    """``train --real``: fine-tuning the geometry-only pair on real labelled scans (finetune.py)."""
+
+    iterations: int  # per net
+    real_share: float  # share of every batch drawn from the real scans
+    sim_stride: int  # simulator frames mixed in: every k-th sweep of each training world's sequence ...
+    sim_per_sequence: int  # ... at most this many per sequence
+    paste_probability: float  # copy-paste of the real scans' labelled objects (augment.paste_objects)
+
+
 class SegmentationConfig(Strict):
     # --- projections
     fv_mode: Literal["full", "paper"]
@@ -44,6 +54,7 @@ class SegmentationConfig(Strict):
     train_per_sequence: int  # ... at most this many per sequence, spread along the route
     checkpoint_every: int
     augment: AugmentConfig  # point-level training augmentation (segmentation/augment.py)
+    real_finetune: RealFinetuneConfig  # train --real (segmentation/finetune.py)
     seed: int
     device: Literal["auto", "cpu", "cuda"]
     num_threads: int  # torch threads for training and inference

@@ -14,6 +14,9 @@ cropped to the front camera's frustum, the kitti-like reflectivity; :func:`.augm
 that the kept weights are the ones that work on both; a real scan (a frame whose description names a
 ``real`` data set) gives its one image as it is.
 
+With ``augment.paste_probability`` > 0 the movable objects of the real training frames form the
+:class:`.augment.ObjectBank` that training scans get pasted objects from.
+
 A frame's description may carry a sampling ``weight`` (default 1: training batches draw frames in
 proportion to it, so that a handful of real scans can make a set share of every batch) and ``views``
 (default both: a frame only some views can project, e.g. two 32-beam units that no 64-row front view
@@ -35,6 +38,7 @@ from slam_movable.errors import DataError
 from slam_movable.jsonio import write_json
 from slam_movable.segmentation.augment import (
     AugmentConfig,
+    ObjectBank,
     PointScan,
     augment,
     real_like,
@@ -141,6 +145,7 @@ class PointSet:
     kitti: object = None  # cfg.sim.kitti: the simulator profile kitti's reflectivity model
     small_weight: float = 1.0  # segmentation.small_object_weight: != 1 marks small objects' pixels 2
     train_p: np.ndarray | None = None  # sampling probability of each training frame (None: all alike)
+    bank: ObjectBank | None = None  # real labelled objects to paste (augment.paste_probability > 0)
 
     @property
     def train_idx(self) -> np.ndarray:
@@ -181,6 +186,9 @@ class PointSet:
                    cfg.segmentation.small_object_weight)
         uniform = not len(weight) or weight.sum() <= 0 or np.allclose(weight, weight[0])
         self.train_p = None if uniform else weight / weight.sum()
+        if aug.enabled and aug.paste_probability > 0:
+            real_train = [int(k) for k in train if index["frames"][int(k)].get("real")]
+            self.bank = ObjectBank.from_scans((self.scan(k) for k in real_train), aug.paste_min_points)
         imgs, tgts = [], []
         for k in val:
             scan = self.scan(int(k))
@@ -260,7 +268,8 @@ class PointSet:
             half = max(ch, cw) * grid.cell_m / 2 + 3.0
             return (np.abs(scan.points[:, 0] - p[0]) <= half) & (np.abs(scan.points[:, 1] - p[1]) <= half)
 
-        scan = augment(self.scan(k), self.aug, rng, self.n_beams, select=select, kitti=self.kitti)
+        scan = augment(self.scan(k), self.aug, rng, self.n_beams, select=select, kitti=self.kitti,
+                       bank=self.bank)
         if (ch, cw) == (H, W):
             proj, y = self.project(scan)
             return proj.image, self._mark_small(proj, y, scan)
