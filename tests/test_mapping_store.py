@@ -52,6 +52,30 @@ def test_round_trip_and_rtree(tmp_path):
         assert len(store.factors(s.id)) == 9
 
 
+def test_replace_poses_moves_keyframes_and_their_rtree_entries(tmp_path):
+    path = tmp_path / "map.db"
+    with MapStore(path, create=True) as store:
+        add_session(store, "day1", 5)
+        kfs = store.keyframes()
+        store.replace_poses({kfs[1].id: make_pose(t=[100.0, 50.0, 1.0])})
+    with MapStore(path) as store:
+        moved = {k.idx: k for k in store.keyframes()}
+        np.testing.assert_allclose(moved[1].pose[:3, 3], [100.0, 50.0, 1.0])
+        np.testing.assert_allclose(moved[2].pose[:3, 3], [4.0, 0.0, 0.0])  # the others as they were
+        assert [k.idx for k in store.keyframes_near(100.0, 50.0, 1.0)] == [1]
+        assert 1 not in [k.idx for k in store.keyframes_near(2.0, 0.0, 1.0)]
+        # an unknown id or a bad pose changes nothing, not even the poses given before it
+        before = [k.pose.copy() for k in store.keyframes()]
+        with pytest.raises(MapStoreError, match="no keyframe with id 999"):
+            store.replace_poses({kfs[0].id: make_pose(t=[7.0, 7.0, 7.0]), 999: np.eye(4)})
+        bad = np.eye(4)
+        bad[0, 3] = np.nan
+        with pytest.raises(MapStoreError, match="invalid pose"):
+            store.replace_poses({kfs[0].id: make_pose(t=[7.0, 7.0, 7.0]), kfs[2].id: bad})
+        for k, T in zip(store.keyframes(), before, strict=True):
+            np.testing.assert_array_equal(k.pose, T)
+
+
 def test_cloud_codec_is_lossless_and_compresses():
     xyz = np.round(np.random.default_rng(0).normal(size=(5000, 3)) * 10, 2).astype(np.float32)
     n, blob = encode_cloud(xyz)

@@ -38,15 +38,22 @@ import contextlib
 import sqlite3
 import time
 import zlib
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
 
 import numpy as np
 
 from slam_movable.errors import MapStoreError, SlamMovableError
+from slam_movable.mapping.records import (  # noqa: F401  (re-exported: the store's record types)
+    RECORDS,
+    FactorRecord,
+    KeyframeGps,
+    MapMatchRecord,
+    OdometryRecord,
+    PriorRecord,
+)
 from slam_movable.outputs import (
     acquire_lock,
     disk_full,
@@ -137,109 +144,6 @@ def _pose_blob(b: bytes | None, where: str) -> np.ndarray:
     if T is None:
         raise MapStoreError(f"{where}: a keyframe has no pose")
     return T
-
-
-def _floats(blob: np.ndarray | None, n: int | tuple[int, ...], what: str) -> np.ndarray:
-    """A stored float64 blob checked for length ``n`` (one of several lengths when a tuple)."""
-    a = np.asarray(blob if blob is not None else [], dtype=np.float64).ravel()
-    sizes = (n,) if isinstance(n, int) else n
-    if a.size not in sizes:
-        raise MapStoreError(f"{what}: {a.size} stored floats, expected {' or '.join(map(str, sizes))}: the "
-                            f"map file is corrupt")
-    return a
-
-
-@dataclass(frozen=True)
-class KeyframeGps:
-    """A keyframe's GPS fix in the map's ENU frame: ``position`` (3,) m, ``covariance`` (3, 3) m^2.
-    Stored as 12 float64: position, then the covariance row-major."""
-
-    position: np.ndarray
-    covariance: np.ndarray
-
-    @classmethod
-    def from_fix(cls, fix: tuple[np.ndarray, np.ndarray] | None) -> KeyframeGps | None:
-        """The (ENU position, 3x3 covariance) pair the pipeline carries, or None."""
-        if fix is None:
-            return None
-        return cls(np.asarray(fix[0], dtype=np.float64).reshape(3),
-                   np.asarray(fix[1], dtype=np.float64).reshape(3, 3))
-
-    @property
-    def finite(self) -> bool:
-        return bool(np.all(np.isfinite(self.position)) and np.all(np.isfinite(self.covariance)))
-
-    def encode(self) -> np.ndarray:
-        return np.concatenate([np.ravel(self.position), np.ravel(self.covariance)]).astype(np.float64)
-
-    @classmethod
-    def decode(cls, blob: np.ndarray) -> KeyframeGps:
-        a = _floats(blob, 12, "keyframe GPS")
-        return cls(a[:3].copy(), a[3:].reshape(3, 3).copy())
-
-
-@dataclass(frozen=True)
-class PriorRecord:
-    """A prior on keyframe ``key1`` of the session: ``pose`` T_world_sensor, 6 ``sigmas`` (rad x3, m x3)."""
-
-    TYPE: ClassVar[str] = "prior"
-    pose: np.ndarray
-    sigmas: np.ndarray
-
-    def encode(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.ravel(self.pose).astype(np.float64), np.ravel(self.sigmas).astype(np.float64)
-
-    @classmethod
-    def decode(cls, measurement: np.ndarray | None, noise: np.ndarray | None) -> PriorRecord:
-        return cls(_floats(measurement, 16, "prior pose").reshape(4, 4), _floats(noise, 6, "prior sigmas"))
-
-
-@dataclass(frozen=True)
-class OdometryRecord:
-    """Odometry between keyframes ``key1`` and ``key2`` of the session: ``delta`` T_key1_key2 and its 6x6
-    ``covariance`` (gtsam Pose3 tangent order). Stored as 16 + 36 float64."""
-
-    TYPE: ClassVar[str] = "odometry"
-    delta: np.ndarray
-    covariance: np.ndarray
-
-    def encode(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.ravel(self.delta).astype(np.float64), np.ravel(self.covariance).astype(np.float64)
-
-    @classmethod
-    def decode(cls, measurement: np.ndarray | None, noise: np.ndarray | None) -> OdometryRecord:
-        return cls(_floats(measurement, 16, "odometry delta").reshape(4, 4),
-                   _floats(noise, 36, "odometry covariance").reshape(6, 6))
-
-
-@dataclass(frozen=True)
-class MapMatchRecord:
-    """A map match between gtsam keys ``key1`` (map keyframe) and ``key2`` (new keyframe): ``T_map_new``,
-    the match's PCL ``fitness`` (m^2; None in a record stored without it) and 6 ``sigmas``. Stored as
-    16 float64 (T row-major) + the fitness, and the sigmas."""
-
-    TYPE: ClassVar[str] = "map_match"
-    T_map_new: np.ndarray
-    fitness: float | None
-    sigmas: np.ndarray
-
-    def encode(self) -> tuple[np.ndarray, np.ndarray]:
-        m = np.ravel(self.T_map_new).astype(np.float64)
-        if self.fitness is not None:
-            m = np.append(m, float(self.fitness))
-        return m, np.ravel(self.sigmas).astype(np.float64)
-
-    @classmethod
-    def decode(cls, measurement: np.ndarray | None, noise: np.ndarray | None) -> MapMatchRecord:
-        m = _floats(measurement, (16, 17), "map match")
-        fitness = float(m[16]) if m.size > 16 else None
-        return cls(m[:16].reshape(4, 4), fitness, _floats(noise, 6, "map match"))
-
-
-FactorRecord = PriorRecord | OdometryRecord | MapMatchRecord
-#: factor type -> its record
-RECORDS: dict[str, type[PriorRecord] | type[OdometryRecord] | type[MapMatchRecord]] = {
-    r.TYPE: r for r in (PriorRecord, OdometryRecord, MapMatchRecord)}
 
 
 @dataclass
@@ -349,19 +253,23 @@ class SessionWriter:
     def update_pose(self, session_id: int, idx: int, pose: np.ndarray) -> None:
         """Replace the pose (T_world_sensor) of keyframe ``idx`` of an EARLIER session ``session_id`` in
         this writer's transaction (map extension re-optimises the map); the R*Tree follows."""
-        pose = np.asarray(pose, dtype=np.float64)
-        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-            raise MapStoreError(f"{self._store.path}: keyframe {idx} of session {session_id}: invalid pose")
         con = self._store._con
         row = con.execute("SELECT id FROM keyframes WHERE session_id=? AND idx=?",
                           (session_id, idx)).fetchone()
         if row is None:
             raise MapStoreError(f"{self._store.path}: no keyframe {idx} in session {session_id}")
-        con.execute("UPDATE keyframes SET pose=?, x=?, y=?, z=? WHERE id=?",
-                    (_blob(pose), *map(float, pose[:3, 3]), row[0]))
-        x, y = float(pose[0, 3]), float(pose[1, 3])
-        con.execute("UPDATE keyframe_xy SET min_x=?, max_x=?, min_y=?, max_y=? WHERE id=?",
-                    (x, x, y, y, row[0]))
+        _set_pose(con, int(row[0]), pose, f"{self._store.path}: keyframe {idx} of session {session_id}")
+
+
+def _set_pose(con: sqlite3.Connection, kf_id: int, pose: np.ndarray, where: str) -> None:
+    """Keyframe ``kf_id``'s pose and its R*Tree entry, in the caller's transaction."""
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        raise MapStoreError(f"{where}: invalid pose")
+    con.execute("UPDATE keyframes SET pose=?, x=?, y=?, z=? WHERE id=?",
+                (_blob(pose), *map(float, pose[:3, 3]), kf_id))
+    x, y = float(pose[0, 3]), float(pose[1, 3])
+    con.execute("UPDATE keyframe_xy SET min_x=?, max_x=?, min_y=?, max_y=? WHERE id=?", (x, x, y, y, kf_id))
 
 
 class MapStore:
@@ -458,19 +366,27 @@ class MapStore:
         when the block ends, rolled back if it raises (or if the process dies). The map's OS lock is
         held meanwhile (InUseError when another process holds it); a full disk or another SQLite error
         is a DiskFullError / MapStoreError naming the map and the session, rolled back once."""
+        with self._transaction(name):
+            yield self._new_session(name, day, sensor, config_hash, pose_source, source)
+
+    @contextmanager
+    def _transaction(self, what: str) -> Iterator[None]:
+        """One write transaction under the map's OS lock (InUseError when another process holds it):
+        committed when the block ends, rolled back if it raises; a full disk or another SQLite error
+        is a DiskFullError / MapStoreError naming the map and ``what``."""
         acquire_lock(self.path, "the map", "wait for it to end")
         try:
             try:
                 self._con.execute("BEGIN IMMEDIATE")
             except sqlite3.Error as exc:
-                raise self._write_error(exc, name) from exc
+                raise self._write_error(exc, what) from exc
             try:
-                yield self._new_session(name, day, sensor, config_hash, pose_source, source)
+                yield
                 self._con.execute("COMMIT")
             except BaseException as exc:
                 self._rollback()
                 if isinstance(exc, sqlite3.Error) or is_disk_full(exc):
-                    raise self._write_error(exc, name) from exc
+                    raise self._write_error(exc, what) from exc
                 raise
         finally:
             release_lock(self.path)
@@ -507,6 +423,17 @@ class MapStore:
                              f"written, the map is as it was")
 
     # ------------------------------------------------------------------ reading
+    def replace_poses(self, poses: Mapping[int, np.ndarray]) -> None:
+        """Give the keyframes of ids ``poses`` (keys: :attr:`Keyframe.id`) these poses (T_world_sensor),
+        all in one transaction under the map's lock: a map's poses re-optimised outside (or, for the
+        spread between two runs, moved by noise: tools/table_spread.py). An unknown id or a pose that
+        is not a finite 4x4 matrix changes nothing and raises a MapStoreError naming it."""
+        with self._transaction("(poses replaced)"):
+            for kf_id, pose in poses.items():
+                if self._con.execute("SELECT 1 FROM keyframes WHERE id=?", (int(kf_id),)).fetchone() is None:
+                    raise MapStoreError(f"{self.path}: no keyframe with id {kf_id}")
+                _set_pose(self._con, int(kf_id), pose, f"{self.path}: keyframe id {kf_id}")
+
     def sessions(self) -> list[SessionInfo]:
         rows = self._con.execute(
             "SELECT s.id, s.name, s.letter, s.day, s.sensor, s.config_hash, s.pose_source, s.source, "
