@@ -185,6 +185,11 @@ candidate_score: 0.27
 # sparse roof lines seen at grazing angles lie > 0.5 m apart and fall below the 50-point minimum).
 cluster_tolerance_m: 0.8
 
+# The folder the learned filter loads its weights from (the file names below): null = the weights
+# shipped in the package (slam_movable/segmentation/weights/); a folder written by `slam-movable train
+# --real` (its fine-tuned geometry-only pair beside the first pair) or any folder of the same files.
+# The loops' `--weights DIR` sets it.
+weights_dir: null
 # Shipped weights (slam_movable/segmentation/weights/).
 fv_weights: fv.pt
 bev_weights: bev.pt

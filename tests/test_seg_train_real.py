@@ -43,7 +43,8 @@ def _state(path: Path) -> dict:
     return load_checkpoint(path)["state_dict"]
 
 
-def test_train_real_writes_a_weights_folder_the_filter_takes(labelled: Path, tmp_path: Path) -> None:
+def test_train_real_writes_a_weights_folder_the_filter_takes(labelled: Path, tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture) -> None:
     torch.set_num_threads(2)
     cfg_file = tmp_path / "small.yaml"
     cfg_file.write_text(SMALL)
@@ -71,6 +72,17 @@ def test_train_real_writes_a_weights_folder_the_filter_takes(labelled: Path, tmp
     assert main(["eval-seg", str(labelled), "--sequence", "04", "--weights", str(out), "--json", str(js),
                  "--frames", "1"]) == 0
     assert json.loads(js.read_text())["frames"] == 1
+    # ... and so are the loops, by --weights or segmentation.weights_dir
+    from slam_movable.cli.app import with_weights
+    from slam_movable.segmentation.filter import MovableFilter
+
+    filt = MovableFilter.from_config(with_weights(default_config(), out), "learned")
+    assert filt.weights == (out.resolve() / seg.fv_weights, out.resolve() / seg.bev_weights)
+    assert filt.geometry_weights == (out.resolve() / str(seg.geometry_fv_weights),
+                                     out.resolve() / str(seg.geometry_bev_weights))
+    assert main(["localize", str(labelled), "-s", "04", "--map", str(tmp_path / "m.db"), "--out",
+                 str(tmp_path / "r"), "--weights", str(labelled)]) == 2  # no weights there: refused
+    assert "--weights holds no fv.pt, bev.pt" in capsys.readouterr().err
     # a second run into the same folder is refused without --overwrite
     assert main(["train", "--real", str(labelled), "--out", str(out), "-c", str(cfg_file)]) == 2
 

@@ -7,13 +7,17 @@ process writing the same output fails at its start, naming this one."""
 from __future__ import annotations
 
 import logging
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import typer
 from typer.core import TyperGroup
 
 from slam_movable.errors import SlamMovableError
 from slam_movable.stages import FILTER_MODES
+
+if TYPE_CHECKING:
+    from slam_movable.config import Config
 
 #: movable filter modes of every command with ``--filter`` (slam_movable.stages.FILTER_MODES)
 FILTERS = FILTER_MODES
@@ -73,3 +77,22 @@ def check_filter(mode: str, option: str = "--filter") -> str:
     if mode not in FILTERS:
         raise typer.BadParameter(f"{option} must be one of {', '.join(FILTERS)}, not '{mode}'")
     return mode
+
+
+WEIGHTS_OPTION_HELP = ("Learned filter's weights folder (fv.pt, bev.pt and the geometry-only pair, e.g. "
+                       "written by train --real; default: segmentation.weights_dir, else the shipped ones).")
+
+
+def with_weights(cfg: Config, weights: Path | None) -> Config:
+    """``cfg`` with ``segmentation.weights_dir`` set to the folder ``weights`` (``--weights``), checked
+    to hold the first pair's files; ``cfg`` as it is without one."""
+    from slam_movable.errors import DataError
+
+    if weights is None:
+        return cfg
+    seg = cfg.segmentation
+    missing = [n for n in (seg.fv_weights, seg.bev_weights) if not (weights / n).is_file()]
+    if not weights.is_dir() or missing:
+        what = "is not a folder" if not weights.is_dir() else f"holds no {', '.join(missing)}"
+        raise DataError(f"{weights}: --weights {what} (a weights folder, e.g. written by train --real)")
+    return cfg.replace("segmentation", weights_dir=str(weights.resolve()))

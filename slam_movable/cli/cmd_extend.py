@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from slam_movable.cli.app import app, check_filter, distinct
+from slam_movable.cli.app import WEIGHTS_OPTION_HELP, app, check_filter, distinct, with_weights
 from slam_movable.config import load_config
 from slam_movable.viz.recorder import SPAWN_HELP
 
@@ -24,6 +24,7 @@ def extend_map_cmd(
     map_path: Path = typer.Option(..., "--map", "-m", help="Map file (SQLite); created if missing."),
     filter_mode: str = typer.Option("learned", "--filter", help="Movable filter: learned, oracle or none."),
     frames: int | None = typer.Option(None, "--frames", "-n", help="First N frames of each sequence."),
+    weights: Path | None = typer.Option(None, "--weights", help=WEIGHTS_OPTION_HELP),
     out: Path | None = typer.Option(None, "--out", "-o", help="Run folder: metrics.json, TUM files, PNG."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
     tight_map: bool = typer.Option(False, "--tight-map", help="Ablation: hold the map by tight priors (as "
@@ -51,7 +52,7 @@ def extend_map_cmd(
     if out is not None:
         check_folder(out, "--out", overwrite)
     check_rerun_options(rerun, rerun_spawn)
-    cfg = load_config(config)
+    cfg = with_weights(load_config(config), weights)
     nothing_to_extend(seqs, map_path, fresh=replace)
     check_extension_gps(data, seqs, map_path, cfg, frames, fresh=replace)  # GPS far from the map
     if replace:

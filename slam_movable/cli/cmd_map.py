@@ -11,7 +11,7 @@ from pathlib import Path
 
 import typer
 
-from slam_movable.cli.app import app, check_filter, distinct
+from slam_movable.cli.app import WEIGHTS_OPTION_HELP, app, check_filter, distinct, with_weights
 from slam_movable.config import load_config
 from slam_movable.viz.recorder import RERUN_HELP, SPAWN_HELP
 
@@ -32,6 +32,7 @@ def build_map_cmd(
                                 "local Ray with N CPUs)."),
     ray_address: str | None = typer.Option(None, "--ray-address", help="Batch: build on this Ray cluster."),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
+    weights: Path | None = typer.Option(None, "--weights", help=WEIGHTS_OPTION_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a --map file that is not a map "
                                    "(e.g. 0 bytes); a map file is always extended, never replaced."),
@@ -42,7 +43,7 @@ def build_map_cmd(
     ``--workers N`` or ``--ray-address``."""
     if sequences is not None or map_dir is not None:
         _build_maps_batch(data, sequences, map_dir, filter_mode, frames, workers, ray_address, config, quiet,
-                          conflicts=[n for n, v in (("--sequence", sequence), ("--map", map_path),
+                          weights, conflicts=[n for n, v in (("--sequence", sequence), ("--map", map_path),
                                                     ("--session", session)) if v is not None])
         return
     if map_path is None:
@@ -55,7 +56,7 @@ def build_map_cmd(
     from slam_movable.outputs import check_map
 
     replace = check_map(map_path, "--map", overwrite)
-    cfg = load_config(config)
+    cfg = with_weights(load_config(config), weights)
     ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)
     fe = FrontEnd.build(cfg, filter_mode)  # a missing learned filter fails before the map is touched
     name = session or f"seq{sequence or Path(data).name}"
@@ -77,7 +78,7 @@ def build_map_cmd(
 
 def _build_maps_batch(data: Path, sequences: str | None, map_dir: Path | None, filters: str,
                       frames: int | None, workers: int, ray_address: str | None, config: Path | None,
-                      quiet: bool, conflicts: list[str]) -> None:
+                      quiet: bool, weights: Path | None, conflicts: list[str]) -> None:
     """``build-map DATA --sequences 01,03 --map-dir DIR``: one map per sequence and filter, each a task."""
     if sequences is None or map_dir is None:
         raise typer.BadParameter("the batch form needs both --sequences and --map-dir")
@@ -96,7 +97,7 @@ def _build_maps_batch(data: Path, sequences: str | None, map_dir: Path | None, f
     from slam_movable.eval.executor import make_executor
     from slam_movable.io import open_dataset
 
-    cfg = load_config(config)
+    cfg = with_weights(load_config(config), weights)
     for s in seqs:  # a wrong name fails now, not after the other maps
         open_dataset(data, sequence=s, sensor=cfg.sensor)
     bar = tqdm(total=len(seqs) * len(chosen), desc="build-map", unit=" map", disable=quiet)
@@ -130,6 +131,7 @@ def localize_cmd(
     out: Path = typer.Option(..., "--out", "-o", help="Run folder to write."),
     filter_mode: str = typer.Option("learned", "--filter", help="Movable filter: learned, oracle or none."),
     sessions: str | None = typer.Option(None, "--sessions", help="Comma-separated map sessions (all)."),
+    weights: Path | None = typer.Option(None, "--weights", help=WEIGHTS_OPTION_HELP),
     config: Path | None = typer.Option(None, "--config", "-c", help="YAML file overriding the defaults."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     no_reloc: bool = typer.Option(False, "--no-reloc", help="Initial pose only, then odometry alone (the "
@@ -157,7 +159,7 @@ def localize_cmd(
 
     check_folder(out, "--out", overwrite)
     check_rerun_options(rerun, rerun_spawn)
-    cfg = load_config(config)
+    cfg = with_weights(load_config(config), weights)
     with MapStore(map_path) as store:
         prior = PriorMap.for_localization(store, cfg, sessions.split(",") if sessions else None)
     ds = open_dataset(data, sequence=sequence, sensor=cfg.sensor)

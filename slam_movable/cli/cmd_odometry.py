@@ -10,7 +10,7 @@ from pathlib import Path
 
 import typer
 
-from slam_movable.cli.app import app, check_filter
+from slam_movable.cli.app import WEIGHTS_OPTION_HELP, app, check_filter, with_weights
 from slam_movable.config import load_config
 from slam_movable.viz.recorder import RERUN_HELP, SPAWN_HELP
 
@@ -22,6 +22,7 @@ def odometry_cmd(
     sequence: str | None = typer.Option(None, "--sequence", "-s", help="Sequence / drive, e.g. 01."),
     out: Path = typer.Option(..., "--out", "-o", help="Run folder to write."),
     filter_mode: str = typer.Option("none", "--filter", help="Movable filter: none, learned or oracle."),
+    weights: Path | None = typer.Option(None, "--weights", help=WEIGHTS_OPTION_HELP),
     frames: int | None = typer.Option(None, "--frames", "-n", min=1, help="Only the first N frames."),
     kind: str | None = typer.Option(None, "--kind", help="Reader, when the path does not tell."),
     topic: str | None = typer.Option(None, "--topic", help="PointCloud2 topic of a bag."),
@@ -44,7 +45,7 @@ def odometry_cmd(
 
     check_folder(out, "--out", overwrite)  # before any work
     check_rerun_options(rerun, rerun_spawn)
-    cfg = load_config(config)
+    cfg = with_weights(load_config(config), weights)
     ds = open_dataset(data, kind=kind, sequence=sequence, topic=topic, sensor=cfg.sensor)
     if frames is not None:
         ds = FirstFrames(ds, frames)

@@ -77,7 +77,8 @@ class SegmentationConfig(Strict):
     # the first pair's reflectivity domain (lo, hi) of a scan's median reflectivity; outside it, a scan
     # goes to the geometry-only pair (None: no such check)
     reflectivity_domain: tuple[float, float] | None
-    # --- shipped weights
+    # --- weights: the folder (None: the package's) and the shipped files' names
+    weights_dir: str | None = None
     fv_weights: str
     bev_weights: str
     card: str

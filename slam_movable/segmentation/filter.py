@@ -321,7 +321,8 @@ class MovableFilter:
                     geometry_weights: tuple[Path | str, Path | str] | None = None,
                     calibration: Calibration | None = None) -> MovableFilter:
         """A filter in ``mode``; learned mode loads ``fv.pt`` and ``bev.pt`` (names from
-        ``cfg.segmentation``) from ``weights_dir`` (default: the weights shipped in the package), or
+        ``cfg.segmentation``) from ``weights_dir`` (default: ``segmentation.weights_dir``, and where
+        that is null the weights shipped in the package), or
         the two files ``weights = (fv_file, bev_file)``. Scans without reflectivity, or outside the
         first pair's ``reflectivity_domain``, go to the geometry-only pair ``geometry_weights``;
         without it, to ``geometry_fv_weights`` / ``geometry_bev_weights`` of ``weights_dir`` when
@@ -337,6 +338,8 @@ class MovableFilter:
             raise ConfigError(f"movable filter: unknown mode '{mode}' (choose one of {', '.join(MODES)})")
         predictor = None
         if mode == "learned":
+            if weights_dir is None and cfg.segmentation.weights_dir:
+                weights_dir = cfg.segmentation.weights_dir
             wdir = Path(weights_dir) if weights_dir is not None else WEIGHTS_DIR
             fv_path = wdir / cfg.segmentation.fv_weights
             bev_path = wdir / cfg.segmentation.bev_weights
