@@ -103,3 +103,42 @@ def test_committed_results_md_matches_the_committed_data():
         pytest.skip("docs/results/table1.json not generated yet")
     assert (DOCS / "RESULTS.md").read_text() == render(DOCS / "results"), \
         "docs/RESULTS.md is stale: run slam-movable experiment report"
+
+
+def test_report_opens_with_the_claim_over_worlds(tmp_path):
+    """worlds_table1.json / worlds_map_extension.json / spread.json (as experiment table1 --seeds,
+    map-extension --seeds and tools/table_spread.py write them) give the first section, each world's
+    seed and role named."""
+    from slam_movable.eval.worlds import World, summarise_extension_worlds, summarise_worlds
+
+    write_results(tmp_path / "results")
+    worlds = [World("w5", tmp_path / "w5", 5), World("w6", tmp_path / "w6", 6)]
+    tables = {}
+    for w, (fil, full) in zip(worlds, ((0.05, 0.10), (0.30, 0.20)), strict=True):
+        res = {("01", "02", "full"): run(full, full), ("01", "02", "filtered"): run(fil, fil)}
+        tables[w.name] = build_table([("01", "02")], ["full", "filtered"], res)
+    summary = summarise_worlds(tables, worlds) | {"command": "slam-movable experiment table1 --seeds 5,6",
+                                                  "date_utc": "d"}
+    ext = {w.name: {"improvement_pct": 70.0, "results": {
+        "none": {"fitness": 0.2}, "learned": {"fitness": 0.03, "sessions": [{"sequence": "02", "mae": 0.1}]}}}
+        for w in worlds}
+    esum = summarise_extension_worlds(ext, worlds) | {"command": "slam-movable experiment map-extension"}
+    spread = {"command": "tools/table_spread.py ...", "sigma_m": 1e-7, "ref": "T",
+              "filtered_beats_full_flips": [],
+              "summary": {"filtered": {"d_mae_max": 0.004, "worst_pair": "01/02", "d_mae_median": 0.001,
+                                       "d_mae_after_max": 0.003, "d_mae_after_median": 0.001,
+                                       "pairs_bit_identical": 0, "pairs": 1}}}
+    r = tmp_path / "results"
+    for name, obj in (("worlds_table1.json", summary), ("worlds_map_extension.json", esum),
+                      ("spread.json", spread)):
+        (r / name).write_text(json.dumps(obj))
+    notes = json.loads((r / "notes.json").read_text()) | {"_roles": {"6": "tuned on"}}
+    (r / "notes.json").write_text(json.dumps(notes))
+    md = render(r)
+    sec = md[md.index("## The claim over worlds"):md.index("## Table I: re-localization")]
+    assert md.index("## The claim over worlds") < md.index("## Table I")
+    assert "seed 5: never tuned on; seed 6: tuned on" in sec
+    assert "**1 / 2** worlds" in sec and "w6 0/1 (lost on 01/02)" in sec
+    assert "Worlds meeting all three: **2 / 2**" in sec
+    assert "- filtered: MAE moved by at most 0.004 m (01/02)" in sec
+    assert "'Filtered beats Full' flips on 0 pair(s)" in sec

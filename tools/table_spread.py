@@ -32,6 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from slam_movable.eval.report import spread_lines  # noqa: E402
 from slam_movable.jsonio import write_json  # noqa: E402
 
 FIELDS = ("mae", "mae_after_first_reloc", "mae_z", "first_reloc", "n_reloc", "accepted_over_1m",
@@ -117,16 +118,7 @@ def markdown(res: dict, cmd: str) -> str:
                          f"{r['mae_after_first_reloc'][1]:.3f} | "
                          f"{r['first_reloc'][0]} / {r['first_reloc'][1]} | "
                          f"{r['n_reloc'][0]} / {r['n_reloc'][1]} |")
-    lines += [""]
-    for m, s in res["summary"].items():
-        lines.append(f"- {m}: MAE moved by at most {s['d_mae_max']:.3f} m ({s['worst_pair']}), median "
-                     f"{s['d_mae_median']:.4f} m; after the initial pose at most "
-                     f"{s['d_mae_after_max']:.3f} m, "
-                     f"median {s['d_mae_after_median']:.4f} m; {s['pairs_bit_identical']} / {s['pairs']} "
-                     f"pairs unchanged")
-    flips = res["filtered_beats_full_flips"]
-    which = ": " + ", ".join(flips) if flips else ""
-    lines.append(f"- 'Filtered beats Full' flips on {len(flips)} pair(s){which}")
+    lines += ["", *spread_lines(res)]
     return "\n".join(lines) + "\n"
 
 

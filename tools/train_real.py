@@ -6,6 +6,7 @@ with simulator frames, and measure it by leave-one-group-out cross-validation ov
     .venv/bin/python tools/train_real.py --work DIR --stage fv  --iterations N [--hold GROUP]
     .venv/bin/python tools/train_real.py --work DIR --stage bev --iterations N [--hold GROUP]
     .venv/bin/python tools/train_real.py --work DIR --stage eval --iterations N [--hold GROUP] [--json F]
+    .venv/bin/python tools/train_real.py --work DIR --stage fusion [--iterations N --hold GROUP] [--json F]
 
 ``data``: one point cache (``segmentation/pointdata.py``) of simulator frames of the training worlds
 (``segmentation.train_seeds``; every ``--stride``-th sweep, at most ``--per-sequence`` per sequence)
@@ -20,6 +21,8 @@ that no held-out scan picks them.
 ``eval``: the fold's pair as the filter's geometry-only pair (real scans go there) on the held-out
 group's scans, on ``kitti-object-dev`` (the reported figure; never used to choose), and with
 ``--sim`` on the unseen simulator world as cast and with reflectivity 0.
+``fusion``: the pair's candidate score and cluster tolerance swept on the real training scans of
+every group but ``--hold`` (:func:`stage_fusion`; dev printed beside, never chosen on).
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ import json
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -141,10 +146,74 @@ def stage_eval(cfg: Config, work: Path, root: Path, hold: str, iterations: int |
     return out
 
 
+def stage_fusion(cfg: Config, work: Path, root: Path, hold: str, iterations: int | None) -> dict:
+    """The geometry pair's candidate score and cluster tolerance swept on the real *training* scans
+    (every group but ``hold``; the shipped pair without ``--iterations``, else the fold's), each set's
+    fused IoU on its labelled points; the setting with the best mean over sets is the choice.
+    ``kitti-object-dev`` at every setting is printed beside it, never used to choose."""
+    from slam_movable.io import open_dataset
+    from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter
+    from slam_movable.segmentation.masks import ground_truth, scored
+
+    seg = cfg.segmentation
+    if iterations is None:
+        pair = (WEIGHTS_DIR / str(seg.geometry_fv_weights), WEIGHTS_DIR / str(seg.geometry_bev_weights))
+    else:
+        fold = work / f"fold-{hold}"
+        pair = (fold / f"fv_it{iterations:06d}.pt", fold / f"bev_it{iterations:06d}.pt")
+    # every scan to the pair (as real scans meet it); two 32-beam units need the front view's test off
+    cfg = cfg.replace("segmentation", ring_fallback_max_outside=1.0)
+    filt = MovableFilter.from_config(cfg, "learned", weights=pair)
+    sets: dict[str, list] = {}
+    for group, members in REAL_SETS.items():
+        if group == hold:
+            continue
+        for folder, seq in members:
+            if (root / folder).is_dir():
+                ds = open_dataset(root / folder, sequence=seq, sensor=cfg.sensor)
+                sets[f"{folder}/{seq}" if seq else folder] = [ds[i] for i in range(len(ds))]
+    dev = ([open_dataset(root / DEV, sensor=cfg.sensor)[i] for i in range(4)] if (root / DEV).is_dir()
+           else [])
+    cache = {name: [(f, filt.predict(f)) for f in frames] for name, frames in sets.items()}
+    cache_dev = [(f, filt.predict(f)) for f in dev]
+    base = filt.cfg
+
+    def iou(items, c: float, tol: float) -> tuple[float, float, float]:
+        filt.cfg = base.replace("segmentation", candidate_score=c, geometry_candidate_score=c,
+                                cluster_tolerance_m=tol)
+        tp = fp = fn = 0
+        for f, pred in items:
+            rem = filt.fuse(f, pred).removed
+            gt, ok = ground_truth(f), scored(f)
+            tp += int((rem & gt & ok).sum())
+            fp += int((rem & ~gt & ok).sum())
+            fn += int((~rem & gt & ok).sum())
+        return tp / max(tp + fp + fn, 1), tp / max(tp + fp, 1), tp / max(tp + fn, 1)
+
+    rows = []
+    for c in np.round(np.arange(0.16, 0.295, 0.01), 3):
+        for tol in (0.5, 0.8):
+            per = {name: iou(items, float(c), tol) for name, items in cache.items()}
+            d = iou(cache_dev, float(c), tol) if cache_dev else (float("nan"),) * 3
+            mean = float(np.mean([v[0] for v in per.values()]))
+            rows.append({"candidate_score": float(c), "cluster_tolerance_m": tol, "mean_iou": mean,
+                         "sets": {k: dict(zip(("iou", "precision", "recall"), v, strict=True))
+                                  for k, v in per.items()},
+                         "dev": dict(zip(("iou", "precision", "recall"), d, strict=True))})
+            print(f"cand {c:.2f} tol {tol}: mean IoU over sets {mean:.3f} "
+                  + " ".join(f"{k.split('/')[0]} {v[0]:.3f}" for k, v in per.items())
+                  + f" | dev {d[0]:.3f} (P {d[1]:.3f} R {d[2]:.3f})", flush=True)
+    best = max(rows, key=lambda r: r["mean_iou"])
+    print(f"chosen on the training sets: candidate score {best['candidate_score']}, tolerance "
+          f"{best['cluster_tolerance_m']} (mean IoU {best['mean_iou']:.3f}); dev there "
+          f"{best['dev']['iou']:.3f}")
+    return {"pair": [str(p) for p in pair], "hold": hold, "rows": rows, "best": best}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, required=True)
-    ap.add_argument("--stage", choices=("data", "fv", "bev", "eval"), required=True)
+    ap.add_argument("--stage", choices=("data", "fv", "bev", "eval", "fusion"), required=True)
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--real-root", type=Path, default=ROOT.parent / "shared" / "real")
     ap.add_argument("--stride", type=int, default=5)
@@ -163,6 +232,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.iterations is None:
             raise SystemExit("--iterations is needed")
         stage_train(cfg, args.work, args.stage, args.hold, args.iterations, args.real_share)
+    elif args.stage == "fusion":
+        res = stage_fusion(cfg, args.work, args.real_root, args.hold, args.iterations)
+        if args.json:
+            write_json(args.json, res)
     else:
         res = stage_eval(cfg, args.work, args.real_root, args.hold, args.iterations, args.sim)
         if args.json:

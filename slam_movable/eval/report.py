@@ -2,6 +2,8 @@
 (as ``slam-movable experiment table1`` / ``map-extension`` write them) in a results folder, with their
 PNGs and an optional ``notes.json`` (``{"01/06": "what made the difference ..."}``, written by hand
 after reading the run folders; ``"_context"``: a paragraph on how and when the data was made).
+``worlds_table1.json`` / ``worlds_map_extension.json`` / ``spread.json``: the summaries over worlds
+and the spread between two runs (:func:`worlds_lines`), first.
 ``table1_seed<N>.json``: Table I on a world of another seed (a benchmark simulated with ``--seed N``),
 each with its table, its targets and the note ``"_seed<N>"``; ``"_roles"`` names what each world was
 for (``{"4101": "tuned on"}``; default: never tuned on).
@@ -162,6 +164,56 @@ def extension_lines(ext: dict) -> list[str]:
     return lines
 
 
+def spread_lines(sp: dict) -> list[str]:
+    """What ``tools/table_spread.py``'s ``spread.json`` says: per method how far the table moved
+    between two runs whose GT-Maps differ by noise, and the verdicts that flipped."""
+    lines = []
+    for m, v in sp.get("summary", {}).items():
+        lines.append(f"- {m}: MAE moved by at most {v['d_mae_max']:.3f} m ({v['worst_pair']}), median "
+                     f"{v['d_mae_median']:.4f} m; after the initial pose at most "
+                     f"{v['d_mae_after_max']:.3f} m, "
+                     f"median {v['d_mae_after_median']:.4f} m; {v['pairs_bit_identical']} / {v['pairs']} "
+                     f"pairs unchanged")
+    flips = sp.get("filtered_beats_full_flips", [])
+    which = ": " + ", ".join(flips) if flips else ""
+    lines.append(f"- 'Filtered beats Full' flips on {len(flips)} pair(s){which}")
+    return lines
+
+
+def worlds_lines(results: Path, notes: dict) -> list[str]:
+    """The claim over worlds, first in docs/RESULTS.md: ``worlds_table1.json`` (the summary of
+    ``experiment table1`` over worlds), ``worlds_map_extension.json`` (of ``experiment map-extension``)
+    and ``spread.json`` (tools/table_spread.py) of the results folder, each world's role from
+    ``notes["_roles"]`` (seed -> "tuned on" / "never tuned on"); nothing when there is no summary."""
+    from slam_movable.eval.worlds import extension_summary_body, summary_body
+
+    tw = _load(results / "worlds_table1.json")
+    ew = _load(results / "worlds_map_extension.json")
+    sp = _load(results / "spread.json")
+    if tw is None and ew is None:
+        return []
+    roles = notes.get("_roles") or {}
+    lines = ["## The claim over worlds", ""]
+    if notes.get("_worlds"):
+        lines += [notes["_worlds"], ""]
+    if tw is not None:
+        lines += [f"Table I over worlds: `{tw.get('command', '')}`; {tw.get('date_utc', '')}; frames per "
+                  f"sequence: {tw.get('frames') or 'all'}. Roles: "
+                  + "; ".join(f"seed {w['seed']}: {roles.get(str(w['seed']), 'never tuned on')}"
+                              for w in tw["worlds"]) + ".", "", *summary_body(tw, "###"), ""]
+    if ew is not None:
+        lines += ["### Multi-day map extension over worlds", "",
+                  f"Command: `{ew.get('command', '')}`; {ew.get('date_utc', '')}.", "",
+                  *extension_summary_body(ew), ""]
+    if sp is not None:
+        lines += ["### The spread between two runs (what a difference must beat)", "",
+                  f"`{sp.get('command', '')}`; {sp.get('date_utc', '')}: every GT-Map keyframe of the "
+                  f"reference table `{sp.get('ref', '')}` moved by N(0, {sp.get('sigma_m', 0):g} m) per "
+                  "axis, the same runs again (two machines' first-day maps differ by about that much).",
+                  "", *spread_lines(sp), ""]
+    return lines
+
+
 def render(results: Path) -> str:
     """The Markdown of ``results`` (a folder with table1.json, map_extension.json, PNGs, notes.json):
     the summary (the targets) and the tables first, the per-pair notes, then the provenance."""
@@ -173,6 +225,7 @@ def render(results: Path) -> str:
     notes = _load(results / "notes.json") or {}
     rel = results.name
     lines = ["# Results: the paper's experiments, whole sequences", "",
+             *worlds_lines(results, notes),
              f"Simulated HDL-64E parking lot (world `{t.get('data', '')}`), every sequence at full length; "
              "the targets, as the data says:", "", *targets(t, ext), "",
              "## Table I: re-localization in dynamic environments (Sec. IV-B)", "",

@@ -394,23 +394,30 @@ def target_lines(tg: dict) -> list[str]:
 def summary_markdown(s: dict) -> str:
     """summary.md: the worlds (each seed named), the targets, and per pair the mean [min, max] over
     worlds of MAE, MAE after 1st_r and z MAE per method."""
-    methods = s["method_keys"]
-    head = ["GT-Map", "seq", "worlds"] + [f"{s['methods'].get(k, k)}: {c}" for k in methods
-                                          for c in SUMMARY_KEYS.values()]
     lines = ["# Table I over worlds", "", f"Command: `{s.get('command', '')}`", "",
              f"Date: {s.get('date_utc', '')}", "",
              f"Frames per localized sequence: {s.get('frames') or 'all'}; map frames: "
              f"{s.get('map_frames') or 'all'}. Each world's Table I is `<world>/table1.md`.", "",
-             f"## Worlds ({len(s['worlds'])})", "", *(_world_line(w) for w in s["worlds"]), "",
-             "## Targets, over every run of every world", "", *target_lines(s["targets"]), "",
-             "## Per pair: mean [min, max] over worlds", "",
+             *summary_body(s, "##")]
+    return "\n".join(lines) + "\n"
+
+
+def summary_body(s: dict, level: str) -> list[str]:
+    """The worlds, the targets and the per-pair table of a Table I summary, under headings of
+    ``level`` ("##": summary.md; deeper inside docs/RESULTS.md)."""
+    methods = s["method_keys"]
+    head = ["GT-Map", "seq", "worlds"] + [f"{s['methods'].get(k, k)}: {c}" for k in methods
+                                          for c in SUMMARY_KEYS.values()]
+    lines = [f"{level} Worlds ({len(s['worlds'])})", "", *(_world_line(w) for w in s["worlds"]), "",
+             f"{level} Targets, over every run of every world", "", *target_lines(s["targets"]), "",
+             f"{level} Per pair: mean [min, max] over worlds", "",
              "MAE = online mean 3D position error (m) vs DGPS; MAE after 1st_r = from the initial pose on; "
              "z MAE = mean |z| error (m) of the frames of MAE. '–': no world has the figure.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for p in s["pairs"]:
         cells = [_cell(p[k][key]) for k in methods for key in SUMMARY_KEYS]
         lines.append(f"| {p['map']} | {p['sequence']} | {len(p['worlds'])} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 # ======================================================================================== map extension
@@ -483,10 +490,15 @@ def summarise_extension_worlds(tables: dict[str, dict], worlds: list[World],
 
 def extension_summary_markdown(s: dict) -> str:
     """summary.md of the map extension over worlds: one row per world, and the targets counted."""
-    tg = s["targets"]
     lines = ["# Multi-day map extension over worlds", "", f"Command: `{s.get('command', '')}`", "",
-             f"Date: {s.get('date_utc', '')}", "",
-             f"Sequences {', '.join(s.get('sequences', []))}; frames per sequence: "
+             f"Date: {s.get('date_utc', '')}", "", *extension_summary_body(s)]
+    return "\n".join(lines) + "\n"
+
+
+def extension_summary_body(s: dict) -> list[str]:
+    """The targets and the per-world rows of a map-extension summary."""
+    tg = s["targets"]
+    lines = [f"Sequences {', '.join(s.get('sequences', []))}; frames per sequence: "
              f"{s.get('frames') or 'all'}. Targets per world: filtered fitness <= "
              f"{tg['fitness_m2']} m^2, >= {tg['improvement_pct']:.0f} % under unfiltered, every session's "
              f"keyframe MAE <= {tg['session_mae_m']:.2f} m.", "",
@@ -502,7 +514,7 @@ def extension_summary_markdown(s: dict) -> str:
         lines.append(f"| {w['name']} | {seed} | {_f(w['fitness'].get('learned'), '.4f')} | "
                      f"{_f(w['fitness'].get('none'), '.4f')} | {_pct(w['improvement_pct'])} | "
                      f"{_f(w['session_mae_max'])} | {'met' if not miss else 'missed: ' + ', '.join(miss)} |")
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def _write_summary(out: Path, summary: dict, markdown: Callable[[dict], str]) -> dict:
