@@ -7,6 +7,7 @@ with simulator frames, and measure it by leave-one-group-out cross-validation ov
     .venv/bin/python tools/train_real.py --work DIR --stage bev --iterations N [--hold GROUP]
     .venv/bin/python tools/train_real.py --work DIR --stage eval --iterations N [--hold GROUP] [--json F]
     .venv/bin/python tools/train_real.py --work DIR --stage fusion [--iterations N --hold GROUP] [--json F]
+    .venv/bin/python tools/train_real.py --work DIR --stage first-pair [--target 0.11] [--json F]
 
 ``data``: one point cache (``segmentation/pointdata.py``) of simulator frames of the training worlds
 (``segmentation.train_seeds``; every ``--stride``-th sweep, at most ``--per-sequence`` per sequence)
@@ -23,6 +24,8 @@ group's scans, on ``kitti-object-dev`` (the reported figure; never used to choos
 ``--sim`` on the unseen simulator world as cast and with reflectivity 0.
 ``fusion``: the pair's candidate score and cluster tolerance swept on the real training scans of
 every group but ``--hold`` (:func:`stage_fusion`; dev printed beside, never chosen on).
+``first-pair``: the first pair (with reflectivity) on the real sets, as read and with a per-scan
+reflectivity scale, beside the geometry pair (:func:`stage_first_pair`).
 """
 
 from __future__ import annotations
@@ -210,10 +213,60 @@ def stage_fusion(cfg: Config, work: Path, root: Path, hold: str, iterations: int
     return {"pair": [str(p) for p in pair], "hold": hold, "rows": rows, "best": best}
 
 
+def stage_first_pair(cfg: Config, root: Path, target: float) -> dict:
+    """Can the first pair (with reflectivity) serve real scans? On every real 64-beam set and dev: the
+    geometry pair, the first pair on the reflectivity as read, and the first pair on each scan's
+    reflectivity scaled so that its median return is ``target`` (fused IoU / precision / recall on
+    labelled points; the filter as a user gets it otherwise)."""
+    from dataclasses import replace as dc_replace
+
+    from slam_movable.io import open_dataset
+    from slam_movable.segmentation.filter import MovableFilter, reflectivity_median
+    from slam_movable.segmentation.masks import ground_truth, scored
+
+    first = cfg.replace("segmentation", reflectivity_domain=None, geometry_fv_weights=None,
+                        geometry_bev_weights=None)
+    f_first = MovableFilter.from_config(first, "learned")
+    f_geo = MovableFilter.from_config(cfg, "learned")
+
+    def scaled(f):
+        pts = f.points.copy()
+        med = reflectivity_median(f)
+        if med > 0:
+            pts[:, 3] = np.clip(pts[:, 3] * (target / med), 0.0, 1.0)
+        return dc_replace(f, points=pts)
+
+    def score(filt, frames) -> dict:
+        tp = fp = fn = 0
+        for f in frames:
+            rem = filt(f).removed
+            gt, ok = ground_truth(f), scored(f)
+            tp += int((rem & gt & ok).sum())
+            fp += int((rem & ~gt & ok).sum())
+            fn += int((~rem & gt & ok).sum())
+        return {"iou": tp / max(tp + fp + fn, 1), "precision": tp / max(tp + fp, 1),
+                "recall": tp / max(tp + fn, 1)}
+
+    out: dict = {"target_median": target, "sets": {}}
+    sets = [("semantickitti-train", "00"), ("squeezeseg-kitti-raw", None), ("kitti-object-train", None),
+            ("vod-train", None), (DEV, None)]
+    for folder, seq in sets:
+        if not (root / folder).is_dir():
+            continue
+        ds = open_dataset(root / folder, sequence=seq, sensor=cfg.sensor)
+        frames = [ds[i] for i in range(len(ds))]
+        r = {"medians": [reflectivity_median(f) for f in frames], "geometry": score(f_geo, frames),
+             "first": score(f_first, frames), "first_scaled": score(f_first, [scaled(f) for f in frames])}
+        out["sets"][folder] = r
+        print(folder, " ".join(f"{k} {v['iou']:.3f}/{v['precision']:.2f}/{v['recall']:.2f}"
+                               for k, v in r.items() if k != "medians"), flush=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, required=True)
-    ap.add_argument("--stage", choices=("data", "fv", "bev", "eval", "fusion"), required=True)
+    ap.add_argument("--stage", choices=("data", "fv", "bev", "eval", "fusion", "first-pair"), required=True)
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--real-root", type=Path, default=ROOT.parent / "shared" / "real")
     ap.add_argument("--stride", type=int, default=5)
@@ -223,6 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--real-share", type=float, default=0.5)
     ap.add_argument("--sim", action="store_true", help="eval: also the unseen simulator world")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--target", type=float, default=0.11, help="first-pair: the median reflectivity a scan "
+                    "is scaled to (the middle of the first pair's training domain)")
     args = ap.parse_args(argv)
     cfg = geometry_config(load_config(args.config))
     args.work.mkdir(parents=True, exist_ok=True)
@@ -232,6 +287,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.iterations is None:
             raise SystemExit("--iterations is needed")
         stage_train(cfg, args.work, args.stage, args.hold, args.iterations, args.real_share)
+    elif args.stage == "first-pair":
+        res = stage_first_pair(load_config(args.config), args.real_root, args.target)
+        if args.json:
+            write_json(args.json, res)
     elif args.stage == "fusion":
         res = stage_fusion(cfg, args.work, args.real_root, args.hold, args.iterations)
         if args.json:
