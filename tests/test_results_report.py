@@ -140,5 +140,5 @@ def test_report_opens_with_the_claim_over_worlds(tmp_path):
     assert "seed 5: never tuned on; seed 6: tuned on" in sec
     assert "**1 / 2** worlds" in sec and "w6 0/1 (lost on 01/02)" in sec
     assert "Worlds meeting all three: **2 / 2**" in sec
-    assert "- filtered: MAE moved by at most 0.004 m (01/02)" in sec
+    assert "- filtered: MAE moved by at most 0.0040 m (01/02)" in sec
     assert "'Filtered beats Full' flips on 0 pair(s)" in sec

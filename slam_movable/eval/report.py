@@ -169,9 +169,9 @@ def spread_lines(sp: dict) -> list[str]:
     between two runs whose GT-Maps differ by noise, and the verdicts that flipped."""
     lines = []
     for m, v in sp.get("summary", {}).items():
-        lines.append(f"- {m}: MAE moved by at most {v['d_mae_max']:.3f} m ({v['worst_pair']}), median "
+        lines.append(f"- {m}: MAE moved by at most {v['d_mae_max']:.4f} m ({v['worst_pair']}), median "
                      f"{v['d_mae_median']:.4f} m; after the initial pose at most "
-                     f"{v['d_mae_after_max']:.3f} m, "
+                     f"{v['d_mae_after_max']:.4f} m, "
                      f"median {v['d_mae_after_median']:.4f} m; {v['pairs_bit_identical']} / {v['pairs']} "
                      f"pairs unchanged")
     flips = sp.get("filtered_beats_full_flips", [])
