@@ -101,6 +101,7 @@ def test_normal_sequence_never_leaves_the_feature_path(clean_run: OdometryRun, t
     on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert on_disk["frames_on_path"] == m["frames_on_path"]
     assert m["frames_on_path"] == {"features": N, "gicp": 0} and m["path_switches"] == []
+    assert on_disk["degenerate_frames"] == clean_run.degenerate_frames == 0  # the lot is never degenerate
 
 
 @pytest.mark.parametrize(("make", "reason"), [(wedge, "feature set too small"), (near, "rings use")],
@@ -167,3 +168,26 @@ def test_gicp_data_stays_on_gicp(cfg: Config, frames: list[Frame]) -> None:
         odo.register(ex(odo.deskew(f)))
     assert odo.mode == "gicp" and odo.frames_on_path == {"features": 0, "gicp": 5}
     assert [e["to"] for e in odo.switches] == ["gicp"]
+
+
+def test_a_corridor_counts_degenerate_frames(cfg: Config, tmp_path: Path) -> None:
+    """Two long smooth walls and the ground, driven along: nothing fixes the motion along the walls,
+    so the registrations report a degenerate direction and metrics.json counts those frames (the
+    parking lot of the clean run counts none)."""
+    from scenes.synthetic import Box, Scene
+
+    walls = [Box((-300.0, 4.0, 0.0), (300.0, 5.0, 6.0)), Box((-300.0, -5.0, 0.0), (300.0, -4.0, 6.0))]
+    corridor = Scene(boxes=walls, ground_roughness_m=0.0)
+    pose = np.eye(4)
+    pose[:3, 3] = [0.0, 0.0, 1.73]
+    step = exp_so3_r3(np.array([0.0, 0.0, 0.0, 0.8, 0.0, 0.0]))
+    data = Frames()
+    for i in range(6):
+        f = render(corridor, cfg.sensor, pose, seed=i, stamp=0.1 * i, index=i)
+        data.append(Frame(f.index, f.stamp, f.points, rings=f.rings, gt_pose=pose.copy(), source="corridor"))
+        pose = pose @ step
+    run = run_odometry(data, cfg, show_progress=False)
+    assert run.degenerate_frames is not None and run.degenerate_frames >= 3
+    m = write_odometry_run(tmp_path / "run", run, {})
+    on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert on_disk["degenerate_frames"] == m["degenerate_frames"] == run.degenerate_frames

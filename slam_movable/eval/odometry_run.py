@@ -42,6 +42,8 @@ class OdometryRun:
     frames_on_path: dict[str, int] | None = None
     #: every change of path: {"frame" (the first on the new path), "to", "reason"}
     path_switches: list[dict] | None = None
+    #: frames whose registration had a degenerate direction (None: an odometry that does not count)
+    degenerate_frames: int | None = None
 
 
 def run_odometry(dataset: Dataset, cfg: Config, filter_mode: str = "none", show_progress: bool = True,

@@ -202,6 +202,7 @@ def odometry_metrics(run: OdometryRun) -> dict:
         # frames registered by each path ({"features": n, "gicp": m}) and the switches between them
         "frames_on_path": run.frames_on_path,
         "path_switches": run.path_switches,
+        "degenerate_frames": run.degenerate_frames,
         "skipped_frames": run.skipped,
     }
     if run.groundtruth is not None and len(run.trajectory) >= 2:

@@ -93,6 +93,8 @@ class Odometry:
         self.switches: list[dict] = []
         #: frames registered by each path (the first frame counts on the path that took it)
         self.frames_on_path: dict[str, int] = {"features": 0, "gicp": 0}
+        #: frames whose registration had degenerate directions (reported with degenerate_sigma there)
+        self.degenerate_frames = 0
         self.rescued: list[int] = []  # frames the feature registration rejected and GICP registered
         self._gicp: CloudOdometry | None = None
         self._prev_cloud: np.ndarray | None = None
@@ -209,6 +211,7 @@ class Odometry:
             self.frames_on_path["gicp"] += 1
             result = self._register_cloud(features, dt, stamp)
             self._maybe_return(features, edges, surfs)
+            self.degenerate_frames += int(len(result.degenerate_directions) > 0)
             return result
         self.frames_on_path["features"] += 1
         if self.frames == 0:
@@ -247,6 +250,7 @@ class Odometry:
         self.frames += 1
         if self.frames == 2 and self.cfg.deskew and self._time_of_column is not None:
             self._undistort_first_frames()
+        self.degenerate_frames += int(len(degenerate) > 0)
         return OdometryResult(delta, cov, degenerate, converged)
 
     # -------------------------------------------------------------------------------- shared steps
@@ -498,12 +502,14 @@ class Odometry:
 
 def path_report(odometry: FrameOdometry) -> dict:
     """What metrics.json reports of a run's paths: ``frames_on_path`` ({"features": n, "gicp": m},
-    frames registered by each) and ``path_switches`` (:attr:`Odometry.switches`); None for both for
-    an odometry that does not count them (a test double of the stage)."""
+    frames registered by each), ``path_switches`` (:attr:`Odometry.switches`) and
+    ``degenerate_frames`` (frames with a degenerate direction); None for each for an odometry that
+    does not count them (a test double of the stage)."""
     if not isinstance(odometry, Odometry):
-        return {"frames_on_path": None, "path_switches": None}
+        return {"frames_on_path": None, "path_switches": None, "degenerate_frames": None}
     return {"frames_on_path": dict(odometry.frames_on_path),
-            "path_switches": [dict(e) for e in odometry.switches]}
+            "path_switches": [dict(e) for e in odometry.switches],
+            "degenerate_frames": odometry.degenerate_frames}
 
 
 def _finite(xyz: np.ndarray | None) -> np.ndarray:
