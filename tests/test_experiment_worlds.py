@@ -317,3 +317,10 @@ def test_folders_as_worlds_and_the_map_extension(over_worlds, tmp_path):
         t = json.loads((tmp_path / "E" / w["name"] / "map_extension.json").read_text())
         assert w["fitness"] == {"none": t["results"]["none"]["fitness"]}
     assert "| seed11 | 11 |" in (tmp_path / "E" / "summary.md").read_text()
+    # --report-only runs nothing: the filter that never ran is left out, the finished one tabulated
+    r = cli("experiment", "map-extension", *folders, "--out", str(tmp_path / "E"), "--sequences", "01,02",
+            "--frames", str(FRAMES), "--filters", "none,learned", "--report-only", "--quiet")
+    assert r.exit_code == 0, r.output
+    again = json.loads((tmp_path / "E" / "summary.json").read_text())
+    assert [w["fitness"] for w in again["worlds"]] == [w["fitness"] for w in s["worlds"]]
+    assert not (tmp_path / "E" / "seed11" / "learned").exists()

@@ -102,6 +102,8 @@ def map_extension_cmd(
     workers: int = typer.Option(1, "--workers", "-j", min=1, help=WORKERS_HELP + " One task per filter."),
     ray_address: str | None = typer.Option(None, "--ray-address", help=ADDRESS_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    report_only: bool = typer.Option(False, "--report-only", help="Run nothing: tabulate the filters that "
+                                     "finished in OUT."),
 ) -> None:
     """The multi-day map extension: trajectory fitness (m^2) unfiltered vs filtered (and oracle).
     Over several worlds (--seeds, or several DATA folders): one per world and a summary of the fitness
@@ -118,15 +120,17 @@ def map_extension_cmd(
     days = parse_list(sequences)
     if not days:
         raise ConfigError("--sequences: name the days to extend the map with (e.g. 01,03,07)")
-    with make_executor(workers, ray_address, cfg) as executor:
+    with make_executor(1 if report_only else workers, ray_address, cfg) as executor:
         if worlds is not None:
             summary = map_extension_worlds(worlds, out, cfg, days, frames=frames, filters=chosen,
-                                           command=_command(), progress=not quiet, executor=executor)
+                                           command=_command(), progress=not quiet, executor=executor,
+                                           report_only=report_only)
             _echo_worlds(out, summary)
             return
         assert data  # worlds_of: one DATA folder
         table = map_extension(data[0], out, cfg, days, frames=frames, filters=chosen,
-                              command=_command(), progress=not quiet, executor=executor)
+                              command=_command(), progress=not quiet, executor=executor,
+                              report_only=report_only)
     n_failed = len(table["missing"])
     typer.echo(f"{out / 'map_extension.md'}: improvement {table['improvement_pct']}"
                + (f"; {n_failed} filter(s) FAILED (listed in the table)" if n_failed else ""))

@@ -474,13 +474,14 @@ def extension_job(data: Path, sequences: list[str], store: Path, cfg: Config, fi
 
 class MapExtensionRun:
     """One map extension to run or resume in ``out`` (a filter whose ``extension.json`` exists is taken
-    as it is): its executor tasks (one per filter), :meth:`done`, and the table (:meth:`tabulate`,
-    writes map_extension.md/.json). :func:`map_extension` runs one; eval.worlds runs several worlds'
-    tasks on one executor. Arguments as :func:`map_extension`; ``name``: the world, in messages."""
+    as it is; ``report_only``: nothing runs, the finished filters are tabulated): its executor tasks
+    (one per filter), :meth:`done`, and the table (:meth:`tabulate`, writes map_extension.md/.json).
+    :func:`map_extension` runs one; eval.worlds runs several worlds' tasks on one executor. Arguments
+    as :func:`map_extension`; ``name``: the world, in messages."""
 
     def __init__(self, data: Path, out: Path, cfg: Config, sequences: list[str], frames: int | None = None,
                  filters: list[str] | None = None, command: str = "", executor: Executor | None = None,
-                 name: str = ""):
+                 name: str = "", report_only: bool = False):
         out.mkdir(parents=True, exist_ok=True)
         self.out, self.sequences, self.frames, self.command, self.name = out, sequences, frames, command, name
         self.filters = filters or list(EXTENSION_METHODS)
@@ -493,7 +494,7 @@ class MapExtensionRun:
             summary = out / f / "extension.json"
             if summary.exists():
                 self.results[f] = json.loads(summary.read_text())
-            else:
+            elif not report_only:  # report_only: a filter that has not finished is left out
                 args = (Path(data), sequences, out / f"extended_{f}.db", cfg, f, frames, out / f)
                 self.tasks.append(Task(f, extension_job, args, cfg.execution.cpus_per_task.extend_map))
 
@@ -537,12 +538,13 @@ class MapExtensionRun:
 
 def map_extension(data: Path, out: Path, cfg: Config, sequences: list[str], frames: int | None = None,
                   filters: list[str] | None = None, command: str = "", progress: bool = True,
-                  executor: Executor | None = None) -> dict:
+                  executor: Executor | None = None, report_only: bool = False) -> dict:
     """The paper's multi-day map extension (Sec. IV-C) for each filter: ``extend_map`` over
     ``sequences``, one map file per filter under ``out``, one task per filter on ``executor`` (default
     serial); writes ``map_extension.{md,json}``. A filter that fails is listed in ``missing`` with its
-    error, the others finish."""
-    job = MapExtensionRun(data, out, cfg, sequences, frames, filters, command, executor)
+    error, the others finish. ``report_only``: run nothing, tabulate the filters that finished."""
+    job = MapExtensionRun(data, out, cfg, sequences, frames, filters, command, executor,
+                          report_only=report_only)
     bar = tqdm(total=len(job.tasks), desc="map-extension", unit=" filter", disable=not progress)
     job.executor.run(job.tasks, lambda task, o: job.done(task, o, bar))
     bar.close()

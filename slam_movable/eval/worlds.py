@@ -423,14 +423,17 @@ def summary_body(s: dict, level: str) -> list[str]:
 # ======================================================================================== map extension
 def map_extension_worlds(worlds: list[World], out: Path, cfg: Config, sequences: list[str],
                          frames: int | None = None, filters: list[str] | None = None, command: str = "",
-                         progress: bool = True, executor: Executor | None = None) -> dict:
+                         progress: bool = True, executor: Executor | None = None,
+                         report_only: bool = False) -> dict:
     """The map extension on every world (each into ``out/<world>/``, as ``experiment map-extension
     DATA --out out/<world>``; simulated worlds made as for Table I, capped at ``frames``), then
-    ``out/summary.{json,md}`` (:func:`summarise_extension_worlds`). Returns the summary."""
+    ``out/summary.{json,md}`` (:func:`summarise_extension_worlds`). Returns the summary.
+    ``report_only``: nothing is simulated or run, the filters that finished are tabulated."""
     from slam_movable.eval.experiments import MapExtensionRun
 
     executor = executor or SerialExecutor()
-    errors = ensure_worlds(worlds, cfg, sorted(set(sequences)), frames, executor, progress)
+    errors = {} if report_only else ensure_worlds(worlds, cfg, sorted(set(sequences)), frames, executor,
+                                                  progress)
     jobs = {}
     for w in worlds:
         if w.name in errors:
@@ -439,7 +442,7 @@ def map_extension_worlds(worlds: list[World], out: Path, cfg: Config, sequences:
             errors[w.name] = f"DataError: {w.data}: no such data set"
             continue
         jobs[w.name] = MapExtensionRun(w.data, out / w.name, cfg, sequences, frames, filters, command,
-                                       executor, name=w.name)
+                                       executor, name=w.name, report_only=report_only)
     _run_jobs(jobs, executor, "map-extension over worlds", " filter", progress)
     tables = {name: job.tabulate() for name, job in jobs.items()}
     summary = summarise_extension_worlds(tables, worlds, errors)
