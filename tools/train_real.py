@@ -155,6 +155,7 @@ def stage_fusion(cfg: Config, work: Path, root: Path, hold: str, iterations: int
     fused IoU on its labelled points; the setting with the best mean over sets is the choice.
     ``kitti-object-dev`` at every setting is printed beside it, never used to choose."""
     from slam_movable.io import open_dataset
+    from slam_movable.segmentation.evaluate import point_counts
     from slam_movable.segmentation.filter import WEIGHTS_DIR, MovableFilter
     from slam_movable.segmentation.masks import ground_truth, scored
 
@@ -177,20 +178,17 @@ def stage_fusion(cfg: Config, work: Path, root: Path, hold: str, iterations: int
                 sets[f"{folder}/{seq}" if seq else folder] = [ds[i] for i in range(len(ds))]
     dev = ([open_dataset(root / DEV, sensor=cfg.sensor)[i] for i in range(4)] if (root / DEV).is_dir()
            else [])
-    cache = {name: [(f, filt.predict(f)) for f in frames] for name, frames in sets.items()}
-    cache_dev = [(f, filt.predict(f)) for f in dev]
+    # each scan's prediction and ground truth once; only the fusion runs per setting
+    cache = {name: [(f, filt.predict(f), ground_truth(f), scored(f)) for f in frames]
+             for name, frames in sets.items()}
+    cache_dev = [(f, filt.predict(f), ground_truth(f), scored(f)) for f in dev]
     base = filt.cfg
 
     def iou(items, c: float, tol: float) -> tuple[float, float, float]:
         filt.cfg = base.replace("segmentation", candidate_score=c, geometry_candidate_score=c,
                                 cluster_tolerance_m=tol)
-        tp = fp = fn = 0
-        for f, pred in items:
-            rem = filt.fuse(f, pred).removed
-            gt, ok = ground_truth(f), scored(f)
-            tp += int((rem & gt & ok).sum())
-            fp += int((rem & ~gt & ok).sum())
-            fn += int((~rem & gt & ok).sum())
+        tp, fp, fn = (int(v) for v in sum((point_counts(filt.fuse(f, pred).removed, gt, ok)
+                                           for f, pred, gt, ok in items), np.zeros(3, np.int64)))
         return tp / max(tp + fp + fn, 1), tp / max(tp + fp, 1), tp / max(tp + fn, 1)
 
     rows = []
@@ -222,7 +220,6 @@ def stage_first_pair(cfg: Config, root: Path, target: float) -> dict:
 
     from slam_movable.io import open_dataset
     from slam_movable.segmentation.filter import MovableFilter, reflectivity_median
-    from slam_movable.segmentation.masks import ground_truth, scored
 
     first = cfg.replace("segmentation", reflectivity_domain=None, geometry_fv_weights=None,
                         geometry_bev_weights=None)
@@ -236,17 +233,6 @@ def stage_first_pair(cfg: Config, root: Path, target: float) -> dict:
             pts[:, 3] = np.clip(pts[:, 3] * (target / med), 0.0, 1.0)
         return dc_replace(f, points=pts)
 
-    def score(filt, frames) -> dict:
-        tp = fp = fn = 0
-        for f in frames:
-            rem = filt(f).removed
-            gt, ok = ground_truth(f), scored(f)
-            tp += int((rem & gt & ok).sum())
-            fp += int((rem & ~gt & ok).sum())
-            fn += int((~rem & gt & ok).sum())
-        return {"iou": tp / max(tp + fp + fn, 1), "precision": tp / max(tp + fp, 1),
-                "recall": tp / max(tp + fn, 1)}
-
     out: dict = {"target_median": target, "sets": {}}
     sets = [("semantickitti-train", "00"), ("squeezeseg-kitti-raw", None), ("kitti-object-train", None),
             ("vod-train", None), (DEV, None)]
@@ -255,10 +241,11 @@ def stage_first_pair(cfg: Config, root: Path, target: float) -> dict:
             continue
         ds = open_dataset(root / folder, sequence=seq, sensor=cfg.sensor)
         frames = [ds[i] for i in range(len(ds))]
-        r = {"medians": [reflectivity_median(f) for f in frames], "geometry": score(f_geo, frames),
-             "first": score(f_first, frames), "first_scaled": score(f_first, [scaled(f) for f in frames])}
+        r = {"medians": [reflectivity_median(f) for f in frames], "geometry": _score(f_geo, [frames]),
+             "first": _score(f_first, [frames]),
+             "first_scaled": _score(f_first, [[scaled(f) for f in frames]])}
         out["sets"][folder] = r
-        print(folder, " ".join(f"{k} {v['iou']:.3f}/{v['precision']:.2f}/{v['recall']:.2f}"
+        print(folder, " ".join(f"{k} {v['fused_iou']:.3f}/{v['precision']:.2f}/{v['recall']:.2f}"
                                for k, v in r.items() if k != "medians"), flush=True)
     return out
 

@@ -31,6 +31,13 @@ from slam_movable.segmentation.train import iou_counts, iou_of
 from slam_movable.types import Frame
 
 
+def point_counts(removed: np.ndarray, gt: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """(true positives, false positives, false negatives) of a removed mask against the ground-truth
+    movable mask ``gt``, over the scored points ``keep`` (int64 (3,))."""
+    rem, gt_k = removed[keep], gt[keep]
+    return np.array([(rem & gt_k).sum(), (rem & ~gt_k).sum(), (~rem & gt_k).sum()], dtype=np.int64)
+
+
 def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | None = None,
                     progress: bool = True) -> dict[str, Any]:
     """Run the learned filter over ``frames`` and compare with their ground truth."""
@@ -74,8 +81,7 @@ def evaluate_frames(filt: MovableFilter, frames: Iterable[Frame], total: int | N
             seen = static & np.isfinite(p)
             fp_c[2 * j] += int(seen.sum())
             fp_c[2 * j + 1] += int((p[seen] >= 0.5).sum())
-        rem, gt_k = res.removed[keep], gt[keep]
-        pt_c += np.array([(rem & gt_k).sum(), (rem & ~gt_k).sum(), (~rem & gt_k).sum()], dtype=np.int64)
+        pt_c += point_counts(res.removed, gt, keep)
         n_points += len(frame)
         n_labelled += int(keep.sum())
     tp, fp, fn = (int(c) for c in pt_c)
