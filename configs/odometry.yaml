@@ -93,7 +93,12 @@ registration:
   # directions (featureAssociation.cpp uses 10); ours is J^T W J with robust weights <= 1. Measured: one
   # long wall + ground gives ~10 along the wall, an open parking lot >= 300 in every direction.
   degeneracy_threshold: 100.0
-  degenerate_sigma: 10.0
+  # ours: along a degenerate direction the prediction (constant velocity) is kept, so the factor's sigma
+  # there is the prediction's error: 0.2 m (or rad) per 0.1 s frame is 2 m/s of velocity error, more
+  # than a car changes its speed in a frame. 10 m (LOAM: "unconstrained") left the newest pose free
+  # along it while no map match held, and the consumer GPS pulled it 5-20 m off (seed 4103, GT-Map 03 /
+  # seq 05: MAE after the initial pose 1.253 m with 10, 0.105 m with 0.2; docs/RESULTS.md)
+  degenerate_sigma: 0.2
   min_sigma_rotation_rad: 0.0005
   min_sigma_translation_m: 0.005
   covariance_scale: 10.0

@@ -170,24 +170,64 @@ def test_gicp_data_stays_on_gicp(cfg: Config, frames: list[Frame]) -> None:
     assert [e["to"] for e in odo.switches] == ["gicp"]
 
 
-def test_a_corridor_counts_degenerate_frames(cfg: Config, tmp_path: Path) -> None:
-    """Two long smooth walls and the ground, driven along: nothing fixes the motion along the walls,
-    so the registrations report a degenerate direction and metrics.json counts those frames (the
-    parking lot of the clean run counts none)."""
+@pytest.fixture(scope="module")
+def corridor(cfg: Config) -> Frames:
+    """Two long smooth walls and the ground, driven along x at 0.8 m per frame: nothing fixes the
+    motion along the walls."""
     from scenes.synthetic import Box, Scene
 
     walls = [Box((-300.0, 4.0, 0.0), (300.0, 5.0, 6.0)), Box((-300.0, -5.0, 0.0), (300.0, -4.0, 6.0))]
-    corridor = Scene(boxes=walls, ground_roughness_m=0.0)
+    scene = Scene(boxes=walls, ground_roughness_m=0.0)
     pose = np.eye(4)
     pose[:3, 3] = [0.0, 0.0, 1.73]
     step = exp_so3_r3(np.array([0.0, 0.0, 0.0, 0.8, 0.0, 0.0]))
     data = Frames()
-    for i in range(6):
-        f = render(corridor, cfg.sensor, pose, seed=i, stamp=0.1 * i, index=i)
+    for i in range(10):
+        f = render(scene, cfg.sensor, pose, seed=i, stamp=0.1 * i, index=i)
         data.append(Frame(f.index, f.stamp, f.points, rings=f.rings, gt_pose=pose.copy(), source="corridor"))
         pose = pose @ step
+    return data
+
+
+def test_a_corridor_counts_degenerate_frames(cfg: Config, corridor: Frames, tmp_path: Path) -> None:
+    """Driven along the corridor, the registrations report a degenerate direction and metrics.json
+    counts those frames (the parking lot of the clean run counts none)."""
+    data = Frames(corridor[:6])
     run = run_odometry(data, cfg, show_progress=False)
     assert run.degenerate_frames is not None and run.degenerate_frames >= 3
     m = write_odometry_run(tmp_path / "run", run, {})
     on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert on_disk["degenerate_frames"] == m["degenerate_frames"] == run.degenerate_frames
+
+
+def test_a_degenerate_track_is_not_dragged_by_one_gps_fix(cfg: Config, corridor: Frames) -> None:
+    """Along a degenerate direction the registration keeps the constant-velocity prediction, so the
+    odometry factor's sigma there is the prediction's error (``registration.degenerate_sigma``), not
+    "unconstrained". A consumer-GPS fix 3 m ahead of the truth after eight such frames (the map lost,
+    nothing else holding the pose) moves the graph's newest pose by well under a metre; with the 10 m
+    of an unconstrained direction it followed the fix (seed 4103, GT-Map 03 / seq 05: 5-20 m swings)."""
+    from slam_movable.graph.backend import GraphBackend
+
+    ex, odo = FeatureExtractor(cfg), Odometry(cfg)
+    results = [odo.register(ex(odo.deskew(corridor[0])))]
+    # the vehicle enters the corridor at its speed: the velocity the frames before would have given
+    odo.velocity = invert(corridor[0].gt_pose) @ corridor[1].gt_pose
+    results += [odo.register(ex(odo.deskew(f))) for f in corridor[1:9]]
+    assert sum(len(r.degenerate_directions) > 0 for r in results[1:]) >= 6
+    along = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0])  # x, the corridor's axis, in the body frame
+    for r in results[1:]:
+        if len(r.degenerate_directions):
+            sigma = float(np.sqrt(along @ r.covariance @ along))
+            assert sigma <= 1.5 * cfg.odometry.registration.degenerate_sigma
+
+    truth = corridor[8].gt_pose
+    graph = GraphBackend(cfg.graph)
+    graph.start(corridor[0].gt_pose, np.asarray(cfg.graph.prior.first_sigmas))
+    graph.update()
+    for r in results[1:]:
+        graph.add_odometry(r)
+    fix = truth[:3, 3] + np.array([3.0, 0.0, 0.0])
+    decision = graph.add_gps(fix, np.diag([4.0, 4.0, 9.0]))  # 2 m consumer GPS, 1.5 sigma off
+    assert decision.accepted, decision.reason
+    pose = graph.update()
+    assert np.linalg.norm(pose[:3, 3] - truth[:3, 3]) < 0.6
