@@ -197,6 +197,12 @@ class Odometry:
     def register(self, features: FeatureSet) -> OdometryResult:
         """Relative motion ``T_prev_curr`` from the previous frame to this one, with covariance.
         The first call returns the identity (the first frame defines the world frame)."""
+        result = self._register(features)
+        self.degenerate_frames += int(len(result.degenerate_directions) > 0)
+        return result
+
+    def _register(self, features: FeatureSet) -> OdometryResult:
+        """:meth:`register` on the path the frame takes (GICP or the features)."""
         cfg = self.cfg
         edges = _finite(features.edges)
         surfs = _finite(features.surfaces)
@@ -211,7 +217,6 @@ class Odometry:
             self.frames_on_path["gicp"] += 1
             result = self._register_cloud(features, dt, stamp)
             self._maybe_return(features, edges, surfs)
-            self.degenerate_frames += int(len(result.degenerate_directions) > 0)
             return result
         self.frames_on_path["features"] += 1
         if self.frames == 0:
@@ -250,7 +255,6 @@ class Odometry:
         self.frames += 1
         if self.frames == 2 and self.cfg.deskew and self._time_of_column is not None:
             self._undistort_first_frames()
-        self.degenerate_frames += int(len(degenerate) > 0)
         return OdometryResult(delta, cov, degenerate, converged)
 
     # -------------------------------------------------------------------------------- shared steps
