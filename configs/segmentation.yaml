@@ -42,6 +42,14 @@ bev_reflectivity: true
 # these reach 0.928. Shipped filter: 30-37 ms per crowded scan on 2 cores with native bf16; float32 on
 # the AVX2-only 2-core machine: 105-160 ms of CPU per scan, the nets ~75-80 of it (docs/segmentation.md).
 fv_channels: [24, 32, 48]
+# the front view's two skip joins (full, half resolution): 3 = a 3x3 convolution, 1 = 1x1 (ours)
+fv_fuse_kernels: [3, 3]
+# Third phase of the front view (ours; tools/train_shipped.py --stage fv_lite): phase 2's net pruned to
+# these widths and skip-join kernels (segmentation/prune.py) and fine-tuned for fv_prune_iterations
+# (0: no third phase, phase 2's net ships).
+fv_prune_channels: [16, 24, 32]
+fv_prune_fuse_kernels: [1, 3]
+fv_prune_iterations: 0
 bev_channels: [12, 16, 24, 32, 48]
 
 # Loss / training.

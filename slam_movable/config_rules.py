@@ -149,6 +149,7 @@ RULES: tuple[tuple[str, Range], ...] = (
     ("segmentation.int8_calibration_frames", COUNT),
     ("graph.isam2.extra_updates", COUNT0),
     ("odometry.redeskew.iterations", COUNT0),
+    ("segmentation.fv_prune_iterations", COUNT0),  # 0: no third phase of the front view
     ("localization.reloc.lost_after", COUNT0),
     ("sim.world.outside_houses", COUNT0),
     ("features.ground.ground_rows", COUNT0),  # 0: no ground

@@ -91,7 +91,8 @@ def test_resume_continues(tiny, tmp_path):
 
 def test_warm_start_phase_two(tiny, tmp_path):
     """A second phase starts from the first phase's weights (not a fresh init), restarts the schedule
-    at its own learning rate, keeps the first phase's history, and refuses another architecture."""
+    at its own learning rate, keeps the first phase's history and the architecture of the weights it
+    starts from (not the configured widths), and refuses another view's weights."""
     cfg, cache = tiny
     first = tmp_path / "bev.pt"
     train_view(cfg, "bev", cache, first, iterations=6, progress=False, log=lambda s: None, val_every=6)
@@ -108,6 +109,9 @@ def test_warm_start_phase_two(tiny, tmp_path):
     fresh = build_net("bev", cfg).state_dict()[k]
     assert float((w2[k] - w1[k]).abs().max()) < 0.2 * float((w2[k] - fresh).abs().max())
     wide = cfg.replace("segmentation", bev_channels=[4, 6, 8, 8, 12])
-    with pytest.raises(Exception, match="expected bev"):
-        train_view(wide, "bev", cache, tmp_path / "x.pt", iterations=2, progress=False, log=lambda s: None,
+    kept = tmp_path / "bev_kept.pt"
+    train_view(wide, "bev", cache, kept, iterations=2, progress=False, log=lambda s: None, init=first)
+    assert load_net(kept, "bev")[0].arch["channels"] == [4, 6, 8, 8, 8]
+    with pytest.raises(Exception, match="expected a fv net"):
+        train_view(cfg, "fv", cache, tmp_path / "x.pt", iterations=2, progress=False, log=lambda s: None,
                    init=first)

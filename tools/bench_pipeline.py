@@ -12,8 +12,9 @@ one after the other in one process (not a test; the figures are printed).
    read to its last frame finished, fps; the whole call's fps, with the start-up -- building the
    front-end, compiling the nets, starting the children -- and their shutdown, is printed beside it:
    KISS-ICP's construction is not timed either), then KISS-ICP
-   (default config, deskew on with our per-point times) registers the same frames, already in memory
-   (its reading is not timed: in its favour);
+   (default config) registers the same frames, already in memory (its reading is not timed: in its
+   favour), fed as its own KITTI pipeline feeds it: the points without per-point times
+   (``--kiss-times`` passes ours, so that it deskews);
 3. printed: both fps, their ratio loop / KISS-ICP (target >= 1.0), the loop's per-stage ms per frame,
    the CPU per frame of the loop's process and of its children (the map-matching worker, and the
    filter when ``execution.processes.filter`` is on) and ``uptime`` before each repetition.
@@ -51,14 +52,15 @@ def children_cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def kiss_fps(frames: list, period: float) -> tuple[float, float]:
-    """KISS-ICP (default config) over frames in memory: (fps, CPU ms per frame)."""
+def kiss_fps(frames: list, period: float, with_times: bool = False) -> tuple[float, float]:
+    """KISS-ICP (default config) over frames in memory: (fps, CPU ms per frame). Without ``with_times``
+    it gets no per-point times, as its KITTI pipeline feeds it (and so does not deskew)."""
     from kiss_icp.config import load_config as kiss_load_config
     from kiss_icp.kiss_icp import KissICP
 
     kiss = KissICP(kiss_load_config(None))
-    data = [(f.xyz.astype(np.float64), f.times.astype(np.float64) / period if f.times is not None
-             else np.zeros(0)) for f in frames]
+    data = [(f.xyz.astype(np.float64), f.times.astype(np.float64) / period
+             if with_times and f.times is not None else np.zeros(0)) for f in frames]
     c0, t0 = time.process_time(), time.perf_counter()
     for xyz, ts in data:
         kiss.register_frame(xyz, ts)
@@ -77,6 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--config", type=Path)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--kiss-times", action="store_true",
+                    help="give KISS-ICP our per-point times (it then deskews; its KITTI pipeline does not)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
     cfg = load_config(args.config)
@@ -101,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         loop_fps = len(res.records) / res.loop_seconds  # the loop, as KISS-ICP's (no construction)
         run_fps = len(res.records) / res.seconds  # and the start-up (nets, children) and shutdown
         startup_s = res.seconds - res.loop_seconds
-        k_fps, k_cpu = kiss_fps(frames, cfg.sensor.period_s)
+        k_fps, k_cpu = kiss_fps(frames, cfg.sensor.period_s, args.kiss_times)
         n = max(len(res.records), 1)
         stage = {k: v / n for k, v in res.stage_ms.items()}
         r = {"uptime": up, "loop_fps": loop_fps, "run_fps": run_fps,
@@ -118,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         print("  stages ms/frame: " + ", ".join(f"{k} {v:.1f}" for k, v in stage.items()))
     ratios = [r["ratio_loop_over_kiss"] for r in reps]
     out = {"data": str(args.data), "map_seq": args.map_seq, "seq": args.seq, "frames": len(frames),
-           "filter": args.filter, "reps": reps, "ratio_range": [min(ratios), max(ratios)],
+           "filter": args.filter, "kiss_per_point_times": args.kiss_times, "reps": reps,
+           "ratio_range": [min(ratios), max(ratios)],
            "backend": cfg.segmentation.inference_backend, "int8_views": list(cfg.segmentation.inference_int8)}
     print(f"ratio loop / KISS-ICP: {min(ratios):.2f} - {max(ratios):.2f} (target >= 1.0)")
     if args.json:

@@ -123,7 +123,12 @@ def bench_latency(args, cfg) -> dict:
                             grid, {"untrained": True})
         wdir = tmp
     cfg = cfg.replace("segmentation", parallel_views=not args.serial)
-    filt = MovableFilter.from_config(cfg, "learned", wdir)
+    if args.fv or args.bev:  # a pair by hand: the shipped file for the view not given
+        seg = cfg.segmentation
+        pair = (Path(args.fv or wdir / seg.fv_weights), Path(args.bev or wdir / seg.bev_weights))
+        filt = MovableFilter.from_config(cfg, "learned", weights=pair)
+    else:
+        filt = MovableFilter.from_config(cfg, "learned", wdir)
     if args.serial:  # parallel mode runs each view on one torch thread
         torch.set_num_threads(args.threads)
     frames = load_frames(args, cfg)

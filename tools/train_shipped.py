@@ -14,6 +14,9 @@ Stages (``--stage`` runs one, ``all`` runs them in order, skipping what is alrea
    ``cfg.segmentation.{fv,bev}_finetune_iterations`` at ``finetune_learning_rate`` -> ``WORK/fv_ft.pt``
    / ``WORK/bev_ft.pt`` (skipped when the budget is 0). The two views are independent: run them as
    two processes (``--stage fv`` and ``--stage bev``, then ``--stage fv_ft`` / ``--stage bev_ft``).
+   ``fv_lite``: the third phase of the front view (skipped when ``fv_prune_iterations`` is 0): the
+   phase-2 net (or ``--prune-from``) pruned to ``fv_prune_channels`` / ``fv_prune_fuse_kernels``
+   (``segmentation/prune.py``) and fine-tuned for ``fv_prune_iterations`` -> ``WORK/fv_lite.pt``.
 3. ``eval``: held-out evaluation of the learned filter on the benchmark world (``--bench``, default
    ``bench`` if ready, else ``bench_small``), every ``--eval-stride``-th frame of
    every sequence -> ``WORK/heldout.json``.
@@ -38,11 +41,14 @@ from slam_movable.segmentation.data import cache_frames
 from slam_movable.segmentation.filter import WEIGHTS_DIR
 from slam_movable.sim.training_frames import plan_sim_frames, split_sim_frames
 
-STAGES = ("data", "fv", "bev", "fv_ft", "bev_ft", "eval", "ship")
+STAGES = ("data", "fv", "bev", "fv_ft", "bev_ft", "fv_lite", "eval", "ship")
 
 
 def final_weights(cfg, work: Path, view: str) -> Path:
-    """The weights that ship: phase 2's when it has a budget, else phase 1's."""
+    """The weights that ship: the pruned front view's when it has a budget, else phase 2's when it has
+    one, else phase 1's."""
+    if view == "fv" and cfg.segmentation.fv_prune_iterations > 0:
+        return work / "fv_lite.pt"
     if getattr(cfg.segmentation, f"{view}_finetune_iterations") > 0:
         return work / f"{view}_ft.pt"
     return work / f"{view}.pt"
@@ -112,6 +118,43 @@ def stage_train(cfg, work: Path, view: str, phase2: bool = False) -> dict | None
         meta = train_view(cfg, view, work / "cache", out, iterations=budget, resume=True, log=say, init=init,
                           lr0=seg.finetune_learning_rate if phase2 else None)
     (work / f"{name}.pt.ckpt").unlink(missing_ok=True)
+    return meta
+
+
+def stage_lite(cfg, work: Path, source: Path | None) -> dict | None:
+    """Phase 3 of the front view: ``source`` (default: phase 2's weights) pruned to the configured
+    narrower net and fine-tuned on the same cache."""
+    from slam_movable.segmentation.nets import load_net, save_checkpoint
+    from slam_movable.segmentation.prune import prune_front_view
+    from slam_movable.segmentation.train import train_view
+
+    seg = cfg.segmentation
+    if seg.fv_prune_iterations <= 0:
+        print("fv_lite: no budget in the config (fv_prune_iterations), skipped")
+        return None
+    out = work / "fv_lite.pt"
+    if out.is_file() and not (work / "fv_lite.pt.ckpt").is_file():
+        print(f"fv_lite already trained: {out}")
+        return json.loads((work / "fv_lite.json").read_text()) if (work / "fv_lite.json").is_file() else None
+    source = source or work / "fv_ft.pt"
+    if not source.is_file():
+        raise SystemExit(f"{source}: no front-view weights to prune; run --stage fv_ft or give --prune-from")
+    pruned = work / "fv_pruned.pt"
+    if not pruned.is_file():
+        net, grid, meta = load_net(source, "fv")
+        small = prune_front_view(net, seg.fv_prune_channels, seg.fv_prune_fuse_kernels)
+        save_checkpoint(pruned, "fv", small, grid, {"pruned_from": str(source), "source_meta": {
+            k: meta.get(k) for k in ("iterations", "best_iteration", "best_val_iou") if k in meta}})
+        print(f"pruned {source} -> {pruned}: {small.arch}")
+    with open(work / "train_fv_lite.log", "a") as log:
+        def say(msg: str) -> None:
+            print(msg, flush=True)
+            log.write(msg + "\n")
+            log.flush()
+
+        meta = train_view(cfg, "fv", work / "cache", out, iterations=seg.fv_prune_iterations, resume=True,
+                          log=say, init=pruned, lr0=seg.finetune_learning_rate)
+    (work / "fv_lite.pt.ckpt").unlink(missing_ok=True)
     return meta
 
 
@@ -194,7 +237,15 @@ def stage_ship(cfg, work: Path) -> dict:
                                  "train_time_s", "seed", "device") if k in meta}}, dst)
         card[view] = {k: meta.get(k) for k in ("iterations", "best_iteration", "best_val_iou", "class_weight",
                                                "train_time_s", "batch_size", "device", "seed", "lr0")}
-        if phase1:
+        if src.name == "fv_lite.pt":  # phase 3: warm-started from a pruned copy of phase 2
+            card[view]["phase"] = 3
+            card[view]["pruned_from"] = str(work / "fv_ft.pt")
+            phase2 = work / "fv_ft.pt"
+            if phase2.is_file():
+                m2 = torch.load(phase2, map_location="cpu", weights_only=True)["meta"]
+                card[view]["phase2"] = {k: m2.get(k) for k in ("iterations", "best_iteration", "best_val_iou",
+                                                               "train_time_s")}
+        elif phase1:
             card[view]["phase1"] = {k: phase1.get(k) for k in ("iterations", "best_iteration", "best_val_iou",
                                                                "train_time_s")}
             card[view]["phase1"]["val_history"] = [{"iteration": h["iteration"], "val_iou": h["val_iou"]}
@@ -266,10 +317,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-stride", type=int, default=5)
     ap.add_argument("--stage", choices=[*STAGES, "all", "train"], default="all")
     ap.add_argument("--config", type=Path, default=None)
+    ap.add_argument("--prune-from", type=Path, default=None,
+                    help="fv_lite: the front-view weights to prune (default WORK/fv_ft.pt)")
     args = ap.parse_args(argv)
     cfg = load_config(args.config)
     args.work.mkdir(parents=True, exist_ok=True)
-    stages = {"all": STAGES, "train": ("data", "fv", "bev", "fv_ft", "bev_ft")}.get(args.stage, (args.stage,))
+    stages = {"all": STAGES,
+              "train": ("data", "fv", "bev", "fv_ft", "bev_ft", "fv_lite")}.get(args.stage, (args.stage,))
     for st in stages:
         print(f"=== stage {st} ({time.strftime('%H:%M:%S')})", flush=True)
         if st == "data":
@@ -278,6 +332,8 @@ def main(argv: list[str] | None = None) -> int:
             stage_train(cfg, args.work, st)
         elif st in ("fv_ft", "bev_ft"):
             stage_train(cfg, args.work, st[:-3], phase2=True)
+        elif st == "fv_lite":
+            stage_lite(cfg, args.work, args.prune_from)
         elif st == "eval":
             stage_eval(cfg, args.work, args.bench or default_bench(), args.eval_stride)
         elif st == "ship":

@@ -101,18 +101,21 @@ class FrontViewNet(nn.Module):
     N_HEADS = 3  # one partial loss each (paper.front_view.n_losses)
 
     def __init__(self, channels: tuple[int, int, int] = (16, 24, 32), first_kernel: tuple[int, int] = (7, 15),
-                 first_stride: tuple[int, int] = (1, 2), in_channels: int = FV_CHANNELS):
+                 first_stride: tuple[int, int] = (1, 2), in_channels: int = FV_CHANNELS,
+                 fuse_kernels: tuple[int, int] = (3, 3)):
         super().__init__()
         c1, c2, c3 = channels
+        k1, k2 = fuse_kernels  # the skip joins at H x W/2 and H/2 x W/4 (1: a 1x1 join, far cheaper)
         self.arch = {"channels": list(channels), "first_kernel": list(first_kernel),
-                     "first_stride": list(first_stride), "in_channels": in_channels}
+                     "first_stride": list(first_stride), "in_channels": in_channels,
+                     "fuse_kernels": [k1, k2]}
         self.stem = conv_bn(in_channels, c1, _pair(first_kernel), _pair(first_stride))  # H x W/2
         self.down1 = nn.Sequential(conv_bn(c1, c2, 3, 2), conv_bn(c2, c2))  # H/2 x W/4
         self.down2 = nn.Sequential(conv_bn(c2, c3, 3, 2), conv_bn(c3, c3))  # H/4 x W/8
         self.up2 = nn.ConvTranspose2d(c3, c2, 2, stride=2)
-        self.fuse2 = conv_bn(2 * c2, c2)  # H/2 x W/4
+        self.fuse2 = conv_bn(2 * c2, c2, k2)  # H/2 x W/4
         self.up1 = nn.ConvTranspose2d(c2, c1, 2, stride=2)
-        self.fuse1 = conv_bn(2 * c1, c1)  # H x W/2
+        self.fuse1 = conv_bn(2 * c1, c1, k1)  # H x W/2
         self.head2 = nn.Conv2d(c2, N_CLASSES, 1)
         self.head1 = nn.Conv2d(c1, N_CLASSES, 1)
         # Recover the first layer's 1:2 stride: a transposed conv straight to the full-width logits.
@@ -180,7 +183,7 @@ def build_net(view: str, cfg: Config) -> nn.Module:
     if view == "fv":
         fv = cfg.paper.front_view
         net: nn.Module = FrontViewNet(cfg.segmentation.fv_channels, fv.first_kernel, fv.first_stride,
-                                      fv.channels)
+                                      fv.channels, cfg.segmentation.fv_fuse_kernels)
     elif view == "bev":
         net = BevNet(tuple(cfg.segmentation.bev_channels), cfg.paper.birds_eye_view.channels)
     else:
@@ -215,7 +218,7 @@ def check_paper_structure(view: str, net: nn.Module, cfg: Config) -> None:
 def net_from_arch(view: str, arch: dict[str, Any]) -> nn.Module:
     if view == "fv":
         return FrontViewNet(tuple(arch["channels"]), tuple(arch["first_kernel"]), tuple(arch["first_stride"]),
-                            arch["in_channels"])
+                            arch["in_channels"], _pair(arch.get("fuse_kernels", (3, 3))))  # older: 3x3
     return BevNet(tuple(arch["channels"]), arch["in_channels"])
 
 

@@ -83,6 +83,19 @@ def _open_data(cfg: Config, view: str, cache_dir: Path | str) -> CachedSet | Poi
     return data
 
 
+def _init_net(cfg: Config, view: str, init: Path | str) -> torch.nn.Module:
+    """A fresh net of the architecture stored in the weights file ``init`` (checked against the
+    paper's structure as a configured one is)."""
+    from slam_movable.segmentation.nets import check_paper_structure, load_checkpoint, net_from_arch
+
+    ck0 = load_checkpoint(init)
+    if ck0.get("view") != view or "arch" not in ck0:
+        raise ConfigError(f"{init}: holds a {ck0.get('view')} net, expected a {view} net")
+    net = net_from_arch(view, ck0["arch"])
+    check_paper_structure(view, net, cfg)
+    return net
+
+
 def _warm_start(net: torch.nn.Module, view: str, init: Path | str) -> dict[str, Any]:
     """Load the weights file ``init`` into ``net`` (same view and architecture, else a ConfigError);
     returns its path and training history for the new metadata."""
@@ -172,7 +185,9 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
     dev = pick_device(device or seg.device)
     if dev.type == "cpu" and seg.num_threads > 0:
         torch.set_num_threads(seg.num_threads)
-    net = build_net(view, cfg).to(dev)
+    # a warm start keeps the architecture of the weights it starts from (a fine-tune of the shipped
+    # nets, or of a pruned copy); a fresh net gets the configured one
+    net = (build_net(view, cfg) if init is None else _init_net(cfg, view, init)).to(dev)
     init_meta = None if init is None else _warm_start(net, view, init)
     omega, crop = _class_weight(cfg, view, data)
     opt = torch.optim.Adam(net.parameters(), lr=tr.learning_rate, betas=tr.adam_betas)
