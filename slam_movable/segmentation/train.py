@@ -99,10 +99,12 @@ def _init_net(cfg: Config, view: str, init: Path | str) -> torch.nn.Module:
 def _warm_start(net: torch.nn.Module, view: str, init: Path | str) -> dict[str, Any]:
     """Load the weights file ``init`` into ``net`` (same view and architecture, else a ConfigError);
     returns its path and training history for the new metadata."""
-    from slam_movable.segmentation.nets import load_checkpoint
+    from slam_movable.segmentation.nets import load_checkpoint, net_from_arch
 
     ck0 = load_checkpoint(init)
-    if ck0.get("view") != view or ck0.get("arch") != net.arch:
+    # the stored arch as a net built from it reads it (an older checkpoint lacks keys added since)
+    arch0 = net_from_arch(view, ck0["arch"]).arch if ck0.get("view") == view and "arch" in ck0 else None
+    if ck0.get("view") != view or arch0 != net.arch:
         raise ConfigError(f"{init}: holds a {ck0.get('view')} net with arch {ck0.get('arch')}, expected "
                           f"{view} with {net.arch} (the configured widths)")
     net.load_state_dict(ck0["state_dict"])
