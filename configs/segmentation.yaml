@@ -198,7 +198,9 @@ cluster_tolerance_m: 0.8
 # --real` (its fine-tuned geometry-only pair beside the first pair) or any folder of the same files.
 # The loops' `--weights DIR` sets it.
 weights_dir: null
-# Shipped weights (slam_movable/segmentation/weights/).
+# Shipped weights (slam_movable/segmentation/weights/). fv_lite.pt (opt-in, card.json "opt_in"): the same
+# front view pruned to a third of the multiply-adds and fine-tuned (docs/segmentation.md, "Phase 3"):
+# filter 21 ms instead of 33 ms a frame, the localization loop 5 % faster; `fv_weights: fv_lite.pt`.
 fv_weights: fv.pt
 bev_weights: bev.pt
 card: card.json

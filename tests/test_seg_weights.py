@@ -196,3 +196,26 @@ def test_a_folder_without_reflectivity_gets_the_geometry_pair(cfg, tmp_path, cap
     gt = np.zeros(len(scan), bool)
     gt[back] = f.movable_mask()[order]
     assert res.removed[gt].mean() > 0.8 and res.removed[~gt].mean() < 0.03
+
+
+def test_the_opt_in_front_view(cfg):
+    """fv_lite.pt (segmentation.fv_weights: fv_lite.pt): the pruned front view, narrower and with a 1x1
+    join at full resolution, loads with the shipped BEV net and removes most movable points of the
+    unseen world while keeping buildings."""
+    card = json.loads((WEIGHTS_DIR / cfg.segmentation.card).read_text())
+    entry = card["opt_in"]["fv_lite.pt"]
+    lite = cfg.replace("segmentation", fv_weights="fv_lite.pt")
+    filt = MovableFilter.from_config(lite, "learned")
+    arch = filt.predictor.fv_net.arch
+    assert arch == entry["arch"] and arch["channels"] == [16, 24, 32] and arch["fuse_kernels"] == [1, 3]
+    c = np.zeros(3, np.int64)
+    building = [0, 0]
+    for f in sim_frames(cfg, [(UNSEEN_SEED, "04", 60)]):
+        res = filt(f)
+        gt, sem = f.movable_mask(), sk.semantic(f.labels)
+        c += [(res.removed & gt).sum(), (res.removed & ~gt).sum(), (~res.removed & gt).sum()]
+        building[0] += int((~res.removed & (sem == sk.BUILDING)).sum())
+        building[1] += int((sem == sk.BUILDING).sum())
+    tp, fp, fn = c
+    assert tp / (tp + fp + fn) > 0.6
+    assert building[1] > 100 and building[0] > 0.85 * building[1]
