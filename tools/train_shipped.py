@@ -237,14 +237,11 @@ def stage_ship(cfg, work: Path) -> dict:
                                  "train_time_s", "seed", "device") if k in meta}}, dst)
         card[view] = {k: meta.get(k) for k in ("iterations", "best_iteration", "best_val_iou", "class_weight",
                                                "train_time_s", "batch_size", "device", "seed", "lr0")}
-        if src.name == "fv_lite.pt":  # phase 3: warm-started from a pruned copy of phase 2
+        if src.name == "fv_lite.pt" and phase1:  # phase 3: warm-started from a pruned copy (stage_lite)
+            pruned_meta = torch.load(phase1["path"], map_location="cpu", weights_only=True)["meta"]
             card[view]["phase"] = 3
-            card[view]["pruned_from"] = str(work / "fv_ft.pt")
-            phase2 = work / "fv_ft.pt"
-            if phase2.is_file():
-                m2 = torch.load(phase2, map_location="cpu", weights_only=True)["meta"]
-                card[view]["phase2"] = {k: m2.get(k) for k in ("iterations", "best_iteration", "best_val_iou",
-                                                               "train_time_s")}
+            card[view]["pruned_from"] = pruned_meta.get("pruned_from")
+            card[view]["phase2"] = pruned_meta.get("source_meta")
         elif phase1:
             card[view]["phase1"] = {k: phase1.get(k) for k in ("iterations", "best_iteration", "best_val_iou",
                                                                "train_time_s")}

@@ -35,11 +35,11 @@ class SegmentationConfig(Strict):
     bev_reflectivity: bool  # the BEV's mean-reflectivity channel is fed (False: held at 0); in checkpoints
     # --- nets
     fv_channels: tuple[int, int, int]  # widths of the three FV encoder levels
-    fv_fuse_kernels: tuple[int, int] = (3, 3)  # FV skip-join kernels (full, half resolution)
+    fv_fuse_kernels: tuple[int, int]  # FV skip-join kernels (full, half resolution)
     # the front view's third phase: phase 2's net pruned to these and fine-tuned (0 iterations: none)
-    fv_prune_channels: tuple[int, int, int] = (16, 24, 32)
-    fv_prune_fuse_kernels: tuple[int, int] = (1, 3)
-    fv_prune_iterations: int = 0
+    fv_prune_channels: tuple[int, int, int]
+    fv_prune_fuse_kernels: tuple[int, int]
+    fv_prune_iterations: int
     bev_channels: tuple[int, int, int, int, int]  # widths of the five BEV levels
     # --- loss / training
     class_weight: Literal["measured", "paper"]

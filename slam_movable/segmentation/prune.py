@@ -78,7 +78,7 @@ def prune_front_view(net: FrontViewNet, channels: Sequence[int],
     n1, n2, n3 = (int(c) for c in channels)
     if any(n < 1 or n > c for n, c in zip((n1, n2, n3), c_old, strict=True)):
         raise ConfigError(f"pruning: widths {list(channels)} must lie in 1 .. the source's {c_old}")
-    k_old = [int(k) for k in arch.get("fuse_kernels", (3, 3))]
+    k_old = [int(k) for k in arch["fuse_kernels"]]
     if any(k > ko for k, ko in zip(fuse_kernels, k_old, strict=True)):
         raise ConfigError(f"pruning: skip-join kernels {list(fuse_kernels)} larger than the source's {k_old}")
     out = FrontViewNet((n1, n2, n3), tuple(arch["first_kernel"]), tuple(arch["first_stride"]),

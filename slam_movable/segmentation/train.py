@@ -83,9 +83,11 @@ def _open_data(cfg: Config, view: str, cache_dir: Path | str) -> CachedSet | Poi
     return data
 
 
-def _init_net(cfg: Config, view: str, init: Path | str) -> torch.nn.Module:
-    """A fresh net of the architecture stored in the weights file ``init`` (checked against the
-    paper's structure as a configured one is)."""
+def _warm_start(cfg: Config, view: str, init: Path | str) -> tuple[torch.nn.Module, dict[str, Any]]:
+    """A net of the architecture stored in the weights file ``init`` (a fine-tune keeps what it starts
+    from, whatever widths are configured; checked against the paper's structure as a configured net is)
+    holding its weights, and ``init``'s path and training history for the new metadata. A file of
+    another view is a ConfigError."""
     from slam_movable.segmentation.nets import check_paper_structure, load_checkpoint, net_from_arch
 
     ck0 = load_checkpoint(init)
@@ -93,23 +95,9 @@ def _init_net(cfg: Config, view: str, init: Path | str) -> torch.nn.Module:
         raise ConfigError(f"{init}: holds a {ck0.get('view')} net, expected a {view} net")
     net = net_from_arch(view, ck0["arch"])
     check_paper_structure(view, net, cfg)
-    return net
-
-
-def _warm_start(net: torch.nn.Module, view: str, init: Path | str) -> dict[str, Any]:
-    """Load the weights file ``init`` into ``net`` (same view and architecture, else a ConfigError);
-    returns its path and training history for the new metadata."""
-    from slam_movable.segmentation.nets import load_checkpoint, net_from_arch
-
-    ck0 = load_checkpoint(init)
-    # the stored arch as a net built from it reads it (an older checkpoint lacks keys added since)
-    arch0 = net_from_arch(view, ck0["arch"]).arch if ck0.get("view") == view and "arch" in ck0 else None
-    if ck0.get("view") != view or arch0 != net.arch:
-        raise ConfigError(f"{init}: holds a {ck0.get('view')} net with arch {ck0.get('arch')}, expected "
-                          f"{view} with {net.arch} (the configured widths)")
     net.load_state_dict(ck0["state_dict"])
     m0 = ck0.get("meta", {})
-    return {"path": str(init), **{k: m0.get(k) for k in (
+    return net, {"path": str(init), **{k: m0.get(k) for k in (
         "iterations", "best_iteration", "best_val_iou", "train_time_s", "history") if k in m0}}
 
 
@@ -187,10 +175,12 @@ def train_view(cfg: Config, view: str, cache_dir: Path | str, out: Path | str, *
     dev = pick_device(device or seg.device)
     if dev.type == "cpu" and seg.num_threads > 0:
         torch.set_num_threads(seg.num_threads)
-    # a warm start keeps the architecture of the weights it starts from (a fine-tune of the shipped
-    # nets, or of a pruned copy); a fresh net gets the configured one
-    net = (build_net(view, cfg) if init is None else _init_net(cfg, view, init)).to(dev)
-    init_meta = None if init is None else _warm_start(net, view, init)
+    init_meta = None
+    if init is None:
+        net = build_net(view, cfg)
+    else:
+        net, init_meta = _warm_start(cfg, view, init)
+    net = net.to(dev)
     omega, crop = _class_weight(cfg, view, data)
     opt = torch.optim.Adam(net.parameters(), lr=tr.learning_rate, betas=tr.adam_betas)
     history: list[dict] = []
