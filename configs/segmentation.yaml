@@ -159,6 +159,14 @@ num_threads: 1
 # Inference: the BEV branch (projection, net, read-back) runs in a worker thread beside the front-view
 # branch, one torch thread each: on 2 cores the views cost about the slower branch, not the sum.
 parallel_views: true
+# The same inside the map-building, localization and map-extension loops when they read ahead
+# (prefetch_frames > 0): there the filter's thread already runs beside the loop's main thread and its
+# map-matching child, and a third busy thread slows the main thread more than it speeds the filter
+# (features 27-28 -> 15-24 ms a frame). Localization loop, 150 frames of benchmark seq 03 in a map of
+# seq 01, interleaved runs (tools/bench_pipeline.py, docs/segmentation.md "Latency"): fv.pt 16.9-17.1
+# fps side by side, 17.3-17.6 one after the other; fv_lite.pt 17.3-17.9 and 18.7-18.8. The same points
+# are removed either way.
+loop_parallel_views: false
 # The nets' precision at inference. auto = bfloat16 where the processor has it natively (AVX512-BF16 /
 # AMX / CUDA), else float32. See docs/segmentation.md "Latency" for its speed and its IoU.
 inference_dtype: auto

@@ -75,7 +75,7 @@ def test_the_learned_filter_in_two_threads_keeps_what_it_keeps_inline(simulated)
     assert len(ahead) == len(inline) == 30
     assert all(np.array_equal(a, b) for a, b in zip(ahead, inline, strict=True))
     assert any(len(a) < len(f) for a, f in zip(ahead, ds, strict=True))  # it removed points
-    assert clock.ms["filter"] > 0
+    assert clock.ms["filter"] > 0 and clock.ms["filter_cpu"] > 0
 
 
 def test_a_fusion_error_reaches_the_caller():
@@ -96,3 +96,17 @@ def test_a_fusion_error_reaches_the_caller():
         for f, _ in FilteredFrames(ListDataset(8), filt, StageClock(), False, "t", 1):
             seen.append(f.index)
     assert seen == [0, 1, 2]
+
+
+def test_a_loop_that_reads_ahead_runs_the_views_as_loop_parallel_views_says():
+    """The loops that filter in a read-ahead thread take ``loop_parallel_views``; a filter called
+    inline (the streaming API, ``prefetch_frames: 0``) keeps ``parallel_views``."""
+    from slam_movable.loops.frontend import FrontEnd
+
+    cfg = default_config().replace("segmentation", parallel_views=True, loop_parallel_views=False)
+    assert not FrontEnd.build(cfg, "learned").movable_filter.predictor.parallel
+    assert FrontEnd.build(cfg, "learned", reads_ahead=False).movable_filter.predictor.parallel
+    inline = cfg.replace("segmentation", prefetch_frames=0)
+    assert FrontEnd.build(inline, "learned").movable_filter.predictor.parallel
+    both = cfg.replace("segmentation", loop_parallel_views=True)
+    assert FrontEnd.build(both, "learned").movable_filter.predictor.parallel

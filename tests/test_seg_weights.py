@@ -103,6 +103,8 @@ def test_parallel_views_match_serial_and_bev_extent(cfg):
     np.testing.assert_allclose(a.p_bev, b.p_bev, atol=1e-5, equal_nan=True)
     assert (a.removed == b.removed).all()
     assert {"fv_net", "bev_net", "views", "fusion", "total"} <= set(a.timings_ms)
+    # the worker thread's CPU is reported (the loop's "filter_cpu" adds it); the serial run has none
+    assert a.timings_ms["pool_cpu"] > 0 and "pool_cpu" not in b.timings_ms
     small = MovableFilter.from_config(cfg.replace("segmentation", bev_inference_range_m=20.0), "learned")
     assert small.predictor.bev_grid.height == round(40.0 / small.predictor.bev_grid.cell_m)
     c = small(frame)

@@ -15,9 +15,12 @@ one after the other in one process (not a test; the figures are printed).
    (default config) registers the same frames, already in memory (its reading is not timed: in its
    favour), fed as its own KITTI pipeline feeds it: the points without per-point times
    (``--kiss-times`` passes ours, so that it deskews);
-3. printed: both fps, their ratio loop / KISS-ICP (target >= 1.0), the loop's per-stage ms per frame,
-   the CPU per frame of the loop's process and of its children (the map-matching worker, and the
-   filter when ``execution.processes.filter`` is on) and ``uptime`` before each repetition.
+3. printed: both fps, their ratio loop / KISS-ICP (target >= 1.0), the loop's per-stage ms per frame
+   (wall clock; ``filter_cpu``: the CPU time of the filter's threads, the filter's own cost in the
+   loop, where its wall clock also counts the time it waits for a core), the CPU per frame of the
+   loop's process and of its children (the map-matching worker, and the filter when
+   ``execution.processes.filter`` is on; both with their start-up) and ``uptime`` before each
+   repetition.
 """
 
 from __future__ import annotations

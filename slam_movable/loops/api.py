@@ -101,7 +101,8 @@ class Localizer:
     def __init__(self, prior_map: PriorMap, cfg: Config, filter_mode: str = "learned",
                  origin: LocalENU | None = None, reloc: bool = True):
         self.cfg = cfg
-        self._run = LocalizationRun(cfg, prior_map, FrontEnd.build(cfg, filter_mode), origin, reloc=reloc)
+        fe = FrontEnd.build(cfg, filter_mode, reads_ahead=False)  # step(): the filter runs inline
+        self._run = LocalizationRun(cfg, prior_map, fe, origin, reloc=reloc)
         self._scans = _Scans()
         self.result: LocalizationResult | None = None
 
@@ -157,7 +158,7 @@ class Odometry:
 
     def __init__(self, config: Config | str | Path | None = None, filter_mode: str = "none"):
         self.cfg = _config(config)
-        self.fe = FrontEnd.build(self.cfg, filter_mode)
+        self.fe = FrontEnd.build(self.cfg, filter_mode, reads_ahead=False)
         self._scans = _Scans()
 
     def step(self, points: np.ndarray, stamp: float, *, times: np.ndarray | None = None,
@@ -179,8 +180,8 @@ class MapBuilder:
                  filter_mode: str = "learned", posed: bool = True, origin: LocalENU | None = None):
         self.cfg = _config(config)
         self.path, self.session = Path(map_path), session
-        self._map = MapSession(self.cfg, FrontEnd.build(self.cfg, filter_mode), "dgps" if posed else "graph",
-                               origin)
+        fe = FrontEnd.build(self.cfg, filter_mode, reads_ahead=False)  # add(): the filter runs inline
+        self._map = MapSession(self.cfg, fe, "dgps" if posed else "graph", origin)
         self._scans = _Scans()
         self.letter: str | None = None
 

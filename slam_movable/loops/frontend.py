@@ -49,13 +49,20 @@ class FrontEnd:
     keyframes: KeyframeRule
 
     @classmethod
-    def build(cls, cfg: Config, filter_mode: str) -> FrontEnd:
+    def build(cls, cfg: Config, filter_mode: str, reads_ahead: bool | None = None) -> FrontEnd:
+        """The stages of ``cfg``. ``reads_ahead``: whether the loop filters in a read-ahead thread
+        (:class:`~slam_movable.loops.prefetch.FilteredFrames`; default: ``segmentation.prefetch_frames``
+        > 0): its learned filter then runs the two views as ``segmentation.loop_parallel_views`` says,
+        else as ``parallel_views`` says (a filter called inline, by the streaming API)."""
         from slam_movable.features.extractor import FeatureExtractor
         from slam_movable.odometry.keyframes import KeyframeSelector
         from slam_movable.odometry.odometry import Odometry
         from slam_movable.segmentation.filter import MovableFilter
 
-        filt = MovableFilter.from_config(cfg, filter_mode, calibration=int8_calibration(cfg))
+        seg = cfg.segmentation
+        ahead = seg.prefetch_frames > 0 if reads_ahead is None else reads_ahead
+        fcfg = cfg.replace("segmentation", parallel_views=seg.loop_parallel_views) if ahead else cfg
+        filt = MovableFilter.from_config(fcfg, filter_mode, calibration=int8_calibration(cfg))
         return cls(filt, FeatureExtractor(cfg), Odometry(cfg), KeyframeSelector(cfg))
 
 

@@ -31,9 +31,11 @@ class FilteredFrames:
     release the GIL), so on two cores the loop costs about max(filter, rest) per frame, not the sum.
     A learned filter (:meth:`MovableFilter.stages`) runs as two threads one frame apart: the views
     (projections, nets) of frame k+1 beside the fusion of frame k. ``clock`` then gets the filter's own
-    time under "filter" (its stages' times added) and the time the loop waited for it under
-    "filter_wait". A reader or filter error is raised in the loop, for the frame it names; leaving the
-    loop early stops the threads."""
+    time under "filter" (its stages' times added), the CPU time its threads spent on it under
+    "filter_cpu" (the nets run in the calling thread, one inference thread each; with
+    ``parallel_views`` the CPU of the views' worker thread is added) and the time the loop waited for
+    it under "filter_wait". A reader or filter error is raised in the loop, for the frame it names;
+    leaving the loop early stops the threads."""
 
     def __init__(self, dataset: Dataset, movable_filter: FrameFilter, clock: StageClock, show: bool,
                  what: str, prefetch: int = 0):
@@ -67,8 +69,9 @@ class FilteredFrames:
                     return
                 if isinstance(item, BaseException):
                     raise item
-                frame, static, ms = item
+                frame, static, ms, cpu = item
                 self.clock.ms["filter"] += ms
+                self.clock.ms["filter_cpu"] += cpu
                 bar.update(1)
                 yield frame, static
         finally:
@@ -94,11 +97,15 @@ class FilteredFrames:
         try:
             frames = iter(self.dataset)
             while not self._stop.is_set():
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 frame = next(frames, None)
                 if frame is None:
                     break
-                if not self._put(out, (frame, first(frame), (time.perf_counter() - t0) * 1e3)):
+                done = first(frame)
+                # a prediction's views may have run partly in a worker thread of their own
+                pool = getattr(done, "timings_ms", {}).get("pool_cpu", 0.0)
+                item = (frame, done, (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3 + pool)
+                if not self._put(out, item):
                     return
         except BaseException as exc:  # handed to the loop, raised there
             self._put(out, exc)
@@ -117,11 +124,12 @@ class FilteredFrames:
             if item is _DONE or isinstance(item, BaseException):
                 self._put(self._results, item)
                 return
-            frame, pred, ms = item
+            frame, pred, ms, cpu = item
             try:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 static = second(frame, pred).static
-                item = (frame, static, ms + (time.perf_counter() - t0) * 1e3)
+                item = (frame, static, ms + (time.perf_counter() - t0) * 1e3,
+                        cpu + (time.thread_time() - c0) * 1e3)
             except BaseException as exc:
                 self._put(self._results, exc)
                 return

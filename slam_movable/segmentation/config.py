@@ -65,6 +65,9 @@ class SegmentationConfig(Strict):
     num_threads: int  # torch threads for training and inference
     prefetch_frames: int  # the map / localization loops read and filter this many frames ahead (0: inline)
     parallel_views: bool  # inference: the two views' branches run concurrently, one torch thread each
+    #: the same inside the loops that read ahead (``prefetch_frames`` > 0), whose threads and match
+    #: worker already share the cores with the filter
+    loop_parallel_views: bool
     inference_dtype: Literal["auto", "float32", "bfloat16"]  # the nets' precision at inference
     inference_backend: Literal["torch", "onnxruntime", "openvino"]  # falls back to torch (logged)
     inference_int8: tuple[Literal["fv", "bev"], ...]  # views whose exported net runs in int8 (quantize.py)

@@ -468,8 +468,13 @@ class DualViewPredictor:
             self.runners[view] = _torch(runner.net, self.device, self.dtype)
             return self.runners[view](image)
 
-    def _branch(self, view: str, frame: Frame) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+    def _branch(self, view: str, frame: Frame, pooled: bool = False
+                ) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+        """One view's projection, net and read-back; ``pooled``: run in the worker thread of
+        ``parallel_views``, whose CPU time it then reports as ``pool_cpu`` (the caller's thread does
+        not see it)."""
         grid = self.fv_grid if view == "fv" else self.bev_grid
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         proj = grid.project(frame)
         t1 = time.perf_counter()
@@ -477,13 +482,16 @@ class DualViewPredictor:
         t2 = time.perf_counter()
         per_point = proj.gather(prob_map)
         t3 = time.perf_counter()
-        return per_point, prob_map, {f"{view}_projection": (t1 - t0) * 1e3, f"{view}_net": (t2 - t1) * 1e3,
-                                     f"{view}_gather": (t3 - t2) * 1e3}
+        timings = {f"{view}_projection": (t1 - t0) * 1e3, f"{view}_net": (t2 - t1) * 1e3,
+                   f"{view}_gather": (t3 - t2) * 1e3}
+        if pooled:
+            timings["pool_cpu"] = (time.thread_time() - c0) * 1e3
+        return per_point, prob_map, timings
 
     def predict(self, frame: Frame) -> Prediction:
         t0 = time.perf_counter()
         if self._pool is not None:
-            bev_job = self._pool.submit(self._branch, "bev", frame)
+            bev_job = self._pool.submit(self._branch, "bev", frame, True)
             p_fv, fv_map, t_fv = self._branch("fv", frame)
             p_bev, bev_map, t_bev = bev_job.result()
         else:
