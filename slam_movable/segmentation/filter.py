@@ -459,8 +459,8 @@ class MovableFilter:
         candidate = score >= (seg.geometry_candidate_score if pred.geometry else seg.candidate_score)
         finite = finite_rows(frame.xyz)
         candidate &= finite
-        if finite.all():
-            xyz = np.ascontiguousarray(frame.xyz, dtype=np.float32)
+        if finite.all():  # float32 points as they are: every use below gathers rows or columns of them
+            xyz = frame.xyz if frame.xyz.dtype == np.float32 else frame.xyz.astype(np.float32)
         else:
             xyz = np.where(finite[:, None], frame.xyz, 0.0).astype(np.float32)
         removed = select_movable(xyz, score, candidate, tolerance=seg.cluster_tolerance_m,

@@ -288,7 +288,9 @@ class BevGrid:
         n_cells = self.height * self.width
         ok = index >= 0
         idx = index[ok]
-        z = ((pts[ok, 2] + self.z_offset_m) * (1.0 / self.z_scale_m)).astype(np.float32)
+        # a boolean mask on one column of the (N, 4) array (``pts[:, 2][ok]``), not ``pts[ok, 2]``:
+        # numpy's mixed boolean / integer indexing takes a path 4x slower, for the same values
+        z = ((pts[:, 2][ok] + self.z_offset_m) * (1.0 / self.z_scale_m)).astype(np.float32)
         count = np.bincount(idx, minlength=n_cells).astype(np.float32)
         occupied = count > 0
         safe = np.maximum(count, 1.0)
@@ -296,7 +298,7 @@ class BevGrid:
         image[0] = occupied
         image[1] = np.log1p(count) * (1.0 / np.log(64.0))
         if self.reflectivity:
-            image[2] = np.bincount(idx, weights=pts[ok, 3], minlength=n_cells) / safe
+            image[2] = np.bincount(idx, weights=pts[:, 3][ok], minlength=n_cells) / safe
         else:
             image[2] = 0.0
         image[3] = np.bincount(idx, weights=z, minlength=n_cells) / safe
