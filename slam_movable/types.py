@@ -202,6 +202,18 @@ def unique_inverse(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return sk[starts], inverse, counts
 
 
+def row_norms(xyz: np.ndarray) -> np.ndarray:
+    """Euclidean norm of each row of an (N, 3) array (or the first three columns of a wider one), in its
+    own float type, summed ``(x*x + y*y) + z*z``: column by column, 3x faster than ``np.einsum("ij,ij->i",
+    xyz, xyz)`` on the rows of an (N, 4) scan and the same values (einsum sums a strided array's three
+    products in that order; ``tests/test_types.py``)."""
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    s = x * x
+    s += y * y
+    s += z * z
+    return np.sqrt(s, out=s)
+
+
 def finite_rows(a: np.ndarray) -> np.ndarray:
     """bool (N,): rows of an (N, K) array whose every entry is finite. Column by column, because
     ``np.isfinite(a).all(axis=1)`` on a narrow array is about 20x slower (numpy reduces short rows

@@ -8,7 +8,16 @@ from scipy.spatial.transform import Rotation
 
 from slam_movable import labels as sk
 from slam_movable.geodesy import LocalENU, ecef_to_geodetic, geodetic_to_ecef
-from slam_movable.types import Box3D, Frame, GpsFix, Trajectory, invert, make_pose, transform_points
+from slam_movable.types import (
+    Box3D,
+    Frame,
+    GpsFix,
+    Trajectory,
+    invert,
+    make_pose,
+    row_norms,
+    transform_points,
+)
 
 
 @pytest.mark.parametrize("origin", [(48.137, 11.575, 519.0), (-33.86, 151.21, 10.0), (78.22, 15.65, 0.0),
@@ -125,3 +134,22 @@ def test_unique_inverse_is_numpys_unique():
         got = unique_inverse(keys)
         for w, g in zip(want, got, strict=True):
             assert np.array_equal(w, g) and g.dtype.kind == w.dtype.kind
+
+
+def test_row_norms_are_the_einsum_of_a_scans_rows():
+    """The range of each point, column by column: bit for bit what einsum gives on the rows of an
+    (N, 4) float32 scan (the projections' old formula), non-finite rows staying non-finite."""
+    rng = np.random.default_rng(5)
+    pts = rng.normal(0, 30, (20000, 4)).astype(np.float32)
+    pts[7, 1] = np.nan
+    pts[9, 2] = np.inf
+    xyz = pts[:, :3]
+    with np.errstate(invalid="ignore"):
+        ref = np.sqrt(np.einsum("ij,ij->i", xyz, xyz, dtype=np.float32))
+        got = row_norms(xyz)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, ref)
+    assert np.isnan(got[7]) and np.isinf(got[9])
+    d = rng.normal(size=(50, 3))
+    np.testing.assert_allclose(row_norms(d), np.linalg.norm(d, axis=1), rtol=1e-15)
+    assert xyz[0, 0] == pts[0, 0]  # the input is left as it was

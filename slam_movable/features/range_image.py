@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slam_movable.config import SensorConfig
+from slam_movable.types import row_norms
 
 
 @dataclass
@@ -63,7 +64,7 @@ def project(xyz: np.ndarray, rings: np.ndarray | None, sensor: SensorConfig, min
     table are left out; when two points share a pixel the later one wins (one return per pixel)."""
     rows_n, cols_n = sensor.n_lasers, sensor.columns
     xyz = np.asarray(xyz, dtype=np.float32)[:, :3]
-    rng = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
+    rng = row_norms(xyz)
     ok = np.isfinite(rng) & (rng >= max(min_range_m, sensor.min_range_m)) & (rng <= sensor.max_range_m)
     if rings is not None:
         row = np.asarray(rings).astype(np.int32)

@@ -34,7 +34,7 @@ import numpy as np
 
 from slam_movable.errors import DataError
 from slam_movable.io.common import warn_once
-from slam_movable.types import Frame, finite_rows
+from slam_movable.types import Frame, finite_rows, row_norms
 
 if TYPE_CHECKING:
     from slam_movable.config import Config
@@ -210,7 +210,7 @@ class FrontViewGrid:
             rings = np.zeros(len(pts), dtype=np.int64)
             if finite.any():
                 rings[finite] = self.rows_from_elevation(xyz[finite], frame)
-        rng = np.sqrt(np.einsum("ij,ij->i", xyz, xyz, dtype=np.float32))
+        rng = row_norms(xyz if xyz.dtype == np.float32 else xyz.astype(np.float32))
         cols = self.columns(xyz)
         ok = finite & (cols >= 0) & (cols < self.width) & (rings >= 0) & (rng > 0)
         index = np.where(ok, rings * self.width + cols, -1).astype(np.int64)
@@ -219,9 +219,10 @@ class FrontViewGrid:
         # numpy several times more); the same points in the same order, so the same pixel values
         sel = None if ok.all() else np.flatnonzero(ok)
         idx, r = (index, rng) if sel is None else (index.take(sel), rng.take(sel))
-        image[0, idx] = r / self.range_scale_m
+        # ``image[c][idx]``, not ``image[c, idx]``: numpy's mixed scalar / array indexing is 2-3x slower
+        image[0][idx] = r / self.range_scale_m
         if self.reflectivity:  # a net without the channel: nothing to gather
-            image[1, idx] = pts[:, 3] if sel is None else pts[:, 3].take(sel)
+            image[1][idx] = pts[:, 3] if sel is None else pts[:, 3].take(sel)
         return Projection(image.reshape(FV_CHANNELS, self.height, self.width), index)
 
 
