@@ -3,7 +3,6 @@ and the comparison of two tables (largest difference, and the pairs whose verdic
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -11,19 +10,9 @@ from test_mapping_store import add_session
 
 from slam_movable.mapping.store import MapStore
 
-TOOL = Path(__file__).resolve().parent.parent / "tools" / "table_spread.py"
 
-
-def _tool():
-    spec = importlib.util.spec_from_file_location("table_spread", TOOL)
-    assert spec and spec.loader
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_perturbed_maps_move_every_keyframe_by_the_noise_only(tmp_path: Path) -> None:
-    ts = _tool()
+def test_perturbed_maps_move_every_keyframe_by_the_noise_only(tool, tmp_path: Path) -> None:
+    ts = tool("table_spread")
     ref = tmp_path / "T"
     with MapStore(ref / "maps" / "map01_learned.db", create=True) as store:
         add_session(store, "day1", 6)
@@ -50,8 +39,8 @@ def _row(m: str, s: str, filtered: float, full: float) -> dict:
     return {"map": m, "sequence": s, "filtered": r(filtered), "full": r(full)}
 
 
-def test_compare_gives_the_largest_move_and_the_flipped_verdicts() -> None:
-    ts = _tool()
+def test_compare_gives_the_largest_move_and_the_flipped_verdicts(tool) -> None:
+    ts = tool("table_spread")
     ref = {"rows": [_row("01", "02", 0.05, 0.06), _row("01", "03", 0.10, 0.30)]}
     new = {"rows": [_row("01", "02", 0.07, 0.06), _row("01", "03", 0.10, 0.30)]}
     res = ts.compare(ref, new, ["filtered", "full"])
