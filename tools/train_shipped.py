@@ -86,8 +86,6 @@ def stage_data(cfg, work: Path) -> Path:
 def stage_train(cfg, work: Path, view: str, phase2: bool = False) -> dict | None:
     import torch
 
-    from slam_movable.segmentation.train import train_view
-
     seg = cfg.segmentation
     name = f"{view}_ft" if phase2 else view
     budget = getattr(seg, f"{view}_finetune_iterations" if phase2 else f"{view}_iterations")
@@ -109,14 +107,23 @@ def stage_train(cfg, work: Path, view: str, phase2: bool = False) -> dict | None
         init = work / f"{view}.pt"
         if not init.is_file() or (work / f"{view}.pt.ckpt").is_file():
             raise SystemExit(f"{init}: phase 1 of {view} is not finished; run --stage {view} first")
+    return _train_logged(cfg, work, view, name, budget, init, seg.finetune_learning_rate if phase2 else None)
+
+
+def _train_logged(cfg, work: Path, view: str, name: str, budget: int, init: Path | None,
+                  lr0: float | None) -> dict:
+    """``train_view`` of ``view`` on ``WORK/cache`` into ``WORK/<name>.pt`` (resumable; its log also
+    in ``WORK/train_<name>.log``); the checkpoint is removed once done."""
+    from slam_movable.segmentation.train import train_view
+
     with open(work / f"train_{name}.log", "a") as log:
         def say(msg: str) -> None:
             print(msg, flush=True)
             log.write(msg + "\n")
             log.flush()
 
-        meta = train_view(cfg, view, work / "cache", out, iterations=budget, resume=True, log=say, init=init,
-                          lr0=seg.finetune_learning_rate if phase2 else None)
+        meta = train_view(cfg, view, work / "cache", work / f"{name}.pt", iterations=budget, resume=True,
+                          log=say, init=init, lr0=lr0)
     (work / f"{name}.pt.ckpt").unlink(missing_ok=True)
     return meta
 
@@ -126,7 +133,6 @@ def stage_lite(cfg, work: Path, source: Path | None) -> dict | None:
     narrower net and fine-tuned on the same cache."""
     from slam_movable.segmentation.nets import load_net, save_checkpoint
     from slam_movable.segmentation.prune import prune_front_view
-    from slam_movable.segmentation.train import train_view
 
     seg = cfg.segmentation
     if seg.fv_prune_iterations <= 0:
@@ -146,16 +152,8 @@ def stage_lite(cfg, work: Path, source: Path | None) -> dict | None:
         save_checkpoint(pruned, "fv", small, grid, {"pruned_from": str(source), "source_meta": {
             k: meta.get(k) for k in ("iterations", "best_iteration", "best_val_iou") if k in meta}})
         print(f"pruned {source} -> {pruned}: {small.arch}")
-    with open(work / "train_fv_lite.log", "a") as log:
-        def say(msg: str) -> None:
-            print(msg, flush=True)
-            log.write(msg + "\n")
-            log.flush()
-
-        meta = train_view(cfg, "fv", work / "cache", out, iterations=seg.fv_prune_iterations, resume=True,
-                          log=say, init=pruned, lr0=seg.finetune_learning_rate)
-    (work / "fv_lite.pt.ckpt").unlink(missing_ok=True)
-    return meta
+    return _train_logged(cfg, work, "fv", "fv_lite", seg.fv_prune_iterations, pruned,
+                         seg.finetune_learning_rate)
 
 
 def default_bench() -> Path:
