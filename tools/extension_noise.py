@@ -13,9 +13,9 @@ largest session keyframe MAE (m, the mapped first session left out) -- the candi
 * mean(candidate F) <= max(shipped F), and
 * max(candidate F) <= max(shipped F) + (max(shipped F) - min(shipped F)),
 
-and every candidate run meets docs/RESULTS.md's targets: fitness <= 0.05 m^2, at most half the
-unfiltered fitness (from any folder that ran ``--filters none``), every session <= 0.20 m. Exit code 0
-when every clause holds, 1 otherwise; ``--json`` writes the table.
+and every candidate run meets docs/RESULTS.md's targets (``slam_movable.eval.report``: fitness <= 0.05
+m^2, at least 50 % under the unfiltered fitness of any folder that ran ``--filters none``, every
+session <= 0.20 m). Exit code 0 when every clause holds, 1 otherwise; ``--json`` writes the table.
 """
 
 from __future__ import annotations
@@ -28,11 +28,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from slam_movable.eval.report import (  # noqa: E402  (docs/RESULTS.md's map-extension targets)
+    TARGET_EXTENSION_FITNESS,
+    TARGET_EXTENSION_IMPROVEMENT_PCT,
+    TARGET_EXTENSION_SESSION_MAE_M,
+)
 from slam_movable.jsonio import write_json  # noqa: E402
-
-FITNESS_MAX_M2 = 0.05  # docs/RESULTS.md's map-extension targets
-IMPROVEMENT_MIN = 0.5
-SESSION_MAX_M = 0.20
 
 
 def figures(folder: Path, world: str, key: str) -> tuple[float, float, float | None]:
@@ -88,8 +89,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{mean_bound:.5f}: {'yes' if mean_ok else 'NO'}; max {max(cv):.5f} <= {max_bound:.5f}: "
                   f"{'yes' if max_ok else 'NO'}")
         for folder, (fit, session, _) in zip(args.candidate, c, strict=True):
-            targets = (fit <= FITNESS_MAX_M2 and session <= SESSION_MAX_M
-                       and (unfiltered is None or fit <= IMPROVEMENT_MIN * unfiltered))
+            improvement = 1.0 - TARGET_EXTENSION_IMPROVEMENT_PCT / 100.0
+            targets = (fit <= TARGET_EXTENSION_FITNESS and session <= TARGET_EXTENSION_SESSION_MAE_M
+                       and (unfiltered is None or fit <= improvement * unfiltered))
             ok_all &= targets
             base = "no unfiltered run given" if unfiltered is None else f"unfiltered {unfiltered:.5f}"
             print(f"  {folder}: targets {'met' if targets else 'MISSED'} (fitness {fit:.5f}, {base}, "
