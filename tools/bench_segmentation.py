@@ -67,6 +67,7 @@ from tqdm import tqdm
 
 from slam_movable.config import load_config
 from slam_movable.jsonio import write_json
+from slam_movable.loops.frontend import int8_calibration
 from slam_movable.segmentation.masks import ground_truth
 from slam_movable.segmentation.nets import BevNet, build_net, fold_batchnorm, parameter_count
 from slam_movable.segmentation.projection import BevGrid, FrontViewGrid
@@ -123,12 +124,13 @@ def bench_latency(args, cfg) -> dict:
                             grid, {"untrained": True})
         wdir = tmp
     cfg = cfg.replace("segmentation", parallel_views=not args.serial)
+    calibration = int8_calibration(cfg)  # the loop's int8 calibration (used only with inference_int8)
     if args.fv or args.bev:  # a pair by hand: the shipped file for the view not given
         seg = cfg.segmentation
         pair = (Path(args.fv or wdir / seg.fv_weights), Path(args.bev or wdir / seg.bev_weights))
-        filt = MovableFilter.from_config(cfg, "learned", weights=pair)
+        filt = MovableFilter.from_config(cfg, "learned", weights=pair, calibration=calibration)
     else:
-        filt = MovableFilter.from_config(cfg, "learned", wdir)
+        filt = MovableFilter.from_config(cfg, "learned", wdir, calibration=calibration)
     if args.serial:  # parallel mode runs each view on one torch thread
         torch.set_num_threads(args.threads)
     frames = load_frames(args, cfg)
